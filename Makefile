@@ -1,0 +1,49 @@
+# monodr: every install step lives here, so a green CI means a new user succeeds too.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.monodr-installed
+# Root installs apt packages directly; other users go through sudo.
+SUDO := $(shell [ "$$(id -u)" = "0" ] || echo sudo)
+APT_PACKAGES := libosmesa6 libgl1 libglu1-mesa
+OUT ?= outputs
+
+.PHONY: setup system-deps demo test bench clean
+
+setup: $(STAMP)
+
+system-deps:
+	@if ldconfig -p | grep -q libOSMesa; then \
+	  echo "[setup] OSMesa already present"; \
+	else \
+	  echo "[setup] installing $(APT_PACKAGES)"; \
+	  $(SUDO) apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $(APT_PACKAGES); \
+	fi
+
+# torch goes first and pinned: a looser spec would pull a multi-GB CUDA build here.
+# PyOpenGL goes last with --no-deps: pyrender pins 3.1.0, whose OSMesa binding is broken,
+# and any step that re-resolves pyrender would quietly put 3.1.0 back.
+$(STAMP): pyproject.toml
+	$(MAKE) system-deps
+	[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q --no-deps PyOpenGL==3.1.10
+	$(PY) -c "import torch, pyrender, OpenGL; print('[setup] torch', torch.__version__, '| PyOpenGL', OpenGL.__version__)"
+	touch $(STAMP)
+
+demo: setup
+	PYOPENGL_PLATFORM=osmesa $(PY) benchmarks/bench_render.py --quick --out $(OUT)/demo
+
+test: setup
+	PYOPENGL_PLATFORM=osmesa $(PY) -m pytest -q -n 2 tests
+
+bench: setup
+	PYOPENGL_PLATFORM=osmesa $(PY) benchmarks/bench_render.py --out $(OUT)/bench
+	$(PY) benchmarks/bench_eval.py
+
+clean:
+	rm -rf $(VENV) $(OUT) *.egg-info

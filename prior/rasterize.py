@@ -1,0 +1,381 @@
+"""Rasterisation: which faces matter at each pixel, then differentiable fragment quantities.
+
+Two stages, in the spirit of nvdiffrast and PyTorch3D:
+
+1. *Selection* (no gradients, vectorised "kernel"): every front-facing triangle enumerates the
+   pixel centres inside its bounding box and a z-buffer (``scatter_reduce`` over packed int64
+   keys: depth bits, then face id) keeps the front-most covering face of each pixel. Silhouette
+   edges (an edge between a front-facing and a back-facing or culled face, whose far side is
+   empty) enumerate the pixels within ``blur_radius`` of them and the nearest one is kept.
+   The work is proportional to the covered area plus the silhouette length times the blur
+   radius; there is no pixels x faces tensor.
+2. *Recompute* (differentiable, plain PyTorch): for the selected (pixel, face) and
+   (pixel, edge) pairs, the barycentrics, perspective-correct depth and the signed distance to
+   the silhouette are recomputed from the projected vertices, so autograd gives exact gradients
+   of these quantities with respect to ``verts`` and ``K``.
+
+Conventions and choices:
+
+- Pixel centres are at integer (u, v) (see ``camera``); image buffers are channels-last.
+- Meshes are treated as closed and wound counter-clockwise seen from outside (like the cube
+  template): back-facing triangles are culled. An open mesh shows holes where its back faces
+  would be seen.
+- Near plane: a triangle with any vertex at z < ``near`` (including behind the camera) is
+  culled whole, not clipped. Its edges then bound the silhouette of its front-facing
+  neighbours.
+- ``depth`` is the camera z of the front-most surface at covered pixel centres and
+  ``background_depth`` (0, as in KITTI depth maps) elsewhere. It is hard (no blur at the
+  border); its gradient flows through the barycentrics to all three vertices of the face.
+- ``signed_distance`` is the pixel distance from the pixel centre to the nearest silhouette
+  edge, positive where the centre is covered, +inf (covered) or -inf (not covered) beyond
+  ``blur_radius``. ``silhouette`` turns it into a soft alpha with ``sigmoid(d / sigma)``,
+  which gives non-zero, correctly signed gradients on both sides of the boundary.
+- A pixel's *surface point* is the front-most covered point at its centre or, for an
+  uncovered pixel within the blur radius, the nearest point of the nearest silhouette edge.
+  ``face_index`` and ``bary`` describe that point, so colours can be blended at the border.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+
+from .camera import check_intrinsics
+from .checks import check_image_size, check_tensor
+
+_NO_KEY = torch.iinfo(torch.int64).max
+_LOW_BITS = (1 << 32) - 1
+
+
+@dataclass(frozen=True)
+class RasterSettings:
+    """How to rasterise.
+
+    sigma: softness of the silhouette in pixels (``alpha = sigmoid(d / sigma)``).
+    blur_radius: pixels beyond which an edge no longer softens a pixel; None picks
+        ``sigma * ln(99)`` (where the sigmoid has fallen to 1 %).
+    near: metres; faces with a vertex closer than this are culled.
+    background_depth: depth value written where no face covers the pixel centre.
+    """
+
+    sigma: float = 0.5
+    blur_radius: float | None = None
+    near: float = 0.05
+    background_depth: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.sigma > 0:
+            raise ValueError(f"sigma must be positive, got {self.sigma}")
+        if self.blur_radius is not None and not self.blur_radius >= 0:
+            raise ValueError(f"blur_radius must be >= 0, got {self.blur_radius}")
+        if not self.near > 0:
+            raise ValueError(f"near must be positive, got {self.near}")
+
+    @property
+    def radius(self) -> float:
+        return self.sigma * math.log(99.0) if self.blur_radius is None else float(self.blur_radius)
+
+
+@dataclass(frozen=True)
+class Fragments:
+    """Per-pixel rasterisation result, channels-last.
+
+    face_index: (B, H, W) int64 face of the pixel's surface point, -1 for none.
+    bary: (B, H, W, 3) perspective-correct barycentrics of the surface point in that face
+        (zeros where face_index is -1); differentiable.
+    depth: (B, H, W) camera z in metres at covered pixel centres, background elsewhere;
+        differentiable.
+    covered: (B, H, W) bool, the pixel centre is inside a face (the hard silhouette).
+    signed_distance: (B, H, W) pixels to the nearest silhouette edge, positive inside,
+        +-inf beyond the blur radius; differentiable.
+    """
+
+    face_index: torch.Tensor
+    bary: torch.Tensor
+    depth: torch.Tensor
+    covered: torch.Tensor
+    signed_distance: torch.Tensor
+
+
+@dataclass(frozen=True)
+class _Selection:
+    covered_pixel: torch.Tensor  # (Nc,) flat index into B*H*W
+    covered_face: torch.Tensor  # (Nc,) flat index into B*F
+    edge_pixel: torch.Tensor  # (Ne,) flat index into B*H*W
+    edge_face: torch.Tensor  # (Ne,) flat index into B*F
+    edge_slot: torch.Tensor  # (Ne,) 0..2: edge from corner slot to corner slot + 1
+    edge_covered: torch.Tensor  # (Ne,) bool
+
+
+def check_mesh(verts: torch.Tensor, faces: torch.Tensor) -> dict:
+    """Check ``verts (B, V, 3)`` (finite float) and ``faces (F, 3)`` (int, in range)."""
+    sizes = check_tensor(verts, "verts", ("B", "V", 3), floating=True, finite=True)
+    check_tensor(faces, "faces", ("F", 3), sizes, floating=False)
+    if sizes["B"] == 0:
+        raise ValueError("verts must hold at least one mesh, got an empty batch (0, V, 3)")
+    if faces.numel():
+        low, high = int(faces.min()), int(faces.max())
+        if low < 0 or high >= sizes["V"]:
+            raise ValueError(
+                f"faces must index vertices in [0, {sizes['V'] - 1}], got values in [{low}, {high}]"
+            )
+    return sizes
+
+
+def face_neighbours(faces: torch.Tensor) -> torch.Tensor:
+    """For each face edge slot (corner k to k + 1), the face across that edge.
+
+    faces: (F, 3) int64. Returns (F, 3) int64, -1 where the edge is on an open border.
+    """
+    check_tensor(faces, "faces", ("F", 3), floating=False)
+    num_faces = faces.shape[0]
+    start = faces
+    end = faces[:, [1, 2, 0]]
+    key = torch.minimum(start, end) * (int(faces.max()) + 1 if num_faces else 1) + torch.maximum(start, end)
+    key = key.reshape(-1)
+    order = torch.argsort(key)
+    sorted_key = key[order]
+    same = sorted_key[1:] == sorted_key[:-1]
+    # Only pair i with i + 1 when i is not itself the second of a pair (non-manifold edges
+    # pair up arbitrarily, which is good enough for silhouettes).
+    first = same.clone()
+    if first.numel() > 1:
+        first[1:] &= ~same[:-1]
+    left = order[:-1][first]
+    right = order[1:][first]
+    neighbour = torch.full((num_faces * 3,), -1, dtype=torch.long, device=faces.device)
+    neighbour[left] = right // 3
+    neighbour[right] = left // 3
+    return neighbour.reshape(num_faces, 3)
+
+
+def _project(verts: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """(B, V, 3) -> (B, V, 3) of (u, v, z): pixel position and camera depth."""
+    homogeneous = verts @ K.transpose(1, 2)
+    uv = homogeneous[..., :2] / homogeneous[..., 2:3]
+    return torch.cat([uv, verts[..., 2:3]], dim=-1)
+
+
+def _pixel_pairs(
+    u_min: torch.Tensor, u_max: torch.Tensor, v_min: torch.Tensor, v_max: torch.Tensor, height: int, width: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Enumerate the pixel centres inside each item's box: (item, column, row) per pair."""
+    col0 = torch.ceil(u_min).clamp(0, width).to(torch.int32)
+    col1 = torch.floor(u_max).clamp(-1, width - 1).to(torch.int32)
+    row0 = torch.ceil(v_min).clamp(0, height).to(torch.int32)
+    row1 = torch.floor(v_max).clamp(-1, height - 1).to(torch.int32)
+    num_cols = (col1 - col0 + 1).clamp(min=0)
+    count = num_cols * (row1 - row0 + 1).clamp(min=0)
+    items = torch.nonzero(count).squeeze(1)
+    count = count.index_select(0, items)
+    total = int(count.sum())
+    item_of_pair = torch.repeat_interleave(torch.arange(items.shape[0], device=u_min.device, dtype=torch.int32), count, output_size=total)
+    starts = torch.cumsum(count, 0, dtype=torch.int32) - count
+    offset = torch.arange(total, device=u_min.device, dtype=torch.int32) - starts.index_select(0, item_of_pair)
+    cols = num_cols.index_select(0, items).index_select(0, item_of_pair)
+    row_in_box = torch.div(offset, cols, rounding_mode="floor")
+    col = col0.index_select(0, items).index_select(0, item_of_pair) + offset - row_in_box * cols
+    row = row0.index_select(0, items).index_select(0, item_of_pair) + row_in_box
+    return items.index_select(0, item_of_pair), col, row
+
+
+def _float_key(values: torch.Tensor, low: torch.Tensor) -> torch.Tensor:
+    """Pack non-negative float32 values (high bits) and ids (low bits) into sortable int64."""
+    bits = values.to(torch.float32).contiguous().view(torch.int32).to(torch.int64)
+    return (bits << 32) | low
+
+
+def _gather_corners(proj: torch.Tensor, global_faces: torch.Tensor, face_ids: torch.Tensor) -> torch.Tensor:
+    """(B*V, 3) projected vertices, (B*F, 3) global faces, (N,) ids -> (N, 3 corners, 3)."""
+    vertex_ids = global_faces.index_select(0, face_ids).reshape(-1)
+    return proj.index_select(0, vertex_ids).reshape(-1, 3, 3)
+
+
+def _global_faces(faces: torch.Tensor, batch: int, num_verts: int) -> torch.Tensor:
+    offsets = torch.arange(batch, device=faces.device, dtype=faces.dtype) * num_verts
+    return (faces[None] + offsets[:, None, None]).reshape(-1, 3)
+
+
+@torch.no_grad()
+def _select(
+    proj: torch.Tensor, faces: torch.Tensor, orientation: torch.Tensor, height: int, width: int, settings: RasterSettings
+) -> _Selection:
+    batch, num_verts = proj.shape[:2]
+    num_faces = faces.shape[0]
+    device = proj.device
+    global_faces = _global_faces(faces, batch, num_verts)
+    corners = proj.reshape(-1, 3).to(torch.float32).index_select(0, global_faces.reshape(-1)).reshape(-1, 3, 3)
+    u, v, z = corners.unbind(2)  # each (B*F, 3)
+    u_next, v_next = u[:, [1, 2, 0]], v[:, [1, 2, 0]]
+    u_prev, v_prev = u[:, [2, 0, 1]], v[:, [2, 0, 1]]
+    area = (u[:, 1] - u[:, 0]) * (v[:, 2] - v[:, 0]) - (v[:, 1] - v[:, 0]) * (u[:, 2] - u[:, 0])
+    alive = (z >= settings.near).all(dim=1)
+    # y points down, so with positive focal lengths a face seen from outside has negative area;
+    # mirroring intrinsics (fx * fy < 0) flip the sign.
+    front = alive & (area * orientation.repeat_interleave(num_faces) < 0)
+    num_pixels = batch * height * width
+
+    # Coverage: pixel centres inside front faces, z-buffered. Each face becomes four planes in
+    # (u, v): its three barycentrics and its inverse depth, so a candidate costs one gather.
+    face_ids = torch.nonzero(front & (area.abs() > 1e-12)).squeeze(1)
+    inv_area = 1.0 / area.index_select(0, face_ids)[:, None]
+    un, vn, up, vp = (x.index_select(0, face_ids) for x in (u_next, v_next, u_prev, v_prev))
+    coef_u = (vn - vp) * inv_area
+    coef_v = (up - un) * inv_area
+    coef_1 = (un * vp - vn * up) * inv_area
+    inv_z = 1.0 / z.index_select(0, face_ids)
+    planes = torch.cat(
+        [coef_u, (coef_u * inv_z).sum(1, keepdim=True), coef_v, (coef_v * inv_z).sum(1, keepdim=True),
+         coef_1, (coef_1 * inv_z).sum(1, keepdim=True)], dim=1
+    )  # (Nf, 12)
+    fu = u.index_select(0, face_ids)
+    fv = v.index_select(0, face_ids)
+    item, col, row = _pixel_pairs(fu.amin(1), fu.amax(1), fv.amin(1), fv.amax(1), height, width)
+    plane = planes.index_select(0, item)
+    values = plane[:, 0:4] * col[:, None] + plane[:, 4:8] * row[:, None] + plane[:, 8:12]
+    # A small tolerance so that centres exactly on a shared edge are never lost to rounding.
+    inside = torch.nonzero((values[:, :3] >= -1e-6).all(1)).squeeze(1)
+    gface = face_ids.index_select(0, item.index_select(0, inside))
+    pixel = ((gface // num_faces) * height + row.index_select(0, inside)) * width + col.index_select(0, inside)
+    depth = 1.0 / values[:, 3].index_select(0, inside)
+    zbuffer = torch.full((num_pixels,), _NO_KEY, dtype=torch.int64, device=device)
+    zbuffer.scatter_reduce_(0, pixel, _float_key(depth, gface), reduce="amin")
+    covered_image = zbuffer != _NO_KEY
+    covered_pixel = torch.nonzero(covered_image).squeeze(1)
+    covered_face = zbuffer.index_select(0, covered_pixel) & _LOW_BITS
+
+    # Silhouette edges: front face next to a back-facing, culled or missing face.
+    radius = settings.radius
+    neighbour = face_neighbours(faces)  # (F, 3)
+    gneighbour = neighbour[None] + (torch.arange(batch, device=device) * num_faces)[:, None, None]
+    gneighbour = torch.where(neighbour[None] >= 0, gneighbour, -1).reshape(-1, 3)
+    neighbour_front = torch.where(gneighbour >= 0, front[gneighbour.clamp(min=0)], False)
+    contour = front[:, None] & ~neighbour_front
+    empty = torch.zeros(0, dtype=torch.long, device=device)
+    edge_face_ids, edge_slots = torch.nonzero(contour, as_tuple=True)
+    if radius <= 0 or edge_face_ids.numel() == 0:
+        return _Selection(covered_pixel, covered_face, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device))
+    flat = edge_face_ids * 3 + edge_slots
+    start = torch.stack([u.reshape(-1)[flat], v.reshape(-1)[flat]], 1)
+    end = torch.stack([u_next.reshape(-1)[flat], v_next.reshape(-1)[flat]], 1)
+    opposite = torch.stack([u_prev.reshape(-1)[flat], v_prev.reshape(-1)[flat]], 1)
+    low = torch.minimum(start, end) - radius
+    high = torch.maximum(start, end) + radius
+    item, col, row = _pixel_pairs(low[:, 0], high[:, 0], low[:, 1], high[:, 1], height, width)
+    a, direction = start.index_select(0, item), (end - start).index_select(0, item)
+    p = torch.stack([col, row], dim=1).to(torch.float32)
+    length_sq = (direction * direction).sum(1).clamp(min=1e-12)
+    t = (((p - a) * direction).sum(1) / length_sq).clamp(0, 1)
+    closest = a + t[:, None] * direction
+    distance = torch.linalg.vector_norm(p - closest, dim=1)
+    batch_of = edge_face_ids.index_select(0, item) // num_faces
+    pixel = (batch_of * height + row) * width + col
+    is_covered = covered_image.index_select(0, pixel)
+    # A covered pixel only takes an edge whose far side is empty: edges of the silhouette
+    # that are hidden inside the silhouette must not soften it.
+    normal = torch.stack([direction[:, 1], -direction[:, 0]], dim=1) / length_sq.sqrt()[:, None]
+    away = ((closest - opposite.index_select(0, item)) * normal).sum(1, keepdim=True).sign()
+    beyond = torch.round(closest + 0.75 * away * normal).long()
+    in_image = (beyond[:, 0] >= 0) & (beyond[:, 0] < width) & (beyond[:, 1] >= 0) & (beyond[:, 1] < height)
+    beyond_pixel = (batch_of * height + beyond[:, 1].clamp(0, height - 1)) * width + beyond[:, 0].clamp(0, width - 1)
+    beyond_covered = in_image & covered_image.index_select(0, beyond_pixel)
+    valid = torch.nonzero((distance < radius) & ~(is_covered & beyond_covered)).squeeze(1)
+    edge_code = flat.index_select(0, item.index_select(0, valid))
+    nearest = torch.full((num_pixels,), _NO_KEY, dtype=torch.int64, device=device)
+    nearest.scatter_reduce_(0, pixel.index_select(0, valid), _float_key(distance.index_select(0, valid), edge_code), reduce="amin")
+    edge_pixel = torch.nonzero(nearest != _NO_KEY).squeeze(1)
+    code = nearest.index_select(0, edge_pixel) & _LOW_BITS
+    return _Selection(covered_pixel, covered_face, edge_pixel, code // 3, code % 3, covered_image.index_select(0, edge_pixel))
+
+
+def rasterize(
+    verts: torch.Tensor,
+    faces: torch.Tensor,
+    K: torch.Tensor,
+    image_size: Sequence[int],
+    settings: RasterSettings = RasterSettings(),
+) -> Fragments:
+    """Rasterise a batch of meshes that share their faces.
+
+    verts: (B, V, 3) float32 or float64, camera frame (x right, y down, z forward), metres.
+    faces: (F, 3) int64 vertex indices, counter-clockwise seen from outside.
+    K: (B, 3, 3) intrinsics with any fx, fy, skew, cx, cy; same dtype as verts.
+    image_size: (H, W), any aspect ratio.
+    Returns ``Fragments`` of (B, H, W) buffers.
+    """
+    sizes = check_mesh(verts, faces)
+    check_intrinsics(K, sizes=sizes)
+    height, width = check_image_size(image_size)
+    if K.dtype != verts.dtype:
+        raise ValueError(f"K must have the dtype of verts ({verts.dtype}), got {K.dtype}")
+    faces = faces.to(device=verts.device, dtype=torch.long)
+    batch, num_verts = sizes["B"], sizes["V"]
+    num_faces = faces.shape[0]
+    proj = _project(verts, K)
+    orientation = torch.sign(K[:, 0, 0] * K[:, 1, 1]).detach().to(torch.float32)
+    selection = _select(proj.detach(), faces, orientation, height, width, settings)
+
+    device, dtype = verts.device, verts.dtype
+    num_pixels = batch * height * width
+    global_faces = _global_faces(faces, batch, num_verts)
+    proj_flat = proj.reshape(-1, 3)
+
+    def pixel_centres(pixel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return (pixel % width).to(dtype), ((pixel // width) % height).to(dtype)
+
+    # Covered pixels: perspective-correct barycentrics and depth of the front face.
+    corners = _gather_corners(proj_flat, global_faces, selection.covered_face)  # (Nc, 3, 3)
+    pu, pv = pixel_centres(selection.covered_pixel)
+    du = corners[..., 0] - pu[:, None]
+    dv = corners[..., 1] - pv[:, None]
+    nxt, prv = [1, 2, 0], [2, 0, 1]
+    # Twice the signed area of the sub-triangle opposite each corner, over the depth.
+    sub_area = du[:, nxt] * dv[:, prv] - dv[:, nxt] * du[:, prv]
+    weighted = sub_area / corners[..., 2]
+    inv_depth = weighted.sum(1, keepdim=True)
+    covered_bary = weighted / inv_depth
+    covered_depth = sub_area.sum(1) / inv_depth.squeeze(1)
+
+    # Pixels near the silhouette: signed distance to the edge; surface point for uncovered ones.
+    edge_corners = _gather_corners(proj_flat, global_faces, selection.edge_face)  # (Ne, 3, 3)
+    slot = torch.nn.functional.one_hot(selection.edge_slot, 3).to(dtype)
+    slot_next = slot[:, [2, 0, 1]]
+    start = (edge_corners * slot[..., None]).sum(1)
+    end = (edge_corners * slot_next[..., None]).sum(1)
+    eu, ev = pixel_centres(selection.edge_pixel)
+    du, dv = end[:, 0] - start[:, 0], end[:, 1] - start[:, 1]
+    t = (((eu - start[:, 0]) * du + (ev - start[:, 1]) * dv) / (du * du + dv * dv).clamp(min=1e-20)).clamp(0, 1)
+    offset_u = eu - (start[:, 0] + t * du)
+    offset_v = ev - (start[:, 1] + t * dv)
+    # The tiny epsilon keeps the gradient finite for a centre exactly on the edge.
+    distance = torch.sqrt(offset_u * offset_u + offset_v * offset_v + 1e-12)
+    signed = torch.where(selection.edge_covered, distance, -distance)
+    # Screen-space t to the parameter of the 3D edge point that projects there.
+    w_end = t / end[:, 2]
+    s = w_end / ((1 - t) / start[:, 2] + w_end)
+    edge_bary = slot * (1 - s)[:, None] + slot_next * s[:, None]
+
+    outside = torch.nonzero(~selection.edge_covered).squeeze(1)
+    outside_pixel = selection.edge_pixel.index_select(0, outside)
+    face_local = torch.full((num_pixels,), -1, dtype=torch.long, device=device)
+    face_local.index_copy_(0, selection.covered_pixel, selection.covered_face % num_faces)
+    face_local.index_copy_(0, outside_pixel, selection.edge_face.index_select(0, outside) % num_faces)
+    bary = torch.zeros(num_pixels, 3, dtype=dtype, device=device)
+    bary = bary.index_copy(0, selection.covered_pixel, covered_bary)
+    bary = bary.index_copy(0, outside_pixel, edge_bary.index_select(0, outside))
+    depth = torch.full((num_pixels,), settings.background_depth, dtype=dtype, device=device)
+    depth = depth.index_copy(0, selection.covered_pixel, covered_depth)
+    covered = torch.zeros(num_pixels, dtype=torch.bool, device=device)
+    covered[selection.covered_pixel] = True
+    signed_distance = torch.where(covered, math.inf, -math.inf).to(dtype)
+    signed_distance = signed_distance.index_copy(0, selection.edge_pixel, signed)
+    shape = (batch, height, width)
+    return Fragments(
+        face_index=face_local.reshape(shape),
+        bary=bary.reshape(*shape, 3),
+        depth=depth.reshape(shape),
+        covered=covered.reshape(shape),
+        signed_distance=signed_distance.reshape(shape),
+    )

@@ -1,0 +1,90 @@
+"""Per-pixel shading from fragments: attribute interpolation, texture sampling, silhouette, blending.
+
+These are the remaining three verbs after ``rasterize``; all are pure, differentiable functions.
+"""
+from __future__ import annotations
+
+import torch
+
+from .checks import check_tensor
+from .rasterize import Fragments
+
+
+def interpolate(attributes: torch.Tensor, fragments: Fragments) -> torch.Tensor:
+    """Interpolate per-face-corner attributes at each pixel's surface point.
+
+    attributes: (B, F, 3, C) or (F, 3, C) float, values at the three corners of each face
+        (for per-vertex values ``attrs[:, faces]`` gives this layout).
+    fragments: from ``rasterize`` with buffers (B, H, W).
+    Returns (B, H, W, C); zeros where no face is seen.
+    """
+    batch, height, width = fragments.face_index.shape
+    shared = attributes.dim() == 3
+    sizes = check_tensor(
+        attributes, "attributes", ("F", 3, "C") if shared else (batch, "F", 3, "C"), floating=True
+    )
+    num_faces, channels = sizes["F"], sizes["C"]
+    face = fragments.face_index.reshape(-1).clamp(min=0)
+    if not shared:
+        face = face + torch.arange(batch, device=face.device).repeat_interleave(height * width) * num_faces
+    corner_values = attributes.reshape(-1, 3 * channels).index_select(0, face).reshape(-1, 3, channels)
+    # bary is zero where no face is seen, so those pixels come out zero without a mask.
+    values = (corner_values * fragments.bary.reshape(-1, 3, 1)).sum(1)
+    return values.reshape(batch, height, width, channels)
+
+
+def sample_texture(
+    textures: torch.Tensor, uv: torch.Tensor, tile: torch.Tensor, texture_index: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Bilinear lookup in sets of square texture tiles (one tile per cube face).
+
+    textures: (N, 6, T, T, C) float, channels-last; row index follows v, column index u.
+        Any number of tiles works in place of 6.
+    uv: (B, H, W, 2) float in [0, 1] within the tile; texel centres at (i + 0.5) / T.
+        Coordinates are clamped to the border texel centres, so tiles never bleed into each
+        other and the outer half texel of a tile shows its border texel.
+    tile: (B, H, W) int64 tile index.
+    texture_index: (B,) int64 row of ``textures`` for each image; default ``arange(B)``
+        (then N must equal B). Rendering several hypotheses of one object this way keeps the
+        texture gradient at (N, ...) instead of (B, ...).
+    Returns (B, H, W, C).
+    """
+    sizes = check_tensor(textures, "textures", ("N", "tiles", "T", "T", "C"), floating=True)
+    check_tensor(uv, "uv", ("B", "H", "W", 2), sizes, floating=True)
+    check_tensor(tile, "tile", ("B", "H", "W"), sizes, floating=False)
+    batch = sizes["B"]
+    if texture_index is None:
+        if sizes["N"] != batch:
+            raise ValueError(f"textures must be ({batch}, tiles, T, T, C) without texture_index, got {tuple(textures.shape)}")
+        texture_index = torch.arange(batch, device=uv.device)
+    check_tensor(texture_index, "texture_index", (batch,), floating=False)
+    if texture_index.numel() and (int(texture_index.min()) < 0 or int(texture_index.max()) >= sizes["N"]):
+        raise ValueError(f"texture_index must be in [0, {sizes['N'] - 1}], got values outside")
+    size, num_tiles, channels, num_textures = sizes["T"], sizes["tiles"], sizes["C"], sizes["N"]
+    # All tiles go into one atlas image (tiles stacked down, textures side by side) so that a
+    # single grid_sample call does the lookups and their backward, vectorised. Clamping to the
+    # border texel centres keeps every bilinear footprint inside its own tile.
+    atlas = textures.permute(4, 1, 2, 0, 3).reshape(1, channels, num_tiles * size, num_textures * size)
+    half_texel = 0.5 / size
+    u = uv[..., 0].clamp(half_texel, 1 - half_texel)
+    v = uv[..., 1].clamp(half_texel, 1 - half_texel)
+    x = (u + texture_index.to(uv.dtype)[:, None, None]) * (2.0 / num_textures) - 1.0
+    y = (v + tile.clamp(0, num_tiles - 1).to(uv.dtype)) * (2.0 / num_tiles) - 1.0
+    grid = torch.stack([x, y], dim=-1).reshape(1, -1, 1, 2).to(textures.dtype)
+    samples = torch.nn.functional.grid_sample(atlas, grid, mode="bilinear", padding_mode="border", align_corners=False)
+    return samples.reshape(channels, *uv.shape[:3]).permute(1, 2, 3, 0)
+
+
+def silhouette(fragments: Fragments, sigma: float) -> torch.Tensor:
+    """Soft silhouette ``sigmoid(signed_distance / sigma)``: (B, H, W), 0.5 on the boundary."""
+    if not sigma > 0:
+        raise ValueError(f"sigma must be positive, got {sigma}")
+    return torch.sigmoid(fragments.signed_distance / sigma)
+
+
+def composite(colors: torch.Tensor, alpha: torch.Tensor, background: torch.Tensor | float = 0.0) -> torch.Tensor:
+    """Blend ``colors (B, H, W, C)`` over ``background`` (a scalar, (C,) or (B, H, W, C)) with ``alpha (B, H, W)``."""
+    sizes = check_tensor(colors, "colors", ("B", "H", "W", "C"), floating=True)
+    check_tensor(alpha, "alpha", ("B", "H", "W"), sizes, floating=True)
+    weight = alpha[..., None]
+    return colors * weight + (1 - weight) * background
