@@ -1,1 +1,1 @@
-"""placeholder"""
+"""monodr.data_tools: dataset readers, procedural cars and offscreen rendering."""
