@@ -1,0 +1,109 @@
+"""``eval-kitti``: KITTI object evaluation with the official devkit's semantics."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+from data_tools.kitti import KittiFormatError, label_files, read_frame_ids, read_labels
+
+from .kitti_eval import DIFFICULTIES, evaluate
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="eval-kitti",
+        description="Evaluate KITTI-format detections (2D box, BEV, 3D, AOS; easy / moderate / hard; AP|R40 and "
+        "AP|R11) exactly like the official devkit (evaluate_object.cpp, 2019).",
+        epilog="--json writes {metric: {R11|R40: {iou: [easy, moderate, hard]}}, P41: {metric: {iou: [3 curves]}}} "
+        "in percent (curves in [0, 1]); with several --classes, one such object per class.",
+    )
+    parser.add_argument("--gt", required=True, type=Path, help="folder of ground-truth label_2 files (<id>.txt)")
+    parser.add_argument("--pred", required=True, type=Path, help="folder of prediction files: label_2 format plus a score column; a missing file means no detections")
+    parser.add_argument("--split", type=Path, help="text file of frame ids to evaluate (default: every ground-truth file)")
+    parser.add_argument("--classes", nargs="+", default=["Car"], choices=["Car", "Pedestrian", "Cyclist"], help="classes (default: Car)")
+    parser.add_argument("--iou", nargs="+", type=float, default=[0.7, 0.5, 0.3], help="overlap thresholds, each applied to bbox, BEV and 3D (default: 0.7 0.5 0.3)")
+    parser.add_argument("--json", type=Path, help="write the results as JSON here")
+    parser.add_argument("--plot", type=Path, help="write precision-recall curves as PNG into this folder")
+    parser.add_argument("--lenient", action="store_true", help="skip malformed label lines with a warning instead of stopping")
+    return parser
+
+
+def _plot(result, folder: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    recall = np.linspace(0, 1, 41)
+    for cls, metrics in result.curves.items():
+        for iou in next(iter(metrics.values())):
+            fig, axes = plt.subplots(1, 4, figsize=(16, 4), sharey=True)
+            for ax, metric in zip(axes, ("bbox", "bev", "3d", "aos")):
+                for level, name in enumerate(DIFFICULTIES):
+                    ap = result.ap[cls][metric]["R40"][iou][level]
+                    ax.plot(recall, metrics[metric][iou][level], label=f"{name} (AP|R40 {ap:.2f})")
+                ax.set_title(f"{cls} {metric} @ {iou}")
+                ax.set_xlabel("recall")
+                ax.set_xlim(0, 1)
+                ax.set_ylim(0, 1.02)
+                ax.grid(alpha=0.3)
+                ax.legend(loc="lower left", fontsize=8)
+            axes[0].set_ylabel("precision (orientation similarity for aos)")
+            fig.tight_layout()
+            path = folder / f"pr_{cls.lower()}_{iou}.png"
+            fig.savefig(path, dpi=80)
+            plt.close(fig)
+            written.append(path)
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        for name in ("gt", "pred"):
+            if not getattr(args, name).is_dir():
+                raise KittiFormatError(f"--{name} {getattr(args, name)}: not a folder")
+        gt_files = label_files(args.gt)
+        frame_ids = read_frame_ids(args.split) if args.split else sorted(gt_files)
+        missing = [f for f in frame_ids if f not in gt_files]
+        if missing:
+            raise KittiFormatError(f"--gt {args.gt}: no label file for {len(missing)} frames of the split, e.g. {missing[0]}.txt")
+        if not frame_ids:
+            raise KittiFormatError(f"--gt {args.gt}: no frames to evaluate")
+        pred_files = label_files(args.pred)
+        wanted = set(frame_ids)
+        extra = [f for f in pred_files if f not in wanted]
+        if extra:
+            warnings.warn(f"ignoring {len(extra)} prediction files not in the split (e.g. {extra[0]}.txt)", stacklevel=1)
+        start = time.perf_counter()
+        ground_truth = {f: read_labels(gt_files[f], lenient=args.lenient) for f in frame_ids}
+        predictions = {f: read_labels(pred_files[f], lenient=args.lenient) for f in frame_ids if f in pred_files}
+        for frame, labels in predictions.items():
+            if len(labels) and labels.score.size and (labels.score != labels.score).any():
+                raise KittiFormatError(f"{pred_files[frame]}: predictions need a 16th (score) column")
+        result = evaluate(ground_truth, predictions, frame_ids, classes=args.classes, ious=args.iou)
+        elapsed = time.perf_counter() - start
+    except (KittiFormatError, ValueError) as error:
+        print(f"eval-kitti: error: {error}", file=sys.stderr)
+        return 2
+    print(f"{len(frame_ids)} frames, {sum(len(p) for p in predictions.values())} detections, evaluated in {elapsed:.1f} s")
+    print(result.table())
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result.to_json(), indent=1))
+        print(f"json: {args.json}")
+    if args.plot:
+        for path in _plot(result, args.plot):
+            print(f"plot: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
