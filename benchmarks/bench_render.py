@@ -73,8 +73,8 @@ def worker(config: dict) -> dict:
     else:
         return pyrender_worker(config, crops)
 
+    before = _peak_mb()  # inputs built; the peak growth from here is this configuration's own
     run()  # warm-up
-    before = _peak_mb()
     repeats = config["repeats"]
     start = time.perf_counter()
     for _ in range(repeats):
@@ -118,9 +118,9 @@ def pyrender_worker(config: dict, crops) -> dict:
         nodes[i].mesh.is_visible = False
         return image
 
+    before = _peak_mb()
     for i in range(count):
         render(i)  # uploads and warm-up
-    before = _peak_mb()
     start = time.perf_counter()
     for _ in range(config["repeats"]):
         for i in range(count):
