@@ -187,10 +187,14 @@ def _float_key(values: torch.Tensor, low: torch.Tensor) -> torch.Tensor:
     return (bits << 32) | low
 
 
-def _gather_corners(proj: torch.Tensor, global_faces: torch.Tensor, face_ids: torch.Tensor) -> torch.Tensor:
-    """(B*V, 3) projected vertices, (B*F, 3) global faces, (N,) ids -> (N, 3 corners, 3)."""
-    vertex_ids = global_faces.index_select(0, face_ids).reshape(-1)
-    return proj.index_select(0, vertex_ids).reshape(-1, 3, 3)
+def _gather_corners(proj_t: torch.Tensor, global_faces: torch.Tensor, face_ids: torch.Tensor) -> torch.Tensor:
+    """(3, B*V) projected vertices, (B*F, 3) global faces, (N,) ids -> (3 coords, 3 corners, N).
+
+    ``gather`` on a channels-first copy: its backward (a scatter-add) is several times faster
+    on the CPU than that of a row ``index_select``.
+    """
+    vertex_ids = global_faces.index_select(0, face_ids).t().reshape(1, -1)
+    return proj_t.gather(1, vertex_ids.expand(3, -1)).reshape(3, 3, -1)
 
 
 def _global_faces(faces: torch.Tensor, batch: int, num_verts: int) -> torch.Tensor:
@@ -206,40 +210,79 @@ def _select(
     num_faces = faces.shape[0]
     device = proj.device
     global_faces = _global_faces(faces, batch, num_verts)
-    corners = proj.reshape(-1, 3).to(torch.float32).index_select(0, global_faces.reshape(-1)).reshape(-1, 3, 3)
-    u, v, z = corners.unbind(2)  # each (B*F, 3)
-    u_next, v_next = u[:, [1, 2, 0]], v[:, [1, 2, 0]]
-    u_prev, v_prev = u[:, [2, 0, 1]], v[:, [2, 0, 1]]
-    area = (u[:, 1] - u[:, 0]) * (v[:, 2] - v[:, 0]) - (v[:, 1] - v[:, 0]) * (u[:, 2] - u[:, 0])
-    alive = (z >= settings.near).all(dim=1)
+    # Structure of arrays: each of u, v, z is (3 corners, B*F), every row contiguous.
+    proj_t = proj.reshape(-1, 3).t().to(torch.float32).contiguous()
+    u, v, z = proj_t.gather(1, global_faces.t().reshape(1, -1).expand(3, -1)).reshape(3, 3, -1)
+    u_next, v_next = u[[1, 2, 0]], v[[1, 2, 0]]
+    u_prev, v_prev = u[[2, 0, 1]], v[[2, 0, 1]]
+    area = (u[1] - u[0]) * (v[2] - v[0]) - (v[1] - v[0]) * (u[2] - u[0])
+    alive = z.amin(0) >= settings.near
     # y points down, so with positive focal lengths a face seen from outside has negative area;
     # mirroring intrinsics (fx * fy < 0) flip the sign.
     front = alive & (area * orientation.repeat_interleave(num_faces) < 0)
     num_pixels = batch * height * width
 
     # Coverage: pixel centres inside front faces, z-buffered. Each face becomes four planes in
-    # (u, v): its three barycentrics and its inverse depth, so a candidate costs one gather.
+    # (u, v): its three barycentrics and its inverse depth.
     face_ids = torch.nonzero(front & (area.abs() > 1e-12)).squeeze(1)
-    inv_area = 1.0 / area.index_select(0, face_ids)[:, None]
-    un, vn, up, vp = (x.index_select(0, face_ids) for x in (u_next, v_next, u_prev, v_prev))
-    coef_u = (vn - vp) * inv_area
-    coef_v = (up - un) * inv_area
-    coef_1 = (un * vp - vn * up) * inv_area
-    inv_z = 1.0 / z.index_select(0, face_ids)
-    planes = torch.cat(
-        [coef_u, (coef_u * inv_z).sum(1, keepdim=True), coef_v, (coef_v * inv_z).sum(1, keepdim=True),
-         coef_1, (coef_1 * inv_z).sum(1, keepdim=True)], dim=1
-    )  # (Nf, 12)
-    fu = u.index_select(0, face_ids)
-    fv = v.index_select(0, face_ids)
-    item, col, row = _pixel_pairs(fu.amin(1), fu.amax(1), fv.amin(1), fv.amax(1), height, width)
-    plane = planes.index_select(0, item)
-    values = plane[:, 0:4] * col[:, None] + plane[:, 4:8] * row[:, None] + plane[:, 8:12]
-    # A small tolerance so that centres exactly on a shared edge are never lost to rounding.
-    inside = torch.nonzero((values[:, :3] >= -1e-6).all(1)).squeeze(1)
-    gface = face_ids.index_select(0, item.index_select(0, inside))
-    pixel = ((gface // num_faces) * height + row.index_select(0, inside)) * width + col.index_select(0, inside)
-    depth = 1.0 / values[:, 3].index_select(0, inside)
+    inv_area = 1.0 / area
+    coef_u = (v_next - v_prev) * inv_area  # (3, B*F)
+    coef_v = (u_prev - u_next) * inv_area
+    coef_1 = (u_next * v_prev - v_next * u_prev) * inv_area
+    inv_z = 1.0 / z
+    planes = torch.stack([
+        torch.cat([coef_1, (coef_1 * inv_z).sum(0, keepdim=True)]),
+        torch.cat([coef_u, (coef_u * inv_z).sum(0, keepdim=True)]),
+        torch.cat([coef_v, (coef_v * inv_z).sum(0, keepdim=True)]),
+    ], dim=1).reshape(4 * 3, -1).t().contiguous().index_select(0, face_ids).reshape(-1, 4, 3)
+    # (Nf, 4 planes, 3): value = c + a * u + b * v
+    fu_min, fu_max = u.amin(0).index_select(0, face_ids), u.amax(0).index_select(0, face_ids)
+    fv_min, fv_max = v.amin(0).index_select(0, face_ids), v.amax(0).index_select(0, face_ids)
+    col0 = torch.ceil(fu_min).clamp(0, width)
+    col1 = torch.floor(fu_max).clamp(-1, width - 1)
+    row0 = torch.ceil(fv_min).clamp(0, height)
+    row1 = torch.floor(fv_max).clamp(-1, height - 1)
+    span = torch.maximum(col1 - col0, row1 - row0) + 1  # pixel centres along the longer side
+    no_long = torch.zeros(0, dtype=torch.long, device=device)
+    pixels, faces_hit, depths = [no_long], [no_long], [torch.zeros(0, device=device)]
+    smaller = torch.zeros_like(span)
+    # Faces whose box fits an S x S tile are tested on the whole tile with one matrix product
+    # (no per-candidate gathers); the few larger faces enumerate their boxes pair by pair.
+    for tile in (2, 4, 8, 16):
+        in_bucket = torch.nonzero((span > smaller) & (span <= tile)).squeeze(1)
+        smaller = torch.full_like(span, tile)
+        if in_bucket.numel() == 0:
+            continue
+        offsets = torch.arange(tile * tile, device=device)
+        off_u = (offsets % tile).to(torch.float32)
+        off_v = (offsets // tile).to(torch.float32)
+        base_u, base_v = col0.index_select(0, in_bucket), row0.index_select(0, in_bucket)
+        plane = planes.index_select(0, in_bucket)
+        shifted = plane[..., 0] + plane[..., 1] * base_u[:, None] + plane[..., 2] * base_v[:, None]
+        coefficients = torch.stack([shifted, plane[..., 1], plane[..., 2]], dim=2)  # (n, 4, 3)
+        grid = torch.stack([torch.ones_like(off_u), off_u, off_v])  # (3, S*S)
+        values = (coefficients.reshape(-1, 3) @ grid).reshape(-1, 4, tile * tile)
+        in_box = (off_u <= (col1.index_select(0, in_bucket) - base_u)[:, None]) & (off_v <= (row1.index_select(0, in_bucket) - base_v)[:, None])
+        # A small tolerance so that centres exactly on a shared edge are never lost to rounding.
+        hit_face, hit_offset = torch.nonzero(in_box & (values[:, :3] >= -1e-6).all(1), as_tuple=True)
+        gface = face_ids.index_select(0, in_bucket.index_select(0, hit_face))
+        col = base_u.index_select(0, hit_face).long() + (hit_offset % tile)
+        row = base_v.index_select(0, hit_face).long() + (hit_offset // tile)
+        pixels.append(((gface // num_faces) * height + row) * width + col)
+        faces_hit.append(gface)
+        depths.append(1.0 / values[hit_face, 3, hit_offset])
+    large = torch.nonzero(span > smaller).squeeze(1)
+    if large.numel():
+        item, col, row = _pixel_pairs(fu_min.index_select(0, large), fu_max.index_select(0, large),
+                                      fv_min.index_select(0, large), fv_max.index_select(0, large), height, width)
+        plane = planes.index_select(0, large.index_select(0, item.long()))
+        values = plane[..., 0] + plane[..., 1] * col.to(torch.float32)[:, None] + plane[..., 2] * row.to(torch.float32)[:, None]
+        inside = torch.nonzero((values[:, :3] >= -1e-6).all(1)).squeeze(1)
+        gface = face_ids.index_select(0, large.index_select(0, item.index_select(0, inside).long()))
+        pixels.append(((gface // num_faces) * height + row.index_select(0, inside)) * width + col.index_select(0, inside))
+        faces_hit.append(gface)
+        depths.append(1.0 / values[:, 3].index_select(0, inside))
+    pixel, gface, depth = torch.cat(pixels), torch.cat(faces_hit), torch.cat(depths)
     zbuffer = torch.full((num_pixels,), _NO_KEY, dtype=torch.int64, device=device)
     zbuffer.scatter_reduce_(0, pixel, _float_key(depth, gface), reduce="amin")
     covered_image = zbuffer != _NO_KEY
@@ -258,9 +301,10 @@ def _select(
     if radius <= 0 or edge_face_ids.numel() == 0:
         return _Selection(covered_pixel, covered_face, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device))
     flat = edge_face_ids * 3 + edge_slots
-    start = torch.stack([u.reshape(-1)[flat], v.reshape(-1)[flat]], 1)
-    end = torch.stack([u_next.reshape(-1)[flat], v_next.reshape(-1)[flat]], 1)
-    opposite = torch.stack([u_prev.reshape(-1)[flat], v_prev.reshape(-1)[flat]], 1)
+    by_slot = edge_slots * (batch * num_faces) + edge_face_ids  # index into the (3, B*F) rows
+    start = torch.stack([u.reshape(-1)[by_slot], v.reshape(-1)[by_slot]], 1)
+    end = torch.stack([u_next.reshape(-1)[by_slot], v_next.reshape(-1)[by_slot]], 1)
+    opposite = torch.stack([u_prev.reshape(-1)[by_slot], v_prev.reshape(-1)[by_slot]], 1)
     low = torch.minimum(start, end) - radius
     high = torch.maximum(start, end) + radius
     item, col, row = _pixel_pairs(low[:, 0], high[:, 0], low[:, 1], high[:, 1], height, width)
@@ -320,30 +364,29 @@ def rasterize(
     device, dtype = verts.device, verts.dtype
     num_pixels = batch * height * width
     global_faces = _global_faces(faces, batch, num_verts)
-    proj_flat = proj.reshape(-1, 3)
+    proj_t = proj.reshape(-1, 3).t().contiguous()
 
     def pixel_centres(pixel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return (pixel % width).to(dtype), ((pixel // width) % height).to(dtype)
 
     # Covered pixels: perspective-correct barycentrics and depth of the front face.
-    corners = _gather_corners(proj_flat, global_faces, selection.covered_face)  # (Nc, 3, 3)
+    cu, cv, cz = _gather_corners(proj_t, global_faces, selection.covered_face)  # each (3 corners, Nc)
     pu, pv = pixel_centres(selection.covered_pixel)
-    du = corners[..., 0] - pu[:, None]
-    dv = corners[..., 1] - pv[:, None]
-    nxt, prv = [1, 2, 0], [2, 0, 1]
-    # Twice the signed area of the sub-triangle opposite each corner, over the depth.
-    sub_area = du[:, nxt] * dv[:, prv] - dv[:, nxt] * du[:, prv]
-    weighted = sub_area / corners[..., 2]
-    inv_depth = weighted.sum(1, keepdim=True)
-    covered_bary = weighted / inv_depth
-    covered_depth = sub_area.sum(1) / inv_depth.squeeze(1)
+    du = cu - pu
+    dv = cv - pv
+    # Twice the signed area of the sub-triangle opposite each corner.
+    sub_area = torch.stack([du[1] * dv[2] - dv[1] * du[2], du[2] * dv[0] - dv[2] * du[0], du[0] * dv[1] - dv[0] * du[1]])
+    weighted = sub_area / cz
+    inv_depth = weighted.sum(0)
+    covered_bary = (weighted / inv_depth).t()
+    covered_depth = sub_area.sum(0) / inv_depth
 
     # Pixels near the silhouette: signed distance to the edge; surface point for uncovered ones.
-    edge_corners = _gather_corners(proj_flat, global_faces, selection.edge_face)  # (Ne, 3, 3)
+    edge_corners = _gather_corners(proj_t, global_faces, selection.edge_face)  # (3 coords, 3 corners, Ne)
     slot = torch.nn.functional.one_hot(selection.edge_slot, 3).to(dtype)
     slot_next = slot[:, [2, 0, 1]]
-    start = (edge_corners * slot[..., None]).sum(1)
-    end = (edge_corners * slot_next[..., None]).sum(1)
+    start = (edge_corners * slot.t()).sum(1).t()  # (Ne, 3): u, v, z of the edge's first corner
+    end = (edge_corners * slot_next.t()).sum(1).t()
     eu, ev = pixel_centres(selection.edge_pixel)
     du, dv = end[:, 0] - start[:, 0], end[:, 1] - start[:, 1]
     t = (((eu - start[:, 0]) * du + (ev - start[:, 1]) * dv) / (du * du + dv * dv).clamp(min=1e-20)).clamp(0, 1)

@@ -27,10 +27,13 @@ def interpolate(attributes: torch.Tensor, fragments: Fragments) -> torch.Tensor:
     face = fragments.face_index.reshape(-1).clamp(min=0)
     if not shared:
         face = face + torch.arange(batch, device=face.device).repeat_interleave(height * width) * num_faces
-    corner_values = attributes.reshape(-1, 3 * channels).index_select(0, face).reshape(-1, 3, channels)
+    # Channels-first gather: its backward is much faster on the CPU than a row index_select's.
+    table = attributes.reshape(-1, 3 * channels).t()
+    corner_values = table.gather(1, face[None].expand(3 * channels, -1)).reshape(3, channels, -1)
     # bary is zero where no face is seen, so those pixels come out zero without a mask.
-    values = (corner_values * fragments.bary.reshape(-1, 3, 1)).sum(1)
-    return values.reshape(batch, height, width, channels)
+    bary = fragments.bary.reshape(-1, 3).t()[:, None]  # (3, 1, B*H*W)
+    values = (corner_values * bary).sum(0)  # (C, B*H*W)
+    return values.t().reshape(batch, height, width, channels)
 
 
 def sample_texture(
