@@ -124,12 +124,27 @@ def check_mesh(verts: torch.Tensor, faces: torch.Tensor) -> dict:
     return sizes
 
 
+_NEIGHBOUR_CACHE: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+
 def face_neighbours(faces: torch.Tensor) -> torch.Tensor:
     """For each face edge slot (corner k to k + 1), the face across that edge.
 
     faces: (F, 3) int64. Returns (F, 3) int64, -1 where the edge is on an open border.
+    The last few answers are kept (checked by exact equality of ``faces``), because every
+    render of a batch sharing one topology needs the same adjacency.
     """
     check_tensor(faces, "faces", ("F", 3), floating=False)
+    for known, answer in _NEIGHBOUR_CACHE:
+        if known.shape == faces.shape and known.device == faces.device and torch.equal(known, faces):
+            return answer
+    answer = _face_neighbours(faces)
+    _NEIGHBOUR_CACHE.insert(0, (faces.clone(), answer))
+    del _NEIGHBOUR_CACHE[4:]
+    return answer
+
+
+def _face_neighbours(faces: torch.Tensor) -> torch.Tensor:
     num_faces = faces.shape[0]
     start = faces
     end = faces[:, [1, 2, 0]]
@@ -225,19 +240,19 @@ def _select(
     # Coverage: pixel centres inside front faces, z-buffered. Each face becomes four planes in
     # (u, v): its three barycentrics and its inverse depth.
     face_ids = torch.nonzero(front & (area.abs() > 1e-12)).squeeze(1)
-    inv_area = 1.0 / area
-    coef_u = (v_next - v_prev) * inv_area  # (3, B*F)
-    coef_v = (u_prev - u_next) * inv_area
-    coef_1 = (u_next * v_prev - v_next * u_prev) * inv_area
-    inv_z = 1.0 / z
-    planes = torch.stack([
-        torch.cat([coef_1, (coef_1 * inv_z).sum(0, keepdim=True)]),
-        torch.cat([coef_u, (coef_u * inv_z).sum(0, keepdim=True)]),
-        torch.cat([coef_v, (coef_v * inv_z).sum(0, keepdim=True)]),
-    ], dim=1).reshape(4 * 3, -1).t().contiguous().index_select(0, face_ids).reshape(-1, 4, 3)
-    # (Nf, 4 planes, 3): value = c + a * u + b * v
-    fu_min, fu_max = u.amin(0).index_select(0, face_ids), u.amax(0).index_select(0, face_ids)
-    fv_min, fv_max = v.amin(0).index_select(0, face_ids), v.amax(0).index_select(0, face_ids)
+    fu, fv, fz = (x.index_select(1, face_ids) for x in (u, v, z))  # (3 corners, Nf)
+    fu_next, fv_next, fu_prev, fv_prev = fu[[1, 2, 0]], fv[[1, 2, 0]], fu[[2, 0, 1]], fv[[2, 0, 1]]
+    inv_area = 1.0 / area.index_select(0, face_ids)
+    coef_u = (fv_next - fv_prev) * inv_area  # (3, Nf)
+    coef_v = (fu_prev - fu_next) * inv_area
+    coef_1 = (fu_next * fv_prev - fv_next * fu_prev) * inv_area
+    inv_z = 1.0 / fz
+    rows = []
+    for corner in range(3):
+        rows += [coef_1[corner], coef_u[corner], coef_v[corner]]
+    rows += [(coef_1 * inv_z).sum(0), (coef_u * inv_z).sum(0), (coef_v * inv_z).sum(0)]
+    planes = torch.stack(rows, dim=1).reshape(-1, 4, 3)  # (Nf, 4 planes, 3): value = c + a * u + b * v
+    fu_min, fu_max, fv_min, fv_max = fu.amin(0), fu.amax(0), fv.amin(0), fv.amax(0)
     col0 = torch.ceil(fu_min).clamp(0, width)
     col1 = torch.floor(fu_max).clamp(-1, width - 1)
     row0 = torch.ceil(fv_min).clamp(0, height)
@@ -248,29 +263,36 @@ def _select(
     smaller = torch.zeros_like(span)
     # Faces whose box fits an S x S tile are tested on the whole tile with one matrix product
     # (no per-candidate gathers); the few larger faces enumerate their boxes pair by pair.
-    for tile in (2, 4, 8, 16):
+    # Six planes per face: three barycentrics and two box limits (all >= 0 inside), then 1/z.
+    for tile in (3, 4, 8, 16):
         in_bucket = torch.nonzero((span > smaller) & (span <= tile)).squeeze(1)
         smaller = torch.full_like(span, tile)
-        if in_bucket.numel() == 0:
+        count = in_bucket.numel()
+        if count == 0:
             continue
-        offsets = torch.arange(tile * tile, device=device)
-        off_u = (offsets % tile).to(torch.float32)
-        off_v = (offsets // tile).to(torch.float32)
+        cells = tile * tile
+        offsets = torch.arange(cells, device=device)
+        grid = torch.stack([torch.ones(cells, device=device), (offsets % tile).float(), (offsets // tile).float()])
         base_u, base_v = col0.index_select(0, in_bucket), row0.index_select(0, in_bucket)
-        plane = planes.index_select(0, in_bucket)
-        shifted = plane[..., 0] + plane[..., 1] * base_u[:, None] + plane[..., 2] * base_v[:, None]
-        coefficients = torch.stack([shifted, plane[..., 1], plane[..., 2]], dim=2)  # (n, 4, 3)
-        grid = torch.stack([torch.ones_like(off_u), off_u, off_v])  # (3, S*S)
-        values = (coefficients.reshape(-1, 3) @ grid).reshape(-1, 4, tile * tile)
-        in_box = (off_u <= (col1.index_select(0, in_bucket) - base_u)[:, None]) & (off_v <= (row1.index_select(0, in_bucket) - base_v)[:, None])
+        plane = planes.index_select(0, in_bucket).permute(1, 0, 2)  # (4, n, 3)
+        shifted = plane[..., 0] + plane[..., 1] * base_u + plane[..., 2] * base_v
+        zero, one = torch.zeros_like(base_u), torch.ones_like(base_u)
+        box_u = torch.stack([col1.index_select(0, in_bucket) - base_u, -one, zero], 1)
+        box_v = torch.stack([row1.index_select(0, in_bucket) - base_v, zero, -one], 1)
+        coefficients = torch.cat([torch.stack([shifted, plane[..., 1], plane[..., 2]], dim=2)[:3], box_u[None], box_v[None],
+                                  torch.stack([shifted[3], plane[3, :, 1], plane[3, :, 2]], 1)[None]])  # (6, n, 3)
+        values = (coefficients.reshape(-1, 3) @ grid).reshape(6, count * cells)
         # A small tolerance so that centres exactly on a shared edge are never lost to rounding.
-        hit_face, hit_offset = torch.nonzero(in_box & (values[:, :3] >= -1e-6).all(1), as_tuple=True)
-        gface = face_ids.index_select(0, in_bucket.index_select(0, hit_face))
-        col = base_u.index_select(0, hit_face).long() + (hit_offset % tile)
-        row = base_v.index_select(0, hit_face).long() + (hit_offset // tile)
+        lowest = torch.minimum(torch.minimum(torch.minimum(values[0], values[1]), torch.minimum(values[2], values[3])), values[4])
+        hit = torch.nonzero(lowest >= -1e-6).squeeze(1)
+        hit_face, hit_offset = hit // cells, hit % cells
+        front_row = in_bucket.index_select(0, hit_face)
+        gface = face_ids.index_select(0, front_row)
+        col = base_u.index_select(0, hit_face).long() + hit_offset % tile
+        row = base_v.index_select(0, hit_face).long() + hit_offset // tile
         pixels.append(((gface // num_faces) * height + row) * width + col)
-        faces_hit.append(gface)
-        depths.append(1.0 / values[hit_face, 3, hit_offset])
+        faces_hit.append(front_row)
+        depths.append(1.0 / values[5].index_select(0, hit))
     large = torch.nonzero(span > smaller).squeeze(1)
     if large.numel():
         item, col, row = _pixel_pairs(fu_min.index_select(0, large), fu_max.index_select(0, large),
@@ -278,23 +300,25 @@ def _select(
         plane = planes.index_select(0, large.index_select(0, item.long()))
         values = plane[..., 0] + plane[..., 1] * col.to(torch.float32)[:, None] + plane[..., 2] * row.to(torch.float32)[:, None]
         inside = torch.nonzero((values[:, :3] >= -1e-6).all(1)).squeeze(1)
-        gface = face_ids.index_select(0, large.index_select(0, item.index_select(0, inside).long()))
+        front_row = large.index_select(0, item.index_select(0, inside).long())
+        gface = face_ids.index_select(0, front_row)
         pixels.append(((gface // num_faces) * height + row.index_select(0, inside)) * width + col.index_select(0, inside))
-        faces_hit.append(gface)
+        faces_hit.append(front_row)
         depths.append(1.0 / values[:, 3].index_select(0, inside))
-    pixel, gface, depth = torch.cat(pixels), torch.cat(faces_hit), torch.cat(depths)
+    pixel, front_row, depth = torch.cat(pixels), torch.cat(faces_hit), torch.cat(depths)
     zbuffer = torch.full((num_pixels,), _NO_KEY, dtype=torch.int64, device=device)
-    zbuffer.scatter_reduce_(0, pixel, _float_key(depth, gface), reduce="amin")
+    zbuffer.scatter_reduce_(0, pixel, _float_key(depth, front_row), reduce="amin")
     covered_image = zbuffer != _NO_KEY
     covered_pixel = torch.nonzero(covered_image).squeeze(1)
-    covered_face = zbuffer.index_select(0, covered_pixel) & _LOW_BITS
+    covered_row = zbuffer.index_select(0, covered_pixel) & _LOW_BITS
+    covered_face = face_ids.index_select(0, covered_row)
 
     # Silhouette edges: front face next to a back-facing, culled or missing face.
     radius = settings.radius
     neighbour = face_neighbours(faces)  # (F, 3)
     gneighbour = neighbour[None] + (torch.arange(batch, device=device) * num_faces)[:, None, None]
     gneighbour = torch.where(neighbour[None] >= 0, gneighbour, -1).reshape(-1, 3)
-    neighbour_front = torch.where(gneighbour >= 0, front[gneighbour.clamp(min=0)], False)
+    neighbour_front = (gneighbour >= 0) & front.index_select(0, gneighbour.clamp(min=0).reshape(-1)).reshape(-1, 3)
     contour = front[:, None] & ~neighbour_front
     empty = torch.zeros(0, dtype=torch.long, device=device)
     edge_face_ids, edge_slots = torch.nonzero(contour, as_tuple=True)
@@ -366,8 +390,12 @@ def rasterize(
     global_faces = _global_faces(faces, batch, num_verts)
     proj_t = proj.reshape(-1, 3).t().contiguous()
 
+    # Lookup tables instead of integer division: a gather is several times cheaper.
+    column_of = torch.arange(width, device=device, dtype=dtype).repeat(batch * height)
+    row_of = torch.arange(height, device=device, dtype=dtype).repeat_interleave(width).repeat(batch)
+
     def pixel_centres(pixel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return (pixel % width).to(dtype), ((pixel // width) % height).to(dtype)
+        return column_of.index_select(0, pixel), row_of.index_select(0, pixel)
 
     # Covered pixels: perspective-correct barycentrics and depth of the front face.
     cu, cv, cz = _gather_corners(proj_t, global_faces, selection.covered_face)  # each (3 corners, Nc)
@@ -378,7 +406,7 @@ def rasterize(
     sub_area = torch.stack([du[1] * dv[2] - dv[1] * du[2], du[2] * dv[0] - dv[2] * du[0], du[0] * dv[1] - dv[0] * du[1]])
     weighted = sub_area / cz
     inv_depth = weighted.sum(0)
-    covered_bary = (weighted / inv_depth).t()
+    covered_bary = (weighted / inv_depth).t()  # (Nc, 3)
     covered_depth = sub_area.sum(0) / inv_depth
 
     # Pixels near the silhouette: signed distance to the edge; surface point for uncovered ones.
@@ -405,9 +433,10 @@ def rasterize(
     face_local = torch.full((num_pixels,), -1, dtype=torch.long, device=device)
     face_local.index_copy_(0, selection.covered_pixel, selection.covered_face % num_faces)
     face_local.index_copy_(0, outside_pixel, selection.edge_face.index_select(0, outside) % num_faces)
-    bary = torch.zeros(num_pixels, 3, dtype=dtype, device=device)
-    bary = bary.index_copy(0, selection.covered_pixel, covered_bary)
-    bary = bary.index_copy(0, outside_pixel, edge_bary.index_select(0, outside))
+    # Channels-first, so that the backward of the scatter is three fast 1D gathers.
+    bary = torch.zeros(3, num_pixels, dtype=dtype, device=device)
+    bary = bary.index_copy(1, selection.covered_pixel, covered_bary.t())
+    bary = bary.index_copy(1, outside_pixel, edge_bary.index_select(0, outside).t())
     depth = torch.full((num_pixels,), settings.background_depth, dtype=dtype, device=device)
     depth = depth.index_copy(0, selection.covered_pixel, covered_depth)
     covered = torch.zeros(num_pixels, dtype=torch.bool, device=device)
@@ -417,7 +446,7 @@ def rasterize(
     shape = (batch, height, width)
     return Fragments(
         face_index=face_local.reshape(shape),
-        bary=bary.reshape(*shape, 3),
+        bary=bary.t().reshape(*shape, 3),
         depth=depth.reshape(shape),
         covered=covered.reshape(shape),
         signed_distance=signed_distance.reshape(shape),

@@ -64,15 +64,17 @@ def sample_texture(
     if texture_index.numel() and (int(texture_index.min()) < 0 or int(texture_index.max()) >= sizes["N"]):
         raise ValueError(f"texture_index must be in [0, {sizes['N'] - 1}], got values outside")
     size, num_tiles, channels, num_textures = sizes["T"], sizes["tiles"], sizes["C"], sizes["N"]
-    # All tiles go into one atlas image (tiles stacked down, textures side by side) so that a
-    # single grid_sample call does the lookups and their backward, vectorised. Clamping to the
-    # border texel centres keeps every bilinear footprint inside its own tile.
-    atlas = textures.permute(4, 1, 2, 0, 3).reshape(1, channels, num_tiles * size, num_textures * size)
+    # All tiles of all textures, stacked top to bottom, are one tall atlas image: a strided
+    # view of ``textures`` (no copy), so a single grid_sample call does every lookup and its
+    # backward. Clamping to the border texel centres keeps every bilinear footprint inside its
+    # own tile.
+    atlas = textures.reshape(1, num_textures * num_tiles * size, size, channels).permute(0, 3, 1, 2)
     half_texel = 0.5 / size
     u = uv[..., 0].clamp(half_texel, 1 - half_texel)
     v = uv[..., 1].clamp(half_texel, 1 - half_texel)
-    x = (u + texture_index.to(uv.dtype)[:, None, None]) * (2.0 / num_textures) - 1.0
-    y = (v + tile.clamp(0, num_tiles - 1).to(uv.dtype)) * (2.0 / num_tiles) - 1.0
+    row = texture_index.to(uv.dtype)[:, None, None] * num_tiles + tile.clamp(0, num_tiles - 1).to(uv.dtype)
+    x = u * 2.0 - 1.0
+    y = (v + row) * (2.0 / (num_textures * num_tiles)) - 1.0
     grid = torch.stack([x, y], dim=-1).reshape(1, -1, 1, 2).to(textures.dtype)
     samples = torch.nn.functional.grid_sample(atlas, grid, mode="bilinear", padding_mode="border", align_corners=False)
     return samples.reshape(channels, *uv.shape[:3]).permute(1, 2, 3, 0)
