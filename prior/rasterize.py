@@ -263,7 +263,6 @@ def _select(
     smaller = torch.zeros_like(span)
     # Faces whose box fits an S x S tile are tested on the whole tile with one matrix product
     # (no per-candidate gathers); the few larger faces enumerate their boxes pair by pair.
-    # Six planes per face: three barycentrics and two box limits (all >= 0 inside), then 1/z.
     for tile in (3, 4, 8, 16):
         in_bucket = torch.nonzero((span > smaller) & (span <= tile)).squeeze(1)
         smaller = torch.full_like(span, tile)
@@ -272,19 +271,22 @@ def _select(
             continue
         cells = tile * tile
         offsets = torch.arange(cells, device=device)
-        grid = torch.stack([torch.ones(cells, device=device), (offsets % tile).float(), (offsets // tile).float()])
+        off_u, off_v = offsets % tile, offsets // tile
+        grid = torch.stack([torch.ones(cells, device=device), off_u.float(), off_v.float()])
         base_u, base_v = col0.index_select(0, in_bucket), row0.index_select(0, in_bucket)
-        plane = planes.index_select(0, in_bucket).permute(1, 0, 2)  # (4, n, 3)
-        shifted = plane[..., 0] + plane[..., 1] * base_u + plane[..., 2] * base_v
-        zero, one = torch.zeros_like(base_u), torch.ones_like(base_u)
-        box_u = torch.stack([col1.index_select(0, in_bucket) - base_u, -one, zero], 1)
-        box_v = torch.stack([row1.index_select(0, in_bucket) - base_v, zero, -one], 1)
-        coefficients = torch.cat([torch.stack([shifted, plane[..., 1], plane[..., 2]], dim=2)[:3], box_u[None], box_v[None],
-                                  torch.stack([shifted[3], plane[3, :, 1], plane[3, :, 2]], 1)[None]])  # (6, n, 3)
-        values = (coefficients.reshape(-1, 3) @ grid).reshape(6, count * cells)
+        plane = planes.index_select(0, in_bucket)  # (n, 4, 3)
+        shifted = plane[..., 0] + plane[..., 1] * base_u[:, None] + plane[..., 2] * base_v[:, None]
+        coefficients = torch.stack([shifted, plane[..., 1], plane[..., 2]], dim=2)  # (n, 4, 3)
+        values = (coefficients.reshape(-1, 3) @ grid).reshape(count, 4, cells)
+        # Which cells of the tile lie in the face's box, looked up by the box's size.
+        sizes = torch.arange(tile + 1, device=device)
+        box_masks = ((off_u < sizes[:, None, None]) & (off_v < sizes[None, :, None])).reshape(-1, cells)
+        box_cols = (col1.index_select(0, in_bucket) - base_u + 1).clamp(0, tile).long()
+        box_rows = (row1.index_select(0, in_bucket) - base_v + 1).clamp(0, tile).long()
+        in_box = box_masks.index_select(0, box_cols * (tile + 1) + box_rows)
         # A small tolerance so that centres exactly on a shared edge are never lost to rounding.
-        lowest = torch.minimum(torch.minimum(torch.minimum(values[0], values[1]), torch.minimum(values[2], values[3])), values[4])
-        hit = torch.nonzero(lowest >= -1e-6).squeeze(1)
+        lowest = torch.minimum(torch.minimum(values[:, 0], values[:, 1]), values[:, 2])
+        hit = torch.nonzero(((lowest >= -1e-6) & in_box).reshape(-1)).squeeze(1)
         hit_face, hit_offset = hit // cells, hit % cells
         front_row = in_bucket.index_select(0, hit_face)
         gface = face_ids.index_select(0, front_row)
@@ -292,7 +294,7 @@ def _select(
         row = base_v.index_select(0, hit_face).long() + hit_offset // tile
         pixels.append(((gface // num_faces) * height + row) * width + col)
         faces_hit.append(front_row)
-        depths.append(1.0 / values[5].index_select(0, hit))
+        depths.append(1.0 / values[:, 3].reshape(-1).index_select(0, hit))
     large = torch.nonzero(span > smaller).squeeze(1)
     if large.numel():
         item, col, row = _pixel_pairs(fu_min.index_select(0, large), fu_max.index_select(0, large),
