@@ -80,12 +80,21 @@ def worker(config: dict) -> dict:
 
     before = _peak_mb()  # inputs built; the peak growth from here is this configuration's own
     run()  # warm-up
-    repeats = config["repeats"]
-    start = time.perf_counter()
-    for _ in range(repeats):
-        run()
-    elapsed = (time.perf_counter() - start) / repeats
-    return {"ms_per_crop": elapsed * 1000 / count, "peak_mb": max(0.0, _peak_mb() - before), "crops": count}
+    return _timed(run, config, count, before)
+
+
+def _timed(step, config: dict, count: int, before_mb: float) -> dict:
+    """Median (and best) over rounds of ``repeats`` calls of ``step``: robust to the other
+    tenants of a shared machine."""
+    rounds = []
+    for _ in range(config.get("rounds", 7)):
+        start = time.perf_counter()
+        for _ in range(config["repeats"]):
+            step()
+        rounds.append((time.perf_counter() - start) / config["repeats"])
+    rounds.sort()
+    return {"ms_per_crop": rounds[len(rounds) // 2] * 1000 / count, "best_ms_per_crop": rounds[0] * 1000 / count,
+            "peak_mb": max(0.0, _peak_mb() - before_mb), "crops": count}
 
 
 def pyrender_worker(config: dict, crops) -> dict:
@@ -118,7 +127,9 @@ def pyrender_worker(config: dict, crops) -> dict:
 
     def render(i):
         nodes[i].mesh.is_visible = True
-        camera_node.camera = intrinsics_camera(crops.K[i].numpy())
+        K = crops.K[i].numpy()
+        camera = camera_node.camera  # update in place: a new camera object per render leaks in pyrender
+        camera.fx, camera.fy, camera.cx, camera.cy = K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5
         image = renderer.render_scene(scene)
         nodes[i].mesh.is_visible = False
         return image
@@ -126,13 +137,9 @@ def pyrender_worker(config: dict, crops) -> dict:
     before = _peak_mb()
     for i in range(count):
         render(i)  # uploads and warm-up
-    start = time.perf_counter()
-    for _ in range(config["repeats"]):
-        for i in range(count):
-            render(i)
-    elapsed = (time.perf_counter() - start) / config["repeats"]
+    result = _timed(lambda: [render(i) for i in range(count)], config, count, before)
     renderer.close()
-    return {"ms_per_crop": elapsed * 1000 / count, "peak_mb": max(0.0, _peak_mb() - before), "crops": count}
+    return result
 
 
 def run_config(config: dict) -> dict:
@@ -198,7 +205,7 @@ def main() -> None:
         if not torch.cuda.is_available():
             parser.error("--device cuda: no CUDA device is visible to torch")
     args.out.mkdir(parents=True, exist_ok=True)
-    repeats = 2 if args.quick else 5
+    repeats = 1 if args.quick else 3
     rows = []
     for size in (64, 128):
         for backward in (False, True):
@@ -207,11 +214,12 @@ def main() -> None:
         for backward in (False, True):
             if args.quick and size == 128:
                 continue
-            config = dict(method="dense", size=size, backward=backward, threads=args.threads, device="cpu", repeats=1, crops=1)
+            config = dict(method="dense", size=size, backward=backward, threads=args.threads, device="cpu", repeats=1, rounds=1, crops=1)
             rows.append({**config, **run_config(config)})
         config = dict(method="pyrender-osmesa", size=size, backward=False, threads=args.threads, device="cpu", repeats=repeats)
         rows.append({**config, **run_config(config)})
-    print(f"\nRenderer benchmark: {NUM_CARS * HYPOTHESES} crops, RGB + silhouette + depth, torch threads {args.threads}")
+    print(f"\nRenderer benchmark: {NUM_CARS * HYPOTHESES} crops, RGB + silhouette + depth, torch threads {args.threads}; "
+          "ms/crop is the median of 7 rounds (dense: one render)")
     print(f"{'method':<18}{'size':>6}{'pass':>10}{'ms/crop':>12}{'peak MB':>10}{'vs monodr':>12}  target")
     targets = {(64, True): 1.5, (128, True): 5.0}
     for row in rows:
