@@ -263,7 +263,7 @@ def _select(
     smaller = torch.zeros_like(span)
     # Faces whose box fits an S x S tile are tested on the whole tile with one matrix product
     # (no per-candidate gathers); the few larger faces enumerate their boxes pair by pair.
-    for tile in (3, 4, 8, 16):
+    for tile in (4, 8, 16):
         in_bucket = torch.nonzero((span > smaller) & (span <= tile)).squeeze(1)
         smaller = torch.full_like(span, tile)
         count = in_bucket.numel()
