@@ -1,0 +1,85 @@
+"""Write procedural cars in ShapeNetCore v2 layout, and a contact sheet of them."""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .procedural_car import random_car
+from .shapenet import CAR_SYNSET
+
+
+def _atomic_write(path: Path, data: bytes | str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_bytes(data.encode() if isinstance(data, str) else data)
+    tmp.replace(path)
+
+
+def car_id(seed: int, index: int) -> str:
+    return f"monodr{seed:04d}x{index:05d}"
+
+
+def write_car(out: Path, seed: int, index: int) -> Path:
+    """Generate car ``index`` of ``seed`` and write ``out/<synset>/<id>/models/...``.
+
+    The OBJ is normalised like ShapeNet v2 (box centred, unit diagonal, up +Y, front -Z);
+    ``model_normalized.json`` has ShapeNet's min / max / centroid plus the metric size
+    (``metric_dimensions_hwl``) and the car type. Deterministic in (seed, index).
+    """
+    params, mesh = random_car(seed * 1_000_003 + index)
+    low, high = mesh.bounds
+    size = high - low
+    centre = (low + high) / 2
+    diagonal = float(np.linalg.norm(size))
+    mesh.apply_translation(-centre)
+    mesh.apply_scale(1.0 / diagonal)
+    folder = out / CAR_SYNSET / car_id(seed, index) / "models"
+    folder.mkdir(parents=True, exist_ok=True)
+    text, files = trimesh.exchange.obj.export_obj(mesh, include_texture=True, mtl_name="model_normalized.mtl", return_texture=True)
+    for name, data in files.items():
+        _atomic_write(folder / name, data)
+    info = {
+        "id": car_id(seed, index),
+        "min": mesh.bounds[0].tolist(),
+        "max": mesh.bounds[1].tolist(),
+        "centroid": mesh.vertices.mean(0).tolist(),
+        "metric_dimensions_hwl": [float(size[1]), float(size[0]), float(size[2])],  # v2: Y up, X across, Z along
+        "type": params.car_type,
+        "seed": seed,
+        "index": index,
+    }
+    _atomic_write(folder / "model_normalized.json", json.dumps(info, indent=1))
+    _atomic_write(folder / "model_normalized.obj", text)  # last: its presence means complete
+    return folder.parent
+
+
+def contact_sheet(model_dirs: list[Path], path: Path, size: int = 160, columns: int = 8) -> Path:
+    """One three-quarter view of each model in a labelled grid PNG."""
+    import cv2
+
+    from .offscreen import OffscreenRenderer
+    from .shapenet import load_model
+    from .views import ViewSettings, render_views
+
+    settings = ViewSettings(size=size, azimuth=(140.0, 140.0), elevation=(18.0, 18.0), distance=(7.0, 7.0),
+                            light_intensity=(6.0, 6.0), ambient=(0.9, 0.9))
+    tiles = []
+    with OffscreenRenderer((size, size)) as renderer:
+        for folder in model_dirs:
+            model = load_model(folder)
+            view = render_views(model, settings, 1, np.random.default_rng(0), renderer)
+            tile = np.where(view["alpha"][0][..., None] > 0, view["rgb"][0], 255).astype(np.uint8)
+            info_path = Path(folder) / "models" / "model_normalized.json"
+            label = json.loads(info_path.read_text()).get("type", "") if info_path.is_file() else model.model_id
+            cv2.putText(tile, label, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (40, 40, 40), 1, cv2.LINE_AA)
+            tiles.append(tile)
+    rows = -(-len(tiles) // columns)
+    sheet = np.full((rows * size, min(columns, len(tiles)) * size, 3), 255, np.uint8)
+    for i, tile in enumerate(tiles):
+        r, c = divmod(i, columns)
+        sheet[r * size:(r + 1) * size, c * size:(c + 1) * size] = tile
+    cv2.imwrite(str(path), sheet[..., ::-1])
+    return path
