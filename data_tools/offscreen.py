@@ -60,6 +60,13 @@ class OffscreenRenderer:
         rgb, depth = self._renderer.render(scene, flags=flags)
         return OffscreenImage(rgb=rgb[..., :3].copy(), depth=depth.astype(np.float32))
 
+    def render_instances(self, scene: pyrender.Scene, nodes: list) -> np.ndarray:
+        """(H, W) int32 instance map: i + 1 where ``nodes[i]`` is the front-most surface, else 0."""
+        colours = {node: np.array([(i + 1) & 255, ((i + 1) >> 8) & 255, 0], np.uint8) for i, node in enumerate(nodes)}
+        seg, _ = self._renderer.render(scene, flags=pyrender.RenderFlags.SEG, seg_node_map=colours)
+        seg = seg[..., :3].astype(np.int32)
+        return seg[..., 0] + (seg[..., 1] << 8)
+
     def render_mesh(
         self,
         verts: np.ndarray,

@@ -80,7 +80,7 @@ def sample_parameters(rng: np.random.Generator, car_type: str | None = None) -> 
         car_type=car_type, length=float(length), width=float(width), height=float(height),
         hood=jitter(mean["hood"]), windscreen=jitter(mean["screen"]), roof=jitter(mean["roof"]),
         rear_window=jitter(mean["rear"]), beltline=jitter(mean["belt"], 0.06),
-        roundness=float(rng.uniform(3.0, 7.0)), tumblehome=float(rng.uniform(0.08, 0.2)),
+        roundness=float(rng.uniform(3.0, 7.0)), tumblehome=float(rng.uniform(0.05, 0.15)),
         clearance=clearance, wheel_radius=float(rng.uniform(0.29, 0.36)) * (1.12 if car_type in ("suv", "pickup", "van") else 1.0),
         colour=tuple(float(c) for c in np.clip(colour, 0, 1)),
     )
@@ -119,7 +119,7 @@ def _body(p: CarParameters, stations: int, ring: int):
     bottom = np.full_like(top, p.clearance)
     # Round the nose and tail in plan view and in height.
     end = np.clip(np.minimum(x, 1 - x) / 0.06, 0, 1) ** 0.5
-    half_width = 0.5 * p.width * (0.88 + 0.12 * end)
+    half_width = 0.5 * p.width * (0.93 + 0.07 * end)
     angle = np.linspace(0, 2 * math.pi, ring, endpoint=False)
     lateral, vertical = _section(p, angle)
     centre = 0.5 * (top + bottom)
@@ -128,7 +128,7 @@ def _body(p: CarParameters, stations: int, ring: int):
     belt = p.beltline * p.height
     above = np.clip((ys - belt) / np.maximum(top[:, None] - belt, 1e-3), 0, 1)
     zs = half_width[:, None] * lateral[None] * (1 - p.tumblehome * above)
-    ys = bottom[:, None] + (ys - bottom[:, None]) * (0.9 + 0.1 * end[:, None])
+    ys = bottom[:, None] + (ys - bottom[:, None]) * (0.94 + 0.06 * end[:, None])
     forward = (x - 0.5) * p.length
     verts = np.stack([np.broadcast_to(forward[:, None], ys.shape), ys, zs], -1).reshape(-1, 3)
     faces = []

@@ -1,0 +1,126 @@
+"""Imperfections of the fitter's inputs: a monocular depth error model and detector noise.
+
+Presets (``--noise``): ``none`` (exact masks, boxes and depth), ``default`` (a good
+self-supervised depth network and a strong instance segmenter) and ``harsh``. Every field
+can be overridden from a YAML file that loads strictly (an unknown key is an error).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DepthNoise:
+    """scale_sigma: per-frame log-scale bias; field_sigma: relative amplitude of a smooth
+    error field with ``field_cells`` cells across the image; bleed_px: depth smeared across
+    object edges; far_dropout: fraction of pixels beyond ``far_metres`` left invalid (0)."""
+
+    scale_sigma: float = 0.07
+    field_sigma: float = 0.1
+    field_cells: int = 6
+    bleed_px: int = 3
+    far_metres: float = 60.0
+    far_dropout: float = 0.5
+    pixel_sigma: float = 0.02
+
+
+@dataclass(frozen=True)
+class DetectorNoise:
+    """Mask erosion / dilation up to ``mask_px``; box jitter (fraction of the box size);
+    ``miss_occluded``: chance to miss a car that is largely occluded (level 2); false
+    positives per frame (Poisson mean); scores fall with visibility."""
+
+    mask_px: int = 2
+    box_jitter: float = 0.03
+    miss_occluded: float = 0.4
+    false_positives: float = 0.5
+    score_noise: float = 0.08
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    depth: DepthNoise | None = DepthNoise()
+    detector: DetectorNoise | None = DetectorNoise()
+
+
+PRESETS = {
+    "none": NoiseConfig(depth=None, detector=None),
+    "default": NoiseConfig(),
+    "harsh": NoiseConfig(
+        depth=DepthNoise(scale_sigma=0.1, field_sigma=0.15, bleed_px=6, far_metres=40.0, far_dropout=0.8, pixel_sigma=0.05),
+        detector=DetectorNoise(mask_px=4, box_jitter=0.08, miss_occluded=0.7, false_positives=2.0, score_noise=0.15),
+    ),
+}
+
+
+def _strict(cls, values: dict, where: str):
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+    return values
+
+
+def noise_from_dict(preset: str, overrides: dict | None) -> NoiseConfig:
+    """The preset with ``overrides`` ({"depth": {...}, "detector": {...}}) applied strictly."""
+    if preset not in PRESETS:
+        raise ValueError(f"noise preset must be one of {', '.join(PRESETS)}, got {preset!r}")
+    config = PRESETS[preset]
+    if not overrides:
+        return config
+    _strict(NoiseConfig, overrides, "noise")
+    changes = {}
+    for name, cls in (("depth", DepthNoise), ("detector", DetectorNoise)):
+        if name in overrides:
+            part = overrides[name]
+            if part is None:
+                changes[name] = None
+                continue
+            base = getattr(config, name) or cls()
+            changes[name] = replace(base, **_strict(cls, part, f"noise.{name}"))
+    return replace(config, **changes)
+
+
+def noisy_depth(depth: np.ndarray, config: DepthNoise | None, rng: np.random.Generator) -> np.ndarray:
+    """(H, W) float32 metres, 0 invalid -> a plausible monocular estimate (0 still invalid)."""
+    if config is None:
+        return depth.copy()
+    height, width = depth.shape
+    valid = depth > 0
+    scale = float(np.exp(rng.normal(0, config.scale_sigma)))
+    cells = max(2, config.field_cells)
+    coarse = rng.normal(0, config.field_sigma, (max(2, cells * height // width), cells)).astype(np.float32)
+    field = cv2.resize(coarse, (width, height), interpolation=cv2.INTER_CUBIC)
+    out = depth * scale * np.exp(field) * np.exp(rng.normal(0, config.pixel_sigma, depth.shape)).astype(np.float32)
+    if config.bleed_px > 0:
+        # Networks blur depth across object boundaries: near depth spreads outwards a little.
+        kernel = np.ones((2 * config.bleed_px + 1, 2 * config.bleed_px + 1), np.uint8)
+        filled = np.where(valid, out, 1e4).astype(np.float32)
+        near = cv2.erode(filled, kernel)
+        edges = (cv2.dilate(filled, kernel) - near) > 0.2 * near
+        blend = np.clip(rng.uniform(0.3, 0.7), 0, 1)
+        out = np.where(edges & valid, blend * near + (1 - blend) * out, out)
+    far = valid & (depth > config.far_metres) & (rng.uniform(size=depth.shape) < config.far_dropout)
+    out[far | ~valid] = 0
+    return out.astype(np.float32)
+
+
+def abs_rel(estimate: np.ndarray, truth: np.ndarray) -> float:
+    """Mean |d - d*| / d* over pixels valid in both."""
+    both = (estimate > 0) & (truth > 0)
+    return float(np.mean(np.abs(estimate[both] - truth[both]) / truth[both])) if both.any() else 0.0
+
+
+def noisy_mask(mask: np.ndarray, config: DetectorNoise | None, rng: np.random.Generator) -> np.ndarray:
+    if config is None or config.mask_px <= 0:
+        return mask.copy()
+    amount = int(rng.integers(-config.mask_px, config.mask_px + 1))
+    if amount == 0:
+        return mask.copy()
+    kernel = np.ones((2 * abs(amount) + 1, 2 * abs(amount) + 1), np.uint8)
+    op = cv2.dilate if amount > 0 else cv2.erode
+    out = op(mask.astype(np.uint8), kernel).astype(bool)
+    return out if out.any() else mask.copy()

@@ -1,0 +1,154 @@
+"""``synth-kitti``: KITTI-format frames with exact ground truth and noisy fitter inputs.
+
+Layout under OUT:
+
+    training/image_2/<id>.png        1242 x 375 RGB
+    training/calib/<id>.txt          KITTI calibration (P0-P3, R0_rect, Tr_velo_to_cam)
+    training/label_2/<id>.txt        ground truth computed from the render
+    training/depth/<id>.png          monocular depth estimate (uint16, metres x 256, 0 invalid)
+    training/depth_gt/<id>.png       exact depth, same encoding
+    training/detections/<id>.npz     masks (N, H, W) bool, boxes (N, 4) x1 y1 x2 y2, scores (N,)
+    training/detections.json         the same as a COCO results list (RLE masks, category 3)
+    ImageSets/val.txt                the frame ids
+    synth_summary.json               settings and the measured depth abs-rel
+
+Pass ``--kitti-root OUT/training --detections OUT/training/detections.json --depth
+OUT/training/depth`` to ``fit-kitti``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+
+def depth_to_png(depth: np.ndarray) -> np.ndarray:
+    """(H, W) float metres -> uint16 KITTI depth (metres x 256, 0 invalid, clipped at 255.99 m)."""
+    encoded = np.round(np.clip(depth, 0, 65535 / 256.0) * 256.0)
+    encoded[depth <= 0] = 0
+    return encoded.astype(np.uint16)
+
+
+def png_to_depth(encoded: np.ndarray) -> np.ndarray:
+    return encoded.astype(np.float32) / 256.0
+
+
+def _write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def _png(image: np.ndarray) -> bytes:
+    import cv2
+
+    ok, data = cv2.imencode(".png", image[..., ::-1] if image.ndim == 3 else image)
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return data.tobytes()
+
+
+def coco_results(frame_id: str, masks: np.ndarray, boxes: np.ndarray, scores: np.ndarray) -> list[dict]:
+    from pycocotools import mask as mask_utils
+
+    out = []
+    for mask, box, score in zip(masks, boxes, scores):
+        rle = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
+        out.append({"image_id": int(frame_id), "category_id": 3, "score": float(score),
+                    "bbox": [float(box[0]), float(box[1]), float(box[2] - box[0]), float(box[3] - box[1])],
+                    "segmentation": {"size": [int(s) for s in rle["size"]], "counts": rle["counts"].decode("ascii")}})
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="synth-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", required=True, type=Path, help="output folder")
+    parser.add_argument("--frames", type=int, default=20, help="number of frames (default 20)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--cars", type=Path, help="ShapeNet-layout car folder (default: 40 procedural cars made in OUT/cars)")
+    parser.add_argument("--config", type=Path, help="YAML with 'scene' and 'noise' sections overriding the defaults (strict)")
+    parser.add_argument("--noise", default="default", choices=["none", "default", "harsh"], help="imperfection preset (default: default)")
+    args = parser.parse_args(argv)
+    if args.frames < 1:
+        parser.error(f"--frames must be >= 1, got {args.frames}")
+    import yaml
+
+    from .kitti import format_calibration, format_labels
+    from .make_cars import write_car
+    from .noise import abs_rel, noise_from_dict
+    from .offscreen import OffscreenRenderer
+    from .shapenet import CAR_SYNSET, iter_models, list_models
+    from .synth_kitti import CALIBRATION, IMAGE_SIZE, render_frame, scene_from_dict
+
+    overrides = {}
+    if args.config:
+        overrides = yaml.safe_load(args.config.read_text()) or {}
+        if not isinstance(overrides, dict) or set(overrides) - {"scene", "noise"}:
+            parser.error(f"--config {args.config}: top-level keys must be 'scene' and 'noise'")
+    try:
+        scene_config = scene_from_dict(overrides.get("scene"))
+        noise = noise_from_dict(args.noise, overrides.get("noise"))
+    except (TypeError, ValueError) as error:
+        parser.error(f"--config {args.config}: {error}")
+    cars_root = args.cars
+    if cars_root is None:
+        cars_root = args.out / "cars"
+        for index in range(40):
+            if not (cars_root / CAR_SYNSET / f"monodr{args.seed:04d}x{index:05d}" / "models" / "model_normalized.obj").is_file():
+                write_car(cars_root, args.seed, index)
+    errors: list = []
+    models = list(iter_models(list_models(cars_root), errors))
+    for model_id, reason in errors:
+        print(f"skipping car model {reason}")
+    if not models:
+        parser.error(f"--cars {cars_root}: no usable car models")
+    kinds = []
+    for model in models:
+        info = Path(cars_root) / CAR_SYNSET / model.model_id / "models" / "model_normalized.json"
+        kind = json.loads(info.read_text()).get("type") if info.is_file() else None
+        kinds.append("Van" if kind == "van" else "Car")
+
+    training = args.out / "training"
+    folders = {name: training / name for name in ("image_2", "calib", "label_2", "depth", "depth_gt", "detections")}
+    for folder in folders.values():
+        folder.mkdir(parents=True, exist_ok=True)
+    (args.out / "ImageSets").mkdir(parents=True, exist_ok=True)
+    ids = [f"{i:06d}" for i in range(args.frames)]
+    coco: list = []
+    errors_rel = []
+    renderer = OffscreenRenderer(IMAGE_SIZE)
+    solo = OffscreenRenderer(IMAGE_SIZE)
+    try:
+        for index, frame_id in enumerate(tqdm(ids, desc="synth-kitti", unit="frame")):
+            rng = np.random.default_rng([args.seed, index])
+            frame = render_frame(models, kinds, rng, scene_config, noise, renderer, solo)
+            _write_bytes(folders["image_2"] / f"{frame_id}.png", _png(frame.image))
+            _write_bytes(folders["depth_gt"] / f"{frame_id}.png", _png(depth_to_png(frame.depth_gt)))
+            _write_bytes(folders["depth"] / f"{frame_id}.png", _png(depth_to_png(frame.depth)))
+            _write_bytes(folders["calib"] / f"{frame_id}.txt", format_calibration(CALIBRATION).encode())
+            _write_bytes(folders["label_2"] / f"{frame_id}.txt", format_labels(frame.labels).encode())
+            tmp = folders["detections"] / f".{frame_id}.tmp.npz"
+            np.savez_compressed(tmp, masks=frame.masks, boxes=frame.boxes, scores=frame.scores)
+            tmp.replace(folders["detections"] / f"{frame_id}.npz")
+            coco += coco_results(frame_id, frame.masks, frame.boxes, frame.scores)
+            errors_rel.append(abs_rel(frame.depth, frame.depth_gt))
+    finally:
+        renderer.close()
+        solo.close()
+    _write_bytes(training / "detections.json", json.dumps(coco).encode())
+    _write_bytes(args.out / "ImageSets" / "val.txt", "".join(f"{i}\n" for i in ids).encode())
+    summary = {"frames": args.frames, "seed": args.seed, "noise": args.noise, "depth_abs_rel": float(np.mean(errors_rel)),
+               "cars": str(cars_root), "car_models": len(models)}
+    _write_bytes(args.out / "synth_summary.json", json.dumps(summary, indent=1).encode())
+    print(f"{args.frames} frames in {training}; depth abs-rel of the estimate vs depth_gt: {summary['depth_abs_rel']:.3f}")
+    print(f"fit-kitti --kitti-root {training} --detections {training / 'detections.json'} --depth {folders['depth']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

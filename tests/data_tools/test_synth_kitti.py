@@ -1,0 +1,148 @@
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from data_tools.kitti import box_corners, read_calibration, read_frame_ids, read_labels
+from data_tools.make_cars import write_car
+from data_tools.noise import PRESETS, abs_rel, noise_from_dict, noisy_depth
+from data_tools.synth_kitti import CAMERA_HEIGHT, CALIBRATION
+from data_tools.synth_kitti_cli import depth_to_png, main as synth_main, png_to_depth
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory):
+    root = tmp_path_factory.mktemp("synth")
+    cars = root / "cars"
+    for i in range(6):
+        write_car(cars, 0, i)
+    out_none = root / "none"
+    out_default = root / "default"
+    assert synth_main(["--out", str(out_none), "--frames", "3", "--seed", "4", "--noise", "none", "--cars", str(cars)]) == 0
+    assert synth_main(["--out", str(out_default), "--frames", "2", "--seed", "4", "--cars", str(cars)]) == 0
+    return out_none, out_default, cars
+
+
+def _frame(out, frame_id):
+    training = out / "training"
+    labels = read_labels(training / "label_2" / f"{frame_id}.txt")
+    calib = read_calibration(training / "calib" / f"{frame_id}.txt")
+    detections = np.load(training / "detections" / f"{frame_id}.npz")
+    return labels, calib, detections
+
+
+def test_layout_and_split(synth):
+    out, _, _ = synth
+    ids = read_frame_ids(out / "ImageSets" / "val.txt")
+    assert ids == ["000000", "000001", "000002"]
+    for sub in ("image_2", "calib", "label_2", "depth", "depth_gt", "detections"):
+        assert len(list((out / "training" / sub).iterdir())) == 3, sub
+    image = cv2.imread(str(out / "training" / "image_2" / "000000.png"))
+    assert image.shape == (375, 1242, 3)
+    coco = json.loads((out / "training" / "detections.json").read_text())
+    assert {d["category_id"] for d in coco} == {3} and {d["image_id"] for d in coco} <= {0, 1, 2}
+
+
+def test_labels_alpha_projection_and_visible_boxes(synth):
+    out, _, _ = synth
+    cars_checked = 0
+    ious, close = [], []
+    for frame_id in ("000000", "000001", "000002"):
+        labels, calib, detections = _frame(out, frame_id)
+        assert np.allclose(calib.P2, CALIBRATION.P2, atol=1e-9)
+        objects = labels.select(labels.type != "DontCare")
+        assert len(objects) > 0
+        wrapped = (objects.alpha - (objects.rotation_y - np.arctan2(objects.location[:, 0], objects.location[:, 2])) + math.pi) % (2 * math.pi) - math.pi
+        assert np.abs(wrapped).max() < 0.011
+        assert np.allclose(objects.location[:, 1], CAMERA_HEIGHT)  # standing on the road
+        # With --noise none every car is detected with its exact visible mask, in label order.
+        assert len(detections["masks"]) == len(objects)
+        for i in range(len(objects)):
+            mask = detections["masks"][i]
+            ys, xs = np.nonzero(mask)
+            assert np.allclose(objects.bbox[i], [xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5], atol=0.005)
+            assert np.allclose(detections["boxes"][i], objects.bbox[i])
+            if objects.truncated[i] == 0 and objects.occluded[i] == 0:
+                # The 3D box projected through the full P2 (camera 2's offset included) bounds
+                # the visible car tightly.
+                corners = box_corners(objects.dimensions[i:i + 1], objects.location[i:i + 1], objects.rotation_y[i:i + 1])[0]
+                uv = calib.project_rect(corners)
+                box = np.concatenate([uv.min(0), uv.max(0)])
+                label = objects.bbox[i]
+                w = min(box[2], label[2]) - max(box[0], label[0])
+                h = min(box[3], label[3]) - max(box[1], label[1])
+                inter = max(w, 0) * max(h, 0)
+                union = (box[2] - box[0]) * (box[3] - box[1]) + (label[2] - label[0]) * (label[3] - label[1]) - inter
+                # Close up, the box's bottom corners (ahead of the wheels' ground contact) project
+                # well below the visible car, so the tight check is for cars beyond 15 m.
+                (ious if objects.location[i, 2] > 15 else close).append(inter / union)
+                cars_checked += 1
+    assert cars_checked >= 3
+    # Mean as on real KITTI frames; a rounded procedural body can sit a little inside its box.
+    assert len(ious) >= 3 and np.mean(ious) >= 0.9 and min(ious) >= 0.85, ious
+    assert min(close, default=1.0) >= 0.75, close
+
+
+def test_road_depth_is_analytic(synth):
+    out, _, _ = synth
+    depth = png_to_depth(cv2.imread(str(out / "training" / "depth_gt" / "000000.png"), cv2.IMREAD_UNCHANGED))
+    K = CALIBRATION.P2[:, :3]
+    offset = np.linalg.solve(K, CALIBRATION.P2[:, 3])  # camera 2 sits at -offset in the label frame
+    # Bottom rows at the image centre are the road plane y = 1.65 m: z = fy * h / (v - cy).
+    for row in (360, 340, 300):
+        expected = K[1, 1] * (CAMERA_HEIGHT + offset[1]) / (row - K[1, 2])
+        assert depth[row, 620] == pytest.approx(expected, abs=1 / 256 + 1e-3 * expected)
+
+
+def test_depth_png_and_rle_round_trips(synth):
+    from pycocotools import mask as mask_utils
+
+    depth = np.array([[0.0, 1.0, 80.123], [255.9, 300.0, -1.0]], dtype=np.float32)
+    back = png_to_depth(depth_to_png(depth))
+    assert back[0, 0] == 0 and back[1, 2] == 0
+    assert np.abs(back[0, 1:] - depth[0, 1:]).max() <= 0.5 / 256
+    assert back[1, 1] == pytest.approx(65535 / 256)
+    out, _, _ = synth
+    coco = json.loads((out / "training" / "detections.json").read_text())
+    detections = np.load(out / "training" / "detections" / "000000.npz")
+    frame0 = [d for d in coco if d["image_id"] == 0]
+    for det, mask in zip(frame0, detections["masks"]):
+        rle = {"size": det["segmentation"]["size"], "counts": det["segmentation"]["counts"].encode()}
+        assert np.array_equal(mask_utils.decode(rle).astype(bool), mask)
+
+
+def test_default_noise_degrades_inputs_and_is_deterministic(synth, tmp_path):
+    out_none, out_default, cars = synth
+    gt = png_to_depth(cv2.imread(str(out_default / "training" / "depth_gt" / "000000.png"), cv2.IMREAD_UNCHANGED))
+    est = png_to_depth(cv2.imread(str(out_default / "training" / "depth" / "000000.png"), cv2.IMREAD_UNCHANGED))
+    assert 0.03 < abs_rel(est, gt) < 0.2
+    summary = json.loads((out_default / "synth_summary.json").read_text())
+    assert summary["noise"] == "default" and summary["depth_abs_rel"] > 0.03
+    exact = png_to_depth(cv2.imread(str(out_none / "training" / "depth" / "000000.png"), cv2.IMREAD_UNCHANGED))
+    exact_gt = png_to_depth(cv2.imread(str(out_none / "training" / "depth_gt" / "000000.png"), cv2.IMREAD_UNCHANGED))
+    assert np.array_equal(exact, exact_gt)
+    again = tmp_path / "again"
+    assert synth_main(["--out", str(again), "--frames", "2", "--seed", "4", "--cars", str(cars)]) == 0
+    for sub in ("image_2/000001.png", "label_2/000001.txt", "depth/000001.png"):
+        assert (again / "training" / sub).read_bytes() == (out_default / "training" / sub).read_bytes()
+
+
+def test_noise_config_is_strict(tmp_path):
+    assert noise_from_dict("none", None).depth is None
+    custom = noise_from_dict("default", {"depth": {"field_sigma": 0.2}})
+    assert custom.depth.field_sigma == 0.2 and custom.detector == PRESETS["default"].detector
+    with pytest.raises(ValueError, match="unknown key 'fild_sigma'"):
+        noise_from_dict("default", {"depth": {"fild_sigma": 0.2}})
+    with pytest.raises(ValueError, match="noise preset"):
+        noise_from_dict("extreme", None)
+    config = tmp_path / "bad.yaml"
+    config.write_text("scene:\n  cars_per_frame: 3\n  flying_cars: 2\n")
+    with pytest.raises(SystemExit):
+        synth_main(["--out", str(tmp_path / "x"), "--frames", "1", "--config", str(config)])
+    rng = np.random.default_rng(0)
+    depth = np.full((20, 30), 10.0, np.float32)
+    depth[:, :5] = 0
+    noisy = noisy_depth(depth, PRESETS["harsh"].depth, rng)
+    assert (noisy[:, :5] == 0).all() and (noisy[:, 5:] > 0).all()
