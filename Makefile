@@ -37,6 +37,14 @@ $(STAMP): pyproject.toml
 
 demo: setup
 	PYOPENGL_PLATFORM=osmesa $(PY) benchmarks/bench_render.py --quick --out $(OUT)/demo
+	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/make-cars --out $(OUT)/demo/cars --count 16 --seed 0
+	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/synth-kitti --out $(OUT)/demo/synth --frames 4 --seed 0 --cars $(OUT)/demo/cars
+	$(PY) benchmarks/synth_preview.py $(OUT)/demo/synth $(OUT)/demo/synth_preview.png
+	@echo; echo "demo outputs:"; echo "  $(OUT)/demo/renders.png  (renderer vs pyrender)"; \
+	  echo "  $(OUT)/demo/results.json  (renderer timings)"; \
+	  echo "  $(OUT)/demo/cars/contact_sheet.png  (procedural cars)"; \
+	  echo "  $(OUT)/demo/synth/training/  (synthetic KITTI frames)"; \
+	  echo "  $(OUT)/demo/synth_preview.png  (frames with their labels and depth)"
 
 test: setup
 	PYOPENGL_PLATFORM=osmesa $(PY) -m pytest -q -n 2 tests
