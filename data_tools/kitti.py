@@ -243,6 +243,13 @@ def box_corners(dimensions: np.ndarray, location: np.ndarray, rotation_y: np.nda
     return np.stack([corners_x, y, corners_z], axis=-1) + location[:, None, :]
 
 
+def projected_boxes(labels: Labels, calib: Calibration) -> np.ndarray:
+    """(N, 4) x1 y1 x2 y2: the image_2 bounds of each label's 3D box corners (through P2)."""
+    corners = box_corners(labels.dimensions, labels.location, labels.rotation_y)  # (N, 8, 3)
+    uv = calib.project_rect(corners.reshape(-1, 3)).reshape(-1, 8, 2)
+    return np.concatenate([uv.min(1), uv.max(1)], axis=1)
+
+
 def read_frame_ids(path: str | Path) -> list[str]:
     """A split file (one six-digit id a line) to its ids, in order."""
     ids = []

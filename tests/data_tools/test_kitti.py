@@ -3,8 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from data_tools.kitti import (KittiFormatError, Labels, box_corners, format_labels, parse_calibration, parse_labels,
+from data_tools.kitti import (KittiFormatError, Labels, format_labels, parse_calibration, parse_labels, projected_boxes,
                               read_calibration, read_frame_ids, read_labels, write_labels)
+from fit import image_overlap
 
 
 def _frames(shared_dir):
@@ -44,16 +45,7 @@ def test_alpha_and_projected_boxes_match_labels(shared_dir):
         assert np.abs(wrapped).max() < 0.015
         assert np.median(np.abs(wrapped)) < 0.01
         cars = objects.select((objects.type == "Car") & (objects.truncated == 0))
-        for i in range(len(cars)):
-            corners = box_corners(cars.dimensions[i:i + 1], cars.location[i:i + 1], cars.rotation_y[i:i + 1])[0]
-            uv = calib.project_rect(corners)
-            box = np.concatenate([uv.min(0), uv.max(0)])
-            label = cars.bbox[i]
-            w = min(box[2], label[2]) - max(box[0], label[0])
-            h = min(box[3], label[3]) - max(box[1], label[1])
-            inter = max(w, 0) * max(h, 0)
-            union = (box[2] - box[0]) * (box[3] - box[1]) + (label[2] - label[0]) * (label[3] - label[1]) - inter
-            ious.append(inter / union)
+        ious += list(image_overlap(projected_boxes(cars, calib), cars.bbox))
     assert len(ious) >= 5
     assert min(ious) >= 0.9 and np.mean(ious) >= 0.95
 

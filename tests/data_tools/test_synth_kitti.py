@@ -5,7 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from data_tools.kitti import box_corners, read_calibration, read_frame_ids, read_labels
+from data_tools.kitti import projected_boxes, read_calibration, read_frame_ids, read_labels
+from fit import image_overlap
 from data_tools.make_cars import write_car
 from data_tools.noise import PRESETS, abs_rel, noise_from_dict, noisy_depth
 from data_tools.synth_kitti import CAMERA_HEIGHT, CALIBRATION
@@ -59,25 +60,18 @@ def test_labels_alpha_projection_and_visible_boxes(synth):
         assert np.allclose(objects.location[:, 1], CAMERA_HEIGHT)  # standing on the road
         # With --noise none every car is detected with its exact visible mask, in label order.
         assert len(detections["masks"]) == len(objects)
+        projected_iou = image_overlap(projected_boxes(objects, calib), objects.bbox)
         for i in range(len(objects)):
             mask = detections["masks"][i]
             ys, xs = np.nonzero(mask)
             assert np.allclose(objects.bbox[i], [xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5], atol=0.005)
             assert np.allclose(detections["boxes"][i], objects.bbox[i])
             if objects.truncated[i] == 0 and objects.occluded[i] == 0:
-                # The 3D box projected through the full P2 (camera 2's offset included) bounds
-                # the visible car tightly.
-                corners = box_corners(objects.dimensions[i:i + 1], objects.location[i:i + 1], objects.rotation_y[i:i + 1])[0]
-                uv = calib.project_rect(corners)
-                box = np.concatenate([uv.min(0), uv.max(0)])
-                label = objects.bbox[i]
-                w = min(box[2], label[2]) - max(box[0], label[0])
-                h = min(box[3], label[3]) - max(box[1], label[1])
-                inter = max(w, 0) * max(h, 0)
-                union = (box[2] - box[0]) * (box[3] - box[1]) + (label[2] - label[0]) * (label[3] - label[1]) - inter
-                # Close up, the box's bottom corners (ahead of the wheels' ground contact) project
-                # well below the visible car, so the tight check is for cars beyond 15 m.
-                (ious if objects.location[i, 2] > 15 else close).append(inter / union)
+                # The 3D box projected through the full P2 (camera 2's offset included) bounds the
+                # visible car tightly. Close up, the box's bottom corners (ahead of the wheels'
+                # ground contact) project well below the visible car, so the tight check is for
+                # cars beyond 15 m.
+                (ious if objects.location[i, 2] > 15 else close).append(projected_iou[i])
                 cars_checked += 1
     assert cars_checked >= 3
     # Mean as on real KITTI frames; a rounded procedural body can sit a little inside its box.
