@@ -140,3 +140,15 @@ def test_noise_config_is_strict(tmp_path):
     depth[:, :5] = 0
     noisy = noisy_depth(depth, PRESETS["harsh"].depth, rng)
     assert (noisy[:, :5] == 0).all() and (noisy[:, 5:] > 0).all()
+
+
+def test_bundled_config_lists_every_default():
+    import yaml
+    from pathlib import Path
+
+    from data_tools.noise import PRESETS
+    from data_tools.synth_kitti import SceneConfig, scene_from_dict
+
+    values = yaml.safe_load((Path(__file__).resolve().parents[2] / "configs" / "synth_kitti.yaml").read_text())
+    assert scene_from_dict(values["scene"]) == SceneConfig()
+    assert noise_from_dict("default", values["noise"]) == PRESETS["default"]

@@ -189,3 +189,19 @@ def test_cli_reports_malformed_lines_with_file_and_line(tmp_path, capsys):
     assert "000000.txt:2: alpha must be a number" in capsys.readouterr().err
     with pytest.warns(UserWarning, match="skipping malformed line"):
         assert eval_main(["--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred"), "--lenient"]) == 0
+
+
+def test_pedestrian_ignores_person_sitting_and_car_detections():
+    def gt(i):
+        return Labels.concatenate([car(kind="Pedestrian", dims=(1.7, 0.6, 0.8)), car(kind="Person_sitting", x=5.0, box=(300.0, 100, 340, 160), dims=(1.2, 0.6, 0.8))])
+
+    def pred(i):
+        return Labels.concatenate([car(kind="Pedestrian", dims=(1.7, 0.6, 0.8), score=0.6),
+                                   car(kind="Pedestrian", x=5.0, box=(300.0, 100, 340, 160), dims=(1.2, 0.6, 0.8), score=0.9),
+                                   car(kind="Car", x=-6.0, box=(500.0, 100, 600, 160), score=0.99)])
+
+    result = evaluate(*frames(50, gt, pred), classes=("Pedestrian",), ious=(0.5,))
+    # The sitting person's match is ignored, the Car detection is another class: precision 1.
+    assert result.ap["Pedestrian"]["3d"]["R40"]["0.50"][0] == pytest.approx(100.0)
+    both = evaluate(*frames(50, gt, pred), classes=("Car", "Pedestrian"), ious=(0.5,))
+    assert set(both.to_json()) == {"Car", "Pedestrian"}

@@ -1,0 +1,26 @@
+# synth-kitti settings: every field with its default. Pass with --config; a key that is not
+# listed here is an error. --noise picks the preset these noise values override.
+scene:
+  cars_per_frame: 7.0        # Poisson mean of cars 5-60 m away
+  min_distance: 5.0
+  max_distance: 60.0
+  parked_fraction: 0.5       # cars parked at the kerb; the rest drive in lanes
+  random_yaw_fraction: 0.1   # cars at any yaw
+  far_cars: 1.0              # Poisson mean of cars beyond max_distance (labelled DontCare)
+  lanes_per_side: [1, 2]
+  buildings: true
+noise:
+  depth:                     # a monocular depth estimate (abs-rel about 0.09)
+    scale_sigma: 0.07        # per-frame log-scale bias
+    field_sigma: 0.1         # smooth relative error field
+    field_cells: 6
+    bleed_px: 3              # depth smeared across object edges
+    far_metres: 60.0
+    far_dropout: 0.5         # share of pixels beyond far_metres left invalid
+    pixel_sigma: 0.02
+  detector:                  # an instance segmenter
+    mask_px: 2               # erosion / dilation
+    box_jitter: 0.03         # of the box size
+    miss_occluded: 0.4       # chance to miss a largely occluded car
+    false_positives: 0.5     # Poisson mean per frame
+    score_noise: 0.08
