@@ -75,17 +75,8 @@ def sample_texture(
     row = texture_index.to(uv.dtype)[:, None, None] * num_tiles + tile.clamp(0, num_tiles - 1).to(uv.dtype)
     x = u * 2.0 - 1.0
     y = (v + row) * (2.0 / (num_textures * num_tiles)) - 1.0
-    grid = torch.stack([x, y], dim=-1).reshape(-1, 2).to(textures.dtype)
-    # grid_sample parallelises over its batch: split the lookups into two halves of one
-    # (shared, expanded) atlas so both cores work in the backward pass too.
-    count = grid.shape[0]
-    half = (count + 1) // 2
-    if count % 2:
-        grid = torch.cat([grid, grid[-1:]])
-    samples = torch.nn.functional.grid_sample(
-        atlas.expand(2, -1, -1, -1), grid.reshape(2, half, 1, 2), mode="bilinear", padding_mode="border", align_corners=False
-    )  # (2, C, half, 1)
-    samples = samples.permute(1, 0, 2, 3).reshape(channels, -1)[:, :count]
+    grid = torch.stack([x, y], dim=-1).reshape(1, -1, 1, 2).to(textures.dtype)
+    samples = torch.nn.functional.grid_sample(atlas, grid, mode="bilinear", padding_mode="border", align_corners=False)
     return samples.reshape(channels, *uv.shape[:3]).permute(1, 2, 3, 0)
 
 
