@@ -228,8 +228,6 @@ def _select(
     # Structure of arrays: each of u, v, z is (3 corners, B*F), every row contiguous.
     proj_t = proj.reshape(-1, 3).t().to(torch.float32).contiguous()
     u, v, z = proj_t.gather(1, global_faces.t().reshape(1, -1).expand(3, -1)).reshape(3, 3, -1)
-    u_next, v_next = u[[1, 2, 0]], v[[1, 2, 0]]
-    u_prev, v_prev = u[[2, 0, 1]], v[[2, 0, 1]]
     area = (u[1] - u[0]) * (v[2] - v[0]) - (v[1] - v[0]) * (u[2] - u[0])
     alive = z.amin(0) >= settings.near
     # y points down, so with positive focal lengths a face seen from outside has negative area;
@@ -327,32 +325,46 @@ def _select(
     if radius <= 0 or edge_face_ids.numel() == 0:
         return _Selection(covered_pixel, covered_face, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device))
     flat = edge_face_ids * 3 + edge_slots
-    by_slot = edge_slots * (batch * num_faces) + edge_face_ids  # index into the (3, B*F) rows
-    start = torch.stack([u.reshape(-1)[by_slot], v.reshape(-1)[by_slot]], 1)
-    end = torch.stack([u_next.reshape(-1)[by_slot], v_next.reshape(-1)[by_slot]], 1)
-    opposite = torch.stack([u_prev.reshape(-1)[by_slot], v_prev.reshape(-1)[by_slot]], 1)
-    low = torch.minimum(start, end) - radius
-    high = torch.maximum(start, end) + radius
-    item, col, row = _pixel_pairs(low[:, 0], high[:, 0], low[:, 1], high[:, 1], height, width)
-    a, direction = start.index_select(0, item), (end - start).index_select(0, item)
-    p = torch.stack([col, row], dim=1).to(torch.float32)
-    length_sq = (direction * direction).sum(1).clamp(min=1e-12)
-    t = (((p - a) * direction).sum(1) / length_sq).clamp(0, 1)
-    closest = a + t[:, None] * direction
-    distance = torch.linalg.vector_norm(p - closest, dim=1)
-    batch_of = edge_face_ids.index_select(0, item) // num_faces
-    pixel = (batch_of * height + row) * width + col
+    faces_total = batch * num_faces
+    u_flat, v_flat = u.reshape(-1), v.reshape(-1)  # row-major (3 corners, B*F)
+    first = edge_slots * faces_total + edge_face_ids
+    second = ((edge_slots + 1) % 3) * faces_total + edge_face_ids
+    third = ((edge_slots + 2) % 3) * faces_total + edge_face_ids
+    start_u, start_v = u_flat.index_select(0, first), v_flat.index_select(0, first)
+    along_u = u_flat.index_select(0, second) - start_u
+    along_v = v_flat.index_select(0, second) - start_v
+    length_sq = (along_u * along_u + along_v * along_v).clamp(min=1e-12)
+    # The unit normal pointing away from the face's third corner: the edge's outside.
+    out_u, out_v = along_v / length_sq.sqrt(), -along_u / length_sq.sqrt()
+    side = (start_u - u_flat.index_select(0, third)) * out_u + (start_v - v_flat.index_select(0, third)) * out_v
+    flip = torch.where(side < 0, -1.0, 1.0)
+    out_u, out_v = out_u * flip, out_v * flip
+    edge_table = torch.stack([start_u, start_v, along_u, along_v, 1.0 / length_sq, out_u, out_v,
+                              (edge_face_ids // num_faces).to(torch.float32)], 1)  # (E, 8)
+    item, col, row = _pixel_pairs(torch.minimum(start_u, start_u + along_u) - radius, torch.maximum(start_u, start_u + along_u) + radius,
+                                  torch.minimum(start_v, start_v + along_v) - radius, torch.maximum(start_v, start_v + along_v) + radius,
+                                  height, width)
+    edge = edge_table.index_select(0, item)
+    du = col.to(torch.float32) - edge[:, 0]
+    dv = row.to(torch.float32) - edge[:, 1]
+    t = ((du * edge[:, 2] + dv * edge[:, 3]) * edge[:, 4]).clamp(0, 1)
+    off_u = du - t * edge[:, 2]
+    off_v = dv - t * edge[:, 3]
+    distance_sq = off_u * off_u + off_v * off_v
+    near = torch.nonzero(distance_sq < radius * radius).squeeze(1)
+    item, col, row, t, edge = item.index_select(0, near), col.index_select(0, near), row.index_select(0, near), t.index_select(0, near), edge.index_select(0, near)
+    distance = distance_sq.index_select(0, near).sqrt()
+    pixel = (edge[:, 7].long() * height + row) * width + col
     is_covered = covered_image.index_select(0, pixel)
     # A covered pixel only takes an edge whose far side is empty: edges of the silhouette
     # that are hidden inside the silhouette must not soften it.
-    normal = torch.stack([direction[:, 1], -direction[:, 0]], dim=1) / length_sq.sqrt()[:, None]
-    away = ((closest - opposite.index_select(0, item)) * normal).sum(1, keepdim=True).sign()
-    beyond = torch.round(closest + 0.75 * away * normal).long()
-    in_image = (beyond[:, 0] >= 0) & (beyond[:, 0] < width) & (beyond[:, 1] >= 0) & (beyond[:, 1] < height)
-    beyond_pixel = (batch_of * height + beyond[:, 1].clamp(0, height - 1)) * width + beyond[:, 0].clamp(0, width - 1)
+    beyond_u = torch.round(edge[:, 0] + t * edge[:, 2] + 0.75 * edge[:, 5]).long()
+    beyond_v = torch.round(edge[:, 1] + t * edge[:, 3] + 0.75 * edge[:, 6]).long()
+    in_image = (beyond_u >= 0) & (beyond_u < width) & (beyond_v >= 0) & (beyond_v < height)
+    beyond_pixel = (edge[:, 7].long() * height + beyond_v.clamp(0, height - 1)) * width + beyond_u.clamp(0, width - 1)
     beyond_covered = in_image & covered_image.index_select(0, beyond_pixel)
-    valid = torch.nonzero((distance < radius) & ~(is_covered & beyond_covered)).squeeze(1)
-    edge_code = flat.index_select(0, item.index_select(0, valid))
+    valid = torch.nonzero(~(is_covered & beyond_covered)).squeeze(1)
+    edge_code = flat.index_select(0, item.index_select(0, valid).long())
     nearest = torch.full((num_pixels,), _NO_KEY, dtype=torch.int64, device=device)
     nearest.scatter_reduce_(0, pixel.index_select(0, valid), _float_key(distance.index_select(0, valid), edge_code), reduce="amin")
     edge_pixel = torch.nonzero(nearest != _NO_KEY).squeeze(1)
@@ -402,10 +414,10 @@ def rasterize(
     # Covered pixels: perspective-correct barycentrics and depth of the front face.
     cu, cv, cz = _gather_corners(proj_t, global_faces, selection.covered_face)  # each (3 corners, Nc)
     pu, pv = pixel_centres(selection.covered_pixel)
-    du = cu - pu
-    dv = cv - pv
+    du0, du1, du2 = (cu - pu).unbind(0)  # unbind: one stack in backward, not a zero-fill per row
+    dv0, dv1, dv2 = (cv - pv).unbind(0)
     # Twice the signed area of the sub-triangle opposite each corner.
-    sub_area = torch.stack([du[1] * dv[2] - dv[1] * du[2], du[2] * dv[0] - dv[2] * du[0], du[0] * dv[1] - dv[0] * du[1]])
+    sub_area = torch.stack([du1 * dv2 - dv1 * du2, du2 * dv0 - dv2 * du0, du0 * dv1 - dv0 * du1])
     weighted = sub_area / cz
     inv_depth = weighted.sum(0)
     covered_bary = (weighted / inv_depth).t()  # (Nc, 3)
@@ -436,9 +448,9 @@ def rasterize(
     face_local.index_copy_(0, selection.covered_pixel, selection.covered_face % num_faces)
     face_local.index_copy_(0, outside_pixel, selection.edge_face.index_select(0, outside) % num_faces)
     # Channels-first, so that the backward of the scatter is three fast 1D gathers.
-    bary = torch.zeros(3, num_pixels, dtype=dtype, device=device)
-    bary = bary.index_copy(1, selection.covered_pixel, covered_bary.t())
-    bary = bary.index_copy(1, outside_pixel, edge_bary.index_select(0, outside).t())
+    bary = torch.zeros(3, num_pixels, dtype=dtype, device=device).index_copy(
+        1, torch.cat([selection.covered_pixel, outside_pixel]), torch.cat([covered_bary, edge_bary.index_select(0, outside)]).t()
+    )
     depth = torch.full((num_pixels,), settings.background_depth, dtype=dtype, device=device)
     depth = depth.index_copy(0, selection.covered_pixel, covered_depth)
     covered = torch.zeros(num_pixels, dtype=torch.bool, device=device)
