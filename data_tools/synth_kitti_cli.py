@@ -71,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=20, help="number of frames (default 20)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--cars", type=Path, help="ShapeNet-layout car folder (default: 40 procedural cars made in OUT/cars)")
-X
+    parser.add_argument("--config", type=Path, help="YAML with 'scene' and 'noise' sections overriding the defaults; "
+                        "configs/synth_kitti.yaml lists every field (unknown keys are errors)")
     parser.add_argument("--noise", default="default", choices=["none", "default", "harsh"], help="imperfection preset (default: default)")
     args = parser.parse_args(argv)
     if args.frames < 1:
