@@ -100,7 +100,7 @@ def _timed(step, config: dict, count: int, before_mb: float) -> dict:
 def pyrender_worker(config: dict, crops) -> dict:
     import numpy as np
 
-    from data_tools.offscreen import CV_TO_GL, OffscreenRenderer, intrinsics_camera, pyrender
+    from data_tools.offscreen import CV_TO_GL, OffscreenRenderer, intrinsics_camera, pyrender, set_intrinsics
     import trimesh
 
     template = crops.template
@@ -127,9 +127,7 @@ def pyrender_worker(config: dict, crops) -> dict:
 
     def render(i):
         nodes[i].mesh.is_visible = True
-        K = crops.K[i].numpy()
-        camera = camera_node.camera  # update in place: a new camera object per render leaks in pyrender
-        camera.fx, camera.fy, camera.cx, camera.cy = K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5
+        set_intrinsics(camera_node.camera, crops.K[i].numpy())  # in place: a new camera per render leaks
         image = renderer.render_scene(scene)
         nodes[i].mesh.is_visible = False
         return image
@@ -156,7 +154,6 @@ def save_pictures(out_dir: Path, device: str) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import torch
 
     from prior import render_mesh
     from scenes import random_cars

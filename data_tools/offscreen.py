@@ -38,12 +38,19 @@ class OffscreenImage:
 
 def intrinsics_camera(K: np.ndarray, znear: float = 0.05, zfar: float = 1000.0) -> pyrender.IntrinsicsCamera:
     """A pyrender camera equal to the 3x3 ``K`` (pixel centres at integers)."""
+    camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, znear=znear, zfar=zfar)
+    set_intrinsics(camera, K)
+    return camera
+
+
+def set_intrinsics(camera: pyrender.IntrinsicsCamera, K: np.ndarray) -> None:
+    """Point an existing pyrender camera at ``K``: OpenGL puts pixel centres at half-integers."""
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3):
         raise ValueError(f"K must be (3, 3), got {K.shape}")
     if abs(K[0, 1]) > 1e-9:
         raise ValueError("K must have zero skew for pyrender, got K[0, 1] = %g" % K[0, 1])
-    return pyrender.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=znear, zfar=zfar)
+    camera.fx, camera.fy, camera.cx, camera.cy = K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5
 
 
 class OffscreenRenderer:

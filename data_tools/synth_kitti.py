@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -243,8 +242,7 @@ def render_frame(models: list[CarModel], kinds: list[str], rng: np.random.Genera
 
     rows = []
     masks, boxes, scores = [], [], []
-    pad_h, pad_w = solo.height, solo.width
-    scale = pad_w / (2 * width)  # the solo canvas covers twice the image each way, at half size
+    scale = solo.width / (2 * width)  # the solo canvas covers twice the image each way, at half size
     K_solo = np.array([[_K[0, 0] * scale, 0, (_K[0, 2] + width / 2) * scale + 0.5 * scale - 0.5],
                        [0, _K[1, 1] * scale, (_K[1, 2] + height / 2) * scale + 0.5 * scale - 0.5], [0, 0, 1]])
     solo_scene = pyrender.Scene(bg_color=np.zeros(4))

@@ -72,13 +72,14 @@ def intrinsics(settings: ViewSettings) -> np.ndarray:
     return np.array([[f, 0.0, c], [0.0, f, c], [0.0, 0.0, 1.0]])
 
 
-def build_scene(model: CarModel, scale: float) -> tuple[pyrender.Scene, list]:
+def build_scene(model: CarModel, scale: float) -> pyrender.Scene:
+    """A pyrender scene holding ``model`` scaled to metres (``scale`` metres per unit)."""
     scene = pyrender.Scene(bg_color=np.zeros(4), ambient_light=np.full(3, 0.3))
     for mesh in model.meshes:
         metric = mesh.copy()
         metric.apply_scale(scale)
         scene.add(pyrender.Mesh.from_trimesh(metric, smooth=False))
-    return scene, []
+    return scene
 
 
 def render_views(model: CarModel, settings: ViewSettings, count: int, rng: np.random.Generator,
@@ -92,7 +93,7 @@ def render_views(model: CarModel, settings: ViewSettings, count: int, rng: np.ra
     own = renderer is None
     renderer = renderer or OffscreenRenderer((settings.size, settings.size))
     scale = model_scale(model)
-    scene, _ = build_scene(model, scale)
+    scene = build_scene(model, scale)
     K = intrinsics(settings)
     camera = scene.add(intrinsics_camera(K), pose=np.eye(4))
     light = scene.add(pyrender.DirectionalLight(color=np.ones(3), intensity=1.0), pose=np.eye(4))

@@ -219,12 +219,12 @@ def _global_faces(faces: torch.Tensor, batch: int, num_verts: int) -> torch.Tens
 
 @torch.no_grad()
 def _select(
-    proj: torch.Tensor, faces: torch.Tensor, orientation: torch.Tensor, height: int, width: int, settings: RasterSettings
+    proj: torch.Tensor, faces: torch.Tensor, global_faces: torch.Tensor, orientation: torch.Tensor, height: int, width: int,
+    settings: RasterSettings,
 ) -> _Selection:
     batch, num_verts = proj.shape[:2]
     num_faces = faces.shape[0]
     device = proj.device
-    global_faces = _global_faces(faces, batch, num_verts)
     # Structure of arrays: each of u, v, z is (3 corners, B*F), every row contiguous.
     proj_t = proj.reshape(-1, 3).t().to(torch.float32).contiguous()
     u, v, z = proj_t.gather(1, global_faces.t().reshape(1, -1).expand(3, -1)).reshape(3, 3, -1)
@@ -397,11 +397,11 @@ def rasterize(
     num_faces = faces.shape[0]
     proj = _project(verts, K)
     orientation = torch.sign(K[:, 0, 0] * K[:, 1, 1]).detach().to(torch.float32)
-    selection = _select(proj.detach(), faces, orientation, height, width, settings)
+    global_faces = _global_faces(faces, batch, num_verts)
+    selection = _select(proj.detach(), faces, global_faces, orientation, height, width, settings)
 
     device, dtype = verts.device, verts.dtype
     num_pixels = batch * height * width
-    global_faces = _global_faces(faces, batch, num_verts)
     proj_t = proj.reshape(-1, 3).t().contiguous()
 
     # Lookup tables instead of integer division: a gather is several times cheaper.
