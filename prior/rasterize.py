@@ -233,8 +233,20 @@ def _select(
     # y points down, so with positive focal lengths a face seen from outside has negative area;
     # mirroring intrinsics (fx * fy < 0) flip the sign.
     front = alive & (area * orientation.repeat_interleave(num_faces) < 0)
-    num_pixels = batch * height * width
+    covered_image, covered_pixel, covered_face = _coverage(u, v, z, area, front, height, width, num_faces)
+    edges = _nearest_edges(u, v, front, faces, covered_image, batch, height, width, settings.radius)
+    if edges is None:
+        empty = torch.zeros(0, dtype=torch.long, device=device)
+        return _Selection(covered_pixel, covered_face, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device))
+    edge_pixel, edge_face, edge_slot = edges
+    return _Selection(covered_pixel, covered_face, edge_pixel, edge_face, edge_slot, covered_image.index_select(0, edge_pixel))
 
+
+def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
+    """Front-most covering face per pixel centre: (covered image (B*H*W,) bool, covered pixels
+    (Nc,), their faces (Nc,) as flat B*F indices)."""
+    device = u.device
+    num_pixels = (u.shape[1] // num_faces) * height * width
     # Coverage: pixel centres inside front faces, z-buffered. Each face becomes four planes in
     # (u, v): its three barycentrics and its inverse depth.
     face_ids = torch.nonzero(front & (area.abs() > 1e-12)).squeeze(1)
@@ -312,18 +324,24 @@ def _select(
     covered_pixel = torch.nonzero(covered_image).squeeze(1)
     covered_row = zbuffer.index_select(0, covered_pixel) & _LOW_BITS
     covered_face = face_ids.index_select(0, covered_row)
+    return covered_image, covered_pixel, covered_face
 
+
+def _nearest_edges(u, v, front, faces, covered_image, batch: int, height: int, width: int, radius: float):
+    """Nearest silhouette edge within ``radius`` of each pixel centre, or None when there is
+    none: (pixels (Ne,), owning faces (Ne,) as flat B*F indices, edge slots (Ne,))."""
+    device = u.device
+    num_faces = faces.shape[0]
+    num_pixels = batch * height * width
     # Silhouette edges: front face next to a back-facing, culled or missing face.
-    radius = settings.radius
     neighbour = face_neighbours(faces)  # (F, 3)
     gneighbour = neighbour[None] + (torch.arange(batch, device=device) * num_faces)[:, None, None]
     gneighbour = torch.where(neighbour[None] >= 0, gneighbour, -1).reshape(-1, 3)
     neighbour_front = (gneighbour >= 0) & front.index_select(0, gneighbour.clamp(min=0).reshape(-1)).reshape(-1, 3)
     contour = front[:, None] & ~neighbour_front
-    empty = torch.zeros(0, dtype=torch.long, device=device)
     edge_face_ids, edge_slots = torch.nonzero(contour, as_tuple=True)
     if radius <= 0 or edge_face_ids.numel() == 0:
-        return _Selection(covered_pixel, covered_face, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device))
+        return None
     flat = edge_face_ids * 3 + edge_slots
     faces_total = batch * num_faces
     u_flat, v_flat = u.reshape(-1), v.reshape(-1)  # row-major (3 corners, B*F)
@@ -369,7 +387,7 @@ def _select(
     nearest.scatter_reduce_(0, pixel.index_select(0, valid), _float_key(distance.index_select(0, valid), edge_code), reduce="amin")
     edge_pixel = torch.nonzero(nearest != _NO_KEY).squeeze(1)
     code = nearest.index_select(0, edge_pixel) & _LOW_BITS
-    return _Selection(covered_pixel, covered_face, edge_pixel, code // 3, code % 3, covered_image.index_select(0, edge_pixel))
+    return edge_pixel, code // 3, code % 3
 
 
 def rasterize(
