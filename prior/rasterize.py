@@ -295,16 +295,18 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
         box_rows = (row1.index_select(0, in_bucket) - base_v + 1).clamp(0, tile).long()
         in_box = box_masks.index_select(0, box_cols * (tile + 1) + box_rows)
         # A small tolerance so that centres exactly on a shared edge are never lost to rounding.
-        lowest = torch.minimum(torch.minimum(values[:, 0], values[:, 1]), values[:, 2])
-        hit = torch.nonzero(((lowest >= -1e-6) & in_box).reshape(-1)).squeeze(1)
-        hit_face, hit_offset = hit // cells, hit % cells
+        inside = values[:, :3].amin(1) >= -1e-6
+        hit = torch.nonzero((inside & in_box).reshape(-1)).squeeze(1)
+        hit_face = hit // cells
         front_row = in_bucket.index_select(0, hit_face)
-        gface = face_ids.index_select(0, front_row)
-        col = base_u.index_select(0, hit_face).long() + hit_offset % tile
-        row = base_v.index_select(0, hit_face).long() + hit_offset // tile
-        pixels.append(((gface // num_faces) * height + row) * width + col)
+        # Pixel index = the face's top-left tile pixel + the cell's offset within the image.
+        face_pixel = ((face_ids.index_select(0, in_bucket) // num_faces) * height + base_v.long()) * width + base_u.long()
+        cell_pixel = off_v * width + off_u
+        pixels.append(face_pixel.index_select(0, hit_face) + cell_pixel.index_select(0, hit - hit_face * cells))
         faces_hit.append(front_row)
-        depths.append(1.0 / values[:, 3].reshape(-1).index_select(0, hit))
+        # 1 / z is the fourth plane: in the flat (n, 4, cells) buffer it sits 3 * cells after
+        # the first plane, which is where ``hit`` points within each face's block.
+        depths.append(1.0 / values.reshape(-1).index_select(0, hit + (hit_face * 3 + 3) * cells))
     large = torch.nonzero(span > smaller).squeeze(1)
     if large.numel():
         item, col, row = _pixel_pairs(fu_min.index_select(0, large), fu_max.index_select(0, large),
