@@ -337,10 +337,10 @@ def _nearest_edges(u, v, front, faces, covered_image, batch: int, height: int, w
     num_pixels = batch * height * width
     # Silhouette edges: front face next to a back-facing, culled or missing face.
     neighbour = face_neighbours(faces)  # (F, 3)
-    gneighbour = neighbour[None] + (torch.arange(batch, device=device) * num_faces)[:, None, None]
-    gneighbour = torch.where(neighbour[None] >= 0, gneighbour, -1).reshape(-1, 3)
-    neighbour_front = (gneighbour >= 0) & front.index_select(0, gneighbour.clamp(min=0).reshape(-1)).reshape(-1, 3)
-    contour = front[:, None] & ~neighbour_front
+    front_bf = front.reshape(batch, num_faces)
+    neighbour_front = front_bf.index_select(1, neighbour.clamp(min=0).reshape(-1)).reshape(batch, num_faces, 3)
+    neighbour_front &= (neighbour >= 0)
+    contour = (front_bf[..., None] & ~neighbour_front).reshape(-1, 3)
     edge_face_ids, edge_slots = torch.nonzero(contour, as_tuple=True)
     if radius <= 0 or edge_face_ids.numel() == 0:
         return None
