@@ -53,16 +53,14 @@ _LOW_BITS = (1 << 32) - 1
 class RasterSettings:
     """How to rasterise.
 
-    sigma: softness of the silhouette in pixels (``alpha = sigmoid(d / sigma)``). The default
-        0.4 px keeps the soft band about two pixels wide on each side; the work of the edge
-        search grows with the band (0.5 px costs about 10 % more time at 64 x 64).
+    sigma: softness of the silhouette in pixels (``alpha = sigmoid(d / sigma)``).
     blur_radius: pixels beyond which an edge no longer softens a pixel; None picks
         ``sigma * ln(99)`` (where the sigmoid has fallen to 1 %).
     near: metres; faces with a vertex closer than this are culled.
     background_depth: depth value written where no face covers the pixel centre.
     """
 
-    sigma: float = 0.4
+    sigma: float = 0.5
     blur_radius: float | None = None
     near: float = 0.05
     background_depth: float = 0.0
