@@ -14,12 +14,15 @@ OUT ?= outputs
 setup: $(STAMP)
 
 system-deps:
-	@if ldconfig -p | grep -q libOSMesa; then \
-	  echo "[setup] OSMesa already present"; \
+	@need="$(APT_PACKAGES)"; \
+	ldconfig -p | grep -q libOSMesa && need=""; \
+	$(PYTHON) -c "import venv, ensurepip" 2>/dev/null || need="$$need python3-venv"; \
+	if [ -z "$$need" ]; then \
+	  echo "[setup] system packages already present"; \
 	else \
-	  echo "[setup] installing $(APT_PACKAGES)"; \
+	  echo "[setup] installing $$need"; \
 	  $(SUDO) apt-get update -qq && \
-	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $(APT_PACKAGES); \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$need; \
 	fi
 
 # torch goes first and pinned: a looser spec would pull a multi-GB CUDA build here.
