@@ -249,7 +249,11 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
     num_pixels = (u.shape[1] // num_faces) * height * width
     # Coverage: pixel centres inside front faces, z-buffered. Each face becomes four planes in
     # (u, v): its three barycentrics and its inverse depth.
-    face_ids = torch.nonzero(front & (area.abs() > 1e-12)).squeeze(1)
+    u_min, u_max, v_min, v_max = u.amin(0), u.amax(0), v.amin(0), v.amax(0)
+    # A face whose box holds no pixel centre in one direction covers none (about a quarter of
+    # the front faces of a small crop): it takes no part in the tests.
+    holds_centre = (torch.floor(u_max) >= torch.ceil(u_min)) & (torch.floor(v_max) >= torch.ceil(v_min))
+    face_ids = torch.nonzero(front & holds_centre & (area.abs() > 1e-12)).squeeze(1)
     fu, fv, fz = (x.index_select(1, face_ids) for x in (u, v, z))  # (3 corners, Nf)
     fu_next, fv_next, fu_prev, fv_prev = fu[[1, 2, 0]], fv[[1, 2, 0]], fu[[2, 0, 1]], fv[[2, 0, 1]]
     inv_area = 1.0 / area.index_select(0, face_ids)
@@ -262,7 +266,8 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
         rows += [coef_1[corner], coef_u[corner], coef_v[corner]]
     rows += [(coef_1 * inv_z).sum(0), (coef_u * inv_z).sum(0), (coef_v * inv_z).sum(0)]
     planes = torch.stack(rows, dim=1).reshape(-1, 4, 3)  # (Nf, 4 planes, 3): value = c + a * u + b * v
-    fu_min, fu_max, fv_min, fv_max = fu.amin(0), fu.amax(0), fv.amin(0), fv.amax(0)
+    fu_min, fu_max = u_min.index_select(0, face_ids), u_max.index_select(0, face_ids)
+    fv_min, fv_max = v_min.index_select(0, face_ids), v_max.index_select(0, face_ids)
     col0 = torch.ceil(fu_min).clamp(0, width)
     col1 = torch.floor(fu_max).clamp(-1, width - 1)
     row0 = torch.ceil(fv_min).clamp(0, height)
