@@ -53,6 +53,16 @@ def set_intrinsics(camera: pyrender.IntrinsicsCamera, K: np.ndarray) -> None:
     camera.fx, camera.fy, camera.cx, camera.cy = K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5
 
 
+def pyrender_mesh(mesh: trimesh.Trimesh) -> pyrender.Mesh:
+    """A flat-shaded pyrender mesh whose material is not metallic: trimesh's conversion of OBJ
+    materials leaves pyrender's default metallic factor of 1, which renders paint nearly black."""
+    converted = pyrender.Mesh.from_trimesh(mesh, smooth=False)
+    for primitive in converted.primitives:
+        if primitive.material is not None:
+            primitive.material.metallicFactor = 0.0
+    return converted
+
+
 class OffscreenRenderer:
     """A reusable OSMesa context of one image size (creating contexts is the slow part)."""
 
@@ -87,7 +97,7 @@ class OffscreenRenderer:
         mesh = trimesh.Trimesh(np.asarray(verts, np.float64), np.asarray(faces), vertex_colors=vertex_colors, process=False)
         mesh.apply_transform(CV_TO_GL)
         scene = pyrender.Scene(ambient_light=np.ones(3), bg_color=np.zeros(4))
-        scene.add(pyrender.Mesh.from_trimesh(mesh, smooth=False))
+        scene.add(pyrender_mesh(mesh))
         scene.add(intrinsics_camera(K), pose=np.eye(4))
         flags = pyrender.RenderFlags.FLAT if vertex_colors is not None else 0
         return self.render_scene(scene, depth_only=depth_only, flags=flags)

@@ -204,7 +204,9 @@ def build_car(p: CarParameters, rng: np.random.Generator, stations: int = 48, ri
     texture = _paint(p, rng)
     from PIL import Image
 
-    visual = trimesh.visual.TextureVisuals(uv=np.concatenate(parts_uv), image=Image.fromarray(texture))
+    # White diffuse factor: the texture alone carries the colour.
+    material = trimesh.visual.material.SimpleMaterial(image=Image.fromarray(texture), diffuse=[255, 255, 255, 255])
+    visual = trimesh.visual.TextureVisuals(uv=np.concatenate(parts_uv), material=material)
     return trimesh.Trimesh(v2, np.concatenate(parts_f), visual=visual, process=False)
 
 

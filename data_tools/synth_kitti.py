@@ -24,7 +24,7 @@ import trimesh
 
 from .kitti import Calibration, Labels
 from .noise import NoiseConfig, noisy_depth, noisy_mask
-from .offscreen import CV_TO_GL, OffscreenRenderer, intrinsics_camera, pyrender
+from .offscreen import CV_TO_GL, OffscreenRenderer, intrinsics_camera, pyrender, pyrender_mesh
 from .shapenet import CarModel
 
 IMAGE_SIZE = (375, 1242)
@@ -218,7 +218,7 @@ def render_frame(models: list[CarModel], kinds: list[str], rng: np.random.Genera
     road_half = lanes * rng.uniform(3.2, 3.7) + rng.uniform(1.5, 2.5)
     scene = pyrender.Scene(bg_color=np.zeros(4), ambient_light=np.full(3, rng.uniform(0.7, 1.0)))
     for part in _static_scene(rng, config, road_half):
-        scene.add(pyrender.Mesh.from_trimesh(part, smooth=False), pose=CV_TO_GL)
+        scene.add(pyrender_mesh(part), pose=CV_TO_GL)
     scene.add(intrinsics_camera(_K, znear=0.3, zfar=400.0), pose=_camera2_pose())
     # The sun: pyrender lights shine along their -z; tilt it down and sideways at random.
     light = trimesh.transformations.rotation_matrix(rng.uniform(-1.2, -0.4), [1, 0, 0]) @ trimesh.transformations.rotation_matrix(rng.uniform(-1, 1), [0, 1, 0])
@@ -227,7 +227,7 @@ def render_frame(models: list[CarModel], kinds: list[str], rng: np.random.Genera
     nodes, poses = [], []
     for car in cars:
         pose = CV_TO_GL @ _object_to_camera(car)
-        mesh_nodes = [scene.add(pyrender.Mesh.from_trimesh(m, smooth=False), pose=pose) for m in car.model.meshes]
+        mesh_nodes = [scene.add(pyrender_mesh(m), pose=pose) for m in car.model.meshes]
         nodes.append(mesh_nodes)
         poses.append(pose)
     image = renderer.render_scene(scene)
@@ -250,7 +250,7 @@ def render_frame(models: list[CarModel], kinds: list[str], rng: np.random.Genera
     for i, car in enumerate(cars):
         visible = instances == i + 1
         count = int(visible.sum())
-        added = [solo_scene.add(pyrender.Mesh.from_trimesh(m, smooth=False), pose=poses[i]) for m in car.model.meshes]
+        added = [solo_scene.add(pyrender_mesh(m), pose=poses[i]) for m in car.model.meshes]
         full = solo.render_scene(solo_scene, depth_only=True).depth > 0
         for node in added:
             solo_scene.remove_node(node)

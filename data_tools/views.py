@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .offscreen import CV_TO_GL, OffscreenRenderer, intrinsics_camera, pyrender
+from .offscreen import CV_TO_GL, OffscreenRenderer, intrinsics_camera, pyrender, pyrender_mesh
 from .shapenet import CarModel
 
 KITTI_MEAN_LENGTH = 3.88
@@ -78,7 +78,7 @@ def build_scene(model: CarModel, scale: float) -> pyrender.Scene:
     for mesh in model.meshes:
         metric = mesh.copy()
         metric.apply_scale(scale)
-        scene.add(pyrender.Mesh.from_trimesh(metric, smooth=False))
+        scene.add(pyrender_mesh(metric))
     return scene
 
 
