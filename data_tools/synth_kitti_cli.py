@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
                "cars": str(cars_root), "car_models": len(models)}
     _write_bytes(args.out / "synth_summary.json", json.dumps(summary, indent=1).encode())
     print(f"{args.frames} frames in {training}; depth abs-rel of the estimate vs depth_gt: {summary['depth_abs_rel']:.3f}")
-    print(f"fit-kitti --kitti-root {training} --detections {training / 'detections.json'} --depth {folders['depth']}")
+    print(f"fitter inputs: --kitti-root {training} --detections {training / 'detections.json'} --depth {folders['depth']}")
     return 0
 
 

@@ -159,3 +159,11 @@ def test_make_cars_and_render_views_commands(tmp_path, capsys):
     assert "3 already done, 1 to render" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         render_views_main(["--models", str(tmp_path / "nothing"), "--out", str(tmp_path / "v2")])
+
+
+def test_render_views_in_parallel_processes(tmp_path):
+    for index in range(2):
+        write_car(tmp_path / "cars", 3, index)
+    args = ["--models", str(tmp_path / "cars"), "--out", str(tmp_path / "views"), "--views", "1", "--size", "24", "--workers", "2"]
+    assert render_views_main(args) == 0
+    assert len(list((tmp_path / "views").glob("*.npz"))) == 2
