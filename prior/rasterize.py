@@ -107,6 +107,7 @@ class _Selection:
     edge_face: torch.Tensor  # (Ne,) flat index into B*F
     edge_slot: torch.Tensor  # (Ne,) 0..2: edge from corner slot to corner slot + 1
     edge_covered: torch.Tensor  # (Ne,) bool
+    covered_image: torch.Tensor  # (B*H*W,) bool
 
 
 def check_mesh(verts: torch.Tensor, faces: torch.Tensor) -> dict:
@@ -237,9 +238,9 @@ def _select(
     edges = _nearest_edges(u, v, front, faces, covered_image, batch, height, width, settings.radius)
     if edges is None:
         empty = torch.zeros(0, dtype=torch.long, device=device)
-        return _Selection(covered_pixel, covered_face, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device))
+        return _Selection(covered_pixel, covered_face, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device), covered_image)
     edge_pixel, edge_face, edge_slot = edges
-    return _Selection(covered_pixel, covered_face, edge_pixel, edge_face, edge_slot, covered_image.index_select(0, edge_pixel))
+    return _Selection(covered_pixel, covered_face, edge_pixel, edge_face, edge_slot, covered_image.index_select(0, edge_pixel), covered_image)
 
 
 def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
@@ -445,7 +446,7 @@ def rasterize(
     sub_area = torch.stack([du1 * dv2 - dv1 * du2, du2 * dv0 - dv2 * du0, du0 * dv1 - dv0 * du1])
     weighted = sub_area / cz
     inv_depth = weighted.sum(0)
-    covered_bary = (weighted / inv_depth).t()  # (Nc, 3)
+    covered_bary = weighted / inv_depth  # (3, Nc)
     covered_depth = sub_area.sum(0) / inv_depth
 
     # Pixels near the silhouette: signed distance to the edge; surface point for uncovered ones.
@@ -474,12 +475,11 @@ def rasterize(
     face_local.index_copy_(0, outside_pixel, selection.edge_face.index_select(0, outside) % num_faces)
     # Channels-first, so that the backward of the scatter is three fast 1D gathers.
     bary = torch.zeros(3, num_pixels, dtype=dtype, device=device).index_copy(
-        1, torch.cat([selection.covered_pixel, outside_pixel]), torch.cat([covered_bary, edge_bary.index_select(0, outside)]).t()
+        1, torch.cat([selection.covered_pixel, outside_pixel]), torch.cat([covered_bary, edge_bary.index_select(0, outside).t()], 1)
     )
     depth = torch.full((num_pixels,), settings.background_depth, dtype=dtype, device=device)
     depth = depth.index_copy(0, selection.covered_pixel, covered_depth)
-    covered = torch.zeros(num_pixels, dtype=torch.bool, device=device)
-    covered[selection.covered_pixel] = True
+    covered = selection.covered_image
     signed_distance = torch.where(covered, math.inf, -math.inf).to(dtype)
     signed_distance = signed_distance.index_copy(0, selection.edge_pixel, signed)
     shape = (batch, height, width)
