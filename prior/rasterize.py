@@ -47,6 +47,8 @@ from .checks import check_image_size, check_tensor
 
 _NO_KEY = torch.iinfo(torch.int64).max
 _LOW_BITS = (1 << 32) - 1
+_TILES = (4, 8, 16)
+_TILE_PAD = _TILES[-1] - 1
 
 
 @dataclass(frozen=True)
@@ -247,39 +249,40 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
     """Front-most covering face per pixel centre: (covered image (B*H*W,) bool, covered pixels
     (Nc,), their faces (Nc,) as flat B*F indices)."""
     device = u.device
-    num_pixels = (u.shape[1] // num_faces) * height * width
-    # Coverage: pixel centres inside front faces, z-buffered. Each face becomes four planes in
-    # (u, v): its three barycentrics and its inverse depth.
-    u_min, u_max, v_min, v_max = u.amin(0), u.amax(0), v.amin(0), v.amax(0)
-    # A face whose box holds no pixel centre in one direction covers none (about a quarter of
-    # the front faces of a small crop): it takes no part in the tests.
-    holds_centre = (torch.floor(u_max) >= torch.ceil(u_min)) & (torch.floor(v_max) >= torch.ceil(v_min))
-    face_ids = torch.nonzero(front & holds_centre & (area.abs() > 1e-12)).squeeze(1)
+    batch = u.shape[1] // num_faces
+    # Pixel-centre box of each face, clipped to the image.
+    col0 = torch.ceil(u.amin(0)).clamp(min=0)
+    col1 = torch.floor(u.amax(0)).clamp(max=width - 1)
+    row0 = torch.ceil(v.amin(0)).clamp(min=0)
+    row1 = torch.floor(v.amax(0)).clamp(max=height - 1)
+    # A face whose clipped box holds no pixel centre (about a quarter of the front faces of a
+    # small crop) takes no part in the tests.
+    face_ids = torch.nonzero(front & (col1 >= col0) & (row1 >= row0) & (area.abs() > 1e-12)).squeeze(1)
     fu, fv, fz = (x.index_select(1, face_ids) for x in (u, v, z))  # (3 corners, Nf)
-    fu_next, fv_next, fu_prev, fv_prev = fu[[1, 2, 0]], fv[[1, 2, 0]], fu[[2, 0, 1]], fv[[2, 0, 1]]
+    col0, col1, row0, row1 = (x.index_select(0, face_ids) for x in (col0, col1, row0, row1))
+    # Each face becomes four planes in (u, v), value = c + a * u + b * v: its three screen
+    # barycentrics and its inverse depth.
+    fu_next, fv_next, fu_prev, fv_prev = fu.roll(-1, 0), fv.roll(-1, 0), fu.roll(1, 0), fv.roll(1, 0)
     inv_area = 1.0 / area.index_select(0, face_ids)
-    coef_u = (fv_next - fv_prev) * inv_area  # (3, Nf)
-    coef_v = (fu_prev - fu_next) * inv_area
-    coef_1 = (fu_next * fv_prev - fv_next * fu_prev) * inv_area
+    coef_a = (fv_next - fv_prev) * inv_area  # (3, Nf)
+    coef_b = (fu_prev - fu_next) * inv_area
+    coef_c = (fu_next * fv_prev - fv_next * fu_prev) * inv_area
     inv_z = 1.0 / fz
     rows = []
     for corner in range(3):
-        rows += [coef_1[corner], coef_u[corner], coef_v[corner]]
-    rows += [(coef_1 * inv_z).sum(0), (coef_u * inv_z).sum(0), (coef_v * inv_z).sum(0)]
-    planes = torch.stack(rows, dim=1).reshape(-1, 4, 3)  # (Nf, 4 planes, 3): value = c + a * u + b * v
-    fu_min, fu_max = u_min.index_select(0, face_ids), u_max.index_select(0, face_ids)
-    fv_min, fv_max = v_min.index_select(0, face_ids), v_max.index_select(0, face_ids)
-    col0 = torch.ceil(fu_min).clamp(0, width)
-    col1 = torch.floor(fu_max).clamp(-1, width - 1)
-    row0 = torch.ceil(fv_min).clamp(0, height)
-    row1 = torch.floor(fv_max).clamp(-1, height - 1)
+        rows += [coef_c[corner], coef_a[corner], coef_b[corner]]
+    rows += [(coef_c * inv_z).sum(0), (coef_a * inv_z).sum(0), (coef_b * inv_z).sum(0)]
+    planes = torch.stack(rows, dim=1).reshape(-1, 4, 3)  # (Nf, 4 planes, c / a / b)
+    # The z-buffer has ``_TILE_PAD`` spare columns and rows, so that a tile reaching past the
+    # image's right or bottom border needs no clipping; they are cut off at the end.
+    padded_width, padded_height = width + _TILE_PAD, height + _TILE_PAD
+    face_pixel = ((face_ids // num_faces) * padded_height + row0.long()) * padded_width + col0.long()
     span = torch.maximum(col1 - col0, row1 - row0) + 1  # pixel centres along the longer side
-    no_long = torch.zeros(0, dtype=torch.long, device=device)
-    pixels, faces_hit, depths = [no_long], [no_long], [torch.zeros(0, device=device)]
+    pixels, keys = [], []
     smaller = torch.zeros_like(span)
     # Faces whose box fits an S x S tile are tested on the whole tile with one matrix product
     # (no per-candidate gathers); the few larger faces enumerate their boxes pair by pair.
-    for tile in (4, 8, 16):
+    for tile in _TILES:
         in_bucket = torch.nonzero((span > smaller) & (span <= tile)).squeeze(1)
         smaller = torch.full_like(span, tile)
         count = in_bucket.numel()
@@ -289,46 +292,36 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
         offsets = torch.arange(cells, device=device)
         off_u, off_v = offsets % tile, offsets // tile
         grid = torch.stack([torch.ones(cells, device=device), off_u.float(), off_v.float()])
-        base_u, base_v = col0.index_select(0, in_bucket), row0.index_select(0, in_bucket)
-        plane = planes.index_select(0, in_bucket)  # (n, 4, 3)
-        shifted = plane[..., 0] + plane[..., 1] * base_u[:, None] + plane[..., 2] * base_v[:, None]
-        coefficients = torch.stack([shifted, plane[..., 1], plane[..., 2]], dim=2)  # (n, 4, 3)
-        values = (coefficients.reshape(-1, 3) @ grid).reshape(count, 4, cells)
-        # Which cells of the tile lie in the face's box, looked up by the box's size.
-        sizes = torch.arange(tile + 1, device=device)
-        box_masks = ((off_u < sizes[:, None, None]) & (off_v < sizes[None, :, None])).reshape(-1, cells)
-        box_cols = (col1.index_select(0, in_bucket) - base_u + 1).clamp(0, tile).long()
-        box_rows = (row1.index_select(0, in_bucket) - base_v + 1).clamp(0, tile).long()
-        in_box = box_masks.index_select(0, box_cols * (tile + 1) + box_rows)
+        plane = planes.index_select(0, in_bucket)  # (n, 4, 3), a copy
+        # Planes relative to the tile's top-left pixel centre: small numbers, no cancellation.
+        plane[..., 0] += plane[..., 1] * col0.index_select(0, in_bucket)[:, None] + plane[..., 2] * row0.index_select(0, in_bucket)[:, None]
+        values = (plane.reshape(-1, 3) @ grid).reshape(count, 4, cells)
         # A small tolerance so that centres exactly on a shared edge are never lost to rounding.
-        inside = values[:, :3].amin(1) >= -1e-6
-        hit = torch.nonzero((inside & in_box).reshape(-1)).squeeze(1)
-        hit_face = hit // cells
-        front_row = in_bucket.index_select(0, hit_face)
-        # Pixel index = the face's top-left tile pixel + the cell's offset within the image.
-        face_pixel = ((face_ids.index_select(0, in_bucket) // num_faces) * height + base_v.long()) * width + base_u.long()
-        cell_pixel = off_v * width + off_u
-        pixels.append(face_pixel.index_select(0, hit_face) + cell_pixel.index_select(0, hit - hit_face * cells))
-        faces_hit.append(front_row)
-        # 1 / z is the fourth plane: in the flat (n, 4, cells) buffer it sits 3 * cells after
-        # the first plane, which is where ``hit`` points within each face's block.
-        depths.append(1.0 / values.reshape(-1).index_select(0, hit + (hit_face * 3 + 3) * cells))
+        inside = torch.minimum(torch.minimum(values[:, 0], values[:, 1]), values[:, 2]) >= -1e-6
+        hit = torch.nonzero(inside.reshape(-1)).squeeze(1)
+        hit_face = hit >> (cells.bit_length() - 1)
+        cell_pixel = off_v * padded_width + off_u
+        pixels.append(face_pixel.index_select(0, in_bucket).index_select(0, hit_face) + cell_pixel.index_select(0, hit & (cells - 1)))
+        # Inverse depth, the fourth plane, sits 3 * cells after the first in each face's block.
+        inv_depth = values.reshape(-1).index_select(0, hit + (hit_face * 3 + 3) * cells)
+        keys.append(_float_key(inv_depth, in_bucket.index_select(0, hit_face)))
     large = torch.nonzero(span > smaller).squeeze(1)
     if large.numel():
-        item, col, row = _pixel_pairs(fu_min.index_select(0, large), fu_max.index_select(0, large),
-                                      fv_min.index_select(0, large), fv_max.index_select(0, large), height, width)
-        plane = planes.index_select(0, large.index_select(0, item.long()))
+        item, col, row = _pixel_pairs(col0.index_select(0, large), col1.index_select(0, large),
+                                      row0.index_select(0, large), row1.index_select(0, large), height, width)
+        plane = planes.index_select(0, large.index_select(0, item.long()))  # (n, 4, 3)
         values = plane[..., 0] + plane[..., 1] * col.to(torch.float32)[:, None] + plane[..., 2] * row.to(torch.float32)[:, None]
         inside = torch.nonzero((values[:, :3] >= -1e-6).all(1)).squeeze(1)
         front_row = large.index_select(0, item.index_select(0, inside).long())
-        gface = face_ids.index_select(0, front_row)
-        pixels.append(((gface // num_faces) * height + row.index_select(0, inside)) * width + col.index_select(0, inside))
-        faces_hit.append(front_row)
-        depths.append(1.0 / values[:, 3].index_select(0, inside))
-    pixel, front_row, depth = torch.cat(pixels), torch.cat(faces_hit), torch.cat(depths)
-    zbuffer = torch.full((num_pixels,), _NO_KEY, dtype=torch.int64, device=device)
-    zbuffer.scatter_reduce_(0, pixel, _float_key(depth, front_row), reduce="amin")
-    covered_image = zbuffer != _NO_KEY
+        pixels.append(((face_ids.index_select(0, front_row) // num_faces) * padded_height + row.index_select(0, inside)) * padded_width
+                      + col.index_select(0, inside))
+        keys.append(_float_key(values[:, 3].index_select(0, inside), front_row))
+    # Inverse depth is the high half of the key, so the largest key is the front-most face.
+    zbuffer = torch.zeros(batch * padded_height * padded_width, dtype=torch.int64, device=device)
+    if pixels:
+        zbuffer.scatter_reduce_(0, torch.cat(pixels), torch.cat(keys), reduce="amax")
+    zbuffer = zbuffer.view(batch, padded_height, padded_width)[:, :height, :width].reshape(-1)
+    covered_image = zbuffer > 0
     covered_pixel = torch.nonzero(covered_image).squeeze(1)
     covered_row = zbuffer.index_select(0, covered_pixel) & _LOW_BITS
     covered_face = face_ids.index_select(0, covered_row)
