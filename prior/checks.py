@@ -56,7 +56,9 @@ def check_tensor(
         raise ValueError(f"{name} must be a floating-point tensor, got {value.dtype}")
     if floating is False and (value.is_floating_point() or value.is_complex()):
         raise ValueError(f"{name} must be an integer tensor, got {value.dtype}")
-    if finite and value.numel() and not bool(torch.isfinite(value).all()):
+    # The sum of finite values is finite unless it overflows, so the exact test runs only
+    # then: one reduction instead of an elementwise pass on the hot path.
+    if finite and value.numel() and not bool(torch.isfinite(value.sum())) and not bool(torch.isfinite(value).all()):
         raise ValueError(f"{name} must be finite, got {int((~torch.isfinite(value)).sum())} non-finite values")
     return sizes
 

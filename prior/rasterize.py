@@ -206,18 +206,19 @@ def _float_key(values: torch.Tensor, low: torch.Tensor) -> torch.Tensor:
 
 
 def _gather_corners(proj_t: torch.Tensor, global_faces: torch.Tensor, face_ids: torch.Tensor) -> torch.Tensor:
-    """(3, B*V) projected vertices, (B*F, 3) global faces, (N,) ids -> (3 coords, 3 corners, N).
+    """(3, B*V) projected vertices, (3, B*F) global faces, (N,) ids -> (3 coords, 3 corners, N).
 
     ``gather`` on a channels-first copy: its backward (a scatter-add) is several times faster
     on the CPU than that of a row ``index_select``.
     """
-    vertex_ids = global_faces.index_select(0, face_ids).t().reshape(1, -1)
+    vertex_ids = global_faces.index_select(1, face_ids).reshape(1, -1)
     return proj_t.gather(1, vertex_ids.expand(3, -1)).reshape(3, 3, -1)
 
 
 def _global_faces(faces: torch.Tensor, batch: int, num_verts: int) -> torch.Tensor:
+    """(F, 3) faces -> (3 corners, B*F) indices into the batch's flat (B*V) vertices."""
     offsets = torch.arange(batch, device=faces.device, dtype=faces.dtype) * num_verts
-    return (faces[None] + offsets[:, None, None]).reshape(-1, 3)
+    return (faces.t()[:, None, :] + offsets[None, :, None]).reshape(3, -1)
 
 
 @torch.no_grad()
@@ -230,7 +231,7 @@ def _select(
     device = proj.device
     # Structure of arrays: each of u, v, z is (3 corners, B*F), every row contiguous.
     proj_t = proj.reshape(-1, 3).t().to(torch.float32).contiguous()
-    u, v, z = proj_t.gather(1, global_faces.t().reshape(1, -1).expand(3, -1)).reshape(3, 3, -1)
+    u, v, z = proj_t.gather(1, global_faces.reshape(1, -1).expand(3, -1)).reshape(3, 3, -1)
     area = (u[1] - u[0]) * (v[2] - v[0]) - (v[1] - v[0]) * (u[2] - u[0])
     alive = z.amin(0) >= settings.near
     # y points down, so with positive focal lengths a face seen from outside has negative area;
