@@ -344,7 +344,6 @@ def _nearest_edges(u, v, front, faces, covered_image, batch: int, height: int, w
     edge_face_ids, edge_slots = torch.nonzero(contour, as_tuple=True)
     if radius <= 0 or edge_face_ids.numel() == 0:
         return None
-    flat = edge_face_ids * 3 + edge_slots
     faces_total = batch * num_faces
     u_flat, v_flat = u.reshape(-1), v.reshape(-1)  # row-major (3 corners, B*F)
     first = edge_slots * faces_total + edge_face_ids
@@ -359,37 +358,39 @@ def _nearest_edges(u, v, front, faces, covered_image, batch: int, height: int, w
     side = (start_u - u_flat.index_select(0, third)) * out_u + (start_v - v_flat.index_select(0, third)) * out_v
     flip = torch.where(side < 0, -1.0, 1.0)
     out_u, out_v = out_u * flip, out_v * flip
-    edge_table = torch.stack([start_u, start_v, along_u, along_v, 1.0 / length_sq, out_u, out_v,
-                              (edge_face_ids // num_faces).to(torch.float32)], 1)  # (E, 8)
+    # Structure of arrays, one row per quantity, so each candidate gathers contiguous rows.
+    edge_table = torch.stack([start_u, start_v, along_u, along_v, 1.0 / length_sq, 0.75 * out_u, 0.75 * out_v])  # (7, E)
+    image_start = (edge_face_ids // num_faces) * (height * width)
     item, col, row = _pixel_pairs(torch.minimum(start_u, start_u + along_u) - radius, torch.maximum(start_u, start_u + along_u) + radius,
                                   torch.minimum(start_v, start_v + along_v) - radius, torch.maximum(start_v, start_v + along_v) + radius,
                                   height, width)
-    edge = edge_table.index_select(0, item)
-    du = col.to(torch.float32) - edge[:, 0]
-    dv = row.to(torch.float32) - edge[:, 1]
-    t = ((du * edge[:, 2] + dv * edge[:, 3]) * edge[:, 4]).clamp(0, 1)
-    off_u = du - t * edge[:, 2]
-    off_v = dv - t * edge[:, 3]
+    start_u, start_v, along_u, along_v, inv_length_sq, beyond_u, beyond_v = edge_table.index_select(1, item)
+    du = col.to(torch.float32) - start_u
+    dv = row.to(torch.float32) - start_v
+    t = ((du * along_u + dv * along_v) * inv_length_sq).clamp(0, 1)
+    # The centre's offset from the nearest point of the edge.
+    off_u = du - t * along_u
+    off_v = dv - t * along_v
     distance_sq = off_u * off_u + off_v * off_v
-    near = torch.nonzero(distance_sq < radius * radius).squeeze(1)
-    item, col, row, t, edge = item.index_select(0, near), col.index_select(0, near), row.index_select(0, near), t.index_select(0, near), edge.index_select(0, near)
-    distance = distance_sq.index_select(0, near).sqrt()
-    pixel = (edge[:, 7].long() * height + row) * width + col
-    is_covered = covered_image.index_select(0, pixel)
+    image_start = image_start.index_select(0, item)
+    pixel = image_start + row * width + col
     # A covered pixel only takes an edge whose far side is empty: edges of the silhouette
-    # that are hidden inside the silhouette must not soften it.
-    beyond_u = torch.round(edge[:, 0] + t * edge[:, 2] + 0.75 * edge[:, 5]).long()
-    beyond_v = torch.round(edge[:, 1] + t * edge[:, 3] + 0.75 * edge[:, 6]).long()
+    # that are hidden inside the silhouette must not soften it. The far side is looked up
+    # 0.75 px out from the nearest point of the edge.
+    beyond_u = torch.round(col - off_u + beyond_u).to(torch.int64)
+    beyond_v = torch.round(row - off_v + beyond_v).to(torch.int64)
     in_image = (beyond_u >= 0) & (beyond_u < width) & (beyond_v >= 0) & (beyond_v < height)
-    beyond_pixel = (edge[:, 7].long() * height + beyond_v.clamp(0, height - 1)) * width + beyond_u.clamp(0, width - 1)
-    beyond_covered = in_image & covered_image.index_select(0, beyond_pixel)
-    valid = torch.nonzero(~(is_covered & beyond_covered)).squeeze(1)
-    edge_code = flat.index_select(0, item.index_select(0, valid).long())
+    beyond_pixel = image_start + beyond_v.clamp(0, height - 1) * width + beyond_u.clamp(0, width - 1)
+    hidden = covered_image.index_select(0, pixel) & in_image & covered_image.index_select(0, beyond_pixel)
+    # Squared distances order like distances; candidates beyond the radius or hidden get the
+    # key that never wins.
+    keep = (distance_sq < radius * radius) & ~hidden
+    key = torch.where(keep, _float_key(distance_sq, item), _NO_KEY)
     nearest = torch.full((num_pixels,), _NO_KEY, dtype=torch.int64, device=device)
-    nearest.scatter_reduce_(0, pixel.index_select(0, valid), _float_key(distance.index_select(0, valid), edge_code), reduce="amin")
+    nearest.scatter_reduce_(0, pixel, key, reduce="amin")
     edge_pixel = torch.nonzero(nearest != _NO_KEY).squeeze(1)
-    code = nearest.index_select(0, edge_pixel) & _LOW_BITS
-    return edge_pixel, code // 3, code % 3
+    edge = nearest.index_select(0, edge_pixel) & _LOW_BITS
+    return edge_pixel, edge_face_ids.index_select(0, edge), edge_slots.index_select(0, edge)
 
 
 def rasterize(
