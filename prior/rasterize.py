@@ -127,24 +127,38 @@ def check_mesh(verts: torch.Tensor, faces: torch.Tensor) -> dict:
     return sizes
 
 
-_NEIGHBOUR_CACHE: list[tuple[torch.Tensor, torch.Tensor]] = []
+@dataclass
+class _Topology:
+    """What every render of one face list needs again: adjacency and batch-offset faces."""
+
+    faces: torch.Tensor
+    neighbours: torch.Tensor
+    global_faces: dict[tuple[int, int], torch.Tensor]
+
+
+_TOPOLOGY_CACHE: list[_Topology] = []
+
+
+def _topology(faces: torch.Tensor) -> _Topology:
+    # The last few topologies are kept (checked by exact equality of ``faces``): the fitter
+    # and the trainer render one face list thousands of times.
+    for known in _TOPOLOGY_CACHE:
+        if known.faces.shape == faces.shape and known.faces.device == faces.device and torch.equal(known.faces, faces):
+            return known
+    entry = _Topology(faces.clone(), _face_neighbours(faces), {})
+    _TOPOLOGY_CACHE.insert(0, entry)
+    del _TOPOLOGY_CACHE[4:]
+    return entry
 
 
 def face_neighbours(faces: torch.Tensor) -> torch.Tensor:
     """For each face edge slot (corner k to k + 1), the face across that edge.
 
     faces: (F, 3) int64. Returns (F, 3) int64, -1 where the edge is on an open border.
-    The last few answers are kept (checked by exact equality of ``faces``), because every
-    render of a batch sharing one topology needs the same adjacency.
+    Answers are cached per face list (see ``_topology``).
     """
     check_tensor(faces, "faces", ("F", 3), floating=False)
-    for known, answer in _NEIGHBOUR_CACHE:
-        if known.shape == faces.shape and known.device == faces.device and torch.equal(known, faces):
-            return answer
-    answer = _face_neighbours(faces)
-    _NEIGHBOUR_CACHE.insert(0, (faces.clone(), answer))
-    del _NEIGHBOUR_CACHE[4:]
-    return answer
+    return _topology(faces).neighbours
 
 
 def _face_neighbours(faces: torch.Tensor) -> torch.Tensor:
@@ -211,14 +225,19 @@ def _gather_corners(proj_t: torch.Tensor, global_faces: torch.Tensor, face_ids: 
     ``gather`` on a channels-first copy: its backward (a scatter-add) is several times faster
     on the CPU than that of a row ``index_select``.
     """
-    vertex_ids = global_faces.index_select(1, face_ids).reshape(1, -1)
+    vertex_ids = global_faces.gather(1, face_ids[None].expand(3, -1)).reshape(1, -1)
     return proj_t.gather(1, vertex_ids.expand(3, -1)).reshape(3, 3, -1)
 
 
 def _global_faces(faces: torch.Tensor, batch: int, num_verts: int) -> torch.Tensor:
-    """(F, 3) faces -> (3 corners, B*F) indices into the batch's flat (B*V) vertices."""
-    offsets = torch.arange(batch, device=faces.device, dtype=faces.dtype) * num_verts
-    return (faces.t()[:, None, :] + offsets[None, :, None]).reshape(3, -1)
+    """(F, 3) faces -> (3 corners, B*F) indices into the batch's flat (B*V) vertices (cached)."""
+    known = _topology(faces).global_faces
+    if (batch, num_verts) not in known:
+        if len(known) >= 4:
+            known.clear()
+        offsets = torch.arange(batch, device=faces.device, dtype=faces.dtype) * num_verts
+        known[(batch, num_verts)] = (faces.t()[:, None, :] + offsets[None, :, None]).reshape(3, -1)
+    return known[(batch, num_verts)]
 
 
 @torch.no_grad()
