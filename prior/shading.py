@@ -31,8 +31,11 @@ def interpolate(attributes: torch.Tensor, fragments: Fragments) -> torch.Tensor:
     table = attributes.reshape(-1, 3 * channels).t()
     corner_values = table.gather(1, face[None].expand(3 * channels, -1)).reshape(3, channels, -1)
     # bary is zero where no face is seen, so those pixels come out zero without a mask.
-    bary = fragments.bary.reshape(-1, 3).t()[:, None]  # (3, 1, B*H*W)
-    values = (corner_values * bary).sum(0)  # (C, B*H*W)
+    # One product per corner: the backward then reduces over channels along the outer
+    # dimension, which is much faster than reducing a middle one.
+    bary = fragments.bary.reshape(-1, 3).t()[:, None].unbind(0)  # 3 x (1, B*H*W)
+    corners = corner_values.unbind(0)  # 3 x (C, B*H*W)
+    values = torch.addcmul(torch.addcmul(corners[0] * bary[0], corners[1], bary[1]), corners[2], bary[2])
     return values.t().reshape(batch, height, width, channels)
 
 
@@ -70,12 +73,12 @@ def sample_texture(
     # own tile.
     atlas = textures.reshape(1, num_textures * num_tiles * size, size, channels).permute(0, 3, 1, 2)
     half_texel = 0.5 / size
-    u = uv[..., 0].clamp(half_texel, 1 - half_texel)
-    v = uv[..., 1].clamp(half_texel, 1 - half_texel)
-    row = texture_index.to(uv.dtype)[:, None, None] * num_tiles + tile.clamp(0, num_tiles - 1).to(uv.dtype)
-    x = u * 2.0 - 1.0
-    y = (v + row) * (2.0 / (num_textures * num_tiles)) - 1.0
-    grid = torch.stack([x, y], dim=-1).reshape(1, -1, 1, 2).to(textures.dtype)
+    row = texture_index[:, None, None] * num_tiles + tile.clamp(0, num_tiles - 1)
+    # grid_sample's normalised coordinates: x = 2 u - 1 and y = 2 (v + row) / rows - 1.
+    rows = num_textures * num_tiles
+    offset = torch.stack([torch.full_like(row, -1, dtype=textures.dtype), row.to(textures.dtype) * (2.0 / rows) - 1.0], dim=-1)
+    scale = torch.tensor([2.0, 2.0 / rows], dtype=textures.dtype, device=uv.device)
+    grid = torch.addcmul(offset, uv.clamp(half_texel, 1 - half_texel).to(textures.dtype), scale).reshape(1, -1, 1, 2)
     samples = torch.nn.functional.grid_sample(atlas, grid, mode="bilinear", padding_mode="border", align_corners=False)
     return samples.reshape(channels, *uv.shape[:3]).permute(1, 2, 3, 0)
 
@@ -91,5 +94,5 @@ def composite(colors: torch.Tensor, alpha: torch.Tensor, background: torch.Tenso
     """Blend ``colors (B, H, W, C)`` over ``background`` (a scalar, (C,) or (B, H, W, C)) with ``alpha (B, H, W)``."""
     sizes = check_tensor(colors, "colors", ("B", "H", "W", "C"), floating=True)
     check_tensor(alpha, "alpha", ("B", "H", "W"), sizes, floating=True)
-    weight = alpha[..., None]
-    return colors * weight + (1 - weight) * background
+    background = torch.as_tensor(background, dtype=colors.dtype, device=colors.device)
+    return torch.lerp(background, colors, alpha[..., None])
