@@ -278,10 +278,14 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
     # A face whose clipped box holds no pixel centre (about a quarter of the front faces of a
     # small crop) takes no part in the tests.
     face_ids = torch.nonzero(front & (col1 >= col0) & (row1 >= row0) & (area.abs() > 1e-12)).squeeze(1)
-    fu, fv, fz = (x.index_select(1, face_ids) for x in (u, v, z))  # (3 corners, Nf)
     col0, col1, row0, row1 = (x.index_select(0, face_ids) for x in (col0, col1, row0, row1))
-    # Each face becomes four planes in (u, v), value = c + a * u + b * v: its three screen
-    # barycentrics and its inverse depth.
+    # Corners relative to the face's first pixel centre (col0, row0), the origin of its tile:
+    # small numbers, so the plane coefficients below lose nothing to cancellation.
+    fu = u.index_select(1, face_ids) - col0
+    fv = v.index_select(1, face_ids) - row0
+    fz = z.index_select(1, face_ids)  # (3 corners, Nf)
+    # Each face becomes four planes in tile coordinates, value = c + a * du + b * dv: its
+    # three screen barycentrics and its inverse depth.
     fu_next, fv_next, fu_prev, fv_prev = fu.roll(-1, 0), fv.roll(-1, 0), fu.roll(1, 0), fv.roll(1, 0)
     inv_area = 1.0 / area.index_select(0, face_ids)
     coef_a = (fv_next - fv_prev) * inv_area  # (3, Nf)
@@ -312,25 +316,25 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
         offsets = torch.arange(cells, device=device)
         off_u, off_v = offsets % tile, offsets // tile
         grid = torch.stack([torch.ones(cells, device=device), off_u.float(), off_v.float()])
-        plane = planes.index_select(0, in_bucket)  # (n, 4, 3), a copy
-        # Planes relative to the tile's top-left pixel centre: small numbers, no cancellation.
-        plane[..., 0] += plane[..., 1] * col0.index_select(0, in_bucket)[:, None] + plane[..., 2] * row0.index_select(0, in_bucket)[:, None]
-        values = (plane.reshape(-1, 3) @ grid).reshape(count, 4, cells)
+        # Plane-major, so that each plane's values over the tiles are one contiguous block.
+        plane = planes.index_select(0, in_bucket).transpose(0, 1).reshape(-1, 3)  # (4 * n, 3)
+        values = (plane @ grid).reshape(4, count * cells)
         # A small tolerance so that centres exactly on a shared edge are never lost to rounding.
-        inside = torch.minimum(torch.minimum(values[:, 0], values[:, 1]), values[:, 2]) >= -1e-6
-        hit = torch.nonzero(inside.reshape(-1)).squeeze(1)
+        inside = torch.minimum(torch.minimum(values[0], values[1]), values[2]) >= -1e-6
+        hit = torch.nonzero(inside).squeeze(1)
         hit_face = hit >> (cells.bit_length() - 1)
         cell_pixel = off_v * padded_width + off_u
         pixels.append(face_pixel.index_select(0, in_bucket).index_select(0, hit_face) + cell_pixel.index_select(0, hit & (cells - 1)))
-        # Inverse depth, the fourth plane, sits 3 * cells after the first in each face's block.
-        inv_depth = values.reshape(-1).index_select(0, hit + (hit_face * 3 + 3) * cells)
-        keys.append(_float_key(inv_depth, in_bucket.index_select(0, hit_face)))
+        keys.append(_float_key(values[3].index_select(0, hit), in_bucket.index_select(0, hit_face)))
     large = torch.nonzero(span > smaller).squeeze(1)
     if large.numel():
         item, col, row = _pixel_pairs(col0.index_select(0, large), col1.index_select(0, large),
                                       row0.index_select(0, large), row1.index_select(0, large), height, width)
-        plane = planes.index_select(0, large.index_select(0, item.long()))  # (n, 4, 3)
-        values = plane[..., 0] + plane[..., 1] * col.to(torch.float32)[:, None] + plane[..., 2] * row.to(torch.float32)[:, None]
+        face_row = large.index_select(0, item.long())
+        plane = planes.index_select(0, face_row)  # (n, 4, 3)
+        tile_u = (col - col0.index_select(0, face_row))[:, None]
+        tile_v = (row - row0.index_select(0, face_row))[:, None]
+        values = plane[..., 0] + plane[..., 1] * tile_u + plane[..., 2] * tile_v
         inside = torch.nonzero((values[:, :3] >= -1e-6).all(1)).squeeze(1)
         front_row = large.index_select(0, item.index_select(0, inside).long())
         pixels.append(((face_ids.index_select(0, front_row) // num_faces) * padded_height + row.index_select(0, inside)) * padded_width
