@@ -468,33 +468,37 @@ def rasterize(
     covered_depth = sub_area.sum(0) / inv_depth
 
     # Pixels near the silhouette: signed distance to the edge; surface point for uncovered ones.
-    edge_corners = _gather_corners(proj_t, global_faces, selection.edge_face)  # (3 coords, 3 corners, Ne)
-    slot = torch.nn.functional.one_hot(selection.edge_slot, 3).to(dtype)
-    slot_next = slot[:, [2, 0, 1]]
-    start = (edge_corners * slot.t()).sum(1).t()  # (Ne, 3): u, v, z of the edge's first corner
-    end = (edge_corners * slot_next.t()).sum(1).t()
-    eu, ev = pixel_centres(selection.edge_pixel)
-    du, dv = end[:, 0] - start[:, 0], end[:, 1] - start[:, 1]
-    t = (((eu - start[:, 0]) * du + (ev - start[:, 1]) * dv) / (du * du + dv * dv).clamp(min=1e-20)).clamp(0, 1)
-    offset_u = eu - (start[:, 0] + t * du)
-    offset_v = ev - (start[:, 1] + t * dv)
+    faces_total = batch * num_faces
+    slot_next = (selection.edge_slot + 1) % 3
+    ends = torch.cat([selection.edge_slot * faces_total + selection.edge_face, slot_next * faces_total + selection.edge_face])
+    end_ids = global_faces.reshape(-1).index_select(0, ends)
+    # u, v, z of the edge's first and second corner, each (Ne,); unbind: one stack in backward.
+    su, eu_end, sv, ev_end, sz, ez = proj_t.gather(1, end_ids[None].expand(3, -1)).reshape(6, -1).unbind(0)
+    pu, pv = pixel_centres(selection.edge_pixel)
+    du, dv = eu_end - su, ev_end - sv
+    from_u, from_v = pu - su, pv - sv
+    t = ((from_u * du + from_v * dv) / (du * du + dv * dv).clamp(min=1e-20)).clamp(0, 1)
+    offset_u = from_u - t * du
+    offset_v = from_v - t * dv
     # The tiny epsilon keeps the gradient finite for a centre exactly on the edge.
     distance = torch.sqrt(offset_u * offset_u + offset_v * offset_v + 1e-12)
     signed = torch.where(selection.edge_covered, distance, -distance)
-    # Screen-space t to the parameter of the 3D edge point that projects there.
-    w_end = t / end[:, 2]
-    s = w_end / ((1 - t) / start[:, 2] + w_end)
-    edge_bary = slot * (1 - s)[:, None] + slot_next * s[:, None]
-
+    # Uncovered pixels take the edge point as their surface point: screen-space t to the
+    # parameter of the 3D edge point that projects there.
     outside = torch.nonzero(~selection.edge_covered).squeeze(1)
     outside_pixel = selection.edge_pixel.index_select(0, outside)
+    t, sz, ez = (x.index_select(0, outside) for x in (t, sz, ez))
+    w_end = t / ez
+    s = w_end / ((1 - t) / sz + w_end)
+
     face_local = torch.full((num_pixels,), -1, dtype=torch.long, device=device)
     face_local.index_copy_(0, selection.covered_pixel, selection.covered_face % num_faces)
     face_local.index_copy_(0, outside_pixel, selection.edge_face.index_select(0, outside) % num_faces)
-    # Channels-first, so that the backward of the scatter is three fast 1D gathers.
-    bary = torch.zeros(3, num_pixels, dtype=dtype, device=device).index_copy(
-        1, torch.cat([selection.covered_pixel, outside_pixel]), torch.cat([covered_bary, edge_bary.index_select(0, outside).t()], 1)
-    )
+    # Channels-first, so that the backward of each scatter is a fast 1D gather; an edge point
+    # has weight 1 - s on the edge's first corner and s on its second.
+    bary = torch.zeros(3, num_pixels, dtype=dtype, device=device).index_copy(1, selection.covered_pixel, covered_bary)
+    edge_slots = torch.cat([selection.edge_slot.index_select(0, outside), slot_next.index_select(0, outside)])
+    bary = bary.reshape(-1).index_copy(0, edge_slots * num_pixels + outside_pixel.repeat(2), torch.cat([1 - s, s])).reshape(3, -1)
     depth = torch.full((num_pixels,), settings.background_depth, dtype=dtype, device=device)
     depth = depth.index_copy(0, selection.covered_pixel, covered_depth)
     covered = selection.covered_image
