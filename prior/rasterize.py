@@ -47,7 +47,7 @@ from .checks import check_image_size, check_tensor
 
 _NO_KEY = torch.iinfo(torch.int64).max
 _LOW_BITS = (1 << 32) - 1
-_TILES = (4, 8, 16)
+_TILES = (2, 4, 8, 16)
 _TILE_PAD = _TILES[-1] - 1
 
 
@@ -301,32 +301,41 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
     # image's right or bottom border needs no clipping; they are cut off at the end.
     padded_width, padded_height = width + _TILE_PAD, height + _TILE_PAD
     face_pixel = ((face_ids // num_faces) * padded_height + row0.long()) * padded_width + col0.long()
-    span = torch.maximum(col1 - col0, row1 - row0) + 1  # pixel centres along the longer side
+    # Faces are grouped by the tile (power-of-two columns x rows) that holds their box. Each
+    # group is tested on whole tiles with one matrix product (no per-candidate gathers); the
+    # few faces too large for any tile enumerate their boxes pair by pair.
+    tile_sizes = torch.tensor(_TILES, device=device, dtype=col0.dtype)
+    size_u = torch.bucketize(col1 - col0 + 1, tile_sizes)  # index into _TILES, len(_TILES) if larger
+    size_v = torch.bucketize(row1 - row0 + 1, tile_sizes)
+    group = size_u * (len(_TILES) + 1) + size_v
+    order = torch.argsort(group)
+    counts = torch.bincount(group, minlength=(len(_TILES) + 1) ** 2).tolist()
     pixels, keys = [], []
-    smaller = torch.zeros_like(span)
-    # Faces whose box fits an S x S tile are tested on the whole tile with one matrix product
-    # (no per-candidate gathers); the few larger faces enumerate their boxes pair by pair.
-    for tile in _TILES:
-        in_bucket = torch.nonzero((span > smaller) & (span <= tile)).squeeze(1)
-        smaller = torch.full_like(span, tile)
-        count = in_bucket.numel()
-        if count == 0:
+    large = []
+    for index, members in enumerate(order.split(counts)):
+        if members.numel() == 0:
             continue
-        cells = tile * tile
+        which_u, which_v = divmod(index, len(_TILES) + 1)
+        if which_u == len(_TILES) or which_v == len(_TILES):
+            large.append(members)
+            continue
+        tile_u, tile_v = _TILES[which_u], _TILES[which_v]
+        cells = tile_u * tile_v
+        count = members.numel()
         offsets = torch.arange(cells, device=device)
-        off_u, off_v = offsets % tile, offsets // tile
+        off_u, off_v = offsets % tile_u, offsets // tile_u
         grid = torch.stack([torch.ones(cells, device=device), off_u.float(), off_v.float()])
         # Plane-major, so that each plane's values over the tiles are one contiguous block.
-        plane = planes.index_select(0, in_bucket).transpose(0, 1).reshape(-1, 3)  # (4 * n, 3)
+        plane = planes.index_select(0, members).transpose(0, 1).reshape(-1, 3)  # (4 * n, 3)
         values = (plane @ grid).reshape(4, count * cells)
         # A small tolerance so that centres exactly on a shared edge are never lost to rounding.
         inside = torch.minimum(torch.minimum(values[0], values[1]), values[2]) >= -1e-6
         hit = torch.nonzero(inside).squeeze(1)
         hit_face = hit >> (cells.bit_length() - 1)
         cell_pixel = off_v * padded_width + off_u
-        pixels.append(face_pixel.index_select(0, in_bucket).index_select(0, hit_face) + cell_pixel.index_select(0, hit & (cells - 1)))
-        keys.append(_float_key(values[3].index_select(0, hit), in_bucket.index_select(0, hit_face)))
-    large = torch.nonzero(span > smaller).squeeze(1)
+        pixels.append(face_pixel.index_select(0, members).index_select(0, hit_face) + cell_pixel.index_select(0, hit & (cells - 1)))
+        keys.append(_float_key(values[3].index_select(0, hit), members.index_select(0, hit_face)))
+    large = torch.cat(large) if large else torch.zeros(0, dtype=torch.long, device=device)
     if large.numel():
         item, col, row = _pixel_pairs(col0.index_select(0, large), col1.index_select(0, large),
                                       row0.index_select(0, large), row1.index_select(0, large), height, width)
