@@ -308,7 +308,7 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
     size_u = torch.bucketize(col1 - col0 + 1, tile_sizes)  # index into _TILES, len(_TILES) if larger
     size_v = torch.bucketize(row1 - row0 + 1, tile_sizes)
     group = size_u * (len(_TILES) + 1) + size_v
-    order = torch.argsort(group)
+    order = torch.sort(group.to(torch.int32), stable=True).indices
     counts = torch.bincount(group, minlength=(len(_TILES) + 1) ** 2).tolist()
     pixels, keys = [], []
     large = []
