@@ -104,7 +104,9 @@ class Fragments:
 @dataclass(frozen=True)
 class _Selection:
     covered_pixel: torch.Tensor  # (Nc,) flat index into B*H*W
-    covered_face: torch.Tensor  # (Nc,) flat index into B*F
+    covered_row: torch.Tensor  # (Nc,) index into face_ids
+    face_ids: torch.Tensor  # (Nf,) flat index into B*F of the faces that cover pixel centres
+    face_origin: torch.Tensor  # (2, Nf) float32 pixel centre (column, row) at each face's box corner
     edge_pixel: torch.Tensor  # (Ne,) flat index into B*H*W
     edge_face: torch.Tensor  # (Ne,) flat index into B*F
     edge_slot: torch.Tensor  # (Ne,) 0..2: edge from corner slot to corner slot + 1
@@ -256,18 +258,20 @@ def _select(
     # y points down, so with positive focal lengths a face seen from outside has negative area;
     # mirroring intrinsics (fx * fy < 0) flip the sign.
     front = alive & (area * orientation.repeat_interleave(num_faces) < 0)
-    covered_image, covered_pixel, covered_face = _coverage(u, v, z, area, front, height, width, num_faces)
+    covered_image, covered_pixel, covered_row, face_ids, face_origin = _coverage(u, v, z, area, front, height, width, num_faces)
+    covered = (covered_pixel, covered_row, face_ids, face_origin)
     edges = _nearest_edges(u, v, front, faces, covered_image, batch, height, width, settings.radius)
     if edges is None:
         empty = torch.zeros(0, dtype=torch.long, device=device)
-        return _Selection(covered_pixel, covered_face, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device), covered_image)
+        return _Selection(*covered, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device), covered_image)
     edge_pixel, edge_face, edge_slot = edges
-    return _Selection(covered_pixel, covered_face, edge_pixel, edge_face, edge_slot, covered_image.index_select(0, edge_pixel), covered_image)
+    return _Selection(*covered, edge_pixel, edge_face, edge_slot, covered_image.index_select(0, edge_pixel), covered_image)
 
 
 def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
-    """Front-most covering face per pixel centre: (covered image (B*H*W,) bool, covered pixels
-    (Nc,), their faces (Nc,) as flat B*F indices)."""
+    """Front-most covering face per pixel centre: covered image (B*H*W,) bool, covered pixels
+    (Nc,), their faces (Nc,) as rows of the tested faces (Nf,) (flat B*F indices), and those
+    faces' box corners (2, Nf)."""
     device = u.device
     batch = u.shape[1] // num_faces
     # Pixel-centre box of each face, clipped to the image.
@@ -357,8 +361,7 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
     covered_image = zbuffer > 0
     covered_pixel = torch.nonzero(covered_image).squeeze(1)
     covered_row = zbuffer.index_select(0, covered_pixel) & _LOW_BITS
-    covered_face = face_ids.index_select(0, covered_row)
-    return covered_image, covered_pixel, covered_face
+    return covered_image, covered_pixel, covered_row, face_ids, torch.stack([col0, row0])
 
 
 def _nearest_edges(u, v, front, faces, covered_image, batch: int, height: int, width: int, radius: float):
@@ -464,17 +467,28 @@ def rasterize(
     def pixel_centres(pixel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return column_of.index_select(0, pixel), row_of.index_select(0, pixel)
 
-    # Covered pixels: perspective-correct barycentrics and depth of the front face.
-    cu, cv, cz = _gather_corners(proj_t, global_faces, selection.covered_face)  # each (3 corners, Nc)
+    # Covered pixels: perspective-correct barycentrics and depth of the front face. Per face,
+    # twice the signed area of the sub-triangle opposite corner k, seen from a pixel centre at
+    # (x, y) from the face's box corner, is affine: c_k + a_k x + b_k y. Divided by the corner's
+    # depth these are the unnormalised perspective-correct weights, so each face becomes a small
+    # table (computed once however many pixels it covers) and each pixel two multiply-adds.
+    cu, cv, cz = _gather_corners(proj_t, global_faces, selection.face_ids)  # each (3 corners, Nf)
+    origin_u, origin_v = selection.face_origin.to(dtype)
+    du, dv = cu - origin_u, cv - origin_v
+    du_next, dv_next, du_prev, dv_prev = du.roll(-1, 0), dv.roll(-1, 0), du.roll(1, 0), dv.roll(1, 0)
+    coef_c = du_next * dv_prev - dv_next * du_prev
+    # 1 / (area z_k): the weights become barycentrics over depth, which sum to 1 / depth.
+    scale = 1.0 / (cz * coef_c.sum(0))  # the sub-areas add up to twice the face's area
+    table = torch.cat([coef_c * scale, (dv_next - dv_prev) * scale, (du_prev - du_next) * scale])  # (9, Nf)
+    row = selection.covered_row
+    weight_c, weight_a, weight_b = table.gather(1, row[None].expand(9, -1)).reshape(3, 3, -1).unbind(0)
     pu, pv = pixel_centres(selection.covered_pixel)
-    du0, du1, du2 = (cu - pu).unbind(0)  # unbind: one stack in backward, not a zero-fill per row
-    dv0, dv1, dv2 = (cv - pv).unbind(0)
-    # Twice the signed area of the sub-triangle opposite each corner.
-    sub_area = torch.stack([du1 * dv2 - dv1 * du2, du2 * dv0 - dv2 * du0, du0 * dv1 - dv0 * du1])
-    weighted = sub_area / cz
-    inv_depth = weighted.sum(0)
-    covered_bary = weighted / inv_depth  # (3, Nc)
-    covered_depth = sub_area.sum(0) / inv_depth
+    x = pu - origin_u.index_select(0, row)
+    y = pv - origin_v.index_select(0, row)
+    weighted = torch.addcmul(torch.addcmul(weight_c, weight_a, x), weight_b, y)  # (3, Nc)
+    covered_depth = 1.0 / weighted.sum(0)
+    covered_bary = weighted * covered_depth
+    covered_face = selection.face_ids.index_select(0, row)
 
     # Pixels near the silhouette: signed distance to the edge; surface point for uncovered ones.
     faces_total = batch * num_faces
@@ -501,7 +515,7 @@ def rasterize(
     s = w_end / ((1 - t) / sz + w_end)
 
     face_local = torch.full((num_pixels,), -1, dtype=torch.long, device=device)
-    face_local.index_copy_(0, selection.covered_pixel, selection.covered_face % num_faces)
+    face_local.index_copy_(0, selection.covered_pixel, covered_face % num_faces)
     face_local.index_copy_(0, outside_pixel, selection.edge_face.index_select(0, outside) % num_faces)
     # Channels-first, so that the backward of each scatter is a fast 1D gather; an edge point
     # has weight 1 - s on the edge's first corner and s on its second.
