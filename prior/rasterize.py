@@ -285,9 +285,9 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
     col0, col1, row0, row1 = (x.index_select(0, face_ids) for x in (col0, col1, row0, row1))
     # Corners relative to the face's first pixel centre (col0, row0), the origin of its tile:
     # small numbers, so the plane coefficients below lose nothing to cancellation.
-    fu = u.index_select(1, face_ids) - col0
-    fv = v.index_select(1, face_ids) - row0
-    fz = z.index_select(1, face_ids)  # (3 corners, Nf)
+    # gather rather than index_select along dimension 1: several times faster on the CPU.
+    by_face = face_ids[None].expand(3, -1)
+    fu, fv, fz = u.gather(1, by_face) - col0, v.gather(1, by_face) - row0, z.gather(1, by_face)  # (3 corners, Nf)
     # Each face becomes four planes in tile coordinates, value = c + a * du + b * dv: its
     # three screen barycentrics and its inverse depth.
     fu_next, fv_next, fu_prev, fv_prev = fu.roll(-1, 0), fv.roll(-1, 0), fu.roll(1, 0), fv.roll(1, 0)
@@ -373,7 +373,7 @@ def _nearest_edges(u, v, front, faces, covered_image, batch: int, height: int, w
     # Silhouette edges: front face next to a back-facing, culled or missing face.
     neighbour = face_neighbours(faces)  # (F, 3)
     front_bf = front.reshape(batch, num_faces)
-    neighbour_front = front_bf.index_select(1, neighbour.clamp(min=0).reshape(-1)).reshape(batch, num_faces, 3)
+    neighbour_front = front_bf.gather(1, neighbour.clamp(min=0).reshape(1, -1).expand(batch, -1)).reshape(batch, num_faces, 3)
     neighbour_front &= (neighbour >= 0)
     contour = (front_bf[..., None] & ~neighbour_front).reshape(-1, 3)
     edge_face_ids, edge_slots = torch.nonzero(contour, as_tuple=True)
@@ -399,7 +399,7 @@ def _nearest_edges(u, v, front, faces, covered_image, batch: int, height: int, w
     item, col, row = _pixel_pairs(torch.minimum(start_u, start_u + along_u) - radius, torch.maximum(start_u, start_u + along_u) + radius,
                                   torch.minimum(start_v, start_v + along_v) - radius, torch.maximum(start_v, start_v + along_v) + radius,
                                   height, width)
-    start_u, start_v, along_u, along_v, inv_length_sq, beyond_u, beyond_v = edge_table.index_select(1, item)
+    start_u, start_v, along_u, along_v, inv_length_sq, beyond_u, beyond_v = edge_table.gather(1, item[None].expand(7, -1))
     du = col.to(torch.float32) - start_u
     dv = row.to(torch.float32) - start_v
     t = ((du * along_u + dv * along_v) * inv_length_sq).clamp(0, 1)
