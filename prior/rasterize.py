@@ -244,15 +244,14 @@ def _global_faces(faces: torch.Tensor, batch: int, num_verts: int) -> torch.Tens
 
 @torch.no_grad()
 def _select(
-    proj: torch.Tensor, faces: torch.Tensor, global_faces: torch.Tensor, orientation: torch.Tensor, height: int, width: int,
-    settings: RasterSettings,
+    proj_t: torch.Tensor, faces: torch.Tensor, global_faces: torch.Tensor, orientation: torch.Tensor, batch: int, height: int,
+    width: int, settings: RasterSettings,
 ) -> _Selection:
-    batch, num_verts = proj.shape[:2]
+    """proj_t: (3, B*V) projected vertices (u, v, z), any float dtype; selection runs in float32."""
     num_faces = faces.shape[0]
-    device = proj.device
+    device = proj_t.device
     # Structure of arrays: each of u, v, z is (3 corners, B*F), every row contiguous.
-    proj_t = proj.reshape(-1, 3).t().to(torch.float32).contiguous()
-    u, v, z = proj_t.gather(1, global_faces.reshape(1, -1).expand(3, -1)).reshape(3, 3, -1)
+    u, v, z = proj_t.to(torch.float32).gather(1, global_faces.reshape(1, -1).expand(3, -1)).reshape(3, 3, -1)
     area = (u[1] - u[0]) * (v[2] - v[0]) - (v[1] - v[0]) * (u[2] - u[0])
     alive = z.amin(0) >= settings.near
     # y points down, so with positive focal lengths a face seen from outside has negative area;
@@ -454,11 +453,11 @@ def rasterize(
     proj = _project(verts, K)
     orientation = torch.sign(K[:, 0, 0] * K[:, 1, 1]).detach().to(torch.float32)
     global_faces = _global_faces(faces, batch, num_verts)
-    selection = _select(proj.detach(), faces, global_faces, orientation, height, width, settings)
+    proj_t = proj.reshape(-1, 3).t().contiguous()  # (3, B*V): u, v, z rows
+    selection = _select(proj_t.detach(), faces, global_faces, orientation, batch, height, width, settings)
 
     device, dtype = verts.device, verts.dtype
     num_pixels = batch * height * width
-    proj_t = proj.reshape(-1, 3).t().contiguous()
 
     # Lookup tables instead of integer division: a gather is several times cheaper.
     column_of = torch.arange(width, device=device, dtype=dtype).repeat(batch * height)
