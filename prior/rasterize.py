@@ -2,17 +2,20 @@
 
 Two stages, in the spirit of nvdiffrast and PyTorch3D:
 
-1. *Selection* (no gradients, vectorised "kernel"): every front-facing triangle enumerates the
-   pixel centres inside its bounding box and a z-buffer (``scatter_reduce`` over packed int64
-   keys: depth bits, then face id) keeps the front-most covering face of each pixel. Silhouette
-   edges (an edge between a front-facing and a back-facing or culled face, whose far side is
-   empty) enumerate the pixels within ``blur_radius`` of them and the nearest one is kept.
-   The work is proportional to the covered area plus the silhouette length times the blur
-   radius; there is no pixels x faces tensor.
-2. *Recompute* (differentiable, plain PyTorch): for the selected (pixel, face) and
-   (pixel, edge) pairs, the barycentrics, perspective-correct depth and the signed distance to
-   the silhouette are recomputed from the projected vertices, so autograd gives exact gradients
-   of these quantities with respect to ``verts`` and ``K``.
+1. *Selection* (no gradients, vectorised "kernel"): every front-facing triangle is tested on
+   the pixel centres of a small power-of-two tile holding its box (one matrix product per tile
+   shape evaluates its planes) and a z-buffer (``scatter_reduce`` over packed int64 keys:
+   inverse-depth bits, then face id) keeps the front-most covering face of each pixel.
+   Silhouette edges (an edge between a front-facing and a back-facing or culled face, whose far
+   side is empty) enumerate the pixels within ``blur_radius`` of them and the nearest one is
+   kept. The work is proportional to the covered area plus the silhouette length times the
+   blur radius; there is no pixels x faces tensor.
+2. *Recompute* (differentiable, plain PyTorch): each candidate face's perspective-correct
+   barycentric weights are planes in screen space, computed once per face from the projected
+   vertices (the selection tests the same planes, detached); covered pixels evaluate their
+   face's planes, and for the (pixel, edge) pairs the signed distance to the silhouette is
+   recomputed. Autograd gives exact gradients of barycentrics, depth and distance with
+   respect to ``verts`` and ``K``.
 
 Conventions and choices:
 
@@ -102,11 +105,21 @@ class Fragments:
 
 
 @dataclass(frozen=True)
+class _Candidates:
+    """Faces of the batch, seen from the camera (no gradients, float32)."""
+
+    u: torch.Tensor  # (3 corners, B*F) pixel column of each corner
+    v: torch.Tensor  # (3 corners, B*F) pixel row
+    z: torch.Tensor  # (3 corners, B*F) camera depth
+    front: torch.Tensor  # (B*F,) bool: in front of the near plane and facing the camera
+    face_ids: torch.Tensor  # (Nf,) flat B*F index of the front faces whose box holds pixel centres
+    box: torch.Tensor  # (4, Nf) first column, last column, first row, last row of pixel centres
+
+
+@dataclass(frozen=True)
 class _Selection:
     covered_pixel: torch.Tensor  # (Nc,) flat index into B*H*W
-    covered_row: torch.Tensor  # (Nc,) index into face_ids
-    face_ids: torch.Tensor  # (Nf,) flat index into B*F of the faces that cover pixel centres
-    face_origin: torch.Tensor  # (2, Nf) float32 pixel centre (column, row) at each face's box corner
+    covered_row: torch.Tensor  # (Nc,) index into the candidates' face_ids
     edge_pixel: torch.Tensor  # (Ne,) flat index into B*H*W
     edge_face: torch.Tensor  # (Ne,) flat index into B*F
     edge_slot: torch.Tensor  # (Ne,) 0..2: edge from corner slot to corner slot + 1
@@ -243,13 +256,11 @@ def _global_faces(faces: torch.Tensor, batch: int, num_verts: int) -> torch.Tens
 
 
 @torch.no_grad()
-def _select(
-    proj_t: torch.Tensor, faces: torch.Tensor, global_faces: torch.Tensor, orientation: torch.Tensor, batch: int, height: int,
-    width: int, settings: RasterSettings,
-) -> _Selection:
-    """proj_t: (3, B*V) projected vertices (u, v, z), any float dtype; selection runs in float32."""
-    num_faces = faces.shape[0]
-    device = proj_t.device
+def _candidates(
+    proj_t: torch.Tensor, global_faces: torch.Tensor, orientation: torch.Tensor, num_faces: int, height: int, width: int,
+    settings: RasterSettings,
+) -> _Candidates:
+    """proj_t: (3, B*V) projected vertices (u, v, z), any float dtype; this runs in float32."""
     # Structure of arrays: each of u, v, z is (3 corners, B*F), every row contiguous.
     u, v, z = proj_t.to(torch.float32).gather(1, global_faces.reshape(1, -1).expand(3, -1)).reshape(3, 3, -1)
     area = (u[1] - u[0]) * (v[2] - v[0]) - (v[1] - v[0]) * (u[2] - u[0])
@@ -257,49 +268,66 @@ def _select(
     # y points down, so with positive focal lengths a face seen from outside has negative area;
     # mirroring intrinsics (fx * fy < 0) flip the sign.
     front = alive & (area * orientation.repeat_interleave(num_faces) < 0)
-    covered_image, covered_pixel, covered_row, face_ids, face_origin = _coverage(u, v, z, area, front, height, width, num_faces)
-    covered = (covered_pixel, covered_row, face_ids, face_origin)
-    edges = _nearest_edges(u, v, front, faces, covered_image, batch, height, width, settings.radius)
-    if edges is None:
-        empty = torch.zeros(0, dtype=torch.long, device=device)
-        return _Selection(*covered, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device), covered_image)
-    edge_pixel, edge_face, edge_slot = edges
-    return _Selection(*covered, edge_pixel, edge_face, edge_slot, covered_image.index_select(0, edge_pixel), covered_image)
-
-
-def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
-    """Front-most covering face per pixel centre: covered image (B*H*W,) bool, covered pixels
-    (Nc,), their faces (Nc,) as rows of the tested faces (Nf,) (flat B*F indices), and those
-    faces' box corners (2, Nf)."""
-    device = u.device
-    batch = u.shape[1] // num_faces
     # Pixel-centre box of each face, clipped to the image.
     col0 = torch.ceil(u.amin(0)).clamp(min=0)
     col1 = torch.floor(u.amax(0)).clamp(max=width - 1)
     row0 = torch.ceil(v.amin(0)).clamp(min=0)
     row1 = torch.floor(v.amax(0)).clamp(max=height - 1)
     # A face whose clipped box holds no pixel centre (about a quarter of the front faces of a
-    # small crop) takes no part in the tests.
+    # small crop) takes no part in the coverage tests.
     face_ids = torch.nonzero(front & (col1 >= col0) & (row1 >= row0) & (area.abs() > 1e-12)).squeeze(1)
-    col0, col1, row0, row1 = (x.index_select(0, face_ids) for x in (col0, col1, row0, row1))
-    # Corners relative to the face's first pixel centre (col0, row0), the origin of its tile:
-    # small numbers, so the plane coefficients below lose nothing to cancellation.
-    # gather rather than index_select along dimension 1: several times faster on the CPU.
-    by_face = face_ids[None].expand(3, -1)
-    fu, fv, fz = u.gather(1, by_face) - col0, v.gather(1, by_face) - row0, z.gather(1, by_face)  # (3 corners, Nf)
-    # Each face becomes four planes in tile coordinates, value = c + a * du + b * dv: its
-    # three screen barycentrics and its inverse depth.
-    fu_next, fv_next, fu_prev, fv_prev = fu.roll(-1, 0), fv.roll(-1, 0), fu.roll(1, 0), fv.roll(1, 0)
-    inv_area = 1.0 / area.index_select(0, face_ids)
-    coef_a = (fv_next - fv_prev) * inv_area  # (3, Nf)
-    coef_b = (fu_prev - fu_next) * inv_area
-    coef_c = (fu_next * fv_prev - fv_next * fu_prev) * inv_area
-    inv_z = 1.0 / fz
-    rows = []
-    for corner in range(3):
-        rows += [coef_c[corner], coef_a[corner], coef_b[corner]]
-    rows += [(coef_c * inv_z).sum(0), (coef_a * inv_z).sum(0), (coef_b * inv_z).sum(0)]
-    planes = torch.stack(rows, dim=1).reshape(-1, 4, 3)  # (Nf, 4 planes, c / a / b)
+    box = torch.stack([col0, col1, row0, row1]).gather(1, face_ids[None].expand(4, -1))
+    return _Candidates(u, v, z, front, face_ids, box)
+
+
+def _weight_planes(proj_t: torch.Tensor, global_faces: torch.Tensor, candidates: _Candidates) -> torch.Tensor:
+    """Perspective-correct barycentric weights of the candidate faces as planes (differentiable).
+
+    Twice the signed area of the sub-triangle opposite corner k, seen from a pixel centre at
+    (x, y) from the face's box corner (first column, first row), is affine: c_k + a_k x + b_k y.
+    Divided by twice the face's area and the corner's depth z_k it is lambda_k / z_k, so the
+    three weights sum to 1 / depth and normalised they are the barycentrics. Returns
+    (3: c / a / b, 3 corners, Nf) in the dtype of ``proj_t``.
+    """
+    cu, cv, cz = _gather_corners(proj_t, global_faces, candidates.face_ids)  # each (3 corners, Nf)
+    # Relative to the box corner: small numbers, so the coefficients lose nothing to cancellation.
+    du, dv = cu - candidates.box[0].to(cu.dtype), cv - candidates.box[2].to(cu.dtype)
+    du_next, dv_next, du_prev, dv_prev = du.roll(-1, 0), dv.roll(-1, 0), du.roll(1, 0), dv.roll(1, 0)
+    coef_c = du_next * dv_prev - dv_next * du_prev
+    scale = 1.0 / (cz * coef_c.sum(0))  # the sub-areas add up to twice the face's area
+    return torch.stack([coef_c * scale, (dv_next - dv_prev) * scale, (du_prev - du_next) * scale])
+
+
+@torch.no_grad()
+def _select(
+    candidates: _Candidates, weights: torch.Tensor, faces: torch.Tensor, batch: int, height: int, width: int,
+    settings: RasterSettings,
+) -> _Selection:
+    """weights: (3, 3, Nf) planes from ``_weight_planes``, detached."""
+    device = weights.device
+    covered_image, covered_pixel, covered_row = _coverage(candidates, weights.to(torch.float32), batch, height, width, faces.shape[0])
+    edges = _nearest_edges(candidates.u, candidates.v, candidates.front, faces, covered_image, batch, height, width, settings.radius)
+    if edges is None:
+        empty = torch.zeros(0, dtype=torch.long, device=device)
+        return _Selection(covered_pixel, covered_row, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device), covered_image)
+    edge_pixel, edge_face, edge_slot = edges
+    return _Selection(covered_pixel, covered_row, edge_pixel, edge_face, edge_slot, covered_image.index_select(0, edge_pixel), covered_image)
+
+
+def _coverage(candidates: _Candidates, weights: torch.Tensor, batch: int, height: int, width: int, num_faces: int):
+    """Front-most covering face per pixel centre, from the candidates' weight planes (3, 3, Nf):
+    covered image (B*H*W,) bool, covered pixels (Nc,) and their faces (Nc,) as rows of the
+    candidates' face_ids."""
+    device = weights.device
+    face_ids = candidates.face_ids
+    col0, col1, row0, row1 = candidates.box
+    # Four planes a face in tile coordinates, value = c + a * du + b * dv: the three weights
+    # (the centre is inside when all are >= 0) and their sum, the inverse depth. The weights get
+    # a tolerance of 1e-6 in barycentric units (1e-6 / z_k in weight units), so that centres
+    # exactly on a shared edge are never lost to rounding.
+    tolerance = 1e-6 / candidates.z.gather(1, face_ids[None].expand(3, -1))
+    tested = torch.stack([weights[0] + tolerance, weights[1], weights[2]])
+    planes = torch.cat([tested, weights.sum(1, keepdim=True)], 1).permute(2, 1, 0).contiguous()  # (Nf, 4 planes, c / a / b)
     # The z-buffer has ``_TILE_PAD`` spare columns and rows, so that a tile reaching past the
     # image's right or bottom border needs no clipping; they are cut off at the end.
     padded_width, padded_height = width + _TILE_PAD, height + _TILE_PAD
@@ -331,8 +359,7 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
         # Plane-major, so that each plane's values over the tiles are one contiguous block.
         plane = planes.index_select(0, members).transpose(0, 1).reshape(-1, 3)  # (4 * n, 3)
         values = (plane @ grid).reshape(4, count * cells)
-        # A small tolerance so that centres exactly on a shared edge are never lost to rounding.
-        inside = torch.minimum(torch.minimum(values[0], values[1]), values[2]) >= -1e-6
+        inside = torch.minimum(torch.minimum(values[0], values[1]), values[2]) >= 0
         hit = torch.nonzero(inside).squeeze(1)
         hit_face = hit >> (cells.bit_length() - 1)
         cell_pixel = off_v * padded_width + off_u
@@ -347,7 +374,7 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
         tile_u = (col - col0.index_select(0, face_row))[:, None]
         tile_v = (row - row0.index_select(0, face_row))[:, None]
         values = plane[..., 0] + plane[..., 1] * tile_u + plane[..., 2] * tile_v
-        inside = torch.nonzero((values[:, :3] >= -1e-6).all(1)).squeeze(1)
+        inside = torch.nonzero((values[:, :3] >= 0).all(1)).squeeze(1)
         front_row = large.index_select(0, item.index_select(0, inside).long())
         pixels.append(((face_ids.index_select(0, front_row) // num_faces) * padded_height + row.index_select(0, inside)) * padded_width
                       + col.index_select(0, inside))
@@ -360,7 +387,7 @@ def _coverage(u, v, z, area, front, height: int, width: int, num_faces: int):
     covered_image = zbuffer > 0
     covered_pixel = torch.nonzero(covered_image).squeeze(1)
     covered_row = zbuffer.index_select(0, covered_pixel) & _LOW_BITS
-    return covered_image, covered_pixel, covered_row, face_ids, torch.stack([col0, row0])
+    return covered_image, covered_pixel, covered_row
 
 
 def _nearest_edges(u, v, front, faces, covered_image, batch: int, height: int, width: int, radius: float):
@@ -454,7 +481,11 @@ def rasterize(
     orientation = torch.sign(K[:, 0, 0] * K[:, 1, 1]).detach().to(torch.float32)
     global_faces = _global_faces(faces, batch, num_verts)
     proj_t = proj.reshape(-1, 3).t().contiguous()  # (3, B*V): u, v, z rows
-    selection = _select(proj_t.detach(), faces, global_faces, orientation, batch, height, width, settings)
+    candidates = _candidates(proj_t.detach(), global_faces, orientation, num_faces, height, width, settings)
+    # One table a face, computed once however many pixels the face covers: the coverage test
+    # uses it detached, the covered pixels' barycentrics and depth are two multiply-adds on it.
+    weights = _weight_planes(proj_t, global_faces, candidates)  # (3, 3 corners, Nf)
+    selection = _select(candidates, weights.detach(), faces, batch, height, width, settings)
 
     device, dtype = verts.device, verts.dtype
     num_pixels = batch * height * width
@@ -466,28 +497,17 @@ def rasterize(
     def pixel_centres(pixel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return column_of.index_select(0, pixel), row_of.index_select(0, pixel)
 
-    # Covered pixels: perspective-correct barycentrics and depth of the front face. Per face,
-    # twice the signed area of the sub-triangle opposite corner k, seen from a pixel centre at
-    # (x, y) from the face's box corner, is affine: c_k + a_k x + b_k y. Divided by the corner's
-    # depth these are the unnormalised perspective-correct weights, so each face becomes a small
-    # table (computed once however many pixels it covers) and each pixel two multiply-adds.
-    cu, cv, cz = _gather_corners(proj_t, global_faces, selection.face_ids)  # each (3 corners, Nf)
-    origin_u, origin_v = selection.face_origin.to(dtype)
-    du, dv = cu - origin_u, cv - origin_v
-    du_next, dv_next, du_prev, dv_prev = du.roll(-1, 0), dv.roll(-1, 0), du.roll(1, 0), dv.roll(1, 0)
-    coef_c = du_next * dv_prev - dv_next * du_prev
-    # 1 / (area z_k): the weights become barycentrics over depth, which sum to 1 / depth.
-    scale = 1.0 / (cz * coef_c.sum(0))  # the sub-areas add up to twice the face's area
-    table = torch.cat([coef_c * scale, (dv_next - dv_prev) * scale, (du_prev - du_next) * scale])  # (9, Nf)
+    # Covered pixels: perspective-correct barycentrics and depth of the front face.
+    origin_u, origin_v = candidates.box[0].to(dtype), candidates.box[2].to(dtype)
     row = selection.covered_row
-    weight_c, weight_a, weight_b = table.gather(1, row[None].expand(9, -1)).reshape(3, 3, -1).unbind(0)
+    weight_c, weight_a, weight_b = weights.reshape(9, -1).gather(1, row[None].expand(9, -1)).reshape(3, 3, -1).unbind(0)
     pu, pv = pixel_centres(selection.covered_pixel)
     x = pu - origin_u.index_select(0, row)
     y = pv - origin_v.index_select(0, row)
     weighted = torch.addcmul(torch.addcmul(weight_c, weight_a, x), weight_b, y)  # (3, Nc)
     covered_depth = 1.0 / weighted.sum(0)
     covered_bary = weighted * covered_depth
-    covered_face = selection.face_ids.index_select(0, row)
+    covered_face = candidates.face_ids.index_select(0, row)
 
     # Pixels near the silhouette: signed distance to the edge; surface point for uncovered ones.
     faces_total = batch * num_faces
