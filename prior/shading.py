@@ -79,7 +79,9 @@ def sample_texture(
     offset = torch.stack([torch.full_like(row, -1, dtype=textures.dtype), row.to(textures.dtype) * (2.0 / rows) - 1.0], dim=-1)
     scale = torch.tensor([2.0, 2.0 / rows], dtype=textures.dtype, device=uv.device)
     grid = torch.addcmul(offset, uv.clamp(half_texel, 1 - half_texel).to(textures.dtype), scale).reshape(1, -1, 1, 2)
-    samples = torch.nn.functional.grid_sample(atlas, grid, mode="bilinear", padding_mode="border", align_corners=False)
+    # The clamp keeps every lookup inside the atlas, so the padding mode never matters for the
+    # values; "zeros" is the cheapest.
+    samples = torch.nn.functional.grid_sample(atlas, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
     return samples.reshape(channels, *uv.shape[:3]).permute(1, 2, 3, 0)
 
 
