@@ -537,15 +537,17 @@ def rasterize(
     face_local.index_copy_(0, selection.covered_pixel, covered_face % num_faces)
     face_local.index_copy_(0, outside_pixel, selection.edge_face.index_select(0, outside) % num_faces)
     # Channels-first, so that the backward of each scatter is a fast 1D gather; an edge point
-    # has weight 1 - s on the edge's first corner and s on its second.
-    bary = torch.zeros(3, num_pixels, dtype=dtype, device=device).index_copy(1, selection.covered_pixel, covered_bary)
+    # has weight 1 - s on the edge's first corner and s on its second. The buffers are fresh,
+    # so the scatters go in place (no copies).
+    bary = torch.zeros(3, num_pixels, dtype=dtype, device=device)
+    bary.index_copy_(1, selection.covered_pixel, covered_bary)
     edge_slots = torch.cat([selection.edge_slot.index_select(0, outside), slot_next.index_select(0, outside)])
-    bary = bary.reshape(-1).index_copy(0, edge_slots * num_pixels + outside_pixel.repeat(2), torch.cat([1 - s, s])).reshape(3, -1)
+    bary.view(-1).index_copy_(0, edge_slots * num_pixels + outside_pixel.repeat(2), torch.cat([1 - s, s]))
     depth = torch.full((num_pixels,), settings.background_depth, dtype=dtype, device=device)
-    depth = depth.index_copy(0, selection.covered_pixel, covered_depth)
+    depth.index_copy_(0, selection.covered_pixel, covered_depth)
     covered = selection.covered_image
     signed_distance = torch.where(covered, math.inf, -math.inf).to(dtype)
-    signed_distance = signed_distance.index_copy(0, selection.edge_pixel, signed)
+    signed_distance.index_copy_(0, selection.edge_pixel, signed)
     shape = (batch, height, width)
     return Fragments(
         face_index=face_local.reshape(shape),
