@@ -326,8 +326,6 @@ def _coverage(candidates: _Candidates, weights: torch.Tensor, batch: int, height
     # a tolerance of 1e-6 in barycentric units (1e-6 / z_k in weight units), so that centres
     # exactly on a shared edge are never lost to rounding.
     tolerance = 1e-6 / candidates.z.gather(1, face_ids[None].expand(3, -1))
-    tested = torch.stack([weights[0] + tolerance, weights[1], weights[2]])
-    planes = torch.cat([tested, weights.sum(1, keepdim=True)], 1).permute(2, 1, 0).contiguous()  # (Nf, 4 planes, c / a / b)
     # The z-buffer has ``_TILE_PAD`` spare columns and rows, so that a tile reaching past the
     # image's right or bottom border needs no clipping; they are cut off at the end.
     padded_width, padded_height = width + _TILE_PAD, height + _TILE_PAD
@@ -341,44 +339,50 @@ def _coverage(candidates: _Candidates, weights: torch.Tensor, batch: int, height
     group = size_u * (len(_TILES) + 1) + size_v
     order = torch.sort(group.to(torch.int32), stable=True).indices
     counts = torch.bincount(group, minlength=(len(_TILES) + 1) ** 2).tolist()
+    # In group order and plane-major, so that a group is a slice and each plane's values over
+    # the group's tiles come out as one contiguous block: (4 planes, Nf, c / a / b).
+    planes = torch.cat([torch.stack([weights[0] + tolerance, weights[1], weights[2]]), weights.sum(1, keepdim=True)], 1)
+    planes = planes.transpose(0, 1).reshape(12, -1).gather(1, order[None].expand(12, -1))
+    planes = planes.reshape(4, 3, -1).transpose(1, 2).contiguous()
+    face_pixel = face_pixel.index_select(0, order)
     pixels, keys = [], []
     large = []
-    for index, members in enumerate(order.split(counts)):
-        if members.numel() == 0:
+    start = 0
+    for index, count in enumerate(counts):
+        members = slice(start, start + count)
+        start += count
+        if count == 0:
             continue
         which_u, which_v = divmod(index, len(_TILES) + 1)
         if which_u == len(_TILES) or which_v == len(_TILES):
-            large.append(members)
+            large.append(torch.arange(members.start, members.stop, device=device))
             continue
         tile_u, tile_v = _TILES[which_u], _TILES[which_v]
         cells = tile_u * tile_v
-        count = members.numel()
         offsets = torch.arange(cells, device=device)
         off_u, off_v = offsets % tile_u, offsets // tile_u
         grid = torch.stack([torch.ones(cells, device=device), off_u.float(), off_v.float()])
-        # Plane-major, so that each plane's values over the tiles are one contiguous block.
-        plane = planes.index_select(0, members).transpose(0, 1).reshape(-1, 3)  # (4 * n, 3)
-        values = (plane @ grid).reshape(4, count * cells)
+        values = torch.matmul(planes[:, members], grid).reshape(4, count * cells)
         inside = torch.minimum(torch.minimum(values[0], values[1]), values[2]) >= 0
         hit = torch.nonzero(inside).squeeze(1)
         hit_face = hit >> (cells.bit_length() - 1)
         cell_pixel = off_v * padded_width + off_u
-        pixels.append(face_pixel.index_select(0, members).index_select(0, hit_face) + cell_pixel.index_select(0, hit & (cells - 1)))
-        keys.append(_float_key(values[3].index_select(0, hit), members.index_select(0, hit_face)))
-    large = torch.cat(large) if large else torch.zeros(0, dtype=torch.long, device=device)
-    if large.numel():
-        item, col, row = _pixel_pairs(col0.index_select(0, large), col1.index_select(0, large),
-                                      row0.index_select(0, large), row1.index_select(0, large), height, width)
-        face_row = large.index_select(0, item.long())
-        plane = planes.index_select(0, face_row)  # (n, 4, 3)
-        tile_u = (col - col0.index_select(0, face_row))[:, None]
-        tile_v = (row - row0.index_select(0, face_row))[:, None]
-        values = plane[..., 0] + plane[..., 1] * tile_u + plane[..., 2] * tile_v
-        inside = torch.nonzero((values[:, :3] >= 0).all(1)).squeeze(1)
-        front_row = large.index_select(0, item.index_select(0, inside).long())
+        pixels.append(face_pixel[members].index_select(0, hit_face) + cell_pixel.index_select(0, hit & (cells - 1)))
+        keys.append(_float_key(values[3].index_select(0, hit), order[members].index_select(0, hit_face)))
+    if large:
+        position = torch.cat(large)  # in group order
+        large_ids = order.index_select(0, position)
+        item, col, row = _pixel_pairs(col0.index_select(0, large_ids), col1.index_select(0, large_ids),
+                                      row0.index_select(0, large_ids), row1.index_select(0, large_ids), height, width)
+        item = item.long()
+        face_row = large_ids.index_select(0, item)
+        plane = planes.index_select(1, position.index_select(0, item))  # (4, n, 3)
+        values = plane[..., 0] + plane[..., 1] * (col - col0.index_select(0, face_row)) + plane[..., 2] * (row - row0.index_select(0, face_row))
+        inside = torch.nonzero((values[:3] >= 0).all(0)).squeeze(1)
+        front_row = face_row.index_select(0, inside)
         pixels.append(((face_ids.index_select(0, front_row) // num_faces) * padded_height + row.index_select(0, inside)) * padded_width
                       + col.index_select(0, inside))
-        keys.append(_float_key(values[:, 3].index_select(0, inside), front_row))
+        keys.append(_float_key(values[3].index_select(0, inside), front_row))
     # Inverse depth is the high half of the key, so the largest key is the front-most face.
     zbuffer = torch.zeros(batch * padded_height * padded_width, dtype=torch.int64, device=device)
     if pixels:

@@ -73,6 +73,23 @@ def test_matches_slow_reference_forward_and_backward(generator):
     assert ours.abs().sum() > 0
 
 
+def test_faces_larger_than_any_tile_match_the_reference(generator):
+    # A coarse box close to the camera: faces span up to ~40 pixel centres, so the coverage
+    # test uses every tile shape and the pair-by-pair path for the faces beyond 16 x 16.
+    height, width = 48, 64
+    K = intrinsics(height, width)[None]
+    verts, faces = posed_mesh(generator, grid=2, deform=0.1, distance=3.0)
+    fragments = rasterize(verts[None], faces, K, (height, width))
+    ref_depth, _ = reference_rasterize(verts[None], faces, K, (height, width), RasterSettings().radius)
+    uv = project(verts[None], K)[0]
+    corners = uv[faces]  # (F, 3, 2)
+    spans = corners.amax(1) - corners.amin(1)
+    assert float(spans.max()) > 17
+    assert torch.equal(fragments.covered, ref_depth > 0)
+    assert torch.allclose(fragments.depth, ref_depth, atol=1e-9)
+    assert int(fragments.covered.sum()) > 500
+
+
 def _small_scene(generator):
     verts, faces = posed_mesh(generator, grid=2, deform=0.1, distance=3.0)
     height, width = 14, 18
