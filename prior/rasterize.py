@@ -541,12 +541,14 @@ def rasterize(
     face_local.index_copy_(0, selection.covered_pixel, covered_face % num_faces)
     face_local.index_copy_(0, outside_pixel, selection.edge_face.index_select(0, outside) % num_faces)
     # Channels-first, so that the backward of each scatter is a fast 1D gather; an edge point
-    # has weight 1 - s on the edge's first corner and s on its second. The buffers are fresh,
-    # so the scatters go in place (no copies).
+    # has weight 1 - s on the edge's first corner and s on its second. The buffer is fresh, so
+    # the scatters go in place (no copies).
+    corner = torch.arange(3, device=device)[:, None]
+    first = (corner == selection.edge_slot.index_select(0, outside)).to(dtype)  # (3, No)
+    second = (corner == slot_next.index_select(0, outside)).to(dtype)
     bary = torch.zeros(3, num_pixels, dtype=dtype, device=device)
     bary.index_copy_(1, selection.covered_pixel, covered_bary)
-    edge_slots = torch.cat([selection.edge_slot.index_select(0, outside), slot_next.index_select(0, outside)])
-    bary.view(-1).index_copy_(0, edge_slots * num_pixels + outside_pixel.repeat(2), torch.cat([1 - s, s]))
+    bary.index_copy_(1, outside_pixel, first * (1 - s) + second * s)
     depth = torch.full((num_pixels,), settings.background_depth, dtype=dtype, device=device)
     depth.index_copy_(0, selection.covered_pixel, covered_depth)
     covered = selection.covered_image

@@ -96,5 +96,7 @@ def composite(colors: torch.Tensor, alpha: torch.Tensor, background: torch.Tenso
     """Blend ``colors (B, H, W, C)`` over ``background`` (a scalar, (C,) or (B, H, W, C)) with ``alpha (B, H, W)``."""
     sizes = check_tensor(colors, "colors", ("B", "H", "W", "C"), floating=True)
     check_tensor(alpha, "alpha", ("B", "H", "W"), sizes, floating=True)
+    if isinstance(background, (int, float)) and background == 0:
+        return colors * alpha[..., None]  # the common black background: one product
     background = torch.as_tensor(background, dtype=colors.dtype, device=colors.device)
     return torch.lerp(background, colors, alpha[..., None])
