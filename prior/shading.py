@@ -67,22 +67,43 @@ def sample_texture(
     if texture_index.numel() and (int(texture_index.min()) < 0 or int(texture_index.max()) >= sizes["N"]):
         raise ValueError(f"texture_index must be in [0, {sizes['N'] - 1}], got values outside")
     size, num_tiles, channels, num_textures = sizes["T"], sizes["tiles"], sizes["C"], sizes["N"]
+    height, width = sizes["H"], sizes["W"]
     # All tiles of all textures, stacked top to bottom, are one tall atlas image: a strided
     # view of ``textures`` (no copy), so a single grid_sample call does every lookup and its
     # backward. Clamping to the border texel centres keeps every bilinear footprint inside its
-    # own tile.
-    atlas = textures.reshape(1, num_textures * num_tiles * size, size, channels).permute(0, 3, 1, 2)
+    # own tile. grid_sample's CPU kernel runs in parallel over its batch only, so when the
+    # images fall into equal groups that use equal, disjoint blocks of textures (several
+    # hypotheses of each car, in order), each block is one image of the batch.
+    groups = _texture_groups(texture_index, num_textures) if uv.device.type == "cpu" else 1
+    textures_per_group = num_textures // groups
+    atlas = textures.reshape(groups, textures_per_group * num_tiles * size, size, channels).permute(0, 3, 1, 2)
     half_texel = 0.5 / size
-    row = texture_index[:, None, None] * num_tiles + tile.clamp(0, num_tiles - 1)
+    row = (texture_index % textures_per_group)[:, None, None] * num_tiles + tile.clamp(0, num_tiles - 1)
     # grid_sample's normalised coordinates: x = 2 u - 1 and y = 2 (v + row) / rows - 1.
-    rows = num_textures * num_tiles
+    rows = textures_per_group * num_tiles
     offset = torch.stack([torch.full_like(row, -1, dtype=textures.dtype), row.to(textures.dtype) * (2.0 / rows) - 1.0], dim=-1)
     scale = torch.tensor([2.0, 2.0 / rows], dtype=textures.dtype, device=uv.device)
-    grid = torch.addcmul(offset, uv.clamp(half_texel, 1 - half_texel).to(textures.dtype), scale).reshape(1, -1, 1, 2)
+    grid = torch.addcmul(offset, uv.clamp(half_texel, 1 - half_texel).to(textures.dtype), scale).reshape(groups, -1, 1, 2)
     # The clamp keeps every lookup inside the atlas, so the padding mode never matters for the
     # values; "zeros" is the cheapest.
     samples = torch.nn.functional.grid_sample(atlas, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-    return samples.reshape(channels, *uv.shape[:3]).permute(1, 2, 3, 0)
+    # (groups, C, images of the group * H * W, 1) -> (B, H, W, C)
+    samples = samples.reshape(groups, channels, batch // groups, height, width).permute(0, 2, 3, 4, 1)
+    return samples.reshape(batch, height, width, channels)
+
+
+def _texture_groups(texture_index: torch.Tensor, num_textures: int) -> int:
+    """The most groups (up to the torch thread count) into which the images split evenly, in
+    order, with group g using only textures of the g-th equal block; 1 if there are none."""
+    batch = texture_index.shape[0]
+    for groups in range(min(torch.get_num_threads(), batch, num_textures), 1, -1):
+        if batch % groups or num_textures % groups:
+            continue
+        block = texture_index // (num_textures // groups)
+        expected = torch.arange(groups, device=texture_index.device).repeat_interleave(batch // groups)
+        if torch.equal(block, expected):
+            return groups
+    return 1
 
 
 def silhouette(fragments: Fragments, sigma: float) -> torch.Tensor:

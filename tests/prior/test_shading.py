@@ -50,6 +50,39 @@ def test_sample_texture_matches_loop_reference_forward_and_backward(generator):
         assert torch.allclose(a, b)
 
 
+@pytest.mark.parametrize("index, threads, groups", [
+    ([0, 0, 1, 1], 2, 2), ([0, 1, 2, 3], 2, 2), ([0, 1, 0, 1], 2, 1), ([1, 1, 0, 0], 2, 1),
+    ([0, 0, 1, 1], 1, 1), ([0, 1, 2, 3], 4, 4), ([0, 0, 0, 0], 2, 1),
+])
+def test_texture_groups_split_only_ordered_disjoint_blocks(index, threads, groups):
+    from prior.shading import _texture_groups
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        assert _texture_groups(torch.tensor(index), 4 if max(index) > 1 else 2) == groups
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_grouped_texture_lookup_equals_one_atlas_forward_and_backward(generator, monkeypatch):
+    import prior.shading
+
+    textures = torch.rand(4, 6, 8, 8, 3, generator=generator, dtype=torch.float64, requires_grad=True)
+    uv = torch.rand(6, 5, 7, 2, generator=generator, dtype=torch.float64, requires_grad=True)
+    tile = torch.randint(0, 6, (6, 5, 7), generator=generator)
+    index = torch.tensor([0, 0, 1, 2, 3, 3])  # two ordered halves: textures 0-1 and 2-3
+    weights = torch.randn(6, 5, 7, 3, generator=generator, dtype=torch.float64)
+    results = []
+    for groups in (2, 1):
+        monkeypatch.setattr(prior.shading, "_texture_groups", lambda *args, groups=groups: groups)
+        out = sample_texture(textures, uv, tile, index)
+        results.append((out, *torch.autograd.grad((out * weights).sum(), (textures, uv))))
+    for grouped, single in zip(*results):
+        assert torch.allclose(grouped, single, atol=1e-12)
+    assert results[0][1].abs().sum() > 0
+
+
 def test_sample_texture_known_answer_and_gradcheck(generator):
     textures = torch.zeros(1, 6, 4, 4, 3, dtype=torch.float64)
     textures[0, 2, :, :, 1] = 1.0  # tile 2 is green
