@@ -540,20 +540,20 @@ def rasterize(
     face_local = torch.full((num_pixels,), -1, dtype=torch.long, device=device)
     face_local.index_copy_(0, selection.covered_pixel, covered_face % num_faces)
     face_local.index_copy_(0, outside_pixel, selection.edge_face.index_select(0, outside) % num_faces)
-    # Channels-first, so that the backward of each scatter is a fast 1D gather; an edge point
-    # has weight 1 - s on the edge's first corner and s on its second. The buffer is fresh, so
-    # the scatters go in place (no copies).
+    # Channels-first; scatter_ rather than index_copy_, because the backward of a scatter is a
+    # gather, which runs in parallel on the CPU. An edge point has weight 1 - s on the edge's
+    # first corner and s on its second. The buffers are fresh, so the scatters go in place.
     corner = torch.arange(3, device=device)[:, None]
     first = (corner == selection.edge_slot.index_select(0, outside)).to(dtype)  # (3, No)
     second = (corner == slot_next.index_select(0, outside)).to(dtype)
     bary = torch.zeros(3, num_pixels, dtype=dtype, device=device)
-    bary.index_copy_(1, selection.covered_pixel, covered_bary)
-    bary.index_copy_(1, outside_pixel, first * (1 - s) + second * s)
+    bary.scatter_(1, selection.covered_pixel[None].expand(3, -1), covered_bary)
+    bary.scatter_(1, outside_pixel[None].expand(3, -1), first * (1 - s) + second * s)
     depth = torch.full((num_pixels,), settings.background_depth, dtype=dtype, device=device)
-    depth.index_copy_(0, selection.covered_pixel, covered_depth)
+    depth.scatter_(0, selection.covered_pixel, covered_depth)
     covered = selection.covered_image
     signed_distance = torch.where(covered, math.inf, -math.inf).to(dtype)
-    signed_distance.index_copy_(0, selection.edge_pixel, signed)
+    signed_distance.scatter_(0, selection.edge_pixel, signed)
     shape = (batch, height, width)
     return Fragments(
         face_index=face_local.reshape(shape),
