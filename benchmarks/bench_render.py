@@ -33,6 +33,10 @@ def worker(config: dict) -> dict:
     import torch
 
     torch.set_num_threads(config["threads"])
+    if config["method"] == "monodr" and not config.get("glibc_defaults"):
+        from prior import keep_freed_memory
+
+        keep_freed_memory()  # as the commands that render run
     from scenes import random_cars
 
     device = torch.device(config["device"])
@@ -205,9 +209,11 @@ def main() -> None:
     repeats = 1 if args.quick else 3
     rows = []
     for size in (64, 128):
-        for backward in (False, True):
-            config = dict(method="monodr", size=size, backward=backward, threads=args.threads, device=args.device, repeats=repeats)
-            rows.append({**config, **run_config(config)})
+        for glibc_defaults in (False, True):
+            for backward in (False, True):
+                config = dict(method="monodr", size=size, backward=backward, threads=args.threads, device=args.device, repeats=repeats,
+                              glibc_defaults=glibc_defaults)
+                rows.append({**config, **run_config(config)})
         for backward in (False, True):
             if args.quick and size == 128:
                 continue
@@ -216,15 +222,19 @@ def main() -> None:
         config = dict(method="pyrender-osmesa", size=size, backward=False, threads=args.threads, device="cpu", repeats=repeats)
         rows.append({**config, **run_config(config)})
     print(f"\nRenderer benchmark: {NUM_CARS * HYPOTHESES} crops, RGB + silhouette + depth, torch threads {args.threads}; "
-          "ms/crop is the median of 7 rounds (dense: one render)")
+          "ms/crop is the median of 7 rounds (dense: one render). monodr runs as the rendering commands do, with\n"
+          "prior.keep_freed_memory(); 'monodr, glibc' is the same code with glibc's default allocator thresholds")
     print(f"{'method':<18}{'size':>6}{'pass':>10}{'ms/crop':>12}{'peak MB':>10}{'vs monodr':>12}  target")
     targets = {(64, True): 1.5, (128, True): 5.0}
     for row in rows:
-        ours = next(r for r in rows if r["method"] == "monodr" and r["size"] == row["size"] and r["backward"] == row["backward"])
+        ours = next(r for r in rows if r["method"] == "monodr" and r["size"] == row["size"] and r["backward"] == row["backward"]
+                    and not r["glibc_defaults"])
         ratio = row["ms_per_crop"] / ours["ms_per_crop"]
         pass_name = "fwd+bwd" if row["backward"] else "fwd"
         note = ""
-        if row["method"] == "monodr":
+        if row.get("glibc_defaults"):
+            row["method"] = "monodr, glibc"
+        if row["method"].startswith("monodr"):
             if row["backward"]:
                 limit = targets[(row["size"], True)]
                 note = f"<= {limit} ms: {'met' if row['ms_per_crop'] <= limit else 'MISSED'}"
