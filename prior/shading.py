@@ -100,7 +100,7 @@ def _texture_groups(texture_index: torch.Tensor, num_textures: int) -> int:
         if batch % groups or num_textures % groups:
             continue
         block = texture_index // (num_textures // groups)
-        expected = torch.arange(groups, device=texture_index.device).repeat_interleave(batch // groups)
+        expected = torch.arange(groups, device=texture_index.device, dtype=texture_index.dtype).repeat_interleave(batch // groups)
         if torch.equal(block, expected):
             return groups
     return 1
