@@ -37,7 +37,7 @@ def worker(config: dict) -> dict:
         from prior import keep_freed_memory
 
         keep_freed_memory()  # as the commands that render run
-    from scenes import random_cars
+    from scenes import benchmark_loss, random_cars
 
     device = torch.device(config["device"])
     crops = random_cars(NUM_CARS, HYPOTHESES, config["size"], seed=0)
@@ -60,10 +60,9 @@ def worker(config: dict) -> dict:
 
         def run():
             verts.grad = textures.grad = None
-            out = render_mesh(verts, faces, K, size, textures=textures, face_uvs=template.face_uvs.to(device),
-                              face_tiles=template.face_tiles.to(device), texture_index=index)
+            out = crops.render(render_mesh, verts, textures, config["size"])
             if backward:
-                (out.rgb.mean() + out.alpha.mean() + out.depth.mean()).backward()
+                benchmark_loss(out).backward()
             if device.type == "cuda":
                 torch.cuda.synchronize()
     elif config["method"] == "dense":
@@ -165,8 +164,7 @@ def save_pictures(out_dir: Path, device: str) -> list[Path]:
 
     crops = random_cars(NUM_CARS, HYPOTHESES, 128, seed=0)
     t = crops.template
-    out = render_mesh(crops.verts.to(device), t.faces.to(device), crops.K.to(device), (128, 128), textures=crops.textures.to(device),
-                      face_uvs=t.face_uvs.to(device), face_tiles=t.face_tiles.to(device), texture_index=crops.texture_index.to(device))
+    out = crops.render(render_mesh, crops.verts.to(device), crops.textures.to(device), 128)
     rgb, alpha, depth = (x.detach().cpu().numpy() for x in (out.rgb, out.alpha, out.depth))
     with OffscreenRenderer((128, 128)) as renderer:
         reference = [renderer.render_mesh(crops.verts[j].numpy(), t.faces.numpy(), crops.K[j].numpy(), depth_only=True).depth for j in range(0, NUM_CARS * HYPOTHESES, HYPOTHESES)]

@@ -45,23 +45,20 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(args.threads)
-    from scenes import random_cars
+    from scenes import benchmark_loss, random_cars
 
     import prior as current
 
     with tempfile.TemporaryDirectory() as folder:
         base = load_prior_at(args.base, Path(folder), "prior_at_base")
         crops = random_cars(6, 6, args.size, seed=0)
-        template = crops.template
         verts = crops.verts.clone().requires_grad_(True)
         textures = crops.textures.clone().requires_grad_(True)
 
         def step(module) -> float:
             verts.grad = textures.grad = None
             start = time.perf_counter()
-            out = module.render_mesh(verts, template.faces, crops.K, (args.size, args.size), textures=textures,
-                                     face_uvs=template.face_uvs, face_tiles=template.face_tiles, texture_index=crops.texture_index)
-            (out.rgb.mean() + out.alpha.mean() + out.depth.mean()).backward()
+            benchmark_loss(crops.render(module.render_mesh, verts, textures, args.size)).backward()
             return (time.perf_counter() - start) * 1000 / verts.shape[0]
 
         versions = {args.base: base, "working tree": current}

@@ -20,6 +20,18 @@ class CropBatch:
     textures: torch.Tensor
     texture_index: torch.Tensor
 
+    def render(self, render_mesh, verts: torch.Tensor, textures: torch.Tensor, size: int):
+        """``render_mesh`` (this tree's or another revision's) of all crops, on ``verts``'s device."""
+        device, t = verts.device, self.template
+        return render_mesh(verts, t.faces.to(device), self.K.to(device), (size, size), textures=textures,
+                           face_uvs=t.face_uvs.to(device), face_tiles=t.face_tiles.to(device),
+                           texture_index=self.texture_index.to(device))
+
+
+def benchmark_loss(rendered) -> torch.Tensor:
+    """The scalar every renderer benchmark back-propagates: RGB, silhouette and depth."""
+    return rendered.rgb.mean() + rendered.alpha.mean() + rendered.depth.mean()
+
 
 def random_cars(num_cars: int, hypotheses: int, crop: int, seed: int = 0, texture_size: int = 128) -> CropBatch:
     """``num_cars`` randomly deformed, textured templates, each at ``hypotheses`` yaw angles,

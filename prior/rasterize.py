@@ -519,9 +519,9 @@ def rasterize(
     ends = torch.cat([selection.edge_slot * faces_total + selection.edge_face, slot_next * faces_total + selection.edge_face])
     end_ids = global_faces.reshape(-1).index_select(0, ends)
     # u, v, z of the edge's first and second corner, each (Ne,); unbind: one stack in backward.
-    su, eu_end, sv, ev_end, sz, ez = proj_t.gather(1, end_ids[None].expand(3, -1)).reshape(6, -1).unbind(0)
+    su, eu, sv, ev, sz, ez = proj_t.gather(1, end_ids[None].expand(3, -1)).reshape(6, -1).unbind(0)
     pu, pv = pixel_centres(selection.edge_pixel)
-    du, dv = eu_end - su, ev_end - sv
+    du, dv = eu - su, ev - sv
     from_u, from_v = pu - su, pv - sv
     t = ((from_u * du + from_v * dv) / (du * du + dv * dv).clamp(min=1e-20)).clamp(0, 1)
     offset_u = from_u - t * du
@@ -533,7 +533,7 @@ def rasterize(
     # parameter of the 3D edge point that projects there.
     outside = torch.nonzero(~selection.edge_covered).squeeze(1)
     outside_pixel = selection.edge_pixel.index_select(0, outside)
-    t, sz, ez = (x.index_select(0, outside) for x in (t, sz, ez))
+    t, sz, ez = (value.index_select(0, outside) for value in (t, sz, ez))
     w_end = t / ez
     s = w_end / ((1 - t) / sz + w_end)
 
