@@ -8,6 +8,7 @@ import time
 import warnings
 from pathlib import Path
 
+from data_tools.command_line import CommandError, command, existing_file, existing_folder, writable_folder
 from data_tools.kitti import KittiFormatError, label_files, read_frame_ids, read_labels
 
 from .kitti_eval import DIFFICULTIES, evaluate
@@ -64,20 +65,31 @@ def _plot(result, folder: Path) -> list[Path]:
     return written
 
 
+@command("eval-kitti")
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    existing_folder(args.gt, "--gt")
+    existing_folder(args.pred, "--pred")
+    if args.split:
+        existing_file(args.split, "--split")
+    # Check the output places before the (possibly long) evaluation, so nothing is printed first.
+    if args.json:
+        writable_folder(args.json.parent, "--json")
+        if args.json.is_dir():
+            raise CommandError(f"--json {args.json}: is a folder, expected a file path")
+    if args.plot:
+        writable_folder(args.plot, "--plot")
     try:
-        for name in ("gt", "pred"):
-            if not getattr(args, name).is_dir():
-                raise KittiFormatError(f"--{name} {getattr(args, name)}: not a folder")
         gt_files = label_files(args.gt)
         frame_ids = read_frame_ids(args.split) if args.split else sorted(gt_files)
         missing = [f for f in frame_ids if f not in gt_files]
         if missing:
-            raise KittiFormatError(f"--gt {args.gt}: no label file for {len(missing)} frames of the split, e.g. {missing[0]}.txt")
+            raise CommandError(f"--gt {args.gt}: no label file for {len(missing)} frames of the split, e.g. {missing[0]}.txt")
         if not frame_ids:
-            raise KittiFormatError(f"--gt {args.gt}: no frames to evaluate")
+            raise CommandError(f"--gt {args.gt}: no frames to evaluate")
         pred_files = label_files(args.pred)
+        if not pred_files:
+            print(f"eval-kitti: warning: --pred {args.pred} holds no .txt prediction files; every AP will be 0", file=sys.stderr)
         wanted = set(frame_ids)
         extra = [f for f in pred_files if f not in wanted]
         if extra:
@@ -87,16 +99,14 @@ def main(argv: list[str] | None = None) -> int:
         predictions = {f: read_labels(pred_files[f], lenient=args.lenient) for f in frame_ids if f in pred_files}
         for frame, labels in predictions.items():
             if len(labels) and labels.score.size and (labels.score != labels.score).any():
-                raise KittiFormatError(f"{pred_files[frame]}: predictions need a 16th (score) column")
+                raise CommandError(f"{pred_files[frame]}: predictions need a 16th (score) column")
         result = evaluate(ground_truth, predictions, frame_ids, classes=args.classes, ious=args.iou)
         elapsed = time.perf_counter() - start
     except (KittiFormatError, ValueError) as error:
-        print(f"eval-kitti: error: {error}", file=sys.stderr)
-        return 2
+        raise CommandError(str(error)) from None
     print(f"{len(frame_ids)} frames, {sum(len(p) for p in predictions.values())} detections, evaluated in {elapsed:.1f} s")
     print(result.table())
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result.to_json(), indent=1))
         print(f"json: {args.json}")
     if args.plot:

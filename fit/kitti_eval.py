@@ -23,7 +23,7 @@ too-short detection; that is the devkit's loop, compiled with numba.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
 import numba
@@ -40,6 +40,7 @@ MAX_OCCLUSION = (0, 1, 2)
 MAX_TRUNCATION = (0.15, 0.3, 0.5)
 NEIGHBOUR_CLASS = {"car": "van", "pedestrian": "person_sitting"}
 NUM_SAMPLE_POINTS = 41
+MEANINGFUL_GT = 40  # below this many objects, AP|R40's 40 recall points cannot all be reached
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,7 @@ class EvalResult:
 
     ap: dict
     curves: dict
+    gt_counts: dict = field(default_factory=dict)  # gt_counts[cls] = [easy, moderate, hard] objects counted
 
     def to_json(self) -> dict:
         """The ``--json`` layout: one class gives its metrics at the top level; several, per class."""
@@ -65,6 +67,13 @@ class EvalResult:
                     r40 = " / ".join(f"{v:6.2f}" for v in metrics[metric]["R40"][iou])
                     r11 = " / ".join(f"{v:6.2f}" for v in metrics[metric]["R11"][iou])
                     lines.append(f"  {metric:<6}{iou:>6}  {r40:>27}  {r11:>27}")
+            counts = self.gt_counts.get(cls)
+            if counts:
+                lines.append(f"  ground-truth objects easy / mod / hard: {' / '.join(str(c) for c in counts)}")
+                few = [name for name, count in zip(DIFFICULTIES, counts) if count < MEANINGFUL_GT]
+                if few:
+                    lines.append(f"  note: {', '.join(few)} ha{'s' if len(few) == 1 else 've'} fewer than {MEANINGFUL_GT} "
+                                 "ground-truth objects: AP|R40 samples recall at 40 points and is not meaningful there")
         return "\n".join(lines)
 
 
@@ -262,6 +271,7 @@ def evaluate(
 
     ap: dict = {}
     curves: dict = {}
+    gt_counts: dict = {}
     for cls in classes:
         name = cls.lower()
         neighbour = NEIGHBOUR_CLASS.get(name, "")
@@ -278,6 +288,7 @@ def evaluate(
             for i, (g, d, c) in enumerate(zip(gts, dets, dcs)):
                 ignored_gt[i, len(g):] = -1
             num_gt = int((ignored_gt == 0).sum())
+            gt_counts.setdefault(cls, [0, 0, 0])[level] = num_gt
             for iou in ious:
                 key = f"{iou:.2f}"
                 for metric in METRICS:
@@ -288,4 +299,4 @@ def evaluate(
                         curves[cls][name_out].setdefault(key, [None, None, None])[level] = [round(float(v), 6) for v in curve]
                         ap[cls][name_out]["R40"].setdefault(key, [0.0, 0.0, 0.0])[level] = float(curve[1:].sum() / 40 * 100)
                         ap[cls][name_out]["R11"].setdefault(key, [0.0, 0.0, 0.0])[level] = float(curve[::4].sum() / 11 * 100)
-    return EvalResult(ap=ap, curves=curves)
+    return EvalResult(ap=ap, curves=curves, gt_counts=gt_counts)

@@ -1,0 +1,31 @@
+# The CPU-size prior (the bundled weights): T = 16 textures, small widths.
+# Decoder forward + backward for 6 cars ~13 ms on 2 cores (benchmarks/bench_prior.py).
+decoder:
+  latent_size: 8
+  grid_size: 17
+  texture_size: 16
+  texture_base: 4
+  shape_widths: [256, 512]
+  texture_widths: [32, 16, 8]
+  symmetric: true
+  bound: 0.6
+  base_half_size: [0.5, 0.2, 0.21]
+image_size: 64
+batch_models: 16
+views_per_model: 3
+learning_rate: 0.0003
+max_steps: 8000
+silhouette_weight: 1.0
+silhouette_scales: [1, 4]
+colour_weight: 1.0
+smoothness_weight: 0.05
+sphere_weight: 0.05
+sphere_samples: 64
+held_out_fraction: 0.1
+split_seed: 0
+seed: 0
+log_every: 20
+eval_every: 500
+eval_models: 48
+checkpoint_every: 200
+sigma: 0.5

@@ -1,0 +1,115 @@
+"""The one way every monodr command turns an expected failure into ``PROG: error: ...`` and exit 2.
+
+Expected failures are bad input and unusable output places: a missing or malformed file, a
+value out of range, a folder that cannot be written. Commands raise ``CommandError`` for them
+(or let ``OSError`` through, which is expected too: a read-only disk, a full disk), and
+``run_command`` prints one line and returns 2. Anything else is a bug and keeps its traceback.
+
+This module imports nothing heavy, so the data tools stay quick to start.
+"""
+from __future__ import annotations
+
+import errno
+import os
+import sys
+from functools import wraps
+from pathlib import Path
+from typing import Callable, Sequence
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+class CommandError(Exception):
+    """An expected failure of a command; its message is printed as one line."""
+
+
+def describe_os_error(error: OSError) -> str:
+    """One line for an ``OSError``: the path, then what the system said."""
+    reason = error.strerror or errno.errorcode.get(error.errno or 0, "") or str(error)
+    if error.filename is not None:
+        return f"{error.filename}: {reason}"
+    return reason
+
+
+def run_command(prog: str, main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None = None) -> int:
+    """Run ``main(argv)``; expected failures become one line on stderr and exit status 2."""
+    try:
+        return int(main(argv) or 0)
+    except CommandError as error:
+        message = str(error)
+    except OSError as error:
+        message = describe_os_error(error)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(f"{prog}: error: {message.splitlines()[0] if message else 'failed'}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def command(prog: str) -> Callable:
+    """Decorator: ``@command("fit-kitti") def main(argv=None) -> int`` runs through ``run_command``."""
+
+    def wrap(main: Callable[[Sequence[str] | None], int]) -> Callable[[Sequence[str] | None], int]:
+        @wraps(main)
+        def entry(argv: Sequence[str] | None = None) -> int:
+            return run_command(prog, main, argv)
+
+        entry.unwrapped = main  # type: ignore[attr-defined]
+        return entry
+
+    return wrap
+
+
+def writable_folder(path: Path, flag: str) -> Path:
+    """Create ``path`` if needed and check it can be written; ``CommandError`` naming ``flag`` if not."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise CommandError(f"{flag} {path}: exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise CommandError(f"{flag} {path}: cannot create the folder ({error.strerror or error})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise CommandError(f"{flag} {path}: folder is not writable")
+    return path
+
+
+def existing_file(path: Path, flag: str) -> Path:
+    """``path`` if it is a readable file, else ``CommandError`` naming ``flag``."""
+    path = Path(path)
+    if not path.exists():
+        raise CommandError(f"{flag} {path}: no such file")
+    if not path.is_file():
+        raise CommandError(f"{flag} {path}: not a file")
+    if not os.access(path, os.R_OK):
+        raise CommandError(f"{flag} {path}: not readable")
+    return path
+
+
+def existing_folder(path: Path, flag: str) -> Path:
+    """``path`` if it is a folder, else ``CommandError`` naming ``flag``."""
+    path = Path(path)
+    if not path.is_dir():
+        raise CommandError(f"{flag} {path}: {'not a folder' if path.exists() else 'no such folder'}")
+    return path
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename, so readers never see half."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """``atomic_write_bytes`` for UTF-8 text."""
+    atomic_write_bytes(path, text.encode("utf-8"))

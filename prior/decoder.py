@@ -1,0 +1,184 @@
+"""The shape + texture decoder: two latents on the unit sphere -> a textured cube-grid car mesh.
+
+After Kato & Harada (2019): the vertices are a bounded deformation of a learnable base shape,
+``bound * tanh(base + offsets(shape))``, so no vertex can leave the box [-bound, bound]^3; the
+textures come from a linear layer to a small map followed by 5 x 5 convolutions with 2x
+upsampling and a sigmoid.
+
+Frame: the canonical object frame of ``render-views`` (x forward, y down, z to the car's left,
+origin at the box centre, longest side about 1). Metric size is kept outside the decoder.
+
+Textures: six T x T RGB tiles, one per cube face in the template's tile order (``axis * 2 +
+side``), laid out side by side in one T x 6T image while decoding, so the convolutions are
+shared by all tiles. Output layout (B, 6, T, T, 3) channels-last is what ``render_mesh`` takes.
+
+Left-right symmetry (on by default): the car's mirror plane is z = 0. The shape is made
+symmetric by averaging every vertex with its mirror image (vertex ``i`` of the template mirrors
+to vertex ``mirror[i]`` with z negated); the texture by averaging each tile with its mirror
+(tiles -z and +z swap; the x and y tiles run v along z, so they mirror onto themselves with
+their rows reversed). Both are exact, differentiable projections onto symmetric outputs.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import torch
+from torch import nn
+
+from .checks import check_tensor
+from .mesh_template import MeshTemplate, cube_template
+from .sphere import normalize
+
+
+@dataclass(frozen=True)
+class DecoderConfig:
+    """Architecture of the decoder (everything needed to rebuild it from its weights).
+
+    latent_size: D of both latents. grid_size: the cube template's G (17: 1538 vertices).
+    texture_size: T, a power of two times ``texture_base``.
+    shape_widths: hidden layer widths of the shape MLP.
+    texture_widths: channels of the linear layer's map, then after each upsampling stage; the
+        number of stages is log2(T / texture_base), so len(texture_widths) must be stages + 1.
+    symmetric: mirror-symmetric shape and texture about z = 0.
+    bound: vertices stay inside [-bound, bound]^3.
+    base_half_size: (x, y, z) half extents of the initial base shape (a car-sized box).
+    """
+
+    latent_size: int = 8
+    grid_size: int = 17
+    texture_size: int = 32
+    texture_base: int = 4
+    shape_widths: tuple[int, ...] = (256, 512)
+    texture_widths: tuple[int, ...] = (32, 32, 16, 8)
+    symmetric: bool = True
+    bound: float = 0.6
+    base_half_size: tuple[float, float, float] = (0.5, 0.2, 0.21)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "shape_widths", tuple(int(w) for w in self.shape_widths))
+        object.__setattr__(self, "texture_widths", tuple(int(w) for w in self.texture_widths))
+        object.__setattr__(self, "base_half_size", tuple(float(v) for v in self.base_half_size))
+        if self.latent_size < 2:
+            raise ValueError(f"latent_size must be >= 2, got {self.latent_size}")
+        stages = math.log2(self.texture_size / self.texture_base) if self.texture_size >= self.texture_base else -1
+        if stages < 0 or stages != int(stages):
+            raise ValueError(f"texture_size must be texture_base ({self.texture_base}) times a power of two, got {self.texture_size}")
+        if len(self.texture_widths) != int(stages) + 1:
+            raise ValueError(f"texture_widths must have {int(stages) + 1} entries for texture_size {self.texture_size}, "
+                             f"got {len(self.texture_widths)}")
+        if any(w < 1 for w in (*self.shape_widths, *self.texture_widths)):
+            raise ValueError("shape_widths and texture_widths must be positive")
+        if not 0 < self.bound:
+            raise ValueError(f"bound must be positive, got {self.bound}")
+        if len(self.base_half_size) != 3 or not all(0 < v < self.bound for v in self.base_half_size):
+            raise ValueError(f"base_half_size must be 3 values in (0, bound), got {self.base_half_size}")
+
+    def to_dict(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "DecoderConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown decoder config keys: {', '.join(unknown)}")
+        return cls(**values)
+
+
+@dataclass(frozen=True)
+class Decoded:
+    """A batch of decoded cars.
+
+    verts: (B, V, 3) float32, canonical object frame, inside [-bound, bound]^3.
+    textures: (B, 6, T, T, 3) float32 in (0, 1), channels-last, rows along the tile's v.
+    """
+
+    verts: torch.Tensor
+    textures: torch.Tensor
+
+
+def mirror_vertex_index(template: MeshTemplate) -> torch.Tensor:
+    """(V,) int64: the template vertex at each vertex's mirror position (z negated)."""
+    grid = template.grid_size
+    # Template vertices lie on an exact grid; integer grid coordinates make the match exact.
+    coords = torch.round((template.verts / template.verts.abs().max() + 1) * (grid - 1) / 2).long()
+    keys = (coords[:, 0] * grid + coords[:, 1]) * grid + coords[:, 2]
+    mirrored = (coords[:, 0] * grid + coords[:, 1]) * grid + (grid - 1 - coords[:, 2])
+    order = torch.argsort(keys)
+    position = torch.searchsorted(keys[order], mirrored)
+    index = order[position]
+    if not torch.equal(keys[index], mirrored):
+        raise ValueError("template is not mirror-symmetric about z = 0")
+    return index
+
+
+class Decoder(nn.Module):
+    """``decoder(shape, texture) -> Decoded``; see the module docstring for frames and layout."""
+
+    def __init__(self, config: DecoderConfig = DecoderConfig()):
+        super().__init__()
+        self.config = config
+        template = cube_template(config.grid_size, config.texture_size)
+        self.register_buffer("faces", template.faces, persistent=False)
+        self.register_buffer("face_uvs", template.face_uvs, persistent=False)
+        self.register_buffer("face_tiles", template.face_tiles, persistent=False)
+        self.register_buffer("mirror", mirror_vertex_index(template), persistent=False)
+        num_verts = template.num_verts
+        # Base shape: the template scaled to a car-sized box, stored before the tanh.
+        half = torch.tensor(config.base_half_size) / 0.5
+        start = (template.verts * half / config.bound).clamp(-0.999, 0.999)
+        self.base = nn.Parameter(torch.atanh(start))
+        layers: list[nn.Module] = []
+        width = config.latent_size
+        for hidden in config.shape_widths:
+            layers += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
+            width = hidden
+        last = nn.Linear(width, num_verts * 3)
+        # Start at the base shape: the offsets grow from near zero.
+        with torch.no_grad():
+            last.weight.mul_(0.01)
+            last.bias.zero_()
+        self.shape_net = nn.Sequential(*layers, last)
+
+        base = config.texture_base
+        self.texture_in = nn.Linear(config.latent_size, config.texture_widths[0] * base * base * 6)
+        stages: list[nn.Module] = []
+        for cin, cout in zip(config.texture_widths[:-1], config.texture_widths[1:]):
+            stages += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(cin, cout, 5, padding=2), nn.ReLU(inplace=True)]
+        stages.append(nn.Conv2d(config.texture_widths[-1], 3, 5, padding=2))
+        self.texture_net = nn.Sequential(*stages)
+
+    @property
+    def num_verts(self) -> int:
+        return int(self.base.shape[0])
+
+    def decode_shape(self, shape: torch.Tensor) -> torch.Tensor:
+        """shape: (B, D) float latents (projected onto the sphere here). Returns verts (B, V, 3)."""
+        check_tensor(shape, "shape", ("B", self.config.latent_size), floating=True)
+        offsets = self.shape_net(normalize(shape)).reshape(shape.shape[0], -1, 3)
+        verts = self.config.bound * torch.tanh(self.base + offsets)
+        if self.config.symmetric:
+            flip = verts.new_tensor([1.0, 1.0, -1.0])
+            verts = 0.5 * (verts + verts[:, self.mirror] * flip)
+        return verts
+
+    def decode_texture(self, texture: torch.Tensor) -> torch.Tensor:
+        """texture: (B, D) float latents (projected onto the sphere here). Returns (B, 6, T, T, 3)."""
+        check_tensor(texture, "texture", ("B", self.config.latent_size), floating=True)
+        batch, base, size = texture.shape[0], self.config.texture_base, self.config.texture_size
+        x = self.texture_in(normalize(texture)).reshape(batch, self.config.texture_widths[0], base, 6 * base)
+        x = torch.sigmoid(self.texture_net(torch.relu(x)))  # (B, 3, T, 6T)
+        tiles = x.reshape(batch, 3, size, 6, size).permute(0, 3, 2, 4, 1)  # (B, 6, T(v), T(u), 3)
+        if self.config.symmetric:
+            # x and y tiles: v runs along z, so the mirror reverses rows; the z tiles swap.
+            own = 0.5 * (tiles[:, :4] + tiles[:, :4].flip(2))
+            side = 0.5 * (tiles[:, 4] + tiles[:, 5])
+            tiles = torch.cat([own, side[:, None], side[:, None]], dim=1)
+        return tiles
+
+    def forward(self, shape: torch.Tensor, texture: torch.Tensor) -> Decoded:
+        """shape, texture: (B, D) float latents (any norm > 0: projected onto the sphere here)."""
+        if shape.shape[0] != texture.shape[0]:
+            raise ValueError(f"shape and texture must have the same batch size, got {tuple(shape.shape)} and {tuple(texture.shape)}")
+        return Decoded(verts=self.decode_shape(shape), textures=self.decode_texture(texture))

@@ -1,0 +1,421 @@
+"""Training the prior: one flat loop (encode a view, decode, render at several views, compare).
+
+``python -m prior.train`` (and ``torchrun ... -m prior.train``) is the ``train-prior`` command.
+
+Per step, a batch of models is drawn; for each, one view is encoded into shape and texture
+codes, the decoder turns them into a textured mesh, and the renderer draws that mesh at the
+encoded view's camera and at ``views_per_model - 1`` other views of the same model, all in one
+renderer call. Losses: silhouette 1 - IoU (multi-scale), colour L1 inside the target
+silhouette, a Laplacian smoothness term and the hypersphere regulariser L_h on both codes.
+
+Reproducibility: the batch of step ``s`` (models, views, L_h samples) comes from a generator
+seeded with (seed, s) alone, so a resumed run sees exactly the batches an uninterrupted one
+would; the checkpoint holds model, optimiser, step and torch's global RNG state. With several
+processes (torchrun), each rank takes an equal share of every batch and DistributedDataParallel
+averages the gradients; rank 0 alone writes.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Callable
+
+import torch
+from torch import nn
+
+from .allocator import keep_freed_memory
+from .decoder import Decoded, Decoder, DecoderConfig
+from .encoder import Codes, Encoder
+from .losses import laplacian_loss, masked_l1, mesh_edges, silhouette_iou_loss
+from .rasterize import RasterSettings
+from .render import render_mesh
+from .sphere import sample_sphere, sphere_regularizer
+from .views import ViewSet, list_view_files, load_views, split_models
+from .weights import save_decoder
+
+CHECKPOINT = "checkpoint.pt"
+RELEASED = "decoder.safetensors"
+
+
+class TrainingError(RuntimeError):
+    """Training cannot go on (a NaN loss, a checkpoint that does not fit); the message says why."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on (``configs/prior_cpu.yaml`` lists every field)."""
+
+    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    image_size: int = 64
+    batch_models: int = 16
+    views_per_model: int = 3
+    learning_rate: float = 3e-4
+    max_steps: int = 8000
+    silhouette_weight: float = 1.0
+    silhouette_scales: tuple[int, ...] = (1, 4)
+    colour_weight: float = 1.0
+    smoothness_weight: float = 0.05
+    sphere_weight: float = 0.05
+    sphere_samples: int = 64
+    held_out_fraction: float = 0.1
+    split_seed: int = 0
+    seed: int = 0
+    log_every: int = 20
+    eval_every: int = 500
+    eval_models: int = 48
+    checkpoint_every: int = 200
+    sigma: float = 0.5
+
+    def __post_init__(self) -> None:
+        if isinstance(self.decoder, dict):
+            object.__setattr__(self, "decoder", DecoderConfig.from_dict(self.decoder))
+        object.__setattr__(self, "silhouette_scales", tuple(int(s) for s in self.silhouette_scales))
+        for name in ("image_size", "batch_models", "views_per_model", "max_steps", "sphere_samples", "log_every",
+                     "eval_every", "eval_models", "checkpoint_every"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        for name in ("learning_rate", "silhouette_weight", "colour_weight", "smoothness_weight", "sphere_weight", "sigma"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not value >= 0 or not math.isfinite(value):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.views_per_model < 1:
+            raise ValueError("views_per_model must be >= 1")
+        if any(self.image_size % s for s in self.silhouette_scales):
+            raise ValueError(f"silhouette_scales must divide image_size {self.image_size}, got {self.silhouette_scales}")
+
+    def to_dict(self) -> dict:
+        values = asdict(self)
+        values["decoder"] = self.decoder.to_dict()
+        values["silhouette_scales"] = list(self.silhouette_scales)
+        return values
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "TrainConfig":
+        if not isinstance(values, dict):
+            raise ValueError(f"a training config must be a mapping, got {type(values).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+        return cls(**values)
+
+
+def load_config(path: str | Path) -> TrainConfig:
+    """A YAML training config, strictly: unknown keys and wrong types are errors."""
+    import yaml
+
+    try:
+        values = yaml.safe_load(Path(path).read_text())
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ValueError(f"{path}: not valid YAML{where}") from None
+    try:
+        return TrainConfig.from_dict(values or {})
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{path}: {error}") from None
+
+
+class PriorModel(nn.Module):
+    """Encoder and decoder together, so that one DistributedDataParallel wraps both."""
+
+    def __init__(self, config: DecoderConfig):
+        super().__init__()
+        self.encoder = Encoder(config.latent_size)
+        # The classifier layer exists only so torchvision's state dicts load; the heads read
+        # the pooled features before it, so it is frozen (and DDP then skips it).
+        self.encoder.backbone.fc.requires_grad_(False)
+        self.decoder = Decoder(config)
+
+    def forward(self, images: torch.Tensor) -> tuple[Codes, Decoded]:
+        codes = self.encoder(images)
+        return codes, self.decoder(codes.shape, codes.texture)
+
+
+def object_to_camera(verts: torch.Tensor, world_to_camera: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """Canonical verts (B, V, 3) scaled by ``scale (B,)`` and moved by ``world_to_camera (B, 4, 4)``."""
+    metric = verts * scale[:, None, None]
+    return metric @ world_to_camera[:, :3, :3].transpose(1, 2) + world_to_camera[:, None, :3, 3]
+
+
+@dataclass(frozen=True)
+class Batch:
+    """One step's data. images: (B, S, S, 3) encoded views; targets for B * P renders."""
+
+    images: torch.Tensor
+    target_rgb: torch.Tensor
+    target_alpha: torch.Tensor
+    K: torch.Tensor
+    world_to_camera: torch.Tensor
+    scale: torch.Tensor  # (B * P,)
+
+
+def step_generator(seed: int, step: int) -> torch.Generator:
+    return torch.Generator().manual_seed(seed * 1_000_003 + step)
+
+
+def draw_batch(views: ViewSet, config: TrainConfig, step: int, rank: int = 0, world_size: int = 1,
+               device: torch.device | str = "cpu") -> tuple[Batch, torch.Generator]:
+    """The step's batch (this rank's share of it) and the step's generator (for L_h samples)."""
+    generator = step_generator(config.seed, step)
+    models = torch.randint(views.num_models, (config.batch_models,), generator=generator)
+    per_model = min(config.views_per_model, views.num_views)
+    chosen = torch.stack([torch.randperm(views.num_views, generator=generator)[:per_model] for _ in range(config.batch_models)])
+    models, chosen = models[rank::world_size], chosen[rank::world_size]
+    rows = models[:, None].expand_as(chosen).reshape(-1)
+    cols = chosen.reshape(-1)
+    batch = Batch(
+        images=views.rgb[models, chosen[:, 0]].to(device),
+        target_rgb=views.rgb[rows, cols].to(device),
+        target_alpha=views.alpha[rows, cols].to(device),
+        K=views.K[rows, cols].to(device),
+        world_to_camera=views.world_to_camera[rows, cols].to(device),
+        scale=views.scale[rows].to(device),
+    )
+    return batch, generator
+
+
+@dataclass(frozen=True)
+class StepLosses:
+    total: torch.Tensor
+    silhouette: torch.Tensor
+    colour: torch.Tensor
+    smoothness: torch.Tensor
+    sphere: torch.Tensor
+
+
+def render_decoded(decoded: Decoded, decoder: Decoder, batch: Batch, sigma: float):
+    """Render each decoded car at its ``P`` target cameras (ordered car by car)."""
+    cars = decoded.verts.shape[0]
+    per_car = batch.K.shape[0] // cars
+    verts = decoded.verts.repeat_interleave(per_car, dim=0)
+    camera_verts = object_to_camera(verts, batch.world_to_camera, batch.scale)
+    texture_index = torch.arange(cars, device=verts.device).repeat_interleave(per_car)
+    size = batch.target_alpha.shape[1:]
+    return render_mesh(camera_verts, decoder.faces, batch.K, size, textures=decoded.textures, face_uvs=decoder.face_uvs,
+                       face_tiles=decoder.face_tiles, texture_index=texture_index, settings=RasterSettings(sigma=sigma))
+
+
+def compute_losses(codes: Codes, decoded: Decoded, decoder: Decoder, batch: Batch, config: TrainConfig,
+                   edges: torch.Tensor, generator: torch.Generator) -> StepLosses:
+    rendered = render_decoded(decoded, decoder, batch, config.sigma)
+    silhouette = silhouette_iou_loss(rendered.alpha, batch.target_alpha, config.silhouette_scales)
+    colour = masked_l1(rendered.rgb, batch.target_rgb, batch.target_alpha)
+    smoothness = laplacian_loss(decoded.verts, edges)
+    dim = codes.shape.shape[1]
+    samples = sample_sphere(2 * config.sphere_samples, dim, generator, device=codes.shape.device)
+    sphere = sphere_regularizer(codes.shape, samples[: config.sphere_samples]) + sphere_regularizer(codes.texture, samples[config.sphere_samples:])
+    total = (config.silhouette_weight * silhouette + config.colour_weight * colour
+             + config.smoothness_weight * smoothness + config.sphere_weight * sphere)
+    return StepLosses(total, silhouette, colour, smoothness, sphere)
+
+
+@torch.no_grad()
+def evaluate_held_out(model: PriorModel, views: ViewSet, config: TrainConfig, device, max_models: int | None = None,
+                      novel_views: int = 4) -> dict:
+    """Novel-view quality on held-out models: encode view 0, render views 1..novel_views.
+
+    Returns ``{"iou": mean hard silhouette IoU, "colour_l1": mean colour L1 inside the target}``.
+    """
+    was_training = model.training
+    model.eval()
+    count = views.num_models if max_models is None else min(views.num_models, max_models)
+    novel = min(novel_views, views.num_views - 1)
+    ious, l1s = [], []
+    for start in range(0, count, 16):
+        index = torch.arange(start, min(start + 16, count))
+        codes, decoded = model(views.rgb[index, 0].to(device))
+        cols = torch.arange(1, novel + 1)
+        rows = index[:, None].expand(-1, novel).reshape(-1)
+        cols = cols[None].expand(len(index), -1).reshape(-1)
+        batch = Batch(images=views.rgb[index, 0], target_rgb=views.rgb[rows, cols].to(device), target_alpha=views.alpha[rows, cols].to(device),
+                      K=views.K[rows, cols].to(device), world_to_camera=views.world_to_camera[rows, cols].to(device), scale=views.scale[rows].to(device))
+        rendered = render_decoded(decoded, model.decoder, batch, config.sigma)
+        predicted, target = rendered.alpha > 0.5, batch.target_alpha > 0.5
+        ious.append((predicted & target).sum((1, 2)).float() / (predicted | target).sum((1, 2)).clamp(min=1).float())
+        weight = batch.target_alpha[..., None]
+        l1s.append(((rendered.rgb - batch.target_rgb).abs() * weight).sum((1, 2, 3)) / (3 * weight.sum((1, 2, 3)).clamp(min=1e-6)))
+    model.train(was_training)
+    return {"iou": float(torch.cat(ious).mean()), "colour_l1": float(torch.cat(l1s).mean())}
+
+
+@torch.no_grad()
+def image_grid(model: PriorModel, views: ViewSet, config: TrainConfig, device, count: int = 4) -> torch.Tensor:
+    """(rows * S, 4 * S, 3) float: input | reconstruction | two novel views, for ``count`` models."""
+    was_training = model.training
+    model.eval()
+    index = torch.arange(min(count, views.num_models))
+    codes, decoded = model(views.rgb[index, 0].to(device))
+    cols = torch.tensor([0, 1, 2])[None].expand(len(index), -1).reshape(-1).clamp(max=views.num_views - 1)
+    rows = index[:, None].expand(-1, 3).reshape(-1)
+    batch = Batch(images=views.rgb[index, 0], target_rgb=views.rgb[rows, cols].to(device), target_alpha=views.alpha[rows, cols].to(device),
+                  K=views.K[rows, cols].to(device), world_to_camera=views.world_to_camera[rows, cols].to(device), scale=views.scale[rows].to(device))
+    rendered = render_decoded(decoded, model.decoder, batch, config.sigma).rgb.reshape(len(index), 3, *batch.target_rgb.shape[1:]).cpu()
+    model.train(was_training)
+    panels = torch.cat([views.rgb[index, 0][:, None], rendered], dim=1)  # (n, 4, S, S, 3)
+    n, k, s = panels.shape[:3]
+    return panels.permute(0, 2, 1, 3, 4).reshape(n * s, k * s, 3).clamp(0, 1)
+
+
+def atomic_torch_save(payload: dict, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        torch.save(payload, tmp)
+        with open(tmp, "rb") as handle:
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def load_checkpoint(path: Path) -> dict:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # a truncated or foreign file: say which, in one line
+        raise TrainingError(f"{path}: not a readable training checkpoint ({type(error).__name__}: {str(error).splitlines()[0][:200]})") from None
+
+
+def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = False, device: str = "cpu",
+          max_steps: int | None = None, progress: bool = True, log: Callable[[str], None] | None = None) -> dict:
+    """Run (or resume) training into ``out``; returns the final held-out metrics and step."""
+    import torch.distributed as dist
+    from tqdm import tqdm
+
+    keep_freed_memory()
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    distributed = world_size > 1
+    if distributed and not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device.startswith("cuda") else "gloo")
+    if device.startswith("cuda") and distributed:
+        device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
+        torch.cuda.set_device(device)
+    if distributed and not device.startswith("cuda"):
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // int(os.environ.get("LOCAL_WORLD_SIZE", world_size))))
+    main_process = rank == 0
+    out.mkdir(parents=True, exist_ok=True)
+    log_file = open(out / "train.log", "a") if main_process else None
+
+    def say(message: str) -> None:
+        if log_file:
+            log_file.write(message + "\n")
+            log_file.flush()
+        if log and main_process:
+            log(message)
+
+    files = list_view_files(data)
+    train_ids, held_ids = split_models([f.stem for f in files], config.held_out_fraction, config.split_seed)
+    if not train_ids:
+        raise TrainingError("every model fell into the held-out split; lower held_out_fraction or add models")
+    by_id = {f.stem: f for f in files}
+    if main_process:
+        (out / "split.json").write_text(json.dumps({"train": train_ids, "held_out": held_ids, "data": [str(d) for d in data]}, indent=1))
+    train_views = load_views([by_id[m] for m in train_ids], config.image_size, progress=progress and main_process)
+    held_views = load_views([by_id[m] for m in held_ids], config.image_size) if held_ids else None
+
+    torch.manual_seed(config.seed)
+    model = PriorModel(config.decoder).to(device)
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=config.learning_rate)
+    step = 0
+    checkpoint_path = out / CHECKPOINT
+    if resume and checkpoint_path.is_file():
+        state = load_checkpoint(checkpoint_path)
+        if state.get("config") != config.to_dict():
+            raise TrainingError(f"{checkpoint_path}: was written with another config; resume with the same --config or use a new --out")
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["rng"])
+        step = int(state["step"])
+        say(f"resumed from step {step}")
+    elif checkpoint_path.is_file() and not resume:
+        raise TrainingError(f"--out {out}: holds a checkpoint already; pass --resume to continue it, or choose another folder")
+    wrapped: nn.Module = model
+    if distributed:
+        wrapped = nn.parallel.DistributedDataParallel(model)
+    edges = mesh_edges(model.decoder.faces)
+    writer = None
+    if main_process:
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            writer = SummaryWriter(str(out / "tensorboard"), purge_step=step)
+        except ImportError:
+            say("tensorboard is not installed: no TensorBoard logs")
+    end = min(config.max_steps, max_steps) if max_steps is not None else config.max_steps
+
+    def average_buffers() -> None:
+        # DDP broadcasts rank 0's buffers at each forward, so after a step the BatchNorm
+        # statistics differ by rank; their average over ranks is the statistic of the whole batch.
+        if distributed:
+            for buffer in model.buffers():
+                if buffer.is_floating_point():
+                    dist.all_reduce(buffer)
+                    buffer.div_(world_size)
+
+    def save(at_step: int) -> None:
+        average_buffers()
+        if not main_process:
+            return
+        payload = {"step": at_step, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                   "rng": torch.get_rng_state(), "config": config.to_dict()}
+        atomic_torch_save(payload, checkpoint_path)
+        save_decoder(model.decoder, out / RELEASED, {"step": at_step, "train_models": len(train_ids), "held_out_models": len(held_ids),
+                                                     "data": [str(d) for d in data], "image_size": config.image_size})
+
+    metrics: dict = {}
+    bar = tqdm(total=end, initial=step, desc="train-prior", unit="step", disable=not (progress and main_process))
+    images_done, started = 0, time.perf_counter()
+    model.train()
+    while step < end:
+        batch, generator = draw_batch(train_views, config, step, rank, world_size, device)
+        codes, decoded = wrapped(batch.images)
+        losses = compute_losses(codes, decoded, model.decoder, batch, config, edges, generator)
+        if not bool(torch.isfinite(losses.total)):
+            kept = f"the last good checkpoint {checkpoint_path} is kept" if checkpoint_path.is_file() else "no checkpoint was written yet"
+            raise TrainingError(f"loss is not finite at step {step}; stopping ({kept})")
+        optimizer.zero_grad(set_to_none=True)
+        losses.total.backward()
+        optimizer.step()
+        step += 1
+        images_done += batch.images.shape[0] * world_size
+        bar.update(1)
+        if step % config.log_every == 0 or step == end:
+            rate = images_done / max(time.perf_counter() - started, 1e-9)
+            values = {k: float(getattr(losses, k).detach()) for k in ("total", "silhouette", "colour", "smoothness", "sphere")}
+            bar.set_postfix(loss=f"{values['total']:.4f}", img_s=f"{rate:.1f}")
+            say(f"step {step} " + " ".join(f"{k} {v:.5f}" for k, v in values.items()) + f" images/s {rate:.2f}")
+            if writer:
+                for k, v in values.items():
+                    writer.add_scalar(f"loss/{k}", v, step)
+                writer.add_scalar("speed/images_per_second", rate, step)
+        if main_process and held_views is not None and (step % config.eval_every == 0 or step == end):
+            metrics = evaluate_held_out(model, held_views, config, device, config.eval_models)
+            say(f"step {step} held-out novel-view iou {metrics['iou']:.4f} colour_l1 {metrics['colour_l1']:.4f}")
+            if writer:
+                writer.add_scalar("held_out/iou", metrics["iou"], step)
+                writer.add_scalar("held_out/colour_l1", metrics["colour_l1"], step)
+                writer.add_image("held_out/input_reconstruction_novel", image_grid(model, held_views, config, device), step, dataformats="HWC")
+        if step % config.checkpoint_every == 0 or step == end:
+            save(step)
+    bar.close()
+    if writer:
+        writer.close()
+    if log_file:
+        log_file.close()
+    if distributed:
+        dist.barrier()
+    return {"step": step, **metrics}
+
+
+if __name__ == "__main__":
+    import sys
+
+    from .train_cli import main
+
+    sys.exit(main())

@@ -1,0 +1,70 @@
+"""``train-prior``: train the shape / texture prior on ``render-views`` output.
+
+Writes into OUT: ``checkpoint.pt`` (model, optimiser, step, RNG; atomically replaced every
+``checkpoint_every`` steps), ``decoder.safetensors`` + ``decoder.json`` (the released decoder,
+what ``fit-kitti --weights`` and ``prior.load_decoder`` read), ``split.json`` (train / held-out
+model ids), ``train.log`` and ``tensorboard/`` (scalars and image grids: input |
+reconstruction | two novel views of held-out models).
+
+Several processes on one or more machines:
+  torchrun --nproc_per_node=2 -m prior.train --config C --data D --out O
+  torchrun --nnodes=2 --node_rank=R --master_addr=HOST --master_port=29500 --nproc_per_node=G \\
+      -m prior.train --config C --data D --out O --device cuda
+(gloo on the CPU, nccl on CUDA; every rank reads the data, takes its share of each batch, and
+rank 0 writes.)
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from data_tools.command_line import CommandError, command, existing_file, writable_folder
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "prior_cpu.yaml"
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="train-prior", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="YAML training config (default: configs/prior_cpu.yaml)")
+    parser.add_argument("--data", type=Path, nargs="+", required=True, help="one or more render-views output folders")
+    parser.add_argument("--out", type=Path, required=True, help="output folder (checkpoints, released decoder, logs)")
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt exactly where it stopped")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    parser.add_argument("--max-steps", type=int, help="stop after this many steps in all (default: the config's max_steps)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (the log file is still written)")
+    return parser
+
+
+@command("train-prior")
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    import torch
+
+    from .train import TrainingError, load_config, train
+    from .views import ViewsError
+
+    existing_file(args.config, "--config")
+    if args.max_steps is not None and args.max_steps < 1:
+        raise CommandError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if args.device not in ("cpu", "cuda") and not args.device.startswith("cuda:"):
+        raise CommandError(f"--device must be cpu or cuda, got {args.device!r}")
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise CommandError("--device cuda: no CUDA device is available to this torch")
+    writable_folder(args.out, "--out")
+    try:
+        config = load_config(args.config)
+        result = train(config, list(args.data), args.out, resume=args.resume, device=args.device,
+                       max_steps=args.max_steps, progress=not args.no_progress, log=None)
+    except (ValueError, ViewsError, TrainingError) as error:
+        raise CommandError(str(error)) from None
+    summary = f"step {result['step']}"
+    if "iou" in result:
+        summary += f": held-out novel-view silhouette IoU {result['iou']:.3f}, colour L1 {result['colour_l1']:.3f}"
+    print(summary)
+    print(f"decoder: {args.out / 'decoder.safetensors'}  log: {args.out / 'train.log'}  tensorboard: {args.out / 'tensorboard'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

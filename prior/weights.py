@@ -1,0 +1,105 @@
+"""Released decoder weights: safetensors plus a JSON config beside them; nothing is unpickled.
+
+``save_decoder(decoder, path, info)`` writes ``path`` (``.safetensors``) and ``path`` with the
+suffix ``.json``: ``{"format": "monodr-decoder", "format_version": 1, "config": {...},
+"info": {...}}`` where ``config`` is a ``DecoderConfig`` and ``info`` says what it was trained
+on. ``load_decoder(path=None)`` rebuilds the decoder from those two files alone (no encoder,
+no training code) and defaults to the bundled CPU-size prior in ``prior/weights/``.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import torch
+
+from .decoder import Decoder, DecoderConfig
+
+FORMAT = "monodr-decoder"
+FORMAT_VERSION = 1
+BUNDLED = Path(__file__).resolve().parent / "weights" / "decoder_cpu.safetensors"
+
+
+class WeightsError(ValueError):
+    """A weights file that cannot be used; the message says which file and why."""
+
+
+def config_path(path: Path) -> Path:
+    return Path(path).with_suffix(".json")
+
+
+def save_decoder(decoder: Decoder, path: str | Path, info: dict | None = None) -> Path:
+    """Write the decoder's weights and config atomically; returns the ``.safetensors`` path."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    if path.suffix != ".safetensors":
+        raise ValueError(f"path must end in .safetensors, got {path}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().to("cpu", torch.float32).contiguous() for k, v in decoder.state_dict().items()}
+    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "config": decoder.config.to_dict(), "info": info or {}}
+    tmp_weights = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp_meta = config_path(path).with_name(f".{config_path(path).name}.tmp{os.getpid()}")
+    save_file(tensors, str(tmp_weights), metadata={"format": FORMAT})
+    tmp_meta.write_text(json.dumps(meta, indent=1))
+    os.replace(tmp_weights, path)
+    os.replace(tmp_meta, config_path(path))
+    return path
+
+
+def read_config(path: str | Path) -> dict:
+    """The JSON beside a weights file, checked; ``WeightsError`` if missing or malformed."""
+    meta_path = config_path(Path(path))
+    if not meta_path.is_file():
+        raise WeightsError(f"{path}: its config {meta_path.name} is missing (weights need the JSON written beside them)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise WeightsError(f"{meta_path}: not valid JSON ({error})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise WeightsError(f"{meta_path}: not a monodr decoder config (format {meta.get('format') if isinstance(meta, dict) else None!r})")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise WeightsError(f"{meta_path}: format version {meta.get('format_version')!r}, this monodr reads {FORMAT_VERSION}")
+    return meta
+
+
+def load_decoder(path: str | Path | None = None, device: str | torch.device = "cpu") -> Decoder:
+    """Build a ``Decoder`` from a released weights file (default: the bundled CPU-size prior).
+
+    Raises ``WeightsError`` (one line, naming the file) for a missing, truncated or foreign
+    file, or one whose tensors do not fit the architecture its config describes.
+    """
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    path = Path(path) if path is not None else BUNDLED
+    if not path.is_file():
+        hint = " (the bundled prior is not installed: train one with train-prior)" if path == BUNDLED else ""
+        raise WeightsError(f"{path}: no such weights file{hint}")
+    with open(path, "rb") as handle:
+        head = handle.read(16)
+    if head[:1] == b"\x80" or head[:2] == b"PK":
+        raise WeightsError(f"{path}: is a pickle / torch.save file, not safetensors; monodr loads released weights only from safetensors")
+    meta = read_config(path)
+    try:
+        config = DecoderConfig.from_dict(meta["config"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise WeightsError(f"{config_path(path)}: bad decoder config ({error})") from None
+    try:
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, ValueError, RuntimeError) as error:
+        raise WeightsError(f"{path}: not a readable safetensors file ({str(error).splitlines()[0]})") from None
+    decoder = Decoder(config)
+    expected = decoder.state_dict()
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    if missing or unexpected:
+        raise WeightsError(f"{path}: tensors do not match the decoder architecture "
+                           f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
+    for name, value in tensors.items():
+        if value.shape != expected[name].shape:
+            raise WeightsError(f"{path}: tensor {name} is {tuple(value.shape)}, the config's architecture needs {tuple(expected[name].shape)}")
+    decoder.load_state_dict(tensors)
+    decoder.info = meta.get("info", {})  # type: ignore[attr-defined]
+    return decoder.to(device).eval()

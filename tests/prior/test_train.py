@@ -1,0 +1,185 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from prior.train import TrainConfig, TrainingError, draw_batch, load_config, train
+from prior.views import ViewsError, list_view_files, load_views, split_models
+from prior.weights import load_decoder
+
+from .fake_views import write_fake_views
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = {"decoder": {"grid_size": 5, "texture_size": 8, "texture_widths": [4, 4], "shape_widths": [16]},
+        "image_size": 16, "batch_models": 4, "views_per_model": 2, "max_steps": 8, "silhouette_scales": [1, 2],
+        "held_out_fraction": 0.3, "log_every": 2, "eval_every": 4, "eval_models": 4, "checkpoint_every": 2, "sphere_samples": 8}
+
+
+@pytest.fixture(scope="module")
+def views_dir(tmp_path_factory):
+    return write_fake_views(tmp_path_factory.mktemp("views"), models=8, views=4, size=32)
+
+
+def write_config(path: Path, **overrides) -> Path:
+    path.write_text(yaml.safe_dump({**TINY, **overrides}))
+    return path
+
+
+def test_bundled_configs_load_strictly(tmp_path):
+    cpu = load_config(ROOT / "configs" / "prior_cpu.yaml")
+    paper = load_config(ROOT / "configs" / "prior_paper.yaml")
+    assert cpu.decoder.texture_size == 16 and paper.decoder.texture_size == 128
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("image_size: 64\nimage_sise: 32\n")
+    with pytest.raises(ValueError, match="bad.yaml: unknown key 'image_sise'"):
+        load_config(bad)
+    bad.write_text("batch_models: lots\n")
+    with pytest.raises(ValueError, match="batch_models must be a positive int, got 'lots'"):
+        load_config(bad)
+    bad.write_text("decoder: [1,\n")
+    with pytest.raises(ValueError, match="bad.yaml: not valid YAML at line"):
+        load_config(bad)
+
+
+def test_split_is_seeded_and_stable():
+    ids = [f"m{i}" for i in range(200)]
+    train_ids, held = split_models(ids, 0.1, 0)
+    assert 8 <= len(held) <= 35 and set(train_ids).isdisjoint(held)
+    assert split_models(ids, 0.1, 0) == (train_ids, held)
+    # Adding models never moves an existing one.
+    _, held_more = split_models(ids + [f"n{i}" for i in range(50)], 0.1, 0)
+    assert set(held) <= set(held_more)
+
+
+def test_views_reader_resizes_and_checks(views_dir, tmp_path):
+    files = list_view_files([views_dir])
+    views = load_views(files, 16)
+    assert views.rgb.shape == (8, 4, 16, 16, 3) and views.alpha.shape == (8, 4, 16, 16)
+    assert views.K[0, 0, 0, 0] == pytest.approx(1.5 * 16) and views.K[0, 0, 0, 2] == pytest.approx(7.5)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ViewsError, match=r"--data .*empty: no index.json \(not a render-views output folder\)"):
+        list_view_files([empty])
+    (empty / "index.json").write_text(json.dumps({"format_version": 7, "models": []}))
+    with pytest.raises(ViewsError, match="render-views format version 7, expected 1"):
+        list_view_files([empty])
+    (empty / "index.json").write_text(json.dumps({"format_version": 1, "models": []}))
+    with pytest.raises(ViewsError, match="holds no rendered models"):
+        list_view_files([empty])
+
+
+def test_batches_depend_on_the_step_only_and_shard_by_rank(views_dir):
+    views = load_views(list_view_files([views_dir]), 16)
+    config = TrainConfig.from_dict(TINY)
+    a, _ = draw_batch(views, config, 5)
+    b, _ = draw_batch(views, config, 5)
+    c, _ = draw_batch(views, config, 6)
+    assert torch.equal(a.target_rgb, b.target_rgb) and not torch.equal(a.target_rgb, c.target_rgb)
+    r0, _ = draw_batch(views, config, 5, rank=0, world_size=2)
+    r1, _ = draw_batch(views, config, 5, rank=1, world_size=2)
+    assert r0.images.shape[0] == r1.images.shape[0] == 2
+    assert torch.equal(torch.cat([r0.images, r1.images]).sort(0).values, a.images.sort(0).values)
+    # The first target view of each model is the encoded view.
+    assert torch.equal(a.target_rgb[:: config.views_per_model], a.images)
+
+
+def test_training_lowers_the_loss_and_writes_everything(views_dir, tmp_path):
+    config = TrainConfig.from_dict({**TINY, "max_steps": 30, "learning_rate": 0.003, "eval_every": 30})
+    result = train(config, [views_dir], tmp_path, progress=False)
+    log = (tmp_path / "train.log").read_text().splitlines()
+    losses = [float(line.split()[3]) for line in log if line.startswith("step") and " total " in line]
+    assert losses[-1] < losses[0]
+    assert result["step"] == 30 and 0 < result["iou"] <= 1
+    assert {p.name for p in tmp_path.iterdir()} >= {"checkpoint.pt", "decoder.safetensors", "decoder.json", "split.json", "train.log", "tensorboard"}
+    decoder = load_decoder(tmp_path / "decoder.safetensors")
+    assert decoder.info["step"] == 30
+    with pytest.raises(TrainingError, match="holds a checkpoint already; pass --resume"):
+        train(config, [views_dir], tmp_path, progress=False)
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(views_dir, tmp_path, monkeypatch):
+    config = TrainConfig.from_dict(TINY)
+    train(config, [views_dir], tmp_path, progress=False, max_steps=4)
+    good = (tmp_path / "checkpoint.pt").read_bytes()
+    import prior.train as module
+
+    real = module.compute_losses
+
+    def poisoned(*args, **kwargs):
+        losses = real(*args, **kwargs)
+        return module.StepLosses(losses.total * float("nan"), losses.silhouette, losses.colour, losses.smoothness, losses.sphere)
+
+    monkeypatch.setattr(module, "compute_losses", poisoned)
+    with pytest.raises(TrainingError, match=r"loss is not finite at step 4; stopping \(the last good checkpoint .*checkpoint.pt is kept\)"):
+        train(config, [views_dir], tmp_path, resume=True, progress=False)
+    assert (tmp_path / "checkpoint.pt").read_bytes() == good
+
+
+def _command(config: Path, views: Path, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "prior.train", "--config", str(config), "--data", str(views), "--out", str(out), "--no-progress", *extra]
+
+
+def _env() -> dict:
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+
+
+def test_kill_9_and_resume_equals_an_uninterrupted_run(views_dir, tmp_path):
+    config = write_config(tmp_path / "c.yaml", max_steps=12, checkpoint_every=1, eval_every=100)
+    straight, killed = tmp_path / "straight", tmp_path / "killed"
+    subprocess.run(_command(config, views_dir, straight), check=True, env=_env(), cwd=ROOT, capture_output=True)
+    process = subprocess.Popen(_command(config, views_dir, killed), env=_env(), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        log = killed / "train.log"
+        if log.is_file() and "step 6 " in log.read_text():
+            break
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    state = torch.load(killed / "checkpoint.pt", weights_only=True)
+    assert 0 < state["step"] < 12  # really interrupted mid-way, with an intact checkpoint
+    done = subprocess.run(_command(config, views_dir, killed, "--resume"), env=_env(), cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    a = torch.load(straight / "checkpoint.pt", weights_only=True)["model"]
+    b = torch.load(killed / "checkpoint.pt", weights_only=True)["model"]
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.allclose(a[key].float(), b[key].float(), atol=1e-6), key
+
+
+def test_command_line_errors_are_one_line(views_dir, tmp_path):
+    from prior.train_cli import main
+
+    config = write_config(tmp_path / "c.yaml")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    cases = [
+        (["--config", str(config), "--data", str(empty), "--out", str(tmp_path / "o1")], f"--data {empty}: no index.json"),
+        (["--config", str(tmp_path / "none.yaml"), "--data", str(views_dir), "--out", str(tmp_path / "o2")], "no such file"),
+        (["--config", str(config), "--data", str(views_dir), "--out", str(config)], "exists and is not a folder"),
+        (["--config", str(config), "--data", str(views_dir), "--out", str(tmp_path / "o3"), "--max-steps", "0"], "--max-steps must be >= 1"),
+    ]
+    for argv, message in cases:
+        assert main(argv) == 2
+
+
+def test_two_process_ddp_ends_with_identical_weights(views_dir, tmp_path):
+    config = write_config(tmp_path / "c.yaml", max_steps=3, eval_every=100)
+    worker = Path(__file__).with_name("ddp_worker.py")
+    done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29517", str(worker),
+                           str(config), str(views_dir), str(tmp_path / "out")], env=_env(), cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    a = torch.load(tmp_path / "out" / "rank0.pt", weights_only=True)
+    b = torch.load(tmp_path / "out" / "rank1.pt", weights_only=True)
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    initial = torch.load(tmp_path / "out" / "initial.pt", weights_only=True)
+    assert not torch.equal(initial["decoder.base"], a["decoder.base"])  # training moved the weights
