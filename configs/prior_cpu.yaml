@@ -14,11 +14,12 @@ image_size: 64
 batch_models: 16
 views_per_model: 3
 learning_rate: 0.0003
-max_steps: 8000
+max_steps: 6000
 silhouette_weight: 1.0
 silhouette_scales: [1, 4]
 colour_weight: 1.0
 smoothness_weight: 0.05
+normal_weight: 0.3
 sphere_weight: 0.05
 sphere_samples: 64
 held_out_fraction: 0.1

@@ -18,6 +18,7 @@ silhouette_weight: 1.0
 silhouette_scales: [1, 2, 4, 8]
 colour_weight: 1.0
 smoothness_weight: 0.05
+normal_weight: 0.3
 sphere_weight: 0.05
 sphere_samples: 64
 held_out_fraction: 0.1

@@ -74,3 +74,30 @@ def laplacian_loss(verts: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
     neighbour_sum = torch.zeros_like(verts).index_add_(1, both[:, 0], verts[:, both[:, 1]])
     laplacian = verts - neighbour_sum / degree.clamp(min=1)[None, :, None]
     return laplacian.pow(2).sum(dim=2).mean()
+
+
+def face_pairs(faces: torch.Tensor) -> torch.Tensor:
+    """(P, 2) int64 pairs of faces that share an edge, each pair once."""
+    from .rasterize import face_neighbours
+
+    neighbours = face_neighbours(faces)  # (F, 3), -1 on open borders
+    own = torch.arange(faces.shape[0], device=faces.device)[:, None].expand_as(neighbours)
+    pairs = torch.stack([own.reshape(-1), neighbours.reshape(-1)], dim=1)
+    return pairs[(pairs[:, 1] >= 0) & (pairs[:, 0] < pairs[:, 1])]
+
+
+def normal_consistency_loss(verts: torch.Tensor, faces: torch.Tensor, pairs: torch.Tensor) -> torch.Tensor:
+    """Mean of 1 - cos(angle between the normals) over adjacent face pairs.
+
+    Zero for a plane, 1 for a right-angle fold, 2 for a face folded back onto its neighbour:
+    it keeps the deformed surface from crumpling into front- and back-facing wrinkles (which
+    a silhouette loss alone does not see, and which make every wrinkle a silhouette edge).
+    verts: (B, V, 3) float; faces: (F, 3) int64; pairs: (P, 2) from ``face_pairs``.
+    """
+    check_tensor(verts, "verts", ("B", "V", 3), floating=True)
+    check_tensor(pairs, "pairs", ("P", 2), floating=False)
+    corners = verts[:, faces]  # (B, F, 3, 3)
+    normals = torch.linalg.cross(corners[:, :, 1] - corners[:, :, 0], corners[:, :, 2] - corners[:, :, 0])
+    normals = normals / normals.norm(dim=2, keepdim=True).clamp(min=1e-12)
+    cosine = (normals[:, pairs[:, 0]] * normals[:, pairs[:, 1]]).sum(dim=2)
+    return (1 - cosine).mean()

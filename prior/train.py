@@ -30,7 +30,7 @@ from torch import nn
 from .allocator import keep_freed_memory
 from .decoder import Decoded, Decoder, DecoderConfig
 from .encoder import Codes, Encoder
-from .losses import laplacian_loss, masked_l1, mesh_edges, silhouette_iou_loss
+from .losses import face_pairs, laplacian_loss, masked_l1, mesh_edges, normal_consistency_loss, silhouette_iou_loss
 from .rasterize import RasterSettings
 from .render import render_mesh
 from .sphere import sample_sphere, sphere_regularizer
@@ -59,6 +59,7 @@ class TrainConfig:
     silhouette_scales: tuple[int, ...] = (1, 4)
     colour_weight: float = 1.0
     smoothness_weight: float = 0.05
+    normal_weight: float = 0.3
     sphere_weight: float = 0.05
     sphere_samples: int = 64
     held_out_fraction: float = 0.1
@@ -79,7 +80,7 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
-        for name in ("learning_rate", "silhouette_weight", "colour_weight", "smoothness_weight", "sphere_weight", "sigma"):
+        for name in ("learning_rate", "silhouette_weight", "colour_weight", "smoothness_weight", "normal_weight", "sphere_weight", "sigma"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not value >= 0 or not math.isfinite(value):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -186,6 +187,7 @@ class StepLosses:
     silhouette: torch.Tensor
     colour: torch.Tensor
     smoothness: torch.Tensor
+    normal: torch.Tensor
     sphere: torch.Tensor
 
 
@@ -202,17 +204,18 @@ def render_decoded(decoded: Decoded, decoder: Decoder, batch: Batch, sigma: floa
 
 
 def compute_losses(codes: Codes, decoded: Decoded, decoder: Decoder, batch: Batch, config: TrainConfig,
-                   edges: torch.Tensor, generator: torch.Generator) -> StepLosses:
+                   edges: torch.Tensor, pairs: torch.Tensor, generator: torch.Generator) -> StepLosses:
     rendered = render_decoded(decoded, decoder, batch, config.sigma)
     silhouette = silhouette_iou_loss(rendered.alpha, batch.target_alpha, config.silhouette_scales)
     colour = masked_l1(rendered.rgb, batch.target_rgb, batch.target_alpha)
     smoothness = laplacian_loss(decoded.verts, edges)
+    normal = normal_consistency_loss(decoded.verts, decoder.faces, pairs)
     dim = codes.shape.shape[1]
     samples = sample_sphere(2 * config.sphere_samples, dim, generator, device=codes.shape.device)
     sphere = sphere_regularizer(codes.shape, samples[: config.sphere_samples]) + sphere_regularizer(codes.texture, samples[config.sphere_samples:])
     total = (config.silhouette_weight * silhouette + config.colour_weight * colour
-             + config.smoothness_weight * smoothness + config.sphere_weight * sphere)
-    return StepLosses(total, silhouette, colour, smoothness, sphere)
+             + config.smoothness_weight * smoothness + config.normal_weight * normal + config.sphere_weight * sphere)
+    return StepLosses(total, silhouette, colour, smoothness, normal, sphere)
 
 
 @torch.no_grad()
@@ -339,6 +342,7 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
     if distributed:
         wrapped = nn.parallel.DistributedDataParallel(model)
     edges = mesh_edges(model.decoder.faces)
+    pairs = face_pairs(model.decoder.faces)
     writer = None
     if main_process:
         try:
@@ -375,7 +379,7 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
     while step < end:
         batch, generator = draw_batch(train_views, config, step, rank, world_size, device)
         codes, decoded = wrapped(batch.images)
-        losses = compute_losses(codes, decoded, model.decoder, batch, config, edges, generator)
+        losses = compute_losses(codes, decoded, model.decoder, batch, config, edges, pairs, generator)
         if not bool(torch.isfinite(losses.total)):
             kept = f"the last good checkpoint {checkpoint_path} is kept" if checkpoint_path.is_file() else "no checkpoint was written yet"
             raise TrainingError(f"loss is not finite at step {step}; stopping ({kept})")
@@ -387,7 +391,7 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
         bar.update(1)
         if step % config.log_every == 0 or step == end:
             rate = images_done / max(time.perf_counter() - started, 1e-9)
-            values = {k: float(getattr(losses, k).detach()) for k in ("total", "silhouette", "colour", "smoothness", "sphere")}
+            values = {k: float(getattr(losses, k).detach()) for k in ("total", "silhouette", "colour", "smoothness", "normal", "sphere")}
             bar.set_postfix(loss=f"{values['total']:.4f}", img_s=f"{rate:.1f}")
             say(f"step {step} " + " ".join(f"{k} {v:.5f}" for k, v in values.items()) + f" images/s {rate:.2f}")
             if writer:

@@ -42,6 +42,7 @@ def save_decoder(decoder: Decoder, path: str | Path, info: dict | None = None) -
     tmp_weights = path.with_name(f".{path.name}.tmp{os.getpid()}")
     tmp_meta = config_path(path).with_name(f".{config_path(path).name}.tmp{os.getpid()}")
     save_file(tensors, str(tmp_weights), metadata={"format": FORMAT})
+    os.chmod(tmp_weights, 0o644)  # safetensors writes owner-only; released weights are for everyone
     tmp_meta.write_text(json.dumps(meta, indent=1))
     os.replace(tmp_weights, path)
     os.replace(tmp_meta, config_path(path))

@@ -114,7 +114,7 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(views_dir, tmp_path, 
 
     def poisoned(*args, **kwargs):
         losses = real(*args, **kwargs)
-        return module.StepLosses(losses.total * float("nan"), losses.silhouette, losses.colour, losses.smoothness, losses.sphere)
+        return module.StepLosses(losses.total * float("nan"), losses.silhouette, losses.colour, losses.smoothness, losses.normal, losses.sphere)
 
     monkeypatch.setattr(module, "compute_losses", poisoned)
     with pytest.raises(TrainingError, match=r"loss is not finite at step 4; stopping \(the last good checkpoint .*checkpoint.pt is kept\)"):

@@ -1,0 +1,121 @@
+"""Every setting of the fitter: one frozen dataclass, loaded strictly from YAML.
+
+``configs/fit_paper.yaml`` holds the paper's values (and lists every key); any key can be
+overridden in another YAML file. Unknown keys and values of the wrong type are errors.
+Ablation switches (paper section "Ablation"): each loss weight (0 turns a loss off), ``shapes``
+(``optimise``, ``random``: frozen at a random latent, ``cuboid``: the undeformed box),
+``confidence`` (``full``, ``silhouette``, ``protrusion``, ``none``), ``depth_init`` (``mean``:
+the paper's mu_z, ``median``: the depth map inside the mask), ``scorer`` and ``hypotheses``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+from .parameters import Priors
+
+HYPOTHESES = ("h", "h+15", "h-15", "-h", "random", "h+180")
+SCORERS = ("loss", "ssim")
+SHAPES = ("optimise", "random", "cuboid")
+CONFIDENCES = ("full", "silhouette", "protrusion", "none")
+DEPTH_INITS = ("mean", "median")
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """See ``configs/fit_paper.yaml`` for what each field means."""
+
+    steps: int = 150
+    learning_rate: float = 0.03
+    betas: tuple[float, float] = (0.5, 0.9)
+    pixel_weight: float = 1.0
+    box_weight: float = 1.0
+    mask_weight: float = 1.0
+    depth_weight: float = 0.2
+    dimension_weight: float = 0.1
+    box_margin: float = 0.1
+    crop_size: tuple[int, int] = (64, 64)
+    crop_margin: float = 0.15
+    min_height: float = 20.0
+    border: float = 1.0
+    mean_depth: float = 28.01
+    std_depth: float = 16.32
+    mean_dims: tuple[float, float, float] = (1.53, 1.63, 3.88)
+    std_dims: tuple[float, float, float] = (0.14, 0.10, 0.43)
+    depth_init: str = "mean"
+    depth_init_offset: float = 1.0
+    yaw_init_std: float = 0.1
+    latent_init_std: float = 0.01
+    hypotheses: tuple[str, ...] = ("h", "h+15", "h-15", "-h", "random")
+    scorer: str = "loss"
+    shapes: str = "optimise"
+    confidence: str = "full"
+    confidence_mask: float = 0.1
+    confidence_protrusion: float = 0.03
+    sigma: float = 0.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("betas", "crop_size", "mean_dims", "std_dims", "hypotheses"):
+            value = getattr(self, name)
+            if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+                raise ValueError(f"{name} must be a list, got {value!r}")
+            object.__setattr__(self, name, tuple(value))
+        for name in ("steps", "seed"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ValueError(f"{name} must be an int >= 0, got {value!r}")
+        numbers = ("learning_rate", "pixel_weight", "box_weight", "mask_weight", "depth_weight", "dimension_weight", "box_margin",
+                   "crop_margin", "min_height", "border", "mean_depth", "std_depth", "depth_init_offset", "yaw_init_std",
+                   "latent_init_std", "confidence_mask", "confidence_protrusion", "sigma")
+        for name in numbers:
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if not (len(self.crop_size) == 2 and all(isinstance(v, int) and v >= 8 for v in self.crop_size)):
+            raise ValueError(f"crop_size must be two ints >= 8, got {self.crop_size}")
+        if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
+            raise ValueError(f"betas must be two numbers in [0, 1), got {self.betas}")
+        for name in ("mean_dims", "std_dims"):
+            if len(getattr(self, name)) != 3 or not all(v > 0 for v in getattr(self, name)):
+                raise ValueError(f"{name} must be three positive numbers (h, w, l), got {getattr(self, name)}")
+        if not self.hypotheses or self.hypotheses[0] != "h" or not set(self.hypotheses) <= set(HYPOTHESES) or len(set(self.hypotheses)) != len(self.hypotheses):
+            raise ValueError(f"hypotheses must start with 'h' and use each of {', '.join(HYPOTHESES)} at most once, got {list(self.hypotheses)}")
+        for name, allowed in (("scorer", SCORERS), ("shapes", SHAPES), ("confidence", CONFIDENCES), ("depth_init", DEPTH_INITS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        if self.std_depth <= 0 or self.sigma <= 0 or self.learning_rate <= 0:
+            raise ValueError("std_depth, sigma and learning_rate must be positive")
+
+    @property
+    def priors(self) -> Priors:
+        return Priors(self.mean_depth, self.std_depth, self.mean_dims, self.std_dims)
+
+    def to_dict(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "FitConfig":
+        if not isinstance(values, dict):
+            raise ValueError(f"a fit config must be a mapping, got {type(values).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown key {unknown[0]!r}")
+        return cls(**values)
+
+
+def load_fit_config(path: str | Path) -> FitConfig:
+    """A YAML fit config, strictly (one-line ``ValueError`` naming the file)."""
+    import yaml
+
+    try:
+        values = yaml.safe_load(Path(path).read_text())
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        raise ValueError(f"{path}: not valid YAML{f' at line {mark.line + 1}' if mark is not None else ''}") from None
+    try:
+        return FitConfig.from_dict(values or {})
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{path}: {error}") from None

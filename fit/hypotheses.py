@@ -1,0 +1,56 @@
+"""Rotation hypotheses tried at every step, and the scorers that pick one (METHOD.md
+"Escaping rotational local minima").
+
+Hypotheses of the allocentric angle h: ``h``, ``h+15`` and ``h-15`` degrees, ``-h`` (the mirror
+view), ``random`` (uniform in (-pi, pi]) and, as a switch, ``h+180`` (front / back ambiguity).
+
+Scorers compare a hypothesis's render with the observed crop (all hypotheses of a car share
+one crop, so they are compared on equal box areas). Lower is better:
+- ``loss``: the fitting loss itself (weighted L_p + L_b + L_m + L_d + L_dim); free, since the
+  hypothesis renders give every term.
+- ``ssim``: 1 - SSIM (scikit-image) between the render over black and the observed crop
+  masked by the foreground.
+LPIPS needs backbone weights that cannot be downloaded here, so it is not offered.
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from prior.checks import check_tensor
+
+from .parameters import wrap_angle
+
+_OFFSETS = {"h": 0.0, "h+15": math.radians(15), "h-15": -math.radians(15), "h+180": math.pi}
+
+
+def hypothesis_angles(alpha: torch.Tensor, names: Sequence[str], generator: torch.Generator) -> torch.Tensor:
+    """(B,) current angles -> (B, len(names)) hypotheses, column j from ``names[j]``, wrapped to (-pi, pi]."""
+    check_tensor(alpha, "alpha", ("B",), floating=True)
+    columns = []
+    for name in names:
+        if name in _OFFSETS:
+            columns.append(alpha + _OFFSETS[name])
+        elif name == "-h":
+            columns.append(-alpha)
+        elif name == "random":
+            columns.append((torch.rand(alpha.shape, generator=generator, dtype=alpha.dtype) * 2 - 1).to(alpha.device) * math.pi)
+        else:
+            raise ValueError(f"unknown hypothesis {name!r}")
+    return wrap_angle(torch.stack(columns, dim=1))
+
+
+def ssim_scores(rendered_rgb: torch.Tensor, observed_rgb: torch.Tensor, foreground: torch.Tensor) -> torch.Tensor:
+    """(N,) 1 - SSIM of each render (N, H, W, 3) against the observed crop masked by the foreground."""
+    from skimage.metrics import structural_similarity
+
+    sizes = check_tensor(rendered_rgb, "rendered_rgb", ("N", "H", "W", 3), floating=True)
+    check_tensor(observed_rgb, "observed_rgb", ("N", "H", "W", 3), sizes, floating=True)
+    masked = (observed_rgb * foreground[..., None]).detach().cpu().numpy().astype(np.float64)
+    rendered = rendered_rgb.detach().cpu().numpy().astype(np.float64)
+    window = min(7, sizes["H"] - (1 - sizes["H"] % 2), sizes["W"] - (1 - sizes["W"] % 2))
+    values = [structural_similarity(r, m, channel_axis=2, data_range=1.0, win_size=window) for r, m in zip(rendered, masked)]
+    return 1 - torch.tensor(values, dtype=rendered_rgb.dtype, device=rendered_rgb.device)

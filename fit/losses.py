@@ -1,0 +1,75 @@
+"""The fitting losses (paper section "Loss Functions"): pure functions of renders and crops.
+
+Each returns a (B,) float tensor, one value per car, so that hypotheses can be scored and cars
+weighted independently. Buffers are channels-last crops of one size (H, W).
+"""
+from __future__ import annotations
+
+import torch
+
+from prior.checks import check_tensor
+
+
+def mask_loss(alpha: torch.Tensor, foreground: torch.Tensor) -> torch.Tensor:
+    """L_m = 1 - soft IoU of the rendered silhouette ``alpha (B, H, W)`` and ``foreground (B, H, W)``.
+
+    The foreground is the union of every detection mask of the frame, so an occluding car does
+    not count against the occluded one.
+    """
+    sizes = check_tensor(alpha, "alpha", ("B", "H", "W"), floating=True)
+    check_tensor(foreground, "foreground", ("B", "H", "W"), sizes, floating=True)
+    intersection = (alpha * foreground).sum(dim=(1, 2))
+    union = (alpha + foreground - alpha * foreground).sum(dim=(1, 2)).clamp(min=1e-6)
+    return 1 - intersection / union
+
+
+def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """IoU of axis-aligned boxes ``a, b (B, 4)`` x1 y1 x2 y2 -> (B,)."""
+    inter_w = (torch.minimum(a[:, 2], b[:, 2]) - torch.maximum(a[:, 0], b[:, 0])).clamp(min=0)
+    inter_h = (torch.minimum(a[:, 3], b[:, 3]) - torch.maximum(a[:, 1], b[:, 1])).clamp(min=0)
+    inter = inter_w * inter_h
+    area = lambda box: (box[:, 2] - box[:, 0]).clamp(min=0) * (box[:, 3] - box[:, 1]).clamp(min=0)
+    return inter / (area(a) + area(b) - inter).clamp(min=1e-6)
+
+
+def box_loss(rendered_boxes: torch.Tensor, detected_boxes: torch.Tensor, margin: float) -> torch.Tensor:
+    """L_b = max(1 - IoU - margin, 0) of the projected-mesh box and the detection box, (B, 4) each."""
+    sizes = check_tensor(rendered_boxes, "rendered_boxes", ("B", 4), floating=True)
+    check_tensor(detected_boxes, "detected_boxes", ("B", 4), sizes, floating=True)
+    return (1 - box_iou(rendered_boxes, detected_boxes) - margin).clamp(min=0)
+
+
+def depth_loss(rendered_depth: torch.Tensor, observed_depth: torch.Tensor, foreground: torch.Tensor,
+               coverage: torch.Tensor) -> torch.Tensor:
+    """L_d: mean |rendered - observed| depth (metres) over pixels that are foreground, covered by
+    the render and valid in the depth map (observed > 0). The mask carries no gradient; a car
+    with no such pixel contributes 0.
+
+    rendered_depth, observed_depth, foreground, coverage: (B, H, W) float.
+    """
+    sizes = check_tensor(rendered_depth, "rendered_depth", ("B", "H", "W"), floating=True)
+    for value, name in ((observed_depth, "observed_depth"), (foreground, "foreground"), (coverage, "coverage")):
+        check_tensor(value, name, ("B", "H", "W"), sizes, floating=True)
+    mask = ((foreground > 0.5) & (coverage > 0.5) & (observed_depth > 0)).to(rendered_depth.dtype).detach()
+    return ((rendered_depth - observed_depth).abs() * mask).sum(dim=(1, 2)) / mask.sum(dim=(1, 2)).clamp(min=1)
+
+
+def pixel_loss(rendered_rgb: torch.Tensor, alpha: torch.Tensor, observed_rgb: torch.Tensor) -> torch.Tensor:
+    """L_p: mean L1 colour difference over the crop after compositing the render over the
+    observed crop. Background pixels therefore cost nothing, and the silhouette's alpha gets a
+    gradient towards where the render's colours match the image.
+
+    rendered_rgb: (B, H, W, 3) colour premultiplied by ``alpha`` (``render_mesh`` over black);
+    alpha: (B, H, W); observed_rgb: (B, H, W, 3).
+    """
+    sizes = check_tensor(rendered_rgb, "rendered_rgb", ("B", "H", "W", 3), floating=True)
+    check_tensor(alpha, "alpha", ("B", "H", "W"), sizes, floating=True)
+    check_tensor(observed_rgb, "observed_rgb", ("B", "H", "W", 3), sizes, floating=True)
+    composite = rendered_rgb + (1 - alpha[..., None]) * observed_rgb
+    return (composite - observed_rgb).abs().mean(dim=(1, 2, 3))
+
+
+def dimension_loss(dims: torch.Tensor, mean_dims: torch.Tensor) -> torch.Tensor:
+    """L_dim: L1 distance (metres, summed over h, w, l) of ``dims (B, 3)`` from ``mean_dims (3,)``."""
+    check_tensor(dims, "dims", ("B", 3), floating=True)
+    return (dims - mean_dims).abs().sum(dim=1)

@@ -1,0 +1,117 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from data_tools.kitti import parse_labels, format_labels
+from fit.config import FitConfig, load_fit_config
+from fit.fitter import FrameFitter, fit_frame, sample_crops
+from fit.inputs import Detections, FrameInputs
+from prior.decoder import Decoder, DecoderConfig
+
+from .synthetic_frame import make_frame, two_cars
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
+SMALL = DecoderConfig(texture_size=16, texture_widths=(8, 8, 4), shape_widths=(32, 64))
+
+
+@pytest.fixture(scope="module")
+def decoder():
+    torch.manual_seed(0)
+    return Decoder(SMALL).eval()
+
+
+@pytest.fixture(scope="module")
+def frame(decoder):
+    return make_frame(decoder, two_cars(decoder))
+
+
+def angle_difference(a, b, period=2 * math.pi):
+    return np.abs((np.asarray(a) - np.asarray(b) + period / 2) % period - period / 2)
+
+
+def test_known_answer_from_the_paper_initialisation(decoder, frame):
+    inputs, truth = frame
+    fit = fit_frame(inputs, decoder, FitConfig(depth_init="mean"))
+    assert len(fit.labels) == 2
+    assert np.abs(fit.labels.location - truth.location).max() < 0.5
+    assert np.abs(fit.labels.dimensions / truth.dimensions - 1).max() < 0.10
+    # A randomly initialised decoder's car is nearly front / back symmetric, so its yaw is
+    # defined up to 180 degrees only; a trained prior's cars are not.
+    assert angle_difference(fit.labels.rotation_y, truth.rotation_y, math.pi).max() < math.radians(10)
+
+
+def test_labels_parse_and_agree_with_the_projected_mesh(decoder, frame):
+    inputs, _ = frame
+    fit = fit_frame(inputs, decoder, FitConfig(steps=5))
+    parsed = parse_labels(format_labels(fit.labels))
+    assert len(parsed) == 2 and (parsed.score > 0).all() and (parsed.score <= 0.9).all()
+    alpha = parsed.rotation_y - np.arctan2(parsed.location[:, 0], parsed.location[:, 2])
+    assert angle_difference(alpha, parsed.alpha).max() < 0.011
+    fitter = FrameFitter(inputs, decoder, FitConfig(steps=0))
+    result = fitter.run()
+    # The 2D box is the box of the projected mesh (clipped to the image).
+    from fit.parameters import normalise_extent, place_mesh, project_points
+
+    boxes = fitter.boxes()
+    with torch.no_grad():
+        verts = place_mesh(normalise_extent(decoder(fitter.shape, fitter.texture).verts), boxes.location, boxes.dims, boxes.ry)
+        uv = project_points(verts, fitter.P)
+    assert np.allclose(result.labels.bbox, torch.cat([uv.amin(1), uv.amax(1)], 1).numpy(), atol=1e-3)
+    assert set(result.cars[0]) >= {"location", "dimensions", "variables", "losses", "confidence"}
+
+
+def test_seeded_per_frame_and_deterministic(decoder, frame):
+    inputs, _ = frame
+    a = fit_frame(inputs, decoder, FitConfig(steps=4))
+    b = fit_frame(inputs, decoder, FitConfig(steps=4))
+    assert np.array_equal(a.labels.location, b.labels.location)
+    other = FrameInputs("000008", inputs.image, inputs.calib, inputs.detections, inputs.depth)
+    c = fit_frame(other, decoder, FitConfig(steps=4))
+    assert not np.array_equal(a.labels.rotation_y, c.labels.rotation_y)
+
+
+def test_ablation_switches_do_what_they_say(decoder, frame):
+    inputs, _ = frame
+    depth_only = FrameFitter(inputs, decoder, FitConfig(steps=3, pixel_weight=0, box_weight=0, mask_weight=0, dimension_weight=0))
+    start = depth_only.texture.detach().clone()
+    depth_only.run()
+    assert torch.equal(depth_only.texture.detach(), start)  # depth alone never touches the texture
+    frozen = FrameFitter(inputs, decoder, FitConfig(steps=3, shapes="random"))
+    shape = frozen.shape.detach().clone()
+    frozen.run()
+    assert torch.equal(frozen.shape.detach(), shape) and shape.norm(dim=1).min() > 0.5
+    cuboid = FrameFitter(inputs, decoder, FitConfig(steps=2, shapes="cuboid"))
+    assert cuboid.run().labels.dimensions.shape == (2, 3)
+    full = fit_frame(inputs, decoder, FitConfig(steps=2))
+    none = fit_frame(inputs, decoder, FitConfig(steps=2, confidence="none"))
+    assert np.allclose(none.labels.score, 0.9) and (full.labels.score < 0.9).all()
+    median = FrameFitter(inputs, decoder, FitConfig(steps=0, depth_init="median"))
+    assert 8 < float(median.boxes().location[0, 2]) < 16  # from the depth map, not mu_z = 28 m
+    single = FrameFitter(inputs, decoder, FitConfig(steps=2, hypotheses=["h"], scorer="ssim"))
+    single.run()
+
+
+def test_filtering_and_frames_without_cars(decoder, frame):
+    inputs, _ = frame
+    small = Detections(inputs.detections.masks, inputs.detections.boxes * np.array([1, 1, 1, 0]) + np.array([0, 0, 0, 90.0]), inputs.detections.scores)
+    fit = fit_frame(FrameInputs("000009", inputs.image, inputs.calib, small, inputs.depth), decoder, FitConfig(steps=2))
+    assert len(fit.labels) == 0 and fit.cars == []
+
+
+def test_sample_crops_matches_integer_crops():
+    image = torch.arange(20 * 30 * 1, dtype=torch.float32).reshape(20, 30, 1)
+    boxes = torch.tensor([[4.5, 2.5, 12.5, 10.5]])  # pixel edges: 8 x 8 pixels from (5, 3)
+    crop = sample_crops(image, boxes, (8, 8), "nearest")
+    assert torch.equal(crop[0, ..., 0], image[3:11, 5:13, 0])
+
+
+def test_fit_config_strict(tmp_path):
+    assert load_fit_config(ROOT / "configs" / "fit_paper.yaml") == FitConfig()
+    bad = tmp_path / "bad.yaml"
+    for text, message in (("stpes: 3\n", "unknown key 'stpes'"), ("scorer: lpips\n", "scorer must be one of loss, ssim"),
+                          ("hypotheses: [random]\n", "hypotheses must start with 'h'"), ("steps: many\n", "steps must be an int >= 0")):
+        bad.write_text(text)
+        with pytest.raises(ValueError, match=message):
+            load_fit_config(bad)
