@@ -39,15 +39,20 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: setup
-	PYOPENGL_PLATFORM=osmesa $(PY) benchmarks/bench_render.py --quick --out $(OUT)/demo
-	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/make-cars --out $(OUT)/demo/cars --count 16 --seed 0
-	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/synth-kitti --out $(OUT)/demo/synth --frames 4 --seed 0 --cars $(OUT)/demo/cars
-	$(PY) benchmarks/synth_preview.py $(OUT)/demo/synth $(OUT)/demo/synth_preview.png
-	@echo; echo "demo outputs:"; echo "  $(OUT)/demo/renders.png  (renderer vs pyrender)"; \
-	  echo "  $(OUT)/demo/results.json  (renderer timings)"; \
-	  echo "  $(OUT)/demo/cars/contact_sheet.png  (procedural cars)"; \
-	  echo "  $(OUT)/demo/synth/training/  (synthetic KITTI frames)"; \
-	  echo "  $(OUT)/demo/synth_preview.png  (frames with their labels and depth)"
+	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/make-cars --out $(OUT)/demo/cars --count 12 --seed 424242 --sheet 12
+	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/synth-kitti --out $(OUT)/demo/synth --frames 4 --seed 7 --cars $(OUT)/demo/cars --noise default
+	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/fit-kitti --kitti-root $(OUT)/demo/synth/training --split $(OUT)/demo/synth/ImageSets/val.txt \
+	  --detections $(OUT)/demo/synth/training/detections.json --depth $(OUT)/demo/synth/training/depth \
+	  --out $(OUT)/demo/fit --viz --config configs/fit_demo.yaml
+	$(VENV)/bin/eval-kitti --gt $(OUT)/demo/synth/training/label_2 --pred $(OUT)/demo/fit/data --split $(OUT)/demo/synth/ImageSets/val.txt \
+	  --iou 0.7 0.5 --json $(OUT)/demo/eval.json --plot $(OUT)/demo/eval_plots
+	MONODR_WEIGHTS=bundled MONODR_OUTPUTS=$(OUT)/demo/notebook PYOPENGL_PLATFORM=osmesa $(VENV)/bin/jupyter-execute --output=$(OUT)/demo/latent_interpolation notebooks/latent_interpolation.ipynb
+	@echo; echo "demo outputs:"; \
+	  echo "  $(OUT)/demo/fit/data/*.txt          fitted KITTI labels (eval table above; $(OUT)/demo/eval.json)"; \
+	  echo "  $(OUT)/demo/fit/viz/*.png           renders over each frame and bird's-eye views (green truth, red fits)"; \
+	  echo "  $(OUT)/demo/fit/viz/*.glb           each fitted car as a textured mesh"; \
+	  echo "  $(OUT)/demo/notebook/*.png          latent interpolation grids from the bundled prior"; \
+	  echo "  $(OUT)/demo/cars/contact_sheet.png  the procedural cars the frames were made of"
 
 test: setup
 	PYOPENGL_PLATFORM=osmesa $(PY) -m pytest -q -n 2 tests

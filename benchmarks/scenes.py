@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import torch
 
 from prior import cube_template, crop_intrinsics, project
-from prior.mesh_template import MeshTemplate
+from prior.render.mesh_template import MeshTemplate
 
 
 @dataclass(frozen=True)

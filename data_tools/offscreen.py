@@ -6,7 +6,7 @@ exactly at pixel centres, whereas Mesa's EGL path multisamples. It also restores
 which pyrender 0.1.45 still uses and NumPy 2 removed.
 
 Conventions: camera frame x right, y down, z forward (metres); pixel centres at integer
-(u, v) like ``prior.camera``. pyrender's OpenGL camera looks down -z with y up and puts pixel
+(u, v) like ``prior.render.camera``. pyrender's OpenGL camera looks down -z with y up and puts pixel
 centres at half-integers, so the pose flips y and z and the principal point moves by +0.5.
 """
 from __future__ import annotations

@@ -1,5 +1,9 @@
-"""monodr.fit: fitting cars in KITTI frames (to come) and KITTI evaluation."""
+"""monodr.fit: fitting cars in KITTI frames by render-and-compare, and KITTI evaluation."""
 from .box_overlap import box3d_overlap, ground_overlap, image_overlap
+from .config import FitConfig, load_fit_config
+from .fitter import FrameFit, FrameFitter, fit_frame
+from .inputs import Detections, FrameError, FrameInputs, load_frame
 from .kitti_eval import EvalResult, evaluate
 
-__all__ = ["EvalResult", "evaluate", "box3d_overlap", "ground_overlap", "image_overlap"]
+__all__ = ["EvalResult", "evaluate", "box3d_overlap", "ground_overlap", "image_overlap", "FitConfig", "load_fit_config",
+           "FrameFit", "FrameFitter", "fit_frame", "Detections", "FrameError", "FrameInputs", "load_frame"]

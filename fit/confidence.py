@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch
 
-from prior.checks import check_tensor
+from prior.render.checks import check_tensor
 
 from .losses import box_iou
 

@@ -10,8 +10,10 @@ the paper's mu_z, ``median``: the depth map inside the mask), ``scorer`` and ``h
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
+
+from data_tools.config_file import load_yaml_config, strict_from_dict
 
 from .parameters import Priors
 
@@ -97,25 +99,9 @@ class FitConfig:
 
     @classmethod
     def from_dict(cls, values: dict) -> "FitConfig":
-        if not isinstance(values, dict):
-            raise ValueError(f"a fit config must be a mapping, got {type(values).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown key {unknown[0]!r}")
-        return cls(**values)
+        return strict_from_dict(cls, values, "fit config")
 
 
 def load_fit_config(path: str | Path) -> FitConfig:
     """A YAML fit config, strictly (one-line ``ValueError`` naming the file)."""
-    import yaml
-
-    try:
-        values = yaml.safe_load(Path(path).read_text())
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        raise ValueError(f"{path}: not valid YAML{f' at line {mark.line + 1}' if mark is not None else ''}") from None
-    try:
-        return FitConfig.from_dict(values or {})
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{path}: {error}") from None
+    return load_yaml_config(FitConfig, path)

@@ -29,8 +29,8 @@ import torch
 from data_tools.kitti import Labels
 from prior import crop_intrinsics, render_mesh
 from prior.decoder import Decoder
-from prior.mesh_template import cube_template
-from prior.rasterize import RasterSettings
+from prior.render.mesh_template import cube_template
+from prior.render.rasterize import RasterSettings
 
 from .confidence import confidence, protrusion
 from .config import FitConfig
@@ -120,10 +120,14 @@ class CarLosses:
 class FrameFitter:
     """Holds one frame's crops and variables; ``run`` does the optimisation (see the module docstring)."""
 
-    def __init__(self, inputs: FrameInputs, decoder: Decoder, config: FitConfig, device: torch.device | str = "cpu"):
+    def __init__(self, inputs: FrameInputs, decoder: Decoder, config: FitConfig, device: torch.device | str = "cpu",
+                 only: list[int] | None = None):
+        """only: fit just these usable detections (by position among them), e.g. one car at a time."""
         self.inputs, self.decoder, self.config = inputs, decoder, config
         self.device = torch.device(device)
         self.keep = usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
+        if only is not None:
+            self.keep = self.keep[list(only)]
         self.num_cars = len(self.keep)
         self.generator = torch.Generator().manual_seed(config.seed * 1_000_003 + int(inputs.frame_id) if inputs.frame_id.isdigit() else config.seed)
         self.P = torch.tensor(inputs.calib.P2, dtype=torch.float32, device=self.device)

@@ -20,7 +20,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from prior.checks import check_tensor
+from prior.render.checks import check_tensor
 
 from .parameters import wrap_angle
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from prior.checks import check_tensor
+from prior.render.checks import check_tensor
 
 
 def mask_loss(alpha: torch.Tensor, foreground: torch.Tensor) -> torch.Tensor:

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import torch
 
-from prior.checks import check_tensor
+from prior.render.checks import check_tensor
 
 
 @dataclass(frozen=True)

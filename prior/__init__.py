@@ -1,10 +1,15 @@
-"""monodr.prior: the mesh template, the differentiable renderer (and, later, the shape prior)."""
-from .allocator import keep_freed_memory
-from .camera import crop_intrinsics, project
-from .mesh_template import MeshTemplate, cube_template
-from .rasterize import Fragments, RasterSettings, face_neighbours, rasterize
-from .render import Rendered, render_mesh
-from .shading import composite, interpolate, sample_texture, silhouette
+"""monodr.prior: the mesh template, the differentiable renderer and the shape / texture prior."""
+from .render.allocator import keep_freed_memory
+from .render.camera import crop_intrinsics, project
+from .render.mesh_template import MeshTemplate, cube_template
+from .render.rasterize import Fragments, RasterSettings, face_neighbours, rasterize
+from .render.pipeline import Rendered, render_mesh
+from .render.shading import composite, interpolate, sample_texture, silhouette
+from .decoder import Decoded, Decoder, DecoderConfig
+from .encoder import Codes, Encoder, ResNet18
+from .export import export_mesh
+from .sphere import normalize, sample_sphere, slerp, sphere_regularizer
+from .weights import WeightsError, load_decoder, save_decoder
 
 __all__ = [
     "keep_freed_memory",
@@ -22,4 +27,18 @@ __all__ = [
     "interpolate",
     "sample_texture",
     "silhouette",
+    "Decoded",
+    "Decoder",
+    "DecoderConfig",
+    "Codes",
+    "Encoder",
+    "ResNet18",
+    "export_mesh",
+    "normalize",
+    "sample_sphere",
+    "slerp",
+    "sphere_regularizer",
+    "WeightsError",
+    "load_decoder",
+    "save_decoder",
 ]

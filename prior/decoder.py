@@ -21,13 +21,13 @@ their rows reversed). Both are exact, differentiable projections onto symmetric 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn
 
-from .checks import check_tensor
-from .mesh_template import MeshTemplate, cube_template
+from .render.checks import check_tensor
+from .render.mesh_template import MeshTemplate, cube_template
 from .sphere import normalize
 
 
@@ -79,11 +79,9 @@ class DecoderConfig:
 
     @classmethod
     def from_dict(cls, values: dict) -> "DecoderConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown decoder config keys: {', '.join(unknown)}")
-        return cls(**values)
+        from data_tools.config_file import strict_from_dict
+
+        return strict_from_dict(cls, values, "decoder config")
 
 
 @dataclass(frozen=True)

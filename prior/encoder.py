@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from .checks import check_tensor
+from .render.checks import check_tensor
 from .sphere import normalize
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)

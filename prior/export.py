@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .checks import check_tensor
+from .render.checks import check_tensor
 
 
 def atlas_image(textures: torch.Tensor) -> np.ndarray:
@@ -58,7 +58,7 @@ def export_mesh(decoded, path: str | Path, index: int = 0, decoder=None, scale: 
     """Write car ``index`` of ``decoded`` (a ``Decoded``) to ``path``: ``.glb`` or ``.obj`` (with
     ``.mtl`` and a PNG beside it). ``decoder`` gives the template faces and UVs (default: a
     cube template of the decoded vertex count's grid)."""
-    from .mesh_template import cube_template
+    from .render.mesh_template import cube_template
 
     path = Path(path)
     if path.suffix.lower() not in (".glb", ".obj"):

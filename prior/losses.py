@@ -8,7 +8,7 @@ from typing import Sequence
 
 import torch
 
-from .checks import check_tensor
+from .render.checks import check_tensor
 
 
 def silhouette_iou_loss(alpha: torch.Tensor, target: torch.Tensor, scales: Sequence[int] = (1,)) -> torch.Tensor:
@@ -78,7 +78,7 @@ def laplacian_loss(verts: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
 
 def face_pairs(faces: torch.Tensor) -> torch.Tensor:
     """(P, 2) int64 pairs of faces that share an edge, each pair once."""
-    from .rasterize import face_neighbours
+    from .render.rasterize import face_neighbours
 
     neighbours = face_neighbours(faces)  # (F, 3), -1 on open borders
     own = torch.arange(faces.shape[0], device=faces.device)[:, None].expand_as(neighbours)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import torch
 
-from .checks import check_tensor
+from .render.checks import check_tensor
 
 _EPS = 1e-12
 

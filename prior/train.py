@@ -20,18 +20,20 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import torch
 from torch import nn
 
-from .allocator import keep_freed_memory
+from data_tools.config_file import load_yaml_config, strict_from_dict
+
+from .render.allocator import keep_freed_memory
 from .decoder import Decoded, Decoder, DecoderConfig
 from .encoder import Codes, Encoder
 from .losses import face_pairs, laplacian_loss, masked_l1, mesh_edges, normal_consistency_loss, silhouette_iou_loss
-from .rasterize import RasterSettings
+from .render.rasterize import RasterSettings
 from .render import render_mesh
 from .sphere import sample_sphere, sphere_regularizer
 from .views import ViewSet, list_view_files, load_views, split_models
@@ -97,29 +99,12 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, values: dict) -> "TrainConfig":
-        if not isinstance(values, dict):
-            raise ValueError(f"a training config must be a mapping, got {type(values).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
-        return cls(**values)
+        return strict_from_dict(cls, values, "training config")
 
 
 def load_config(path: str | Path) -> TrainConfig:
     """A YAML training config, strictly: unknown keys and wrong types are errors."""
-    import yaml
-
-    try:
-        values = yaml.safe_load(Path(path).read_text())
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise ValueError(f"{path}: not valid YAML{where}") from None
-    try:
-        return TrainConfig.from_dict(values or {})
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{path}: {error}") from None
+    return load_yaml_config(TrainConfig, path)
 
 
 class PriorModel(nn.Module):

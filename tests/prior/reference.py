@@ -1,6 +1,6 @@
 """A slow, obviously-correct rasteriser: plain Python loops over faces and edges.
 
-It implements the documented definitions of ``prior.rasterize`` directly (every pixel against
+It implements the documented definitions of ``prior.render.rasterize`` directly (every pixel against
 every face, every pixel against every silhouette edge) and computes the outputs with plain
 autograd-friendly formulas, so the fast path can be checked forward and backward.
 """

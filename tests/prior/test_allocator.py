@@ -4,7 +4,7 @@ import sys
 import pytest
 import torch
 
-import prior.allocator
+import prior.render.allocator
 from prior import keep_freed_memory
 
 
@@ -22,7 +22,7 @@ def test_keep_freed_memory_is_a_no_op_without_mallopt(monkeypatch):
     def no_libc(*args, **kwargs):
         raise OSError("no libc here")
 
-    monkeypatch.setattr(prior.allocator.ctypes, "CDLL", no_libc)
+    monkeypatch.setattr(prior.render.allocator.ctypes, "CDLL", no_libc)
     assert keep_freed_memory() is False
-    monkeypatch.setattr(prior.allocator.sys, "platform", "darwin")
+    monkeypatch.setattr(prior.render.allocator.sys, "platform", "darwin")
     assert keep_freed_memory() is False

@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from prior.decoder import Decoded, Decoder, DecoderConfig, mirror_vertex_index
-from prior.mesh_template import cube_template
+from prior.render.mesh_template import cube_template
 
 TINY = DecoderConfig(grid_size=3, texture_size=8, texture_base=4, shape_widths=(6,), texture_widths=(2, 2))
 
@@ -64,7 +64,7 @@ def test_bad_inputs_and_configs():
         DecoderConfig(texture_size=24)
     with pytest.raises(ValueError, match="texture_widths must have 3 entries"):
         DecoderConfig(texture_size=16, texture_widths=(8, 4))
-    with pytest.raises(ValueError, match="unknown decoder config keys: colour"):
+    with pytest.raises(ValueError, match="unknown key 'colour'"):
         DecoderConfig.from_dict({"colour": 1})
     assert DecoderConfig.from_dict(TINY.to_dict()) == TINY
 

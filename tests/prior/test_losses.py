@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from prior.losses import laplacian_loss, masked_l1, mesh_edges, silhouette_iou_loss
-from prior.mesh_template import cube_template
+from prior.render.mesh_template import cube_template
 
 
 def test_silhouette_iou_known_answers():

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from prior import RasterSettings, cube_template, face_neighbours, rasterize, silhouette
-from prior.camera import project
+from prior.render.camera import project
 
 from .reference import reference_rasterize
 

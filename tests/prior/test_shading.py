@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from prior import composite, cube_template, interpolate, rasterize, render_mesh, sample_texture, silhouette
-from prior.rasterize import Fragments
+from prior.render.rasterize import Fragments
 
 from .test_rasterize import intrinsics, rotation_y
 
@@ -55,7 +55,7 @@ def test_sample_texture_matches_loop_reference_forward_and_backward(generator):
     ([0, 0, 1, 1], 1, 1), ([0, 1, 2, 3], 4, 4), ([0, 0, 0, 0], 2, 1),
 ])
 def test_texture_groups_split_only_ordered_disjoint_blocks(index, threads, groups):
-    from prior.shading import _texture_groups
+    from prior.render.shading import _texture_groups
 
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
@@ -66,7 +66,7 @@ def test_texture_groups_split_only_ordered_disjoint_blocks(index, threads, group
 
 
 def test_grouped_texture_lookup_equals_one_atlas_forward_and_backward(generator, monkeypatch):
-    import prior.shading
+    import prior.render.shading
 
     textures = torch.rand(4, 6, 8, 8, 3, generator=generator, dtype=torch.float64, requires_grad=True)
     uv = torch.rand(6, 5, 7, 2, generator=generator, dtype=torch.float64, requires_grad=True)
@@ -75,7 +75,7 @@ def test_grouped_texture_lookup_equals_one_atlas_forward_and_backward(generator,
     weights = torch.randn(6, 5, 7, 3, generator=generator, dtype=torch.float64)
     results = []
     for groups in (2, 1):
-        monkeypatch.setattr(prior.shading, "_texture_groups", lambda *args, groups=groups: groups)
+        monkeypatch.setattr(prior.render.shading, "_texture_groups", lambda *args, groups=groups: groups)
         out = sample_texture(textures, uv, tile, index)
         results.append((out, *torch.autograd.grad((out * weights).sum(), (textures, uv))))
     for grouped, single in zip(*results):

@@ -1,0 +1,125 @@
+"""fit-kitti accuracy on synth-kitti frames made with cars the prior never saw.
+
+    PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/bench_accuracy.py --frames 200 --out outputs/accuracy \\
+        [--noise none default harsh] [--ablations] [--ablation-frames 50] [--shard I/N]
+
+Makes (once) a synth-kitti set per noise preset from ``make-cars --seed 424242`` (a seed the
+bundled prior's training cars do not use), fits it with ``fit-kitti`` semantics in this process
+(resumable: frames already in OUT/<run>/data are kept), evaluates, and prints the paper's
+tables: AP|R40 and AP|R11 at IoU 0.7 and 0.5, 3D and BEV, easy / moderate / hard. With
+``--ablations`` the paper's switches run side by side under ``default`` on the first
+``--ablation-frames`` frames. Sharding splits the frames of every run, so two processes
+(``--shard 0/2``, ``--shard 1/2``) use both cores; run once more without --shard to print.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from data_tools.kitti import read_labels  # noqa: E402
+from fit.config import FitConfig  # noqa: E402
+from fit.fit_cli import frame_done, write_frame  # noqa: E402
+from fit.fitter import fit_frame  # noqa: E402
+from fit.inputs import load_frame  # noqa: E402
+from fit.kitti_eval import evaluate  # noqa: E402
+from prior import keep_freed_memory  # noqa: E402
+from prior.weights import load_decoder  # noqa: E402
+
+ABLATIONS = {
+    "full": {},
+    "without depth loss": {"depth_weight": 0.0},
+    "depth loss only": {"pixel_weight": 0.0, "box_weight": 0.0, "mask_weight": 0.0, "dimension_weight": 0.0},
+    "random shapes": {"shapes": "random"},
+    "cuboids": {"shapes": "cuboid"},
+    "confidence off": {"confidence": "none"},
+    "depth init mean (paper)": {"depth_init": "mean"},
+    "scorer ssim": {"scorer": "ssim"},
+    "hypotheses + h+180": {"hypotheses": ["h", "h+15", "h-15", "-h", "random", "h+180"]},
+}
+
+
+def make_set(out: Path, noise: str, frames: int) -> Path:
+    synth = out / f"synth_{noise}"
+    if (synth / "ImageSets" / "val.txt").is_file() and len((synth / "ImageSets" / "val.txt").read_text().split()) >= frames:
+        return synth
+    cars = out / "cars"
+    if not (cars / "02958343").is_dir():
+        subprocess.run([sys.executable, "-m", "data_tools.make_cars_cli", "--out", str(cars), "--count", "60", "--seed", "424242", "--sheet", "24"], check=True, cwd=ROOT)
+    subprocess.run([sys.executable, "-m", "data_tools.synth_kitti_cli", "--out", str(synth), "--frames", str(frames), "--seed", "11",
+                    "--cars", str(cars), "--noise", noise], check=True, cwd=ROOT)
+    return synth
+
+
+def run(decoder, synth: Path, out: Path, config: FitConfig, frame_ids: list[str], shard: tuple[int, int]) -> None:
+    training = synth / "training"
+    (out / "data").mkdir(parents=True, exist_ok=True)
+    (out / "frames").mkdir(exist_ok=True)
+    for frame_id in frame_ids[shard[0]::shard[1]]:
+        if frame_done(out, frame_id):
+            continue
+        inputs = load_frame(training, frame_id, training / "detections.json", training / "depth")
+        fit = fit_frame(inputs, decoder, config)
+        write_frame(out, fit, fit.timings.get("total", 0.0))
+
+
+def table(synth: Path, out: Path, frame_ids: list[str]) -> dict | None:
+    if not all(frame_done(out, f) for f in frame_ids):
+        return None
+    gt = {f: read_labels(synth / "training" / "label_2" / f"{f}.txt") for f in frame_ids}
+    pred = {f: read_labels(out / "data" / f"{f}.txt") for f in frame_ids}
+    result = evaluate(gt, pred, frame_ids, classes=["Car"], ious=[0.7, 0.5])
+    return result.ap["Car"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=200)
+    parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "accuracy")
+    parser.add_argument("--noise", nargs="+", default=["none", "default", "harsh"])
+    parser.add_argument("--ablations", action="store_true")
+    parser.add_argument("--ablation-frames", type=int, default=50)
+    parser.add_argument("--weights", type=Path)
+    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "fit_demo.yaml", help="base fit config (default: paper + median depth init)")
+    parser.add_argument("--shard", default="0/1")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    from fit.config import load_fit_config
+
+    torch.set_num_threads(args.threads)
+    keep_freed_memory()
+    shard = tuple(int(v) for v in args.shard.split("/"))
+    decoder = load_decoder(args.weights)
+    for p in decoder.parameters():
+        p.requires_grad_(False)
+    base = load_fit_config(args.config)
+    runs = [(f"noise {n}", n, base, args.frames) for n in args.noise]
+    if args.ablations:
+        runs += [(f"ablation: {name}", "default", replace(base, **changes), args.ablation_frames) for name, changes in ABLATIONS.items()]
+    results = {}
+    for name, noise, config, frames in runs:
+        synth = make_set(args.out, noise, args.frames)
+        frame_ids = [f"{i:06d}" for i in range(frames)]
+        folder = args.out / name.replace(":", "").replace(" ", "_").replace("+", "plus")
+        run(decoder, synth, folder, config, frame_ids, shard)
+        results[name] = table(synth, folder, frame_ids)
+    print(f"\n{'run':34s} {'3D AP40@0.7 e/m/h':>22s} {'3D AP40@0.5 e/m/h':>22s} {'BEV AP40@0.7 e/m/h':>22s} {'BEV AP40@0.5 e/m/h':>22s} {'3D AP11@0.7 e/m/h':>22s}")
+    for name, ap in results.items():
+        if ap is None:
+            print(f"{name:34s} (not all frames fitted yet)")
+            continue
+        cells = [ap["3d"]["R40"]["0.70"], ap["3d"]["R40"]["0.50"], ap["bev"]["R40"]["0.70"], ap["bev"]["R40"]["0.50"], ap["3d"]["R11"]["0.70"]]
+        print(f"{name:34s} " + " ".join(f"{' / '.join(f'{v:5.1f}' for v in cell):>22s}" for cell in cells))
+    (args.out / "results.json").write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()

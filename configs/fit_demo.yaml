@@ -1,0 +1,30 @@
+# make demo: the paper's settings, starting depth from the depth map (measured better; see RESULTS.md).
+steps: 150                    # the paper's 150 steps
+learning_rate: 0.03
+betas: [0.5, 0.9]
+pixel_weight: 1.0             # lambda_p, L_p colour L1 (render composited over the observed crop)
+box_weight: 1.0               # lambda_b, L_b = max(1 - IoU - box_margin, 0)
+mask_weight: 1.0              # lambda_m, L_m = 1 - IoU with the union of the frame's masks
+depth_weight: 0.2             # lambda_d, L_d depth L1 on foreground x rendered pixels
+dimension_weight: 0.1         # lambda_dim, L1 to the mean dimensions
+box_margin: 0.1               # t_b
+crop_size: [64, 64]           # H_c, W_c: every car is rendered straight into its own crop
+crop_margin: 0.15             # the crop is the detection box grown by this fraction per side
+min_height: 20.0              # detections shorter than this (px) are dropped
+border: 1.0                   # detections within this many px of the image border are dropped
+mean_depth: 28.01             # mu_z, KITTI train cars
+std_depth: 16.32              # sigma_z
+mean_dims: [1.53, 1.63, 3.88] # h, w, l metres
+std_dims: [0.14, 0.10, 0.43]
+depth_init: median            # start from the depth map (the demo shows the better default)
+depth_init_offset: 1.0        # metres from the visible surface to the box's bottom centre (median init)
+yaw_init_std: 0.1             # h_sin, h_cos ~ N(0, 0.1)
+latent_init_std: 0.01         # shape and texture latents ~ N(0, 0.01), projected onto the sphere
+hypotheses: [h, h+15, h-15, "-h", random]   # add h+180 for the front / back ambiguity
+scorer: loss                  # loss (the fitting loss itself) or ssim
+shapes: optimise              # optimise, random (frozen random latents) or cuboid
+confidence: full              # full, silhouette, protrusion or none
+confidence_mask: 0.1          # alpha_m
+confidence_protrusion: 0.03   # alpha_b
+sigma: 0.5                    # silhouette softness, pixels of the crop
+seed: 0                       # per-frame seeds derive from this and the frame id

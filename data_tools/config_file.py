@@ -1,0 +1,45 @@
+"""Strict configuration files: a YAML mapping onto a frozen dataclass, unknown keys are errors.
+
+Every configurable thing in monodr is one frozen dataclass that checks its own values in
+``__post_init__``; this module only maps files onto them, with one-line errors that name the
+file (and the line, for YAML syntax errors).
+"""
+from __future__ import annotations
+
+from dataclasses import fields
+from pathlib import Path
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+def strict_from_dict(cls: type[T], values: Any, what: str = "config") -> T:
+    """``cls(**values)`` after checking that ``values`` is a mapping with only known keys."""
+    if not isinstance(values, dict):
+        raise ValueError(f"a {what} must be a mapping, got {type(values).__name__}")
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+    return cls(**values)
+
+
+def read_yaml(path: str | Path) -> Any:
+    """The parsed YAML document (``{}`` for an empty file); ``ValueError`` with the line on bad syntax."""
+    import yaml
+
+    try:
+        values = yaml.safe_load(Path(path).read_text())
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        raise ValueError(f"{path}: not valid YAML{f' at line {mark.line + 1}' if mark is not None else ''}") from None
+    return {} if values is None else values
+
+
+def load_yaml_config(cls: type[T], path: str | Path) -> T:
+    """A YAML file onto ``cls`` (which must offer ``from_dict``), errors prefixed with the path."""
+    values = read_yaml(path)
+    try:
+        return cls.from_dict(values)  # type: ignore[attr-defined]
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{path}: {error}") from None
