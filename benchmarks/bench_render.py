@@ -167,7 +167,7 @@ def save_pictures(out_dir: Path, device: str) -> list[Path]:
     out = crops.render(render_mesh, crops.verts.to(device), crops.textures.to(device), 128)
     rgb, alpha, depth = (x.detach().cpu().numpy() for x in (out.rgb, out.alpha, out.depth))
     with OffscreenRenderer((128, 128)) as renderer:
-        reference = [renderer.render_mesh(crops.verts[j].numpy(), t.faces.numpy(), crops.K[j].numpy(), depth_only=True).depth for j in range(0, NUM_CARS * HYPOTHESES, HYPOTHESES)]
+        reference = [renderer.render_mesh(crops.verts[j].numpy(), t.faces.numpy(), crops.K[j].numpy(), depth_only=True, double_sided=False).depth for j in range(0, NUM_CARS * HYPOTHESES, HYPOTHESES)]
     fig, axes = plt.subplots(4, NUM_CARS, figsize=(2.2 * NUM_CARS, 9))
     for i in range(NUM_CARS):
         j = i * HYPOTHESES

@@ -5,9 +5,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from .command_line import command, writable_folder
+
 from tqdm import tqdm
 
 
+@command("make-cars")
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="make-cars",
@@ -24,6 +27,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--count must be >= 1, got {args.count}")
     if args.seed < 0:
         parser.error(f"--seed must be >= 0, got {args.seed}")
+    writable_folder(args.out, "--out")
     from .make_cars import car_id, contact_sheet, write_car
     from .shapenet import CAR_SYNSET
 

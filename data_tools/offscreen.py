@@ -53,14 +53,27 @@ def set_intrinsics(camera: pyrender.IntrinsicsCamera, K: np.ndarray) -> None:
     camera.fx, camera.fy, camera.cx, camera.cy = K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5
 
 
-def pyrender_mesh(mesh: trimesh.Trimesh) -> pyrender.Mesh:
+def pyrender_mesh(mesh: trimesh.Trimesh, double_sided: bool = True) -> pyrender.Mesh:
     """A flat-shaded pyrender mesh whose material is not metallic: trimesh's conversion of OBJ
     materials leaves pyrender's default metallic factor of 1, which renders paint nearly black."""
     converted = pyrender.Mesh.from_trimesh(mesh, smooth=False)
     for primitive in converted.primitives:
         if primitive.material is not None:
             primitive.material.metallicFactor = 0.0
+        # Every offscreen render is double-sided: real car models are open (grilles, windows,
+        # wheel arches), inconsistently wound, sometimes inside out. pyrender's depth-only and
+        # segmentation passes cull back faces whatever the material or flags say, so each
+        # triangle is listed in both windings instead; culling then keeps the copy that faces
+        # the camera, in every pass.
+        if not double_sided:
+            continue
+        if primitive.indices is None:
+            corners = np.arange(len(primitive.positions)).reshape(-1, 3)
+        else:
+            corners = np.asarray(primitive.indices).reshape(-1, 3)
+        primitive.indices = np.concatenate([corners, corners[:, ::-1]]).astype(np.uint32)
     return converted
+
 
 
 class OffscreenRenderer:
@@ -92,12 +105,16 @@ class OffscreenRenderer:
         *,
         vertex_colors: np.ndarray | None = None,
         depth_only: bool = False,
+        double_sided: bool = True,
     ) -> OffscreenImage:
-        """Render one mesh given in the camera frame. verts: (V, 3) metres; faces: (F, 3)."""
+        """Render one mesh given in the camera frame. verts: (V, 3) metres; faces: (F, 3).
+
+        double_sided=False culls back faces, as monodr's differentiable renderer does for the
+        closed template (the reference its agreement tests compare with)."""
         mesh = trimesh.Trimesh(np.asarray(verts, np.float64), np.asarray(faces), vertex_colors=vertex_colors, process=False)
         mesh.apply_transform(CV_TO_GL)
         scene = pyrender.Scene(ambient_light=np.ones(3), bg_color=np.zeros(4))
-        scene.add(pyrender_mesh(mesh))
+        scene.add(pyrender_mesh(mesh, double_sided))
         scene.add(intrinsics_camera(K), pose=np.eye(4))
         flags = pyrender.RenderFlags.FLAT if vertex_colors is not None else 0
         return self.render_scene(scene, depth_only=depth_only, flags=flags)

@@ -22,6 +22,8 @@ import os
 import sys
 from pathlib import Path
 
+from .command_line import command
+
 import numpy as np
 from tqdm import tqdm
 
@@ -50,6 +52,7 @@ def _work(task: tuple) -> tuple[str, str | None]:
     return model_id, None
 
 
+@command("render-views")
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="render-views", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter

@@ -23,6 +23,8 @@ import os
 import sys
 from pathlib import Path
 
+from .command_line import command
+
 import numpy as np
 from tqdm import tqdm
 
@@ -65,6 +67,7 @@ def coco_results(frame_id: str, masks: np.ndarray, boxes: np.ndarray, scores: np
     return out
 
 
+@command("synth-kitti")
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="synth-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", required=True, type=Path, help="output folder")

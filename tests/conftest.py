@@ -7,7 +7,8 @@ import torch
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 torch.set_num_threads(1)
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+# MONODR_SHARED points at a copy of shared/ elsewhere; the default is the sibling folder.
+SHARED = Path(os.environ.get("MONODR_SHARED", Path(__file__).resolve().parents[1].parent / "shared"))
 
 
 @pytest.fixture

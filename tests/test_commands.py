@@ -4,11 +4,15 @@ import pytest
 from data_tools.make_cars_cli import main as make_cars
 from data_tools.render_views_cli import main as render_views
 from data_tools.synth_kitti_cli import main as synth_kitti
+from data_tools.lidar_depth_cli import main as lidar_depth
 from fit.eval_cli import main as eval_kitti
+from fit.fit_cli import main as fit_kitti
+from prior.train_cli import main as train_prior
 
 
 @pytest.mark.parametrize("command, usage", [(eval_kitti, "eval-kitti"), (make_cars, "make-cars"),
-                                            (render_views, "render-views"), (synth_kitti, "synth-kitti")])
+                                            (render_views, "render-views"), (synth_kitti, "synth-kitti"),
+                                            (fit_kitti, "fit-kitti"), (train_prior, "train-prior"), (lidar_depth, "lidar-depth")])
 def test_help_and_bad_arguments(command, usage, capsys):
     with pytest.raises(SystemExit) as done:
         command(["--help"])
@@ -18,3 +22,17 @@ def test_help_and_bad_arguments(command, usage, capsys):
         command(["--no-such-option"])
     assert done.value.code == 2
     assert "error:" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command, argv", [
+    (make_cars, ["--count", "1", "--sheet", "0"]),
+    (eval_kitti, ["--gt", ".", "--pred", ".", "--json"]),
+])
+def test_unwritable_output_is_one_line(command, argv, tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    target = str(blocker / "inside")
+    argv = ["--out", target] + argv if command is make_cars else argv + [target + "/r.json"]
+    assert command(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error:" in err[0] and "Traceback" not in err[0]

@@ -55,6 +55,10 @@ def render_mesh(
         raise ValueError("give exactly one of textures (with face_uvs, face_tiles) or vertex_colors")
     fragments = rasterize(verts, faces, K, image_size, settings)
     batch = verts.shape[0]
+    if faces.shape[0] == 0:  # nothing to draw: the background, an empty silhouette, empty depth
+        alpha = silhouette(fragments, settings.sigma)
+        colors = verts.new_zeros(*alpha.shape, 3)
+        return Rendered(rgb=composite(colors, alpha, background), alpha=alpha, depth=fragments.depth, fragments=fragments)
     if has_texture:
         if face_uvs is None or face_tiles is None:
             raise ValueError("textures need face_uvs (F, 3, 2) and face_tiles (F,)")

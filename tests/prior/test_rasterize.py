@@ -39,7 +39,7 @@ def test_matches_pyrender_osmesa(generator, grid, deform):
     with OffscreenRenderer((height, width)) as renderer:
         for _ in range(3):
             verts, faces = posed_mesh(generator, grid, deform)
-            theirs = renderer.render_mesh(verts.numpy(), faces.numpy(), K.numpy(), depth_only=True).depth
+            theirs = renderer.render_mesh(verts.numpy(), faces.numpy(), K.numpy(), depth_only=True, double_sided=False).depth
             fragments = rasterize(verts[None], faces, K[None], (height, width))
             ours = fragments.covered[0].numpy()
             seen = theirs > 0

@@ -166,3 +166,13 @@ def test_render_mesh_needs_exactly_one_colour_source():
         render_mesh(verts, t.faces, K, (16, 20))
     with pytest.raises(ValueError, match="face_uvs"):
         render_mesh(verts, t.faces, K, (16, 20), textures=torch.zeros(1, 6, 4, 4, 3, dtype=torch.float64))
+
+
+def test_render_mesh_with_no_faces_returns_empty_buffers():
+    from prior import render_mesh
+
+    verts = torch.rand(2, 4, 3) + torch.tensor([0.0, 0.0, 2.0])
+    K = torch.tensor([[50.0, 0, 8], [0, 50.0, 8], [0, 0, 1]]).expand(2, 3, 3)
+    out = render_mesh(verts, torch.zeros(0, 3, dtype=torch.long), K, (16, 16), vertex_colors=torch.ones(2, 4, 3), background=0.5)
+    assert out.rgb.shape == (2, 16, 16, 3) and torch.all(out.rgb == 0.5)
+    assert torch.all(out.alpha == 0) and torch.all(out.depth == 0)
