@@ -9,6 +9,7 @@ This module imports nothing heavy, so the data tools stay quick to start.
 """
 from __future__ import annotations
 
+import argparse
 import errno
 import os
 import sys
@@ -113,3 +114,10 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 def atomic_write_text(path: Path, text: str) -> None:
     """``atomic_write_bytes`` for UTF-8 text."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+class CommandParser(argparse.ArgumentParser):
+    """argparse, with usage mistakes reported like every other expected error: one line, exit 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise CommandError(f"{message} (see {self.prog} --help)")

@@ -43,3 +43,16 @@ def load_yaml_config(cls: type[T], path: str | Path) -> T:
         return cls.from_dict(values)  # type: ignore[attr-defined]
     except (TypeError, ValueError) as error:
         raise ValueError(f"{path}: {error}") from None
+
+
+def require_number(value: Any, name: str, low: float | None = None, high: float | None = None, integer: bool = False) -> None:
+    """``ValueError`` unless ``value`` is a finite number (an int if ``integer``) in [low, high]."""
+    import math
+
+    kind = "an integer" if integer else "a number"
+    ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
+    if isinstance(value, bool) or not ok_type or not math.isfinite(value):
+        raise ValueError(f"{name} must be {kind}, got {value!r}")
+    if (low is not None and value < low) or (high is not None and value > high):
+        bounds = f">= {low}" if high is None else (f"<= {high}" if low is None else f"in [{low}, {high}]")
+        raise ValueError(f"{name} must be {bounds}, got {value!r}")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .command_line import CommandError, atomic_write_bytes, command, existing_folder, writable_folder
+from .command_line import CommandParser, CommandError, atomic_write_bytes, command, existing_folder, writable_folder
 
 
 def lidar_depth(points: np.ndarray, calib, image_size: tuple[int, int]) -> np.ndarray:
@@ -34,7 +34,7 @@ def lidar_depth(points: np.ndarray, calib, image_size: tuple[int, int]) -> np.nd
 
 @command("lidar-depth")
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="lidar-depth", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = CommandParser(prog="lidar-depth", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--kitti-root", type=Path, required=True, help="folder with velodyne/, calib/ and image_2/")
     parser.add_argument("--out", type=Path, required=True, help="output folder of <id>.png depth maps")
     args = parser.parse_args(argv)

@@ -56,8 +56,9 @@ def write_car(out: Path, seed: int, index: int) -> Path:
     return folder.parent
 
 
-def contact_sheet(model_dirs: list[Path], path: Path, size: int = 160, columns: int = 8) -> Path:
-    """One three-quarter view of each model in a labelled grid PNG."""
+def contact_sheet(model_dirs: list[Path], path: Path, size: int = 160, columns: int = 8, skipped: list | None = None) -> Path:
+    """One three-quarter view of each model in a labelled grid PNG. A model that cannot be
+    read gets a grey tile labelled "unreadable" and its reason goes to ``skipped``."""
     import cv2
 
     from .offscreen import OffscreenRenderer
@@ -69,11 +70,16 @@ def contact_sheet(model_dirs: list[Path], path: Path, size: int = 160, columns: 
     tiles = []
     with OffscreenRenderer((size, size)) as renderer:
         for folder in model_dirs:
-            model = load_model(folder)
-            view = render_views(model, settings, 1, np.random.default_rng(0), renderer)
-            tile = np.where(view["alpha"][0][..., None] > 0, view["rgb"][0], 255).astype(np.uint8)
-            info_path = Path(folder) / "models" / "model_normalized.json"
-            label = json.loads(info_path.read_text()).get("type", "") if info_path.is_file() else model.model_id
+            try:
+                model = load_model(folder)
+                view = render_views(model, settings, 1, np.random.default_rng(0), renderer)
+                tile = np.where(view["alpha"][0][..., None] > 0, view["rgb"][0], 255).astype(np.uint8)
+                info_path = Path(folder) / "models" / "model_normalized.json"
+                label = json.loads(info_path.read_text()).get("type", "") if info_path.is_file() else model.model_id
+            except Exception as error:  # one broken model must not cost the whole sheet
+                if skipped is not None:
+                    skipped.append((Path(folder).name, f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"))
+                tile, label = np.full((size, size, 3), 200, np.uint8), "unreadable"
             cv2.putText(tile, label, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (40, 40, 40), 1, cv2.LINE_AA)
             tiles.append(tile)
     rows = -(-len(tiles) // columns)

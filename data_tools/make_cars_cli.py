@@ -5,14 +5,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from .command_line import command, writable_folder
+from .command_line import CommandParser, command, writable_folder
 
 from tqdm import tqdm
 
 
 @command("make-cars")
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog="make-cars",
         description="Generate procedural cars (sedan, hatchback, SUV, van, pickup, coupe, estate; sizes spread like "
         "KITTI cars) and write them as ShapeNetCore v2 models: OUT/02958343/<id>/models/model_normalized.obj "
@@ -39,8 +39,11 @@ def main(argv: list[str] | None = None) -> int:
         written.append(folder)
     print(f"{len(written)} cars in {args.out / CAR_SYNSET}")
     if args.sheet:
-        sheet = contact_sheet(written[: args.sheet], args.out / "contact_sheet.png")
+        skipped: list = []
+        sheet = contact_sheet(written[: args.sheet], args.out / "contact_sheet.png", skipped=skipped)
         print(f"contact sheet: {sheet}")
+        for model_id, reason in skipped:
+            print(f"make-cars: warning: {model_id} could not be drawn ({reason})", file=sys.stderr)
     return 0
 
 

@@ -11,6 +11,8 @@ from dataclasses import dataclass, fields, replace
 import cv2
 import numpy as np
 
+from .config_file import require_number
+
 
 @dataclass(frozen=True)
 class DepthNoise:
@@ -26,6 +28,15 @@ class DepthNoise:
     far_dropout: float = 0.5
     pixel_sigma: float = 0.02
 
+    def __post_init__(self) -> None:
+        for name in ("scale_sigma", "field_sigma", "far_metres", "pixel_sigma"):
+            require_number(getattr(self, name), f"depth.{name}", 0)
+        for name in ("field_cells", "bleed_px"):
+            require_number(getattr(self, name), f"depth.{name}", 0, integer=True)
+        require_number(self.far_dropout, "depth.far_dropout", 0, 1)
+        if self.field_cells < 1:
+            raise ValueError(f"depth.field_cells must be >= 1, got {self.field_cells}")
+
 
 @dataclass(frozen=True)
 class DetectorNoise:
@@ -38,6 +49,12 @@ class DetectorNoise:
     miss_occluded: float = 0.4
     false_positives: float = 0.5
     score_noise: float = 0.08
+
+    def __post_init__(self) -> None:
+        require_number(self.mask_px, "detector.mask_px", 0, integer=True)
+        for name in ("box_jitter", "false_positives", "score_noise"):
+            require_number(getattr(self, name), f"detector.{name}", 0)
+        require_number(self.miss_occluded, "detector.miss_occluded", 0, 1)
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import os
 import sys
 from pathlib import Path
 
-from .command_line import command
+from .command_line import CommandParser, command, writable_folder
 
 import numpy as np
 from tqdm import tqdm
@@ -54,7 +54,7 @@ def _work(task: tuple) -> tuple[str, str | None]:
 
 @command("render-views")
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog="render-views", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--models", required=True, type=Path, help="ShapeNet root (v1 or v2 layout), a synset folder, or a folder of Gazebo models")
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     folders = list_models(args.models, args.synset, ids)
     if not folders:
         parser.error(f"--models {args.models}: no model folders found")
-    args.out.mkdir(parents=True, exist_ok=True)
+    writable_folder(args.out, "--out")
     todo = [f for f in folders if not (args.out / f"{f.name}.npz").is_file()]
     print(f"{len(folders)} models, {len(folders) - len(todo)} already done, {len(todo)} to render")
     settings_dict = {k: getattr(settings, k) for k in settings.__dataclass_fields__}

@@ -22,6 +22,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import trimesh
 
+from .config_file import require_number
 from .kitti import Calibration, Labels
 from .noise import NoiseConfig, noisy_depth, noisy_mask
 from .offscreen import CV_TO_GL, OffscreenRenderer, intrinsics_camera, pyrender, pyrender_mesh
@@ -58,6 +59,21 @@ class SceneConfig:
     lanes_per_side: tuple = (1, 2)
     buildings: bool = True
 
+    def __post_init__(self) -> None:
+        require_number(self.cars_per_frame, "scene.cars_per_frame", 0, 100)
+        require_number(self.min_distance, "scene.min_distance", 1)
+        require_number(self.max_distance, "scene.max_distance", 1)
+        if self.min_distance >= self.max_distance:
+            raise ValueError(f"scene.min_distance ({self.min_distance}) must be below scene.max_distance ({self.max_distance})")
+        require_number(self.parked_fraction, "scene.parked_fraction", 0, 1)
+        require_number(self.random_yaw_fraction, "scene.random_yaw_fraction", 0, 1)
+        require_number(self.far_cars, "scene.far_cars", 0, 100)
+        lanes = self.lanes_per_side
+        if len(lanes) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in lanes) or lanes[0] > lanes[1]:
+            raise ValueError(f"scene.lanes_per_side must be [low, high] ints >= 1, got {list(lanes)}")
+        if not isinstance(self.buildings, bool):
+            raise ValueError(f"scene.buildings must be true or false, got {self.buildings!r}")
+
 
 def _camera2_pose() -> np.ndarray:
     """pyrender pose of camera 2 in the GL world (= camera-0 frame with y and z flipped)."""
@@ -74,7 +90,10 @@ def scene_from_dict(values: dict | None) -> SceneConfig:
     if unknown:
         raise ValueError(f"scene: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
     if "lanes_per_side" in values:
-        values = {**values, "lanes_per_side": tuple(values["lanes_per_side"])}
+        lanes = values["lanes_per_side"]
+        if not isinstance(lanes, (list, tuple)):
+            raise ValueError(f"scene.lanes_per_side must be [low, high], got {lanes!r}")
+        values = {**values, "lanes_per_side": tuple(lanes)}
     return SceneConfig(**values)
 
 

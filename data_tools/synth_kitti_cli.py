@@ -23,7 +23,8 @@ import os
 import sys
 from pathlib import Path
 
-from .command_line import command
+from .command_line import CommandParser, CommandError, command, existing_file, writable_folder
+from .config_file import read_yaml
 
 import numpy as np
 from tqdm import tqdm
@@ -67,9 +68,31 @@ def coco_results(frame_id: str, masks: np.ndarray, boxes: np.ndarray, scores: np
     return out
 
 
+SUMMARY = "synth_summary.json"
+MARKER = ".synth-kitti"  # written first, so an interrupted run's folder is still recognised as ours
+
+
+def claim_output(out: Path) -> None:
+    """synth-kitti owns its output folder: a folder it wrote before is cleaned of old frames
+    (so no stale frame sits beside an index that no longer lists it); any other non-empty
+    folder is refused, nothing in it is touched."""
+    import shutil
+
+    writable_folder(out, "--out")
+    if any(out.iterdir()):
+        if not (out / MARKER).is_file():
+            raise CommandError(f"--out {out}: folder is not empty and was not written by synth-kitti; choose an empty or new folder")
+        for name in ("training", "ImageSets"):
+            if (out / name).exists():
+                shutil.rmtree(out / name)
+        if (out / SUMMARY).exists():
+            (out / SUMMARY).unlink()
+    (out / MARKER).write_text("this folder is written by synth-kitti, which cleans it on the next run\n")
+
+
 @command("synth-kitti")
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="synth-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = CommandParser(prog="synth-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     parser.add_argument("--frames", type=int, default=20, help="number of frames (default 20)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -80,8 +103,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.frames < 1:
         parser.error(f"--frames must be >= 1, got {args.frames}")
-    import yaml
-
     from .kitti import format_calibration, format_labels
     from .make_cars import write_car
     from .noise import abs_rel, noise_from_dict
@@ -91,14 +112,19 @@ def main(argv: list[str] | None = None) -> int:
 
     overrides = {}
     if args.config:
-        overrides = yaml.safe_load(args.config.read_text()) or {}
+        existing_file(args.config, "--config")
+        try:
+            overrides = read_yaml(args.config)
+        except ValueError as error:
+            raise CommandError(f"--config {error}") from None
         if not isinstance(overrides, dict) or set(overrides) - {"scene", "noise"}:
-            parser.error(f"--config {args.config}: top-level keys must be 'scene' and 'noise'")
+            raise CommandError(f"--config {args.config}: top-level keys must be 'scene' and 'noise'")
     try:
         scene_config = scene_from_dict(overrides.get("scene"))
         noise = noise_from_dict(args.noise, overrides.get("noise"))
     except (TypeError, ValueError) as error:
-        parser.error(f"--config {args.config}: {error}")
+        raise CommandError(f"--config {args.config}: {error}") from None
+    claim_output(args.out)
     cars_root = args.cars
     if cars_root is None:
         cars_root = args.out / "cars"
@@ -148,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     _write_bytes(args.out / "ImageSets" / "val.txt", "".join(f"{i}\n" for i in ids).encode())
     summary = {"frames": args.frames, "seed": args.seed, "noise": args.noise, "depth_abs_rel": float(np.mean(errors_rel)),
                "cars": str(cars_root), "car_models": len(models)}
-    _write_bytes(args.out / "synth_summary.json", json.dumps(summary, indent=1).encode())
+    _write_bytes(args.out / SUMMARY, json.dumps(summary, indent=1).encode())
     print(f"{args.frames} frames in {training}; depth abs-rel of the estimate vs depth_gt: {summary['depth_abs_rel']:.3f}")
     print(f"fitter inputs: --kitti-root {training} --detections {training / 'detections.json'} --depth {folders['depth']}")
     return 0

@@ -8,14 +8,14 @@ import time
 import warnings
 from pathlib import Path
 
-from data_tools.command_line import CommandError, command, existing_file, existing_folder, writable_folder
+from data_tools.command_line import CommandParser, CommandError, command, existing_file, existing_folder, writable_folder
 from data_tools.kitti import KittiFormatError, label_files, read_frame_ids, read_labels
 
 from .kitti_eval import DIFFICULTIES, evaluate
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog="eval-kitti",
         description="Evaluate KITTI-format detections (2D box, BEV, 3D, AOS; easy / moderate / hard; AP|R40 and "
         "AP|R11) exactly like the official devkit (evaluate_object.cpp, 2019).",

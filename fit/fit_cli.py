@@ -28,13 +28,13 @@ import sys
 import time
 from pathlib import Path
 
-from data_tools.command_line import CommandError, atomic_write_text, command, existing_file, existing_folder, writable_folder
+from data_tools.command_line import CommandParser, CommandError, atomic_write_text, command, existing_file, existing_folder, writable_folder
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "fit_paper.yaml"
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fit-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = CommandParser(prog="fit-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--kitti-root", type=Path, required=True, help="folder with image_2/ and calib/ (e.g. KITTI's training/)")
     parser.add_argument("--split", type=Path, required=True, help="text file of frame ids (one six-digit id a line)")
     parser.add_argument("--detections", type=Path, required=True, help="COCO results JSON (RLE masks) or a folder of <id>.npz")

@@ -19,13 +19,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from data_tools.command_line import CommandError, command, existing_file, writable_folder
+from data_tools.command_line import CommandParser, CommandError, command, existing_file, writable_folder
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "prior_cpu.yaml"
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="train-prior", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = CommandParser(prog="train-prior", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="YAML training config (default: configs/prior_cpu.yaml)")
     parser.add_argument("--data", type=Path, nargs="+", required=True, help="one or more render-views output folders")
     parser.add_argument("--out", type=Path, required=True, help="output folder (checkpoints, released decoder, logs)")

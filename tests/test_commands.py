@@ -18,10 +18,10 @@ def test_help_and_bad_arguments(command, usage, capsys):
         command(["--help"])
     assert done.value.code == 0
     assert f"usage: {usage}" in capsys.readouterr().out
-    with pytest.raises(SystemExit) as done:
-        command(["--no-such-option"])
-    assert done.value.code == 2
-    assert "error:" in capsys.readouterr().err
+    assert command(["--no-such-option"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"{usage}: error: unrecognized arguments: --no-such-option (see {usage} --help)"] or \
+        (len(err) == 1 and err[0].startswith(f"{usage}: error: the following arguments are required"))
 
 
 @pytest.mark.parametrize("command, argv", [

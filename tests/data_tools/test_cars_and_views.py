@@ -157,8 +157,7 @@ def test_make_cars_and_render_views_commands(tmp_path, capsys):
     assert index["format_version"] == 1 and "broken" in index["skipped"]
     assert render_views_main(args) == 0
     assert "3 already done, 1 to render" in capsys.readouterr().out
-    with pytest.raises(SystemExit):
-        render_views_main(["--models", str(tmp_path / "nothing"), "--out", str(tmp_path / "v2")])
+    assert render_views_main(["--models", str(tmp_path / "nothing"), "--out", str(tmp_path / "v2")]) == 2
 
 
 def test_render_views_in_parallel_processes(tmp_path):

@@ -133,8 +133,8 @@ def test_noise_config_is_strict(tmp_path):
         noise_from_dict("extreme", None)
     config = tmp_path / "bad.yaml"
     config.write_text("scene:\n  cars_per_frame: 3\n  flying_cars: 2\n")
-    with pytest.raises(SystemExit):
-        synth_main(["--out", str(tmp_path / "x"), "--frames", "1", "--config", str(config)])
+    assert synth_main(["--out", str(tmp_path / "x"), "--frames", "1", "--config", str(config)]) == 2
+    assert not (tmp_path / "x").exists()  # nothing is written before the config is known to be good
     rng = np.random.default_rng(0)
     depth = np.full((20, 30), 10.0, np.float32)
     depth[:, :5] = 0
