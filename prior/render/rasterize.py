@@ -20,9 +20,10 @@ Two stages, in the spirit of nvdiffrast and PyTorch3D:
 Conventions and choices:
 
 - Pixel centres are at integer (u, v) (see ``camera``); image buffers are channels-last.
-- Meshes are treated as closed and wound counter-clockwise seen from outside (like the cube
-  template): back-facing triangles are culled. An open mesh shows holes where its back faces
-  would be seen.
+- By default meshes are treated as closed and wound counter-clockwise seen from outside (like
+  the cube template): back-facing triangles are culled. ``RasterSettings(double_sided=True)``
+  draws both sides of every triangle, for open or inconsistently wound meshes (see there for
+  what counts as a silhouette edge then).
 - Near plane: a triangle with any vertex at z < ``near`` (including behind the camera) is
   culled whole, not clipped. Its edges then bound the silhouette of its front-facing
   neighbours.
@@ -63,12 +64,19 @@ class RasterSettings:
         ``sigma * ln(99)`` (where the sigmoid has fallen to 1 %).
     near: metres; faces with a vertex closer than this are culled.
     background_depth: depth value written where no face covers the pixel centre.
+    double_sided: draw back-facing faces too (open or inconsistently wound meshes, such as
+        real car models). Off for the closed, outward-wound template, where back faces are
+        always hidden and culling them is free speed. Silhouette edges of a double-sided mesh
+        are its boundary edges (an edge with no face across it), edges next to a culled face,
+        and fold edges (between a face seen from the front and one seen from the back); as
+        for closed meshes, an edge softens a covered pixel only where its far side is empty.
     """
 
     sigma: float = 0.5
     blur_radius: float | None = None
     near: float = 0.05
     background_depth: float = 0.0
+    double_sided: bool = False
 
     def __post_init__(self) -> None:
         if not self.sigma > 0:
@@ -111,7 +119,8 @@ class _Candidates:
     u: torch.Tensor  # (3 corners, B*F) pixel column of each corner
     v: torch.Tensor  # (3 corners, B*F) pixel row
     z: torch.Tensor  # (3 corners, B*F) camera depth
-    front: torch.Tensor  # (B*F,) bool: in front of the near plane and facing the camera
+    front: torch.Tensor  # (B*F,) bool: drawn (in front of the near plane, and facing the camera unless double-sided)
+    facing: torch.Tensor  # (B*F,) bool: its front (counter-clockwise side) faces the camera
     face_ids: torch.Tensor  # (Nf,) flat B*F index of the front faces whose box holds pixel centres
     box: torch.Tensor  # (4, Nf) first column, last column, first row, last row of pixel centres
 
@@ -267,7 +276,8 @@ def _candidates(
     alive = z.amin(0) >= settings.near
     # y points down, so with positive focal lengths a face seen from outside has negative area;
     # mirroring intrinsics (fx * fy < 0) flip the sign.
-    front = alive & (area * orientation.repeat_interleave(num_faces) < 0)
+    facing = area * orientation.repeat_interleave(num_faces) < 0
+    front = alive if settings.double_sided else alive & facing
     # Pixel-centre box of each face, clipped to the image.
     col0 = torch.ceil(u.amin(0)).clamp(min=0)
     col1 = torch.floor(u.amax(0)).clamp(max=width - 1)
@@ -277,7 +287,7 @@ def _candidates(
     # small crop) takes no part in the coverage tests.
     face_ids = torch.nonzero(front & (col1 >= col0) & (row1 >= row0) & (area.abs() > 1e-12)).squeeze(1)
     box = torch.stack([col0, col1, row0, row1]).gather(1, face_ids[None].expand(4, -1))
-    return _Candidates(u, v, z, front, face_ids, box)
+    return _Candidates(u, v, z, front, facing, face_ids, box)
 
 
 def _weight_planes(proj_t: torch.Tensor, global_faces: torch.Tensor, candidates: _Candidates) -> torch.Tensor:
@@ -306,7 +316,7 @@ def _select(
     """weights: (3, 3, Nf) planes from ``_weight_planes``, detached."""
     device = weights.device
     covered_image, covered_pixel, covered_row = _coverage(candidates, weights.to(torch.float32), batch, height, width, faces.shape[0])
-    edges = _nearest_edges(candidates.u, candidates.v, candidates.front, faces, covered_image, batch, height, width, settings.radius)
+    edges = _nearest_edges(candidates.u, candidates.v, candidates.front, candidates.facing, faces, covered_image, batch, height, width, settings.radius)
     if edges is None:
         empty = torch.zeros(0, dtype=torch.long, device=device)
         return _Selection(covered_pixel, covered_row, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device), covered_image)
@@ -394,18 +404,20 @@ def _coverage(candidates: _Candidates, weights: torch.Tensor, batch: int, height
     return covered_image, covered_pixel, covered_row
 
 
-def _nearest_edges(u, v, front, faces, covered_image, batch: int, height: int, width: int, radius: float):
+def _nearest_edges(u, v, front, facing, faces, covered_image, batch: int, height: int, width: int, radius: float):
     """Nearest silhouette edge within ``radius`` of each pixel centre, or None when there is
     none: (pixels (Ne,), owning faces (Ne,) as flat B*F indices, edge slots (Ne,))."""
     device = u.device
     num_faces = faces.shape[0]
     num_pixels = batch * height * width
-    # Silhouette edges: front face next to a back-facing, culled or missing face.
+    # Silhouette edges: a drawn face next to a face that is not drawn (back-facing or culled),
+    # missing (a boundary edge), or drawn from its other side (a fold of a double-sided mesh).
     neighbour = face_neighbours(faces)  # (F, 3)
-    front_bf = front.reshape(batch, num_faces)
-    neighbour_front = front_bf.gather(1, neighbour.clamp(min=0).reshape(1, -1).expand(batch, -1)).reshape(batch, num_faces, 3)
-    neighbour_front &= (neighbour >= 0)
-    contour = (front_bf[..., None] & ~neighbour_front).reshape(-1, 3)
+    index = neighbour.clamp(min=0).reshape(1, -1).expand(batch, -1)
+    front_bf, facing_bf = front.reshape(batch, num_faces), facing.reshape(batch, num_faces)
+    neighbour_front = front_bf.gather(1, index).reshape(batch, num_faces, 3) & (neighbour >= 0)
+    neighbour_facing = facing_bf.gather(1, index).reshape(batch, num_faces, 3)
+    contour = (front_bf[..., None] & (~neighbour_front | (neighbour_facing != facing_bf[..., None]))).reshape(-1, 3)
     edge_face_ids, edge_slots = torch.nonzero(contour, as_tuple=True)
     if radius <= 0 or edge_face_ids.numel() == 0:
         return None
