@@ -148,6 +148,11 @@ def _static_scene(rng: np.random.Generator, config: SceneConfig, road_half: floa
         walk_width = rng.uniform(2.0, 4.0)
         centre_x = side * (road_half + walk_width / 2)
         parts.append(_box((walk_width, kerb, far), (centre_x, y - kerb / 2, far / 2 + 0.5), rng.uniform(110, 160, 3)))
+        # Ground beyond the sidewalk, under and between the buildings, out to 60 m: without
+        # it, the strip between the pavement and the building bases showed the background.
+        verge = 60.0
+        parts.append(_box((verge, kerb, far), (side * (road_half + walk_width + verge / 2), y - kerb / 2, far / 2 + 0.5),
+                          rng.uniform(80, 120, 3) * np.array([0.9, 1.0, 0.8])))
         if config.buildings:
             z = rng.uniform(0, 8)
             while z < far:

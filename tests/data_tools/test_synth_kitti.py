@@ -152,3 +152,24 @@ def test_bundled_config_lists_every_default():
     values = yaml.safe_load((Path(__file__).resolve().parents[2] / "configs" / "synth_kitti.yaml").read_text())
     assert scene_from_dict(values["scene"]) == SceneConfig()
     assert noise_from_dict("default", values["noise"]) == PRESETS["default"]
+
+
+def test_ground_is_closed_below_the_horizon(synth):
+    out, _, _ = synth
+    K = CALIBRATION.P2[:, :3]
+    for frame_id in ("000000", "000001", "000002"):
+        depth = png_to_depth(cv2.imread(str(out / "training" / "depth_gt" / f"{frame_id}.png"), cv2.IMREAD_UNCHANGED))
+        # Every pixel a few rows below the horizon sees road, pavement, verge, a building or a car.
+        below = depth[int(K[1, 2]) + 12:]  # nearer than about 100 m (the scene ends at 150 m)
+        # (A stray pixel where two ground quads meet can fall through; the old gap was a strip
+        # of thousands.)
+        assert (below == 0).sum() <= 5, f"frame {frame_id}: {(below == 0).sum()} empty ground pixels"
+
+
+def test_rerun_into_its_own_folder_cleans_stale_frames(synth, tmp_path):
+    _, _, cars = synth
+    out = tmp_path / "s"
+    assert synth_main(["--out", str(out), "--frames", "2", "--seed", "1", "--noise", "none", "--cars", str(cars)]) == 0
+    assert synth_main(["--out", str(out), "--frames", "1", "--seed", "1", "--noise", "none", "--cars", str(cars)]) == 0
+    assert sorted(p.name for p in (out / "training" / "image_2").iterdir()) == ["000000.png"]
+    assert read_frame_ids(out / "ImageSets" / "val.txt") == ["000000"]
