@@ -166,3 +166,25 @@ def test_render_views_in_parallel_processes(tmp_path):
     args = ["--models", str(tmp_path / "cars"), "--out", str(tmp_path / "views"), "--views", "1", "--size", "24", "--workers", "2"]
     assert render_views_main(args) == 0
     assert len(list((tmp_path / "views").glob("*.npz"))) == 2
+
+
+def test_obj_with_a_latin1_byte_is_read(tmp_path):
+    from data_tools.shapenet import load_model
+
+    folder = write_car(tmp_path / "cars", 5, 0)
+    obj = next(folder.rglob("model_normalized.obj"))
+    data = obj.read_bytes()
+    obj.write_bytes(b"# mod\xe8le de voiture (Latin-1)\n" + data)  # not valid UTF-8
+    model = load_model(obj.parents[1])
+    assert sum(len(m.faces) for m in model.meshes) > 100
+
+
+def test_contact_sheet_survives_a_corrupted_model(tmp_path, capsys):
+    from data_tools.make_cars_cli import main as make_cars_main
+
+    assert make_cars_main(["--out", str(tmp_path), "--count", "3", "--seed", "2", "--sheet", "0"]) == 0
+    broken = sorted((tmp_path / "02958343").iterdir())[1] / "models" / "model_normalized.obj"
+    broken.write_bytes(b"v 0 0 0\nf 1 2 3\n\x00\x00garbage")
+    assert make_cars_main(["--out", str(tmp_path), "--count", "3", "--seed", "2", "--sheet", "3"]) == 0
+    assert (tmp_path / "contact_sheet.png").is_file()
+    assert "could not be drawn" in capsys.readouterr().err
