@@ -46,12 +46,16 @@ demo: setup
 	  --out $(OUT)/demo/fit --viz --config configs/fit_demo.yaml
 	$(VENV)/bin/eval-kitti --gt $(OUT)/demo/synth/training/label_2 --pred $(OUT)/demo/fit/data --split $(OUT)/demo/synth/ImageSets/val.txt \
 	  --iou 0.7 0.5 --json $(OUT)/demo/eval.json --plot $(OUT)/demo/eval_plots
-	MONODR_WEIGHTS=bundled MONODR_OUTPUTS=$(OUT)/demo/notebook PYOPENGL_PLATFORM=osmesa $(VENV)/bin/jupyter-execute --output=$(OUT)/demo/latent_interpolation notebooks/latent_interpolation.ipynb
+	MONODR_WEIGHTS=bundled MONODR_OUTPUTS=$(OUT)/demo/notebook PYOPENGL_PLATFORM=osmesa $(PY) -c "import nbclient, nbformat; \
+	  nb = nbformat.read('notebooks/latent_interpolation.ipynb', as_version=4); \
+	  nbclient.NotebookClient(nb, timeout=600, resources={'metadata': {'path': '.'}}).execute(); \
+	  nbformat.write(nb, '$(OUT)/demo/latent_interpolation.ipynb')"
 	@echo; echo "demo outputs:"; \
 	  echo "  $(OUT)/demo/fit/data/*.txt          fitted KITTI labels (eval table above; $(OUT)/demo/eval.json)"; \
 	  echo "  $(OUT)/demo/fit/viz/*.png           renders over each frame and bird's-eye views (green truth, red fits)"; \
 	  echo "  $(OUT)/demo/fit/viz/*.glb           each fitted car as a textured mesh"; \
 	  echo "  $(OUT)/demo/notebook/*.png          latent interpolation grids from the bundled prior"; \
+	  echo "  $(OUT)/demo/latent_interpolation.ipynb  the executed notebook"; \
 	  echo "  $(OUT)/demo/cars/contact_sheet.png  the procedural cars the frames were made of"
 
 test: setup

@@ -279,7 +279,7 @@ class FrameFitter:
                 "detection": int(self.keep[car]), "finite": bool(keep[car]), "score_2d": float(self.score_2d[car]), "score_3d": float(score[car]),
                 "location": as_np(boxes.location[car]).tolist(), "dimensions": as_np(boxes.dims[car]).tolist(),
                 "rotation_y": float(boxes.ry[car]), "alpha": float(boxes.alpha[car]), "bbox": as_np(box_2d[car]).tolist(),
-                "variables": {"offset": as_np(self.offset[car]).tolist(), "depth": float(self.depth[car]), "dims": as_np(self.dims[car]).tolist(),
+                "variables": {"offset": as_np(self.offset[car]).tolist(), "depth": float(self.depth[car].detach()), "dims": as_np(self.dims[car]).tolist(),
                               "yaw": as_np(self.yaw[car]).tolist(), "shape": as_np(self.shape[car]).tolist(), "texture": as_np(self.texture[car]).tolist()},
                 "losses": {k: float(getattr(final, k)[car]) for k in ("pixel", "box", "mask", "depth", "dimension", "total")},
                 "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.mask[car])},
