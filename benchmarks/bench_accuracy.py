@@ -44,6 +44,7 @@ ABLATIONS = {
     "depth init mean (paper)": {"depth_init": "mean"},
     "scorer ssim": {"scorer": "ssim"},
     "hypotheses + h+180": {"hypotheses": ["h", "h+15", "h-15", "-h", "random", "h+180"]},
+    "hypotheses scored at full size": {"hypothesis_scale": 1.0},
 }
 
 

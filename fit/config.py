@@ -51,6 +51,7 @@ class FitConfig:
     latent_init_std: float = 0.01
     hypotheses: tuple[str, ...] = ("h", "h+15", "h-15", "-h", "random")
     scorer: str = "loss"
+    hypothesis_scale: float = 0.5
     shapes: str = "optimise"
     confidence: str = "full"
     confidence_mask: float = 0.1
@@ -87,6 +88,8 @@ class FitConfig:
         for name, allowed in (("scorer", SCORERS), ("shapes", SHAPES), ("confidence", CONFIDENCES), ("depth_init", DEPTH_INITS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        if not isinstance(self.hypothesis_scale, (int, float)) or isinstance(self.hypothesis_scale, bool) or not 0.125 <= self.hypothesis_scale <= 1:
+            raise ValueError(f"hypothesis_scale must be in [0.125, 1], got {self.hypothesis_scale!r}")
         if self.std_depth <= 0 or self.sigma <= 0 or self.learning_rate <= 0:
             raise ValueError("std_depth, sigma and learning_rate must be positive")
 

@@ -60,6 +60,10 @@ class Crops:
     foreground: torch.Tensor
     depth: torch.Tensor
 
+    @property
+    def size(self) -> tuple[int, int]:
+        return int(self.rgb.shape[1]), int(self.rgb.shape[2])
+
 
 def crop_boxes(boxes: torch.Tensor, margin: float) -> torch.Tensor:
     """Detection boxes (B, 4) grown by ``margin`` times their size on every side."""
@@ -87,12 +91,13 @@ def sample_crops(image: torch.Tensor, boxes: torch.Tensor, size: tuple[int, int]
     return out.permute(0, 2, 3, 1)
 
 
-def make_crops(inputs: FrameInputs, keep: np.ndarray, config: FitConfig, device: torch.device) -> Crops:
+def make_crops(inputs: FrameInputs, keep: np.ndarray, config: FitConfig, device: torch.device, scale: float = 1.0) -> Crops:
+    """The cars' observed crops at ``crop_size`` times ``scale`` (the same boxes at any scale)."""
     detections = inputs.detections
     boxes = torch.tensor(detections.boxes[keep], dtype=torch.float32, device=device)
     grown = crop_boxes(boxes, config.crop_margin)
     K = torch.tensor(inputs.calib.P2[:, :3], dtype=torch.float32, device=device).expand(len(keep), 3, 3)
-    size = tuple(config.crop_size)
+    size = tuple(max(8, int(round(v * scale))) for v in config.crop_size)
     foreground = detections.masks.any(axis=0).astype(np.float32)
     image = torch.from_numpy(inputs.image).to(device)
     return Crops(
@@ -138,6 +143,9 @@ class FrameFitter:
         if not self.num_cars:
             return
         self.crops = make_crops(inputs, self.keep, config, self.device)
+        # Hypotheses are scored on the same crops at a lower resolution (hypothesis_scale): a
+        # 15-degree choice needs no full-resolution render, and it is most of a step's rendering.
+        self.hypothesis_crops = self.crops if config.hypothesis_scale == 1 else make_crops(inputs, self.keep, config, self.device, config.hypothesis_scale)
         self.score_2d = torch.tensor(inputs.detections.scores[self.keep], dtype=torch.float32, device=self.device)
         self.mean_dims = torch.tensor(config.mean_dims, dtype=torch.float32, device=self.device)
         self._init_variables()
@@ -186,25 +194,28 @@ class FrameFitter:
         self.timings["decoder"] += time.perf_counter() - start
         return unit, textures
 
-    def _render_and_losses(self, unit: torch.Tensor, textures: torch.Tensor, boxes: Boxes3D, ry: torch.Tensor, per_car: int) -> tuple[CarLosses, object]:
-        """Render ``per_car`` poses of each car (rows car-major) and compute every loss term."""
+    def _render_and_losses(self, unit: torch.Tensor, textures: torch.Tensor, boxes: Boxes3D, ry: torch.Tensor, per_car: int,
+                           crops: Crops | None = None) -> tuple[CarLosses, object]:
+        """Render ``per_car`` poses of each car (rows car-major) into ``crops`` (default: the
+        full-resolution ones) and compute every loss term."""
+        crops = self.crops if crops is None else crops
         start = time.perf_counter()
         expand = (lambda t: t.repeat_interleave(per_car, dim=0)) if per_car > 1 else (lambda t: t)
         verts = place_mesh(expand(unit), expand(boxes.location), expand(boxes.dims), ry)
         texture_index = torch.arange(self.num_cars, device=self.device).repeat_interleave(per_car)
-        rendered = render_mesh(verts + self.shift, self.decoder.faces, expand(self.crops.K), self.config.crop_size, textures=textures,
+        rendered = render_mesh(verts + self.shift, self.decoder.faces, expand(crops.K), crops.size, textures=textures,
                                face_uvs=self.decoder.face_uvs, face_tiles=self.decoder.face_tiles, texture_index=texture_index,
                                settings=self.settings)
         middle = time.perf_counter()
         self.timings["render"] += middle - start
         projected = project_points(verts, self.P)
         rendered_boxes = torch.cat([projected.amin(dim=1), projected.amax(dim=1)], dim=1)
-        foreground, config = expand(self.crops.foreground), self.config
+        foreground, config = expand(crops.foreground), self.config
         terms = {
-            "pixel": pixel_loss(rendered.rgb, rendered.alpha, expand(self.crops.rgb)),
-            "box": box_loss(rendered_boxes, expand(self.crops.boxes), config.box_margin),
+            "pixel": pixel_loss(rendered.rgb, rendered.alpha, expand(crops.rgb)),
+            "box": box_loss(rendered_boxes, expand(crops.boxes), config.box_margin),
             "mask": mask_loss(rendered.alpha, foreground),
-            "depth": depth_loss(rendered.depth, expand(self.crops.depth), foreground, (rendered.depth > 0).to(rendered.depth.dtype)),
+            "depth": depth_loss(rendered.depth, expand(crops.depth), foreground, (rendered.depth > 0).to(rendered.depth.dtype)),
             "dimension": dimension_loss(expand(boxes.dims), self.mean_dims),
         }
         total = (config.pixel_weight * terms["pixel"] + config.box_weight * terms["box"] + config.mask_weight * terms["mask"]
@@ -221,10 +232,12 @@ class FrameFitter:
         angles = hypothesis_angles(boxes.alpha.detach(), names, self.generator)  # (B, count)
         location = boxes.location.detach().repeat_interleave(count, dim=0)
         ry = alpha_to_ry(angles.reshape(-1), location)
-        losses, rendered = self._render_and_losses(unit.detach(), textures.detach(), Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles.reshape(-1)), ry, count)
+        crops = self.hypothesis_crops
+        losses, rendered = self._render_and_losses(unit.detach(), textures.detach(), Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles.reshape(-1)),
+                                                   ry, count, crops)
         start = time.perf_counter()
         if self.config.scorer == "ssim":
-            scores = ssim_scores(rendered.rgb, self.crops.rgb.repeat_interleave(count, 0), self.crops.foreground.repeat_interleave(count, 0))
+            scores = ssim_scores(rendered.rgb, crops.rgb.repeat_interleave(count, 0), crops.foreground.repeat_interleave(count, 0))
         else:
             scores = losses.total
         best = scores.reshape(self.num_cars, count).argmin(dim=1)
