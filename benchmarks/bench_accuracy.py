@@ -9,7 +9,8 @@ bundled prior's training cars do not use), fits it with ``fit-kitti`` semantics 
 tables: AP|R40 and AP|R11 at IoU 0.7 and 0.5, 3D and BEV, easy / moderate / hard. With
 ``--ablations`` the paper's switches run side by side under ``default`` on the first
 ``--ablation-frames`` frames. Sharding splits the frames of every run, so two processes
-(``--shard 0/2``, ``--shard 1/2``) use both cores; run once more without --shard to print.
+(``--shard 0/2``, ``--shard 1/2``) use both cores, after one ``--make-sets-only`` run makes the
+frames; run once more without --shard to print.
 """
 from __future__ import annotations
 
@@ -92,6 +93,7 @@ def main() -> None:
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "fit_demo.yaml", help="base fit config (default: paper + median depth init)")
     parser.add_argument("--shard", default="0/1")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--make-sets-only", action="store_true", help="only make the synth-kitti sets (run this once before starting shards)")
     args = parser.parse_args()
     from fit.config import load_fit_config
 
@@ -105,6 +107,10 @@ def main() -> None:
     runs = [(f"noise {n}", n, base, args.frames) for n in args.noise]
     if args.ablations:
         runs += [(f"ablation: {name}", "default", replace(base, **changes), args.ablation_frames) for name, changes in ABLATIONS.items()]
+    if args.make_sets_only:
+        for noise in sorted({r[1] for r in runs}):
+            make_set(args.out, noise, args.frames)
+        return
     results = {}
     for name, noise, config, frames in runs:
         synth = make_set(args.out, noise, args.frames)
