@@ -1,5 +1,4 @@
 """The double-sided rasteriser path on open and inside-out meshes (real car models are both)."""
-import math
 
 import numpy as np
 import pytest
@@ -7,7 +6,7 @@ import torch
 
 from prior import RasterSettings, cube_template, rasterize, silhouette
 
-from .test_rasterize import intrinsics, rotation_y
+from .test_rasterize import assert_iou_gradient_matches_finite_differences, intrinsics, rotation_y
 
 DOUBLE = RasterSettings(double_sided=True)
 
@@ -84,20 +83,4 @@ def test_gradcheck_double_sided_open_mesh():
 
 def test_finite_difference_of_iou_loss_double_sided():
     verts, faces = open_box(grid=6, angle=0.5, inside_out=True)
-    K = intrinsics(40, 56)[None]
-    settings = RasterSettings(sigma=1.0, double_sided=True)
-    target = silhouette(rasterize(verts, faces, K, (40, 56), settings), 1.0).detach()
-
-    def loss(offset):
-        alpha = silhouette(rasterize(verts + offset, faces, K, (40, 56), settings), 1.0)
-        return 1 - (alpha * target).sum() / (alpha + target - alpha * target).sum()
-
-    start = torch.tensor([0.15, -0.05, 0.2], dtype=torch.float64)
-    for axis in range(3):
-        offset = start.clone().requires_grad_()
-        analytic = torch.autograd.grad(loss(offset), offset)[0][axis].item()
-        step = torch.zeros(3, dtype=torch.float64)
-        step[axis] = 0.01
-        numeric = ((loss(start + step) - loss(start - step)) / 0.02).item()
-        assert math.copysign(1, analytic) == math.copysign(1, numeric)
-        assert abs(analytic - numeric) <= 0.2 * abs(numeric)
+    assert_iou_gradient_matches_finite_differences(verts, faces, intrinsics(40, 56)[None], (40, 56), RasterSettings(sigma=1.0, double_sided=True))

@@ -135,16 +135,12 @@ def test_silhouette_gradient_is_signed_at_the_boundary(generator):
     assert grad[0, 0, 2] < 0
 
 
-def test_finite_difference_of_iou_loss_matches_autograd(generator):
-    height, width = 40, 56
-    t = cube_template(grid_size=6)
-    verts = (t.verts.double() * torch.tensor([1.2, 0.8, 1.6], dtype=torch.float64))[None] @ rotation_y(0.5).T + torch.tensor([0.0, 0.0, 5.0], dtype=torch.float64)
-    K = intrinsics(height, width)[None]
-    settings = RasterSettings(sigma=1.0)
-    target = silhouette(rasterize(verts, t.faces, K, (height, width), settings), 1.0).detach()
+def assert_iou_gradient_matches_finite_differences(verts, faces, K, size, settings):
+    """Central differences of the 1 - IoU loss against a fixed target, for an offset of the mesh."""
+    target = silhouette(rasterize(verts, faces, K, size, settings), settings.sigma).detach()
 
     def loss(offset):
-        alpha = silhouette(rasterize(verts + offset, t.faces, K, (height, width), settings), 1.0)
+        alpha = silhouette(rasterize(verts + offset, faces, K, size, settings), settings.sigma)
         return 1 - (alpha * target).sum() / (alpha + target - alpha * target).sum()
 
     start = torch.tensor([0.15, -0.05, 0.2], dtype=torch.float64)
@@ -156,6 +152,12 @@ def test_finite_difference_of_iou_loss_matches_autograd(generator):
         numeric = ((loss(start + step) - loss(start - step)) / 0.02).item()
         assert math.copysign(1, analytic) == math.copysign(1, numeric)
         assert abs(analytic - numeric) <= 0.2 * abs(numeric)
+
+
+def test_finite_difference_of_iou_loss_matches_autograd(generator):
+    t = cube_template(grid_size=6)
+    verts = (t.verts.double() * torch.tensor([1.2, 0.8, 1.6], dtype=torch.float64))[None] @ rotation_y(0.5).T + torch.tensor([0.0, 0.0, 5.0], dtype=torch.float64)
+    assert_iou_gradient_matches_finite_differences(verts, t.faces, intrinsics(40, 56)[None], (40, 56), RasterSettings(sigma=1.0))
 
 
 def test_recovers_translation_and_scale_from_silhouette_and_depth():
