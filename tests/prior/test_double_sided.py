@@ -1,7 +1,6 @@
 """The double-sided rasteriser path on open and inside-out meshes (real car models are both)."""
 
 import numpy as np
-import pytest
 import torch
 
 from prior import RasterSettings, cube_template, rasterize, silhouette
