@@ -32,6 +32,7 @@ _TYPE_MEANS = {
     "coupe": dict(dims=(3.77, 1.63, 1.32), hood=0.3, screen=0.16, roof=0.16, rear=0.22, belt=0.55),
     "estate": dict(dims=(4.05, 1.63, 1.5), hood=0.25, screen=0.14, roof=0.46, rear=0.05, belt=0.55),
 }
+_ROUNDNESS = {"suv": (6.0, 9.0), "van": (6.5, 9.0), "hatchback": (2.8, 4.5), "coupe": (2.8, 4.5)}
 # How often each type is drawn: the mix has KITTI's mean car size (h, w, l ~ 1.53, 1.63, 3.88 m).
 TYPE_WEIGHTS = {"sedan": 0.25, "hatchback": 0.25, "suv": 0.12, "van": 0.08, "pickup": 0.05, "coupe": 0.1, "estate": 0.15}
 
@@ -74,13 +75,14 @@ def sample_parameters(rng: np.random.Generator, car_type: str | None = None) -> 
     def jitter(value, spread=0.15):
         return float(value * (1 + spread * rng.uniform(-1, 1)))
 
-    clearance = float(rng.uniform(0.12, 0.2)) * (1.4 if car_type in ("suv", "pickup") else 1.0)
+    clearance = float(rng.uniform(0.12, 0.2)) * (1.6 if car_type in ("suv", "pickup") else 1.0)
     colour = _COLOURS[rng.integers(len(_COLOURS))] * rng.uniform(0.85, 1.1) + rng.normal(0, 0.02, 3)
     return CarParameters(
         car_type=car_type, length=float(length), width=float(width), height=float(height),
         hood=jitter(mean["hood"]), windscreen=jitter(mean["screen"]), roof=jitter(mean["roof"]),
         rear_window=jitter(mean["rear"]), beltline=jitter(mean["belt"], 0.06),
-        roundness=float(rng.uniform(3.0, 7.0)), tumblehome=float(rng.uniform(0.05, 0.15)),
+        # SUVs and vans are boxy and upright, hatchbacks and coupes rounder.
+        roundness=float(rng.uniform(*_ROUNDNESS.get(car_type, (3.0, 7.0)))), tumblehome=float(rng.uniform(0.05, 0.15)) * (0.5 if car_type in ("suv", "van") else 1.0),
         clearance=clearance, wheel_radius=float(rng.uniform(0.29, 0.36)) * (1.12 if car_type in ("suv", "pickup", "van") else 1.0),
         colour=tuple(float(c) for c in np.clip(colour, 0, 1)),
     )
@@ -137,19 +139,65 @@ def _body(p: CarParameters, stations: int, ring: int):
             a, b = i * ring + j, i * ring + (j + 1) % ring
             c, d = a + ring, b + ring
             faces += [[a, c, b], [b, c, d]]
-    rear_centre, front_centre = len(verts), len(verts) + 1
-    verts = np.concatenate([verts, [[forward[0], centre[0], 0.0], [forward[-1], centre[-1], 0.0]]])
+    u = np.repeat(x, ring)
+    v = 0.5 + 0.5 * np.tile(angle / (2 * math.pi), stations)  # the body is the image's upper half (v up)
+    # The end caps get their own vertices and UVs, in the texture's cap regions (see
+    # ``_paint``), so lights and plates are painted on the flat rear and front faces instead
+    # of being smeared across a fan of body UVs.
     last = (stations - 1) * ring
-    for j in range(ring):
-        faces.append([rear_centre, j, (j + 1) % ring])
-        faces.append([front_centre, last + (j + 1) % ring, last + j])
-    u = np.concatenate([np.repeat(x, ring), [0.0, 1.0]])
-    v = np.concatenate([np.tile(angle / (2 * math.pi), stations), [0.5, 0.5]])
-    return verts, np.array(faces), np.stack([u, v], 1)
+    uv_parts = [np.stack([u, v], 1)]
+    for first, front in ((0, False), (last, True)):
+        base = len(verts)
+        ring_verts = verts[first:first + ring]
+        centre_vert = np.array([[forward[-1 if front else 0], centre[-1 if front else 0], 0.0]])
+        verts = np.concatenate([verts, ring_verts, centre_vert])
+        cap_uv = _cap_uv(p, np.concatenate([ring_verts, centre_vert]), front)
+        uv_parts.append(cap_uv)
+        middle = base + ring
+        for j in range(ring):
+            a, b = base + j, base + (j + 1) % ring
+            faces.append([middle, b, a] if front else [middle, a, b])
+    uv = np.concatenate(uv_parts)
+    return verts, np.array(faces), uv
+
+
+def _cap_uv(p: CarParameters, points: np.ndarray, front: bool) -> np.ndarray:
+    """(N, 3) cap points (x along, y up, z lateral) -> (N, 2) texture (u, v) in the build's
+    "texture" convention: u in the left (rear) or right (front) half, v in [0, 1) of the cap band."""
+    lateral = np.clip(points[:, 2] / p.width + 0.5, 0, 1)
+    height = np.clip(points[:, 1] / p.height, 0, 1)
+    return np.stack([0.5 * lateral + (0.5 if front else 0.0), 0.25 * height], 1)
+
+
+def _paint_cap(p: CarParameters, rows: int, cols: int, front: bool, glass: np.ndarray) -> np.ndarray:
+    """(rows, cols, 3) float image of the rear or front face: row 0 at the car's full height,
+    columns across its width (z from -w/2 to +w/2)."""
+    heights = (1 - (np.arange(rows) + 0.5) / rows) * p.height
+    lateral = ((np.arange(cols) + 0.5) / cols - 0.5) * p.width
+    hh, ll = np.meshgrid(heights, np.abs(lateral), indexing="ij")
+    belt = p.beltline * p.height
+    image = np.ones((rows, cols, 3)) * np.array(p.colour) * 0.9
+    lamp_band = (hh > belt - 0.17) & (hh < belt - 0.05)
+    lamps = lamp_band & (ll > 0.27 * p.width) & (ll < 0.46 * p.width)
+    if front:
+        grille = (hh > belt - 0.2) & (hh < belt - 0.06) & (ll < 0.22 * p.width)
+        image[grille] = [0.06, 0.06, 0.07]
+        image[lamps] = [0.95, 0.93, 0.82]
+        plate = (np.abs(hh - (p.clearance + 0.16)) < 0.06) & (ll < 0.2 * p.width)
+    else:
+        image[lamps] = [0.72, 0.04, 0.04]
+        inner = lamp_band & (ll > 0.3 * p.width) & (ll < 0.36 * p.width)
+        image[inner] = [0.9, 0.55, 0.1]  # indicator
+        plate = (np.abs(hh - (0.5 * belt + 0.08)) < 0.06) & (ll < 0.2 * p.width)
+    image[plate] = [0.92, 0.92, 0.9]
+    image[hh > belt + 0.04] = glass  # the top of a tall (van, SUV) end reaches the window line
+    image[hh < p.clearance + 0.14] *= 0.35  # bumper's lower edge, dark
+    return image
 
 
 def _paint(p: CarParameters, rng: np.random.Generator, size: int = 256) -> np.ndarray:
-    """Texture (size, size, 3) uint8: rows 0..size/2 body in (u, v), the rest tyre / hub colours."""
+    """Texture (size, size, 3) uint8. Image rows from the top: the body in its (u, v) (upper
+    half), then tyres (left) and hubs (right), then the rear (left) and front (right) faces."""
     body_rows = size // 2
     u = (np.arange(size) + 0.5) / size
     v = (np.arange(body_rows) + 0.5) / body_rows
@@ -162,18 +210,21 @@ def _paint(p: CarParameters, rng: np.random.Generator, size: int = 256) -> np.nd
     front_cabin, rear_cabin = _cabin_range(p)
     belt = p.beltline * p.height
     window = (height > belt + 0.04) & (height < top - 0.03) & (uu > front_cabin + 0.01) & (uu < rear_cabin - 0.01)
-    colour[window] = np.array([0.08, 0.1, 0.13]) + 0.05 * rng.uniform()
-    lights_height = np.abs(height - (belt - 0.1)) < 0.06
-    side = np.abs(lateral) > 0.45
-    colour[lights_height & side & (uu > 0.985)] = [0.95, 0.95, 0.85]
-    colour[lights_height & side & (uu < 0.015)] = [0.75, 0.05, 0.05]
-    plate = (np.abs(height - 0.45 * belt) < 0.06) & (np.abs(lateral) < 0.22)
-    colour[plate & ((uu > 0.99) | (uu < 0.01))] = [0.9, 0.9, 0.9]
+    glass = np.array([0.08, 0.1, 0.13]) + 0.05 * rng.uniform()
+    colour[window] = glass
+    # Side lights wrapping round the corners, a little way along the body from each end.
+    lights_height = np.abs(height - (belt - 0.11)) < 0.06
+    side = np.abs(lateral) > 0.55
+    colour[lights_height & side & (uu > 0.975)] = [0.95, 0.93, 0.82]
+    colour[lights_height & side & (uu < 0.025)] = [0.72, 0.04, 0.04]
     colour[(height < p.clearance + 0.12)] *= 0.35  # dark sills and bumpers' lower edge
     image = np.zeros((size, size, 3))
     image[:body_rows] = colour
-    image[body_rows:body_rows + size // 4] = [0.04, 0.04, 0.04]  # tyres
-    image[body_rows + size // 4:] = [0.6, 0.6, 0.62]  # hubs
+    band = size // 4
+    image[body_rows:body_rows + band, : size // 2] = [0.04, 0.04, 0.04]  # tyres
+    image[body_rows:body_rows + band, size // 2:] = [0.6, 0.6, 0.62]  # hubs
+    image[body_rows + band:, : size // 2] = _paint_cap(p, size - body_rows - band, size // 2, False, glass)
+    image[body_rows + band:, size // 2:] = _paint_cap(p, size - body_rows - band, size // 2, True, glass)
     image += rng.normal(0, 0.01, image.shape)
     return (np.clip(image, 0, 1) * 255).astype(np.uint8)
 
@@ -182,20 +233,19 @@ def build_car(p: CarParameters, rng: np.random.Generator, stations: int = 48, ri
     """One textured mesh (body and wheels) in ShapeNet v2 axes (up +Y, front -Z), metres,
     bottom of the wheels at y = 0, centred in x and z."""
     verts, faces, uv = _body(p, stations, ring)
-    uv = np.stack([uv[:, 0], 0.5 + 0.5 * uv[:, 1]], 1)  # body rows are the image's upper half (v up)
     parts_v, parts_f, parts_uv = [verts], [faces], [uv]
     offset = len(verts)
     wheelbase = p.length * (0.6 if p.car_type != "van" else 0.64)
     tyre_width = 0.2 + 0.03 * p.width
     for x_sign in (-1, 1):
         for z_sign in (-1, 1):
-            for radius, width, v_coord in ((p.wheel_radius, tyre_width, 0.375), (0.62 * p.wheel_radius, tyre_width + 0.02, 0.125)):
+            for radius, width, u_coord in ((p.wheel_radius, tyre_width, 0.25), (0.62 * p.wheel_radius, tyre_width + 0.02, 0.75)):
                 cyl = trimesh.creation.cylinder(radius=radius, height=width, sections=20)  # axis along z: lateral
                 centre = [x_sign * wheelbase / 2, p.wheel_radius, z_sign * (p.width / 2 - tyre_width / 2 + 0.02)]
                 cyl.apply_translation(centre)
                 parts_v.append(cyl.vertices)
                 parts_f.append(cyl.faces + offset)
-                parts_uv.append(np.tile([[0.5, v_coord]], (len(cyl.vertices), 1)))
+                parts_uv.append(np.tile([[u_coord, 0.375]], (len(cyl.vertices), 1)))
                 offset += len(cyl.vertices)
     verts = np.concatenate(parts_v)
     # Build frame: x forward, y up, z to the right; ShapeNet v2: front -Z, up +Y, left -X.

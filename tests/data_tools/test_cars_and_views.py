@@ -17,7 +17,11 @@ def test_every_car_type_is_closed_and_upright(car_type):
     rng = np.random.default_rng(3)
     params = sample_parameters(rng, car_type)
     mesh = build_car(params, rng)
-    parts = mesh.split(only_watertight=False)
+    # The end caps carry their own UVs, so their rim vertices are copies: closed is a property
+    # of the positions, checked after merging coincident vertices.
+    geometry = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    geometry.merge_vertices(merge_tex=True, merge_norm=True)
+    parts = geometry.split(only_watertight=False)
     assert len(parts) == 9  # body and four tyres with hubs
     assert all(p.is_watertight and p.volume > 0 for p in parts)
     assert mesh.bounds[0, 1] == pytest.approx(0.0, abs=1e-6)  # wheels on the ground, +Y up
@@ -188,3 +192,22 @@ def test_contact_sheet_survives_a_corrupted_model(tmp_path, capsys):
     assert make_cars_main(["--out", str(tmp_path), "--count", "3", "--seed", "2", "--sheet", "3"]) == 0
     assert (tmp_path / "contact_sheet.png").is_file()
     assert "could not be drawn" in capsys.readouterr().err
+
+
+def test_rear_view_shows_two_tail_lights_and_a_plate(tmp_path):
+    from data_tools.shapenet import load_model
+    from data_tools.views import ViewSettings, render_views
+
+    folder = write_car(tmp_path / "cars", 11, 0)
+    model = load_model(folder)
+    settings = ViewSettings(size=96, azimuth=(180.0, 180.0), elevation=(5.0, 5.0), distance=(6.0, 6.0),
+                            light_intensity=(5.0, 5.0), ambient=(1.0, 1.0))
+    view = render_views(model, settings, 1, np.random.default_rng(0))
+    rgb = view["rgb"][0].astype(float)
+    red = (rgb[..., 0] > 110) & (rgb[..., 1] < 60) & (rgb[..., 2] < 60)
+    cols = np.nonzero(red)[1]
+    assert red.sum() >= 6
+    # One lamp each side of the centre line, not a smear across the middle.
+    assert (cols < 44).sum() >= 3 and (cols > 51).sum() >= 3 and (np.abs(cols - 47.5) < 6).sum() == 0
+    white = (rgb.min(-1) > 200) & (view["alpha"][0] > 0)
+    assert white.sum() >= 3  # the plate
