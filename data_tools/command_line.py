@@ -13,6 +13,7 @@ import argparse
 import errno
 import os
 import sys
+import tempfile
 from functools import wraps
 from pathlib import Path
 from typing import Callable, Sequence
@@ -71,8 +72,13 @@ def writable_folder(path: Path, flag: str) -> Path:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise CommandError(f"{flag} {path}: cannot create the folder ({error.strerror or error})") from None
-    if not os.access(path, os.W_OK | os.X_OK):
-        raise CommandError(f"{flag} {path}: folder is not writable")
+    # A real probe, not os.access: root passes access checks on read-only mounts.
+    try:
+        handle, probe = tempfile.mkstemp(prefix=".monodr-write-probe", dir=path)
+        os.close(handle)
+        os.unlink(probe)
+    except OSError as error:
+        raise CommandError(f"{flag} {path}: folder is not writable ({error.strerror or error})") from None
     return path
 
 
