@@ -5,7 +5,7 @@ import torch
 
 from prior.render.checks import check_tensor
 
-from .losses import box_iou
+from .losses import box_intersection
 
 
 def protrusion(rendered_boxes: torch.Tensor, detected_boxes: torch.Tensor) -> torch.Tensor:
@@ -16,10 +16,8 @@ def protrusion(rendered_boxes: torch.Tensor, detected_boxes: torch.Tensor) -> to
     """
     sizes = check_tensor(rendered_boxes, "rendered_boxes", ("B", 4), floating=True)
     check_tensor(detected_boxes, "detected_boxes", ("B", 4), sizes, floating=True)
-    inter_w = (torch.minimum(rendered_boxes[:, 2], detected_boxes[:, 2]) - torch.maximum(rendered_boxes[:, 0], detected_boxes[:, 0])).clamp(min=0)
-    inter_h = (torch.minimum(rendered_boxes[:, 3], detected_boxes[:, 3]) - torch.maximum(rendered_boxes[:, 1], detected_boxes[:, 1])).clamp(min=0)
     area = ((rendered_boxes[:, 2] - rendered_boxes[:, 0]) * (rendered_boxes[:, 3] - rendered_boxes[:, 1])).clamp(min=1e-6)
-    return 1 - inter_w * inter_h / area
+    return 1 - box_intersection(rendered_boxes, detected_boxes) / area
 
 
 def confidence(score_2d: torch.Tensor, mask_loss: torch.Tensor, protruding: torch.Tensor, mode: str = "full",
@@ -41,5 +39,3 @@ def confidence(score_2d: torch.Tensor, mask_loss: torch.Tensor, protruding: torc
         factor = factor * torch.exp(-alpha_b * protruding)
     return score_2d * factor
 
-
-__all__ = ["box_iou", "confidence", "protrusion"]

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import torch
 
+from prior.losses import soft_iou
 from prior.render.checks import check_tensor
 
 
@@ -18,18 +19,25 @@ def mask_loss(alpha: torch.Tensor, foreground: torch.Tensor) -> torch.Tensor:
     """
     sizes = check_tensor(alpha, "alpha", ("B", "H", "W"), floating=True)
     check_tensor(foreground, "foreground", ("B", "H", "W"), sizes, floating=True)
-    intersection = (alpha * foreground).sum(dim=(1, 2))
-    union = (alpha + foreground - alpha * foreground).sum(dim=(1, 2)).clamp(min=1e-6)
-    return 1 - intersection / union
+    return 1 - soft_iou(alpha, foreground)
+
+
+def box_area(boxes: torch.Tensor) -> torch.Tensor:
+    """(B,) areas of boxes (B, 4) x1 y1 x2 y2 (0 for inverted boxes)."""
+    return (boxes[:, 2] - boxes[:, 0]).clamp(min=0) * (boxes[:, 3] - boxes[:, 1]).clamp(min=0)
+
+
+def box_intersection(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(B,) overlap areas of boxes ``a, b (B, 4)`` x1 y1 x2 y2."""
+    inter_w = (torch.minimum(a[:, 2], b[:, 2]) - torch.maximum(a[:, 0], b[:, 0])).clamp(min=0)
+    inter_h = (torch.minimum(a[:, 3], b[:, 3]) - torch.maximum(a[:, 1], b[:, 1])).clamp(min=0)
+    return inter_w * inter_h
 
 
 def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """IoU of axis-aligned boxes ``a, b (B, 4)`` x1 y1 x2 y2 -> (B,)."""
-    inter_w = (torch.minimum(a[:, 2], b[:, 2]) - torch.maximum(a[:, 0], b[:, 0])).clamp(min=0)
-    inter_h = (torch.minimum(a[:, 3], b[:, 3]) - torch.maximum(a[:, 1], b[:, 1])).clamp(min=0)
-    inter = inter_w * inter_h
-    area = lambda box: (box[:, 2] - box[:, 0]).clamp(min=0) * (box[:, 3] - box[:, 1]).clamp(min=0)
-    return inter / (area(a) + area(b) - inter).clamp(min=1e-6)
+    inter = box_intersection(a, b)
+    return inter / (box_area(a) + box_area(b) - inter).clamp(min=1e-6)
 
 
 def box_loss(rendered_boxes: torch.Tensor, detected_boxes: torch.Tensor, margin: float) -> torch.Tensor:

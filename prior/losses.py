@@ -11,6 +11,17 @@ import torch
 from .render.checks import check_tensor
 
 
+def soft_iou(alpha: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(B,) soft IoU of ``alpha`` and ``target``, both (B, H, W) float in [0, 1].
+
+    >>> soft_iou(torch.ones(1, 2, 2), torch.ones(1, 2, 2))
+    tensor([1.])
+    """
+    intersection = (alpha * target).sum(dim=(1, 2))
+    union = (alpha + target - alpha * target).sum(dim=(1, 2)).clamp(min=1e-6)
+    return intersection / union
+
+
 def silhouette_iou_loss(alpha: torch.Tensor, target: torch.Tensor, scales: Sequence[int] = (1,)) -> torch.Tensor:
     """Mean over images (and scales) of 1 - soft IoU.
 
@@ -32,9 +43,7 @@ def silhouette_iou_loss(alpha: torch.Tensor, target: torch.Tensor, scales: Seque
         if scale > 1:
             a = torch.nn.functional.avg_pool2d(a[:, None], scale)[:, 0]
             t = torch.nn.functional.avg_pool2d(t[:, None], scale)[:, 0]
-        intersection = (a * t).sum(dim=(1, 2))
-        union = (a + t - a * t).sum(dim=(1, 2)).clamp(min=1e-6)
-        losses.append(1 - intersection / union)
+        losses.append(1 - soft_iou(a, t))
     return torch.stack(losses).mean()
 
 
