@@ -44,9 +44,7 @@ class OneHypothesisPerCall(FrameFitter):
                 losses, _ = self._render_and_losses(unit.detach(), textures.detach(), Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles[:, column]), ry, 1)
                 scores.append(losses.total)
             best = torch.stack(scores, 1).argmin(1)
-            chosen = angles[torch.arange(self.num_cars), best]
-            radius = self.yaw.norm(dim=1).clamp(min=1e-6)
-            self.yaw.copy_(torch.stack([torch.sin(chosen), torch.cos(chosen)], 1) * radius[:, None])
+            self.set_alpha(angles[torch.arange(self.num_cars), best])
 
 
 def six_car_frame(folder: Path) -> tuple[Path, str]:

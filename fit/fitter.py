@@ -37,7 +37,7 @@ from .config import FitConfig
 from .hypotheses import hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
 from .losses import box_loss, depth_loss, dimension_loss, mask_loss, pixel_loss
-from .parameters import Boxes3D, alpha_to_ry, boxes_from_variables, normalise_extent, place_mesh, project_points
+from .parameters import Boxes3D, alpha_to_ry, boxes_from_variables, normalise_extent, place_mesh, project_points, translation_shift
 
 
 @dataclass(frozen=True)
@@ -136,8 +136,7 @@ class FrameFitter:
         self.num_cars = len(self.keep)
         self.generator = torch.Generator().manual_seed(config.seed * 1_000_003 + int(inputs.frame_id) if inputs.frame_id.isdigit() else config.seed)
         self.P = torch.tensor(inputs.calib.P2, dtype=torch.float32, device=self.device)
-        K = self.P[:, :3]
-        self.shift = torch.linalg.solve(K, self.P[:, 3])  # camera-frame shift that applies P2's translation
+        self.shift = translation_shift(self.P)
         self.settings = RasterSettings(sigma=config.sigma)
         self.timings = {"decoder": 0.0, "render": 0.0, "losses": 0.0, "scoring": 0.0, "optimiser": 0.0}
         if not self.num_cars:
@@ -241,10 +240,15 @@ class FrameFitter:
         else:
             scores = losses.total
         best = scores.reshape(self.num_cars, count).argmin(dim=1)
-        chosen = angles[torch.arange(self.num_cars, device=self.device), best]
-        radius = self.yaw.norm(dim=1).clamp(min=1e-6)
-        self.yaw.copy_(torch.stack([torch.sin(chosen), torch.cos(chosen)], dim=1) * radius[:, None])
+        self.set_alpha(angles[torch.arange(self.num_cars, device=self.device), best])
         self.timings["scoring"] += time.perf_counter() - start
+
+    @torch.no_grad()
+    def set_alpha(self, alpha: torch.Tensor) -> None:
+        """Turn every car to the allocentric angle ``alpha (B,)``, keeping the norm of its
+        (h_sin, h_cos) pair (so Adam's step size in the angle is unchanged)."""
+        radius = self.yaw.norm(dim=1).clamp(min=1e-6)
+        self.yaw.copy_(torch.stack([torch.sin(alpha), torch.cos(alpha)], dim=1) * radius[:, None])
 
     def step(self) -> CarLosses:
         unit, textures = self._decode()

@@ -73,6 +73,13 @@ def back_project(pixel: torch.Tensor, depth: torch.Tensor, P: torch.Tensor) -> t
     return torch.linalg.solve(K, rhs.T).T
 
 
+def translation_shift(P: torch.Tensor) -> torch.Tensor:
+    """(3,) camera-frame shift ``K^-1 P[:, 3]``: rendering ``verts + shift`` with ``K = P[:, :3]``
+    projects exactly like ``P`` (its translation column is about 6 cm of baseline on KITTI)."""
+    check_tensor(P, "P", (3, 4), floating=True)
+    return torch.linalg.solve(P[:, :3], P[:, 3])
+
+
 def alpha_to_ry(alpha: torch.Tensor, location: torch.Tensor) -> torch.Tensor:
     """KITTI ry from the observation angle alpha (B,) and bottom centre (B, 3), wrapped to (-pi, pi]."""
     return wrap_angle(alpha + torch.atan2(location[:, 0], location[:, 2]))

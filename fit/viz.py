@@ -16,7 +16,7 @@ def overlay(inputs, fit, decoder) -> np.ndarray:
     """(H, W, 3) float image with the fitted cars rendered over it at 60 % opacity."""
     from prior import render_mesh
 
-    from .parameters import normalise_extent, place_mesh
+    from .parameters import normalise_extent, place_mesh, translation_shift
 
     image = inputs.image.copy()
     if not fit.cars:
@@ -25,7 +25,7 @@ def overlay(inputs, fit, decoder) -> np.ndarray:
     if not finite:
         return image
     P = torch.tensor(inputs.calib.P2, dtype=torch.float32)
-    shift = torch.linalg.solve(P[:, :3], P[:, 3])
+    shift = translation_shift(P)
     shape = torch.tensor([c["variables"]["shape"] for c in finite], dtype=torch.float32)
     texture = torch.tensor([c["variables"]["texture"] for c in finite], dtype=torch.float32)
     with torch.no_grad():

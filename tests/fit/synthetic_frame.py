@@ -9,7 +9,7 @@ import torch
 
 from data_tools.kitti import Calibration, Labels, format_calibration, format_labels
 from fit.inputs import Detections, FrameInputs
-from fit.parameters import alpha_to_ry, normalise_extent, place_mesh, project_points
+from fit.parameters import alpha_to_ry, normalise_extent, place_mesh, project_points, translation_shift
 from prior import render_mesh
 
 HEIGHT, WIDTH = 160, 480
@@ -25,7 +25,7 @@ def make_frame(decoder, cars: list[dict], frame_id: str = "000007", seed: int = 
     """cars: dicts with location (3,), dims (h, w, l), alpha, shape (D,), texture (D,)."""
     generator = torch.Generator().manual_seed(seed)
     P = torch.tensor(P2, dtype=torch.float32)
-    shift = torch.linalg.solve(P[:, :3], P[:, 3])
+    shift = translation_shift(P)
     location = torch.tensor([c["location"] for c in cars], dtype=torch.float32)
     dims = torch.tensor([c["dims"] for c in cars], dtype=torch.float32)
     alpha = torch.tensor([c["alpha"] for c in cars], dtype=torch.float32)

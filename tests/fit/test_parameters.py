@@ -6,7 +6,7 @@ import torch
 
 from data_tools.kitti import box_corners as kitti_box_corners
 from data_tools.kitti import read_calibration, read_labels
-from fit.parameters import (Priors, alpha_to_ry, back_project, box_corners, boxes_from_variables, normalise_extent, place_mesh,
+from fit.parameters import (Priors, alpha_to_ry, translation_shift, back_project, box_corners, boxes_from_variables, normalise_extent, place_mesh,
                             project_points, reference_pixel)
 
 P = torch.tensor([[721.5, 0, 609.6, 44.9], [0, 721.5, 172.9, 0.2], [0, 0, 1, 0.003]], dtype=torch.float64)
@@ -91,3 +91,11 @@ def test_boxes_from_variables_at_the_initialisation_and_gradcheck(generator):
     two = boxes.expand(2, 4)
     assert torch.autograd.gradcheck(lambda *v: boxes_from_variables(*v, two, P, priors).location, variables)
     assert torch.autograd.gradcheck(lambda *v: boxes_from_variables(*v, two, P, priors).ry, variables)
+
+
+def test_translation_shift_makes_K_project_like_P(generator):
+    points = torch.rand(1, 6, 3, generator=generator, dtype=torch.float64) * 10 + torch.tensor([-5.0, 0, 5])
+    shifted = project_points(points + translation_shift(P), torch.cat([P[:, :3], torch.zeros(3, 1, dtype=torch.float64)], 1))
+    assert torch.allclose(shifted, project_points(points, P), atol=1e-9)
+    with pytest.raises(ValueError, match=r"P must be \(3, 4\), got \(3, 3\)"):
+        translation_shift(P[:, :3])
