@@ -150,10 +150,9 @@ def format_labels(labels: Labels) -> str:
 
 def write_labels(path: str | Path, labels: Labels) -> None:
     """Write atomically (a partial file is never left behind)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(format_labels(labels))
-    tmp.replace(path)
+    from .command_line import atomic_write_text
+
+    atomic_write_text(Path(path), format_labels(labels))
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import os
 import sys
 from pathlib import Path
 
-from .command_line import CommandParser, command, writable_folder
+from .command_line import CommandParser, atomic_write, command, writable_folder
 
 import numpy as np
 from tqdm import tqdm
@@ -46,9 +46,7 @@ def _work(task: tuple) -> tuple[str, str | None]:
     except Exception as error:  # a model that breaks the renderer must not stop the batch
         return model_id, f"{model_id}: rendering failed: {type(error).__name__}: {error}"
     target = Path(out) / f"{model_id}.npz"
-    tmp = target.with_name(f".{model_id}.tmp{os.getpid()}.npz")
-    np.savez_compressed(tmp, **arrays)
-    tmp.replace(target)
+    atomic_write(target, lambda handle: np.savez_compressed(handle, **arrays))
     return model_id, None
 
 

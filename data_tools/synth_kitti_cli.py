@@ -19,11 +19,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
-from .command_line import CommandParser, CommandError, command, existing_file, writable_folder
+from .command_line import CommandParser, CommandError, atomic_write, atomic_write_bytes, command, existing_file, writable_folder
 from .config_file import read_yaml
 
 import numpy as np
@@ -39,12 +38,6 @@ def depth_to_png(depth: np.ndarray) -> np.ndarray:
 
 def png_to_depth(encoded: np.ndarray) -> np.ndarray:
     return encoded.astype(np.float32) / 256.0
-
-
-def _write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    tmp.replace(path)
 
 
 def _png(image: np.ndarray) -> bytes:
@@ -157,24 +150,23 @@ def main(argv: list[str] | None = None) -> int:
         for index, frame_id in enumerate(tqdm(ids, desc="synth-kitti", unit="frame")):
             rng = np.random.default_rng([args.seed, index])
             frame = render_frame(models, kinds, rng, scene_config, noise, renderer, solo)
-            _write_bytes(folders["image_2"] / f"{frame_id}.png", _png(frame.image))
-            _write_bytes(folders["depth_gt"] / f"{frame_id}.png", _png(depth_to_png(frame.depth_gt)))
-            _write_bytes(folders["depth"] / f"{frame_id}.png", _png(depth_to_png(frame.depth)))
-            _write_bytes(folders["calib"] / f"{frame_id}.txt", format_calibration(CALIBRATION).encode())
-            _write_bytes(folders["label_2"] / f"{frame_id}.txt", format_labels(frame.labels).encode())
-            tmp = folders["detections"] / f".{frame_id}.tmp.npz"
-            np.savez_compressed(tmp, masks=frame.masks, boxes=frame.boxes, scores=frame.scores)
-            tmp.replace(folders["detections"] / f"{frame_id}.npz")
+            atomic_write_bytes(folders["image_2"] / f"{frame_id}.png", _png(frame.image))
+            atomic_write_bytes(folders["depth_gt"] / f"{frame_id}.png", _png(depth_to_png(frame.depth_gt)))
+            atomic_write_bytes(folders["depth"] / f"{frame_id}.png", _png(depth_to_png(frame.depth)))
+            atomic_write_bytes(folders["calib"] / f"{frame_id}.txt", format_calibration(CALIBRATION).encode())
+            atomic_write_bytes(folders["label_2"] / f"{frame_id}.txt", format_labels(frame.labels).encode())
+            atomic_write(folders["detections"] / f"{frame_id}.npz",
+                         lambda handle: np.savez_compressed(handle, masks=frame.masks, boxes=frame.boxes, scores=frame.scores))
             coco += coco_results(frame_id, frame.masks, frame.boxes, frame.scores)
             errors_rel.append(abs_rel(frame.depth, frame.depth_gt))
     finally:
         renderer.close()
         solo.close()
-    _write_bytes(training / "detections.json", json.dumps(coco).encode())
-    _write_bytes(args.out / "ImageSets" / "val.txt", "".join(f"{i}\n" for i in ids).encode())
+    atomic_write_bytes(training / "detections.json", json.dumps(coco).encode())
+    atomic_write_bytes(args.out / "ImageSets" / "val.txt", "".join(f"{i}\n" for i in ids).encode())
     summary = {"frames": args.frames, "seed": args.seed, "noise": args.noise, "depth_abs_rel": float(np.mean(errors_rel)),
                "cars": str(cars_root), "car_models": len(models)}
-    _write_bytes(args.out / SUMMARY, json.dumps(summary, indent=1).encode())
+    atomic_write_bytes(args.out / SUMMARY, json.dumps(summary, indent=1).encode())
     print(f"{args.frames} frames in {training}; depth abs-rel of the estimate vs depth_gt: {summary['depth_abs_rel']:.3f}")
     print(f"fitter inputs: --kitti-root {training} --detections {training / 'detections.json'} --depth {folders['depth']}")
     return 0

@@ -68,12 +68,12 @@ def frame_done(out: Path, frame_id: str) -> bool:
 
 
 def write_frame(out: Path, fit, seconds: float) -> None:
-    from data_tools.kitti import format_labels
+    from data_tools.kitti import write_labels
 
     # The JSON goes first: a frame counts as done only once its label file exists too.
     atomic_write_text(out / "frames" / f"{fit.frame_id}.json", json.dumps({"frame": fit.frame_id, "seconds": seconds, "cars": fit.cars,
                                                                            "timings": fit.timings}, indent=1))
-    atomic_write_text(out / "data" / f"{fit.frame_id}.txt", format_labels(fit.labels))
+    write_labels(out / "data" / f"{fit.frame_id}.txt", fit.labels)
 
 
 def append_error(out: Path, frame_id: str, message: str, rank: int) -> None:

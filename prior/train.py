@@ -27,6 +27,7 @@ from typing import Callable
 import torch
 from torch import nn
 
+from data_tools.command_line import atomic_write
 from data_tools.config_file import load_yaml_config, strict_from_dict
 
 from .render.allocator import keep_freed_memory
@@ -250,18 +251,6 @@ def image_grid(model: PriorModel, views: ViewSet, config: TrainConfig, device, c
     return panels.permute(0, 2, 1, 3, 4).reshape(n * s, k * s, 3).clamp(0, 1)
 
 
-def atomic_torch_save(payload: dict, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        torch.save(payload, tmp)
-        with open(tmp, "rb") as handle:
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def load_checkpoint(path: Path) -> dict:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
@@ -353,7 +342,7 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
             return
         payload = {"step": at_step, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
                    "rng": torch.get_rng_state(), "config": config.to_dict()}
-        atomic_torch_save(payload, checkpoint_path)
+        atomic_write(checkpoint_path, lambda handle: torch.save(payload, handle))
         save_decoder(model.decoder, out / RELEASED, {"step": at_step, "train_models": len(train_ids), "held_out_models": len(held_ids),
                                                      "data": [str(d) for d in data], "image_size": config.image_size})
 

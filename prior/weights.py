@@ -9,7 +9,6 @@ no training code) and defaults to the bundled CPU-size prior in ``prior/weights/
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import torch
@@ -31,7 +30,9 @@ def config_path(path: Path) -> Path:
 
 def save_decoder(decoder: Decoder, path: str | Path, info: dict | None = None) -> Path:
     """Write the decoder's weights and config atomically; returns the ``.safetensors`` path."""
-    from safetensors.torch import save_file
+    from safetensors.torch import save
+
+    from data_tools.command_line import atomic_write_bytes, atomic_write_text
 
     path = Path(path)
     if path.suffix != ".safetensors":
@@ -39,13 +40,8 @@ def save_decoder(decoder: Decoder, path: str | Path, info: dict | None = None) -
     path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().to("cpu", torch.float32).contiguous() for k, v in decoder.state_dict().items()}
     meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "config": decoder.config.to_dict(), "info": info or {}}
-    tmp_weights = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp_meta = config_path(path).with_name(f".{config_path(path).name}.tmp{os.getpid()}")
-    save_file(tensors, str(tmp_weights), metadata={"format": FORMAT})
-    os.chmod(tmp_weights, 0o644)  # safetensors writes owner-only; released weights are for everyone
-    tmp_meta.write_text(json.dumps(meta, indent=1))
-    os.replace(tmp_weights, path)
-    os.replace(tmp_meta, config_path(path))
+    atomic_write_bytes(path, save(tensors, metadata={"format": FORMAT}))
+    atomic_write_text(config_path(path), json.dumps(meta, indent=1))
     return path
 
 
