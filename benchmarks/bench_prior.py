@@ -29,8 +29,8 @@ sys.path.insert(0, str(ROOT))
 from prior import keep_freed_memory, render_mesh  # noqa: E402
 from prior.decoder import Decoder  # noqa: E402
 from prior.render.mesh_template import cube_template  # noqa: E402
-from prior.train import Batch, PriorModel, compute_losses, draw_batch, evaluate_held_out, load_config, object_to_camera  # noqa: E402
-from prior.losses import face_pairs, mesh_edges, silhouette_iou_loss  # noqa: E402
+from prior.train import PriorModel, compute_losses, draw_batch, evaluate_held_out, load_config, object_to_camera  # noqa: E402
+from prior.losses import face_pairs, hard_iou, mesh_edges, silhouette_iou_loss  # noqa: E402
 from prior.views import list_view_files, load_views  # noqa: E402
 from fit.parameters import normalise_extent  # noqa: E402
 
@@ -98,11 +98,6 @@ def training_speed(views, config_path: Path, steps: int) -> float:
     for index in range(1, steps + 1):
         step(index)
     return steps * config.batch_models / (time.perf_counter() - start)
-
-
-def hard_iou(alpha: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    a, t = alpha > 0.5, target > 0.5
-    return (a & t).sum((1, 2)).float() / (a | t).sum((1, 2)).clamp(min=1).float()
 
 
 def model_extents(cars_roots: list[Path], model_ids) -> dict:

@@ -22,6 +22,12 @@ def soft_iou(alpha: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return intersection / union
 
 
+def hard_iou(alpha: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(B,) IoU of the silhouettes ``alpha > 0.5`` and ``target > 0.5``, both (B, H, W): the metric."""
+    a, t = alpha > 0.5, target > 0.5
+    return (a & t).sum((1, 2)).float() / (a | t).sum((1, 2)).clamp(min=1).float()
+
+
 def silhouette_iou_loss(alpha: torch.Tensor, target: torch.Tensor, scales: Sequence[int] = (1,)) -> torch.Tensor:
     """Mean over images (and scales) of 1 - soft IoU.
 

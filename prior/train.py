@@ -33,7 +33,7 @@ from data_tools.config_file import load_yaml_config, strict_from_dict
 from .render.allocator import keep_freed_memory
 from .decoder import Decoded, Decoder, DecoderConfig
 from .encoder import Codes, Encoder
-from .losses import face_pairs, laplacian_loss, masked_l1, mesh_edges, normal_consistency_loss, silhouette_iou_loss
+from .losses import face_pairs, hard_iou, laplacian_loss, masked_l1, mesh_edges, normal_consistency_loss, silhouette_iou_loss
 from .render.rasterize import RasterSettings
 from .render import render_mesh
 from .sphere import sample_sphere, sphere_regularizer
@@ -142,6 +142,21 @@ class Batch:
     scale: torch.Tensor  # (B * P,)
 
 
+def gather_batch(views: ViewSet, models: torch.Tensor, encoded: torch.Tensor, targets: torch.Tensor,
+                 device: torch.device | str = "cpu") -> Batch:
+    """Batch of ``models (M,)``: their views ``encoded (M,)`` to encode and ``targets (M, P)`` to render."""
+    rows = models[:, None].expand_as(targets).reshape(-1)
+    cols = targets.reshape(-1)
+    return Batch(
+        images=views.rgb[models, encoded].to(device),
+        target_rgb=views.rgb[rows, cols].to(device),
+        target_alpha=views.alpha[rows, cols].to(device),
+        K=views.K[rows, cols].to(device),
+        world_to_camera=views.world_to_camera[rows, cols].to(device),
+        scale=views.scale[rows].to(device),
+    )
+
+
 def step_generator(seed: int, step: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed * 1_000_003 + step)
 
@@ -154,17 +169,7 @@ def draw_batch(views: ViewSet, config: TrainConfig, step: int, rank: int = 0, wo
     per_model = min(config.views_per_model, views.num_views)
     chosen = torch.stack([torch.randperm(views.num_views, generator=generator)[:per_model] for _ in range(config.batch_models)])
     models, chosen = models[rank::world_size], chosen[rank::world_size]
-    rows = models[:, None].expand_as(chosen).reshape(-1)
-    cols = chosen.reshape(-1)
-    batch = Batch(
-        images=views.rgb[models, chosen[:, 0]].to(device),
-        target_rgb=views.rgb[rows, cols].to(device),
-        target_alpha=views.alpha[rows, cols].to(device),
-        K=views.K[rows, cols].to(device),
-        world_to_camera=views.world_to_camera[rows, cols].to(device),
-        scale=views.scale[rows].to(device),
-    )
-    return batch, generator
+    return gather_batch(views, models, chosen[:, 0], chosen, device), generator
 
 
 @dataclass(frozen=True)
@@ -218,15 +223,10 @@ def evaluate_held_out(model: PriorModel, views: ViewSet, config: TrainConfig, de
     ious, l1s = [], []
     for start in range(0, count, 16):
         index = torch.arange(start, min(start + 16, count))
-        codes, decoded = model(views.rgb[index, 0].to(device))
-        cols = torch.arange(1, novel + 1)
-        rows = index[:, None].expand(-1, novel).reshape(-1)
-        cols = cols[None].expand(len(index), -1).reshape(-1)
-        batch = Batch(images=views.rgb[index, 0], target_rgb=views.rgb[rows, cols].to(device), target_alpha=views.alpha[rows, cols].to(device),
-                      K=views.K[rows, cols].to(device), world_to_camera=views.world_to_camera[rows, cols].to(device), scale=views.scale[rows].to(device))
+        batch = gather_batch(views, index, torch.zeros_like(index), torch.arange(1, novel + 1).expand(len(index), -1), device)
+        codes, decoded = model(batch.images)
         rendered = render_decoded(decoded, model.decoder, batch, config.sigma)
-        predicted, target = rendered.alpha > 0.5, batch.target_alpha > 0.5
-        ious.append((predicted & target).sum((1, 2)).float() / (predicted | target).sum((1, 2)).clamp(min=1).float())
+        ious.append(hard_iou(rendered.alpha, batch.target_alpha))
         weight = batch.target_alpha[..., None]
         l1s.append(((rendered.rgb - batch.target_rgb).abs() * weight).sum((1, 2, 3)) / (3 * weight.sum((1, 2, 3)).clamp(min=1e-6)))
     model.train(was_training)
@@ -239,11 +239,9 @@ def image_grid(model: PriorModel, views: ViewSet, config: TrainConfig, device, c
     was_training = model.training
     model.eval()
     index = torch.arange(min(count, views.num_models))
-    codes, decoded = model(views.rgb[index, 0].to(device))
-    cols = torch.tensor([0, 1, 2])[None].expand(len(index), -1).reshape(-1).clamp(max=views.num_views - 1)
-    rows = index[:, None].expand(-1, 3).reshape(-1)
-    batch = Batch(images=views.rgb[index, 0], target_rgb=views.rgb[rows, cols].to(device), target_alpha=views.alpha[rows, cols].to(device),
-                  K=views.K[rows, cols].to(device), world_to_camera=views.world_to_camera[rows, cols].to(device), scale=views.scale[rows].to(device))
+    targets = torch.tensor([0, 1, 2]).clamp(max=views.num_views - 1).expand(len(index), -1)
+    batch = gather_batch(views, index, torch.zeros_like(index), targets, device)
+    codes, decoded = model(batch.images)
     rendered = render_decoded(decoded, model.decoder, batch, config.sigma).rgb.reshape(len(index), 3, *batch.target_rgb.shape[1:]).cpu()
     model.train(was_training)
     panels = torch.cat([views.rgb[index, 0][:, None], rendered], dim=1)  # (n, 4, S, S, 3)

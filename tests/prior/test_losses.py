@@ -60,3 +60,15 @@ def test_laplacian_gradcheck(generator):
     verts = torch.randn(2, 5, 3, dtype=torch.float64, generator=generator, requires_grad=True)
     edges = torch.tensor([[0, 1], [1, 2], [2, 3], [3, 4], [0, 4], [1, 3]])
     assert torch.autograd.gradcheck(lambda v: laplacian_loss(v, edges), (verts,))
+
+
+def test_hard_iou_known_answer():
+    from prior.losses import hard_iou, soft_iou
+
+    a = torch.zeros(2, 4, 4)
+    a[:, :2] = 0.9  # top half
+    b = torch.zeros(2, 4, 4)
+    b[0, :, :2] = 0.6  # left half
+    b[1] = a[1]
+    assert torch.allclose(hard_iou(a, b), torch.tensor([4 / 12, 1.0]))
+    assert torch.allclose(soft_iou(b, b), torch.tensor([0.6 * 0.6 * 8 / (0.84 * 8), 0.81 * 8 / (0.99 * 8)]))
