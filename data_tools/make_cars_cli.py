@@ -1,7 +1,6 @@
 """``make-cars``: procedural cars in ShapeNetCore v2 layout, with a contact sheet."""
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 

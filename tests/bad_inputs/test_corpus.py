@@ -7,7 +7,6 @@ import json
 import pickle
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from data_tools.lidar_depth_cli import main as lidar_depth

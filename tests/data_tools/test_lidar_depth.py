@@ -1,5 +1,4 @@
 import numpy as np
-import pytest
 
 from data_tools.kitti import read_labels
 from data_tools.lidar_depth_cli import main

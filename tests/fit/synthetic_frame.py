@@ -1,7 +1,6 @@
 """Frames made from the decoder's own cars with our renderer: exact masks, depth and labels."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
