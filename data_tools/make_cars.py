@@ -2,20 +2,16 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
+import cv2
 import numpy as np
 import trimesh
+from PIL import Image
 
-from .procedural_car import random_car
+from .command_line import atomic_write_bytes, atomic_write_text
+from .procedural_car import CAR_TYPES, random_car
 from .shapenet import CAR_SYNSET
-
-
-def _atomic_write(path: Path, data: bytes | str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data.encode() if isinstance(data, str) else data)
-    tmp.replace(path)
 
 
 def car_id(seed: int, index: int) -> str:
@@ -38,9 +34,17 @@ def write_car(out: Path, seed: int, index: int) -> Path:
     mesh.apply_scale(1.0 / diagonal)
     folder = out / CAR_SYNSET / car_id(seed, index) / "models"
     folder.mkdir(parents=True, exist_ok=True)
+    # trimesh writes the texture with PIL's default (slow) PNG compression, which was a third
+    # of make-cars' time: export with a 1 x 1 stand-in and write the real texture with OpenCV's
+    # fast setting under the name the MTL gives it.
+    texture = np.asarray(mesh.visual.material.image.convert("RGB"))
+    mesh.visual.material.image = Image.new("RGB", (1, 1))
     text, files = trimesh.exchange.obj.export_obj(mesh, include_texture=True, mtl_name="model_normalized.mtl", return_texture=True)
     for name, data in files.items():
-        _atomic_write(folder / name, data)
+        if name.lower().endswith(".png"):
+            _, encoded = cv2.imencode(".png", texture[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            data = encoded.tobytes()
+        atomic_write_bytes(folder / name, data)
     info = {
         "id": car_id(seed, index),
         "min": mesh.bounds[0].tolist(),
@@ -51,9 +55,24 @@ def write_car(out: Path, seed: int, index: int) -> Path:
         "seed": seed,
         "index": index,
     }
-    _atomic_write(folder / "model_normalized.json", json.dumps(info, indent=1))
-    _atomic_write(folder / "model_normalized.obj", text)  # last: its presence means complete
+    atomic_write_text(folder / "model_normalized.json", json.dumps(info, indent=1))
+    atomic_write_text(folder / "model_normalized.obj", text)  # last: its presence means complete
     return folder.parent
+
+
+def sheet_order(model_dirs: list[Path]) -> list[Path]:
+    """``model_dirs`` with the first car of each body type (in ``CAR_TYPES`` order) in front,
+    so that a contact sheet of the first few shows every type; the rest keep their order."""
+    first: dict = {}
+    for folder in model_dirs:
+        info_path = Path(folder) / "models" / "model_normalized.json"
+        try:
+            kind = json.loads(info_path.read_text()).get("type")
+        except (OSError, ValueError):
+            continue
+        first.setdefault(kind, folder)
+    leading = [first[kind] for kind in CAR_TYPES if kind in first]
+    return leading + [folder for folder in model_dirs if folder not in leading]
 
 
 def contact_sheet(model_dirs: list[Path], path: Path, size: int = 160, columns: int = 8, skipped: list | None = None) -> Path:

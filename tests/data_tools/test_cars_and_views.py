@@ -22,12 +22,63 @@ def test_every_car_type_is_closed_and_upright(car_type):
     geometry = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
     geometry.merge_vertices(merge_tex=True, merge_norm=True)
     parts = geometry.split(only_watertight=False)
-    assert len(parts) == 9  # body and four tyres with hubs
+    assert len(parts) == 11  # body, two mirrors, four tyres with hubs
     assert all(p.is_watertight and p.volume > 0 for p in parts)
+    # The overall width is mirror to mirror (the mesh's box), and follows the parameters.
+    assert extent_of(mesh)[0] == pytest.approx(params.width, rel=1e-6)
     assert mesh.bounds[0, 1] == pytest.approx(0.0, abs=1e-6)  # wheels on the ground, +Y up
     extent = mesh.extents
     assert extent[2] > extent[0] and extent[2] > extent[1]  # length along Z (ShapeNet v2)
     assert mesh.visual.uv.shape == (len(mesh.vertices), 2)
+
+
+def extent_of(mesh):
+    return mesh.vertices.max(0) - mesh.vertices.min(0)
+
+
+def test_every_car_has_the_same_topology():
+    # One topology for the whole family: benchmarks batch the cars through one renderer call.
+    faces = [random_car(seed, car_type)[1].faces for seed, car_type in enumerate(CAR_TYPES)]
+    assert all(np.array_equal(f, faces[0]) for f in faces)
+
+
+def test_glass_is_painted_above_the_beltline_and_body_colour_below():
+    """Known answer on the texture: side-window texels are dark glass, door texels body colour."""
+    rng = np.random.default_rng(5)
+    params = sample_parameters(rng, "sedan")
+    params = type(params)(**{**params.__dict__, "colour": (0.9, 0.9, 0.9)})
+    mesh = build_car(params, rng)
+    image = np.asarray(mesh.visual.material.image.convert("RGB")).astype(float) / 255
+    verts, uv = np.asarray(mesh.vertices), np.asarray(mesh.visual.uv)
+    # Vertices on the right side (v2 x = build z > 0) in the middle of the car's length,
+    # behind the mirrors.
+    middle = np.abs(verts[:, 2]) < 0.05 * params.length
+    side = middle & (verts[:, 0] > 0.3 * params.width)
+    belt = params.beltline * params.height
+    size = image.shape[0]
+
+    def colour_at(index):
+        u, v = uv[index]
+        return image[min(int((1 - v) * size), size - 1), min(int(u * size), size - 1)]
+
+    window = [i for i in np.where(side)[0][:2000] if belt + 0.08 < verts[i, 1] < params.height - 0.1]
+    door = [i for i in np.where(side)[0][:2000] if 0.45 < verts[i, 1] < belt - 0.08]
+    assert window and door
+    assert all(colour_at(i).mean() < 0.2 for i in window)
+    assert all(colour_at(i).mean() > 0.6 for i in door)
+
+
+def test_sheet_order_puts_one_car_of_each_type_first(tmp_path):
+    from data_tools.make_cars import sheet_order
+
+    folders = []
+    for index, kind in enumerate(["sedan", "sedan", "van", "city", "van"]):
+        folder = tmp_path / f"m{index}"
+        (folder / "models").mkdir(parents=True)
+        (folder / "models" / "model_normalized.json").write_text(json.dumps({"type": kind}))
+        folders.append(folder)
+    ordered = sheet_order(folders + [tmp_path / "unreadable"])
+    assert [f.name for f in ordered] == ["m3", "m0", "m2", "m1", "m4", "unreadable"]  # city, sedan, van first
 
 
 def test_sizes_spread_like_kitti_and_generation_is_deterministic():
