@@ -6,6 +6,8 @@ Ablation switches (paper section "Ablation"): each loss weight (0 turns a loss o
 (``optimise``, ``random``: frozen at a random latent, ``cuboid``: the undeformed box),
 ``confidence`` (``full``, ``silhouette``, ``protrusion``, ``none``), ``depth_init`` (``mean``:
 the paper's mu_z, ``median``: the depth map inside the mask), ``scorer`` and ``hypotheses``.
+``depth_calibration: road`` (not in the paper) divides each car's depth by the local scale
+error of the depth map measured on the road below it (``fit.road``).
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ SCORERS = ("loss", "ssim")
 SHAPES = ("optimise", "random", "cuboid")
 CONFIDENCES = ("full", "silhouette", "protrusion", "none")
 DEPTH_INITS = ("mean", "median")
+DEPTH_CALIBRATIONS = ("none", "road")
 
 
 @dataclass(frozen=True)
@@ -47,6 +50,8 @@ class FitConfig:
     std_dims: tuple[float, float, float] = (0.14, 0.10, 0.43)
     depth_init: str = "mean"
     depth_init_offset: float = 1.0
+    depth_calibration: str = "none"
+    camera_height: float = 1.65
     yaw_init_std: float = 0.1
     latent_init_std: float = 0.01
     hypotheses: tuple[str, ...] = ("h", "h+15", "h-15", "-h", "random")
@@ -70,7 +75,7 @@ class FitConfig:
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"{name} must be an int >= 0, got {value!r}")
         numbers = ("learning_rate", "pixel_weight", "box_weight", "mask_weight", "depth_weight", "dimension_weight", "box_margin",
-                   "crop_margin", "min_height", "border", "mean_depth", "std_depth", "depth_init_offset", "yaw_init_std",
+                   "crop_margin", "min_height", "border", "mean_depth", "std_depth", "depth_init_offset", "camera_height", "yaw_init_std",
                    "latent_init_std", "confidence_mask", "confidence_protrusion", "sigma")
         for name in numbers:
             value = getattr(self, name)
@@ -85,13 +90,14 @@ class FitConfig:
                 raise ValueError(f"{name} must be three positive numbers (h, w, l), got {getattr(self, name)}")
         if not self.hypotheses or self.hypotheses[0] != "h" or not set(self.hypotheses) <= set(HYPOTHESES) or len(set(self.hypotheses)) != len(self.hypotheses):
             raise ValueError(f"hypotheses must start with 'h' and use each of {', '.join(HYPOTHESES)} at most once, got {list(self.hypotheses)}")
-        for name, allowed in (("scorer", SCORERS), ("shapes", SHAPES), ("confidence", CONFIDENCES), ("depth_init", DEPTH_INITS)):
+        for name, allowed in (("scorer", SCORERS), ("shapes", SHAPES), ("confidence", CONFIDENCES), ("depth_init", DEPTH_INITS),
+                              ("depth_calibration", DEPTH_CALIBRATIONS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         if not isinstance(self.hypothesis_scale, (int, float)) or isinstance(self.hypothesis_scale, bool) or not 0.125 <= self.hypothesis_scale <= 1:
             raise ValueError(f"hypothesis_scale must be in [0.125, 1], got {self.hypothesis_scale!r}")
-        if self.std_depth <= 0 or self.sigma <= 0 or self.learning_rate <= 0:
-            raise ValueError("std_depth, sigma and learning_rate must be positive")
+        if self.std_depth <= 0 or self.sigma <= 0 or self.learning_rate <= 0 or self.camera_height <= 0:
+            raise ValueError("std_depth, sigma, learning_rate and camera_height must be positive")
 
     @property
     def priors(self) -> Priors:

@@ -26,6 +26,7 @@ import json
 import os
 import sys
 import time
+import traceback
 from pathlib import Path
 
 from data_tools.command_line import CommandParser, CommandError, atomic_write_text, command, existing_file, existing_folder, writable_folder
@@ -76,8 +77,11 @@ def write_frame(out: Path, fit, seconds: float) -> None:
     write_labels(out / "data" / f"{fit.frame_id}.txt", fit.labels)
 
 
-def append_error(out: Path, frame_id: str, message: str, rank: int) -> None:
-    line = json.dumps({"frame": frame_id, "error": message}) + "\n"
+def append_error(out: Path, frame_id: str, message: str, rank: int, details: str | None = None) -> None:
+    record = {"frame": frame_id, "error": message}
+    if details:
+        record["traceback"] = details
+    line = json.dumps(record) + "\n"
     name = "errors.jsonl" if rank == 0 else f"errors.rank{rank}.jsonl"
     with open(out / name, "a") as handle:
         handle.write(line)
@@ -161,6 +165,12 @@ def main(argv: list[str] | None = None) -> int:
         except FrameError as error:
             failed += 1
             append_error(out, frame_id, str(error).splitlines()[0], shard_index)
+        except (KeyboardInterrupt, MemoryError):
+            raise
+        except Exception as error:  # a bug met by one frame must not cost the other 3768
+            failed += 1
+            reason = f"internal error, please report it: {type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
+            append_error(out, frame_id, reason, shard_index, traceback.format_exc())
         bar.set_postfix(frames_per_min=f"{60 * count / max(time.perf_counter() - started, 1e-9):.1f}", failed=failed)
     bar.close()
     if shard_count > 1 and "WORLD_SIZE" in os.environ and args.shard is None:

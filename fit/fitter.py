@@ -21,7 +21,7 @@ weights; the written 2D box is the box of the projected mesh clipped to the imag
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -37,6 +37,7 @@ from .config import FitConfig
 from .hypotheses import hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
 from .losses import box_loss, depth_loss, dimension_loss, mask_loss, pixel_loss
+from .road import road_ratios
 from .parameters import Boxes3D, alpha_to_ry, boxes_from_variables, normalise_extent, place_mesh, project_points, translation_shift
 
 
@@ -141,13 +142,23 @@ class FrameFitter:
         self.timings = {"decoder": 0.0, "render": 0.0, "losses": 0.0, "scoring": 0.0, "optimiser": 0.0}
         if not self.num_cars:
             return
-        self.crops = make_crops(inputs, self.keep, config, self.device)
+        self.depth_ratio = np.ones(self.num_cars)
+        if config.depth_calibration == "road":
+            self.depth_ratio = road_ratios(inputs.depth, inputs.detections.masks, inputs.detections.boxes[self.keep], inputs.calib.P2,
+                                           config.camera_height)
+        self.crops = self._calibrated(make_crops(inputs, self.keep, config, self.device))
         # Hypotheses are scored on the same crops at a lower resolution (hypothesis_scale): a
         # 15-degree choice needs no full-resolution render, and it is most of a step's rendering.
-        self.hypothesis_crops = self.crops if config.hypothesis_scale == 1 else make_crops(inputs, self.keep, config, self.device, config.hypothesis_scale)
+        self.hypothesis_crops = self.crops if config.hypothesis_scale == 1 else self._calibrated(
+            make_crops(inputs, self.keep, config, self.device, config.hypothesis_scale))
         self.score_2d = torch.tensor(inputs.detections.scores[self.keep], dtype=torch.float32, device=self.device)
         self.mean_dims = torch.tensor(config.mean_dims, dtype=torch.float32, device=self.device)
         self._init_variables()
+
+    def _calibrated(self, crops: Crops) -> Crops:
+        """``crops`` with each car's observed depth divided by its ``depth_ratio``."""
+        ratio = torch.tensor(self.depth_ratio, dtype=crops.depth.dtype, device=self.device)
+        return replace(crops, depth=crops.depth / ratio[:, None, None])
 
     def _randn(self, *shape: int, std: float) -> torch.Tensor:
         return (torch.randn(*shape, generator=self.generator) * std).to(self.device)
@@ -162,7 +173,7 @@ class FrameFitter:
             for car in range(count):
                 values = self.inputs.depth[masks[car] & (self.inputs.depth > 0)]
                 if values.size:
-                    z = float(np.median(values)) + config.depth_init_offset
+                    z = float(np.median(values)) / self.depth_ratio[car] + config.depth_init_offset
                     depth[car] = (z - config.mean_depth) / config.std_depth
         self.depth = depth.requires_grad_(True)
         self.dims = torch.zeros(count, 3, device=self.device, requires_grad=True)
@@ -300,6 +311,7 @@ class FrameFitter:
                               "yaw": as_np(self.yaw[car]).tolist(), "shape": as_np(self.shape[car]).tolist(), "texture": as_np(self.texture[car]).tolist()},
                 "losses": {k: float(getattr(final, k)[car]) for k in ("pixel", "box", "mask", "depth", "dimension", "total")},
                 "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.mask[car])},
+                "depth_ratio": float(self.depth_ratio[car]),
             })
         return FrameFit(self.inputs.frame_id, labels, cars, {**self.timings, "total": seconds})
 

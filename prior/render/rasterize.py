@@ -304,7 +304,13 @@ def _weight_planes(proj_t: torch.Tensor, global_faces: torch.Tensor, candidates:
     du, dv = cu - candidates.box[0].to(cu.dtype), cv - candidates.box[2].to(cu.dtype)
     du_next, dv_next, du_prev, dv_prev = du.roll(-1, 0), dv.roll(-1, 0), du.roll(1, 0), dv.roll(1, 0)
     coef_c = du_next * dv_prev - dv_next * du_prev
-    scale = 1.0 / (cz * coef_c.sum(0))  # the sub-areas add up to twice the face's area
+    twice_area = coef_c.sum(0)  # the sub-areas add up to twice the face's area
+    # A face that is degenerate on screen (seen exactly edge-on) can pass the candidates' area
+    # test by rounding and come out with zero area here: its weights would be inf and its
+    # backward NaN, for every vertex of the batch. Such a face covers nothing, so any finite
+    # denominator will do.
+    twice_area = torch.where(twice_area.abs() > 1e-12, twice_area, torch.ones_like(twice_area))
+    scale = 1.0 / (cz * twice_area)
     return torch.stack([coef_c * scale, (dv_next - dv_prev) * scale, (du_prev - du_next) * scale])
 
 

@@ -122,6 +122,26 @@ def test_bad_frames_go_to_errors_jsonl_and_the_run_goes_on(dataset, tmp_path, ca
     assert "failed frames are listed in" in capsys.readouterr().err
 
 
+def test_an_unexpected_error_in_one_frame_is_recorded_and_the_run_goes_on(dataset, tmp_path, monkeypatch):
+    import fit.fitter
+
+    root, weights = dataset
+    real = fit.fitter.fit_frame
+
+    def flaky(inputs, *args, **kwargs):
+        if inputs.frame_id == "000001":
+            raise RuntimeError("renderer exploded\nsecond line")
+        return real(inputs, *args, **kwargs)
+
+    monkeypatch.setattr(fit.fitter, "fit_frame", flaky)  # fit-kitti imports it when it runs
+    assert main(argv(root, weights, tmp_path / "out")) == 1
+    errors = [json.loads(line) for line in (tmp_path / "out" / "errors.jsonl").read_text().splitlines()]
+    assert [e["frame"] for e in errors] == ["000001"]
+    assert errors[0]["error"] == "internal error, please report it: RuntimeError: renderer exploded"
+    assert "Traceback" in errors[0]["traceback"] and "flaky" in errors[0]["traceback"]
+    assert sorted(outputs(tmp_path / "out")) == ["000000.txt", "000002.txt", "000003.txt"]
+
+
 @pytest.mark.parametrize("change, message", [
     (("--split", "none.txt"), "--split {}: no such file"),
     (("--weights", "none.safetensors"), "no such weights file"),

@@ -230,3 +230,21 @@ def test_face_neighbours_of_the_template():
 def test_bad_input_raises(verts, faces, K, size, match):
     with pytest.raises(ValueError, match=match):
         rasterize(verts, faces, K, size)
+
+
+def test_a_face_seen_edge_on_keeps_every_gradient_finite():
+    """A triangle in a plane through the camera centre projects to a line; rounding let one pass
+    the candidates' area test with zero area in the weight planes, whose inf then turned the
+    whole batch's backward into NaN (found fitting a synth-kitti frame)."""
+    edge_on = [[0.7515179514884949, 0.16515882313251495, 10.010285377502441],
+               [-0.3371313810348511, -0.0722365602850914, 10.017477989196777],
+               [-0.041066743433475494, -0.00818624161183834, 6.018171787261963]]
+    visible = [[-1.0, -1.0, 9.0], [1.0, -1.0, 9.0], [0.0, 1.0, 9.0]]
+    verts = torch.tensor([edge_on + visible], requires_grad=True)
+    faces = torch.tensor([[0, 1, 2], [3, 5, 4]])
+    K = torch.tensor([[[60.0, 0, 31.5], [0, 60, 31.5], [0, 0, 1]]])
+    fragments = rasterize(verts, faces, K, (64, 64), RasterSettings(double_sided=True))
+    assert fragments.covered.any()
+    (fragments.depth.sum() + fragments.bary.sum() + fragments.signed_distance.clamp(-3, 3).sum()).backward()
+    assert torch.isfinite(verts.grad).all()
+    assert verts.grad[0, 3:].abs().sum() > 0  # the visible face still gets its gradient
