@@ -79,6 +79,44 @@ def renderer_step(repeats: int) -> float:
     return median_ms(step, repeats)
 
 
+def texture_layouts(repeats: int) -> list[tuple[str, float]]:
+    """The decoder's texture output layout, measured where it matters: decoding 6 cars'
+    textures and a fitter-sized texture lookup (36 crops of 64 x 64, forward and backward
+    into the decoder's weights). Layouts: the decoder's contiguous (B, 6, T, T, 3)
+    channels-last tiles (what ``render_mesh`` takes; the lookup reads them as a strided
+    channels-last atlas), and for comparison the convolution output (B, 3, T, 6 T) sampled in
+    place by one grid_sample (what a renderer taking channels-first atlases would do)."""
+    from prior.render.shading import sample_texture
+
+    decoder = Decoder(load_config(ROOT / "configs" / "prior_cpu.yaml").decoder)
+    size = decoder.config.texture_size
+    generator = torch.Generator().manual_seed(0)
+    uv = torch.rand(36, 64, 64, 2, generator=generator)
+    tile = torch.randint(0, 6, (36, 64, 64), generator=generator)
+    index = torch.arange(6).repeat_interleave(6)
+    latents = torch.randn(6, 8, generator=generator)
+
+    def channels_first() -> torch.Tensor:
+        x = decoder.texture_in(torch.nn.functional.normalize(latents, dim=1)).reshape(6, decoder.config.texture_widths[0], decoder.config.texture_base, -1)
+        atlas = torch.sigmoid(decoder.texture_net(torch.relu(x)))  # (6, 3, T, 6T): tiles side by side
+        u = (uv[..., 0].clamp(0.5 / size, 1 - 0.5 / size) + tile) / 6
+        grid = torch.stack([2 * u - 1, 2 * uv[..., 1].clamp(0.5 / size, 1 - 0.5 / size) - 1], -1)
+        return torch.nn.functional.grid_sample(atlas[index], grid, mode="bilinear", align_corners=False)
+
+    cases = {
+        "(B, 6, T, T, 3) channels-last, as shipped": lambda: sample_texture(decoder.decode_texture(latents), uv, tile, index),
+        "(B, 3, T, 6T) channels-first atlas": channels_first,
+    }
+    rows = []
+    for name, lookup in cases.items():
+        def step(lookup=lookup):
+            decoder.zero_grad(set_to_none=True)
+            lookup().sum().backward()
+
+        rows.append((name, median_ms(step, repeats)))
+    return rows
+
+
 def training_speed(views, config_path: Path, steps: int) -> float:
     config = load_config(config_path)
     model = PriorModel(config.decoder)
@@ -200,6 +238,11 @@ def main() -> None:
         render_ms = renderer_step(repeats)
         results["renderer_step_ms"] = render_ms
         print(f"for scale, one renderer step (6 cars x 6 renders, 64 x 64, fwd+bwd): {render_ms:.1f} ms")
+        results["texture_layouts_ms"] = {}
+        print("texture layout: 6 cars' textures decoded + looked up in 36 crops, fwd+bwd")
+        for name, ms in texture_layouts(repeats):
+            results["texture_layouts_ms"][name] = ms
+            print(f"  {name:44s}{ms:8.2f} ms")
     if args.views and speed:
         files = list_view_files([args.views])[:64]
         views = load_views(files, 64)
