@@ -18,6 +18,8 @@ mean_dims: [1.53, 1.63, 3.88] # h, w, l metres
 std_dims: [0.14, 0.10, 0.43]
 depth_init: median            # start from the depth map (the demo shows the better default)
 depth_init_offset: 1.0        # metres from the visible surface to the box's bottom centre (median init)
+depth_calibration: road       # divide each car's depth by the map's error on the road below it (fit/road.py)
+camera_height: 1.65           # metres above the road
 yaw_init_std: 0.1             # h_sin, h_cos ~ N(0, 0.1)
 latent_init_std: 0.01         # shape and texture latents ~ N(0, 0.01), projected onto the sphere
 hypotheses: [h, h+15, h-15, "-h", random]   # add h+180 for the front / back ambiguity

@@ -1,0 +1,84 @@
+"""How far off a depth map is at the cars, and what ``depth_calibration: road`` leaves of it.
+
+For every unoccluded, untruncated car of a ``synth-kitti`` set: the median of the observed depth
+(``training/depth``) over the car's visible pixels (from ``depth_gt``), against the same median
+of the exact depth, raw and after dividing by the car's road ratio (``fit.road.road_ratios``,
+with the frame's detections as the masks, as fit-kitti calls it). Prints the median and 80th
+percentile relative error, the median error in metres and the share of cars within 0.5 m and
+1 m, plus the bound it puts on 3D AP: the ground-truth boxes moved along their rays to each
+depth estimate (everything else exact) and evaluated with eval-kitti's code.
+
+    .venv/bin/python benchmarks/bench_depth_calibration.py --synth SYNTH_DIR [--frames 40]
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from data_tools.kitti import read_calibration, read_frame_ids, read_labels  # noqa: E402
+from data_tools.synth_kitti_cli import png_to_depth  # noqa: E402
+from fit.inputs import load_frame  # noqa: E402
+from fit.kitti_eval import evaluate  # noqa: E402
+from fit.road import road_ratios  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--synth", type=Path, required=True, help="synth-kitti output folder")
+    parser.add_argument("--frames", type=int, default=40)
+    parser.add_argument("--camera-height", type=float, default=1.65)
+    args = parser.parse_args()
+    training = args.synth / "training"
+    ids = read_frame_ids(args.synth / "ImageSets" / "val.txt")[: args.frames]
+    errors = {"median in the car": [], "divided by the road ratio": []}
+    distances = []
+    gt_all = {}
+    moved = {name: {} for name in errors}
+
+    for frame_id in ids:
+        inputs = load_frame(training, frame_id, training / "detections.json", training / "depth")
+        exact = png_to_depth(cv2.imread(str(training / "depth_gt" / f"{frame_id}.png"), cv2.IMREAD_UNCHANGED))
+        labels = read_labels(training / "label_2" / f"{frame_id}.txt")
+        gt_all[frame_id] = labels
+        cars = labels.select(labels.type != "DontCare")
+        ratios = road_ratios(inputs.depth, inputs.detections.masks, cars.bbox, read_calibration(training / "calib" / f"{frame_id}.txt").P2,
+                             args.camera_height)
+        locations = {name: cars.location.copy() for name in errors}
+        for k in range(len(cars)):
+            x0, y0, x1, y1 = np.round(cars.bbox[k]).astype(int)
+            window = (slice(max(y0, 0), y1), slice(max(x0, 0), x1))
+            visible = (exact[window] > 0) & (np.abs(exact[window] - cars.location[k, 2]) < 2.5) & (inputs.depth[window] > 0)
+            if visible.sum() < 5:
+                continue
+            truth = float(np.median(exact[window][visible]))
+            observed = float(np.median(inputs.depth[window][visible]))
+            for name, estimate in (("median in the car", observed), ("divided by the road ratio", observed / ratios[k])):
+                locations[name][k] *= estimate / truth
+                if cars.occluded[k] == 0 and cars.truncated[k] == 0:
+                    errors[name].append(estimate / truth - 1)
+            if cars.occluded[k] == 0 and cars.truncated[k] == 0:
+                distances.append(cars.location[k, 2])
+        for name in errors:
+            moved[name][frame_id] = dataclasses.replace(cars, location=locations[name], score=np.ones(len(cars)))
+    distances = np.asarray(distances)
+    print(f"{len(ids)} frames, {len(distances)} unoccluded cars, median distance {np.median(distances):.1f} m")
+    print(f"{'depth at the car':28s}{'|rel| median':>13s}{'p80':>7s}{'metres':>8s}{'<0.5 m':>8s}{'<1 m':>7s}"
+          f"{'3D AP40@0.5 mod':>17s}{'@0.7':>7s}")
+    for name, values in errors.items():
+        relative = np.abs(np.asarray(values))
+        metres = relative * distances
+        result = evaluate(gt_all, moved[name], ious=(0.7, 0.5))
+        ap = {iou: result.ap["Car"]["3d"]["R40"][f"{iou:.2f}"][1] for iou in (0.7, 0.5)}
+        print(f"{name:28s}{np.median(relative):13.3f}{np.percentile(relative, 80):7.3f}{np.median(metres):8.2f}"
+              f"{np.mean(metres < 0.5):8.2f}{np.mean(metres < 1):7.2f}{ap[0.5]:17.1f}{ap[0.7]:7.1f}")
+
+
+if __name__ == "__main__":
+    main()
