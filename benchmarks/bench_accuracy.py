@@ -43,6 +43,7 @@ ABLATIONS = {
     "cuboids": {"shapes": "cuboid"},
     "confidence off": {"confidence": "none"},
     "depth init mean (paper)": {"depth_init": "mean"},
+    "depth calibration off (paper)": {"depth_calibration": "none"},
     "scorer ssim": {"scorer": "ssim"},
     "hypotheses + h+180": {"hypotheses": ["h", "h+15", "h-15", "-h", "random", "h+180"]},
     "hypotheses scored at full size": {"hypothesis_scale": 1.0},
@@ -90,7 +91,7 @@ def main() -> None:
     parser.add_argument("--ablations", action="store_true")
     parser.add_argument("--ablation-frames", type=int, default=50)
     parser.add_argument("--weights", type=Path)
-    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "fit_demo.yaml", help="base fit config (default: paper + median depth init)")
+    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "fit_demo.yaml", help="base fit config (default: paper + median depth init + road calibration)")
     parser.add_argument("--shard", default="0/1")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--make-sets-only", action="store_true", help="only make the synth-kitti sets (run this once before starting shards)")
