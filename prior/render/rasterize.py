@@ -307,11 +307,13 @@ def _weight_planes(proj_t: torch.Tensor, global_faces: torch.Tensor, candidates:
     twice_area = coef_c.sum(0)  # the sub-areas add up to twice the face's area
     # A face that is degenerate on screen (seen exactly edge-on) can pass the candidates' area
     # test by rounding and come out with zero area here: its weights would be inf and its
-    # backward NaN, for every vertex of the batch. Such a face covers nothing, so any finite
-    # denominator will do.
-    twice_area = torch.where(twice_area.abs() > 1e-12, twice_area, torch.ones_like(twice_area))
-    scale = 1.0 / (cz * twice_area)
-    return torch.stack([coef_c * scale, (dv_next - dv_prev) * scale, (du_prev - du_next) * scale])
+    # backward NaN, for every vertex of the batch. It gets constant planes that put every pixel
+    # centre outside (c = -1, a = b = 0), from a finite denominator, so it covers nothing and
+    # passes no gradient.
+    degenerate = twice_area.abs() <= 1e-12
+    scale = torch.where(degenerate, 0.0, 1.0 / (cz * torch.where(degenerate, 1.0, twice_area)))
+    constant = torch.where(degenerate, -1.0, coef_c * scale)
+    return torch.stack([constant, (dv_next - dv_prev) * scale, (du_prev - du_next) * scale])
 
 
 @torch.no_grad()
