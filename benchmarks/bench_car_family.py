@@ -25,12 +25,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from data_tools.procedural_car import random_car  # noqa: E402
 from data_tools.shapenet import load_model  # noqa: E402
 from data_tools.views import look_at  # noqa: E402
+from fit.parameters import normalise_extent  # noqa: E402
+from prior.train import object_to_camera  # noqa: E402
 from prior.render.rasterize import RasterSettings, rasterize  # noqa: E402
 
 SIZE = 96
@@ -38,12 +41,6 @@ SHARED = Path(os.environ.get("MONODR_SHARED", Path(__file__).resolve().parents[2
 GAZEBO = ("hatchback", "pickup", "prius_hybrid", "suv")
 # Build frame (x forward, y up, z right) -> canonical (x forward, y down, z left): a rotation.
 BUILD_TO_CANONICAL = np.diag([1.0, -1.0, -1.0])
-
-
-def box_normalised(verts: np.ndarray) -> np.ndarray:
-    """(..., V, 3) -> the same points with their box centred and each side of length 1."""
-    low, high = verts.min(-2, keepdims=True), verts.max(-2, keepdims=True)
-    return (verts - (low + high) / 2) / (high - low)
 
 
 def procedural_family(count: int, seed: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -59,22 +56,18 @@ def procedural_family(count: int, seed: int) -> tuple[np.ndarray, np.ndarray, li
             faces = np.asarray(mesh.faces)
         elif len(mesh.faces) != len(faces) or not np.array_equal(mesh.faces, faces):
             raise RuntimeError("procedural cars no longer share one topology; batch them one at a time")
-        verts.append(box_normalised(build @ BUILD_TO_CANONICAL.T))
+        verts.append(build @ BUILD_TO_CANONICAL.T)
         types.append(params.car_type)
-    return np.stack(verts), faces, types
+    return normalise_extent(torch.tensor(np.stack(verts))).numpy(), faces, types
 
 
 def real_car(folder: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A real model: (V, 3) canonical verts in metres centred on its box, (F, 3) faces, its (l, h, w)."""
     model = load_model(folder)
-    verts, faces, offset = [], [], 0
-    for mesh in model.meshes:
-        verts.append(np.asarray(mesh.vertices))
-        faces.append(np.asarray(mesh.faces) + offset)
-        offset += len(mesh.vertices)
-    verts = np.concatenate(verts)
+    mesh = trimesh.util.concatenate(list(model.meshes))
     extent_lhw = model.metric_dimensions[[2, 0, 1]]
-    return box_normalised(verts) * extent_lhw, np.concatenate(faces), extent_lhw
+    unit = normalise_extent(torch.tensor(np.asarray(mesh.vertices))[None])[0].numpy()
+    return unit * extent_lhw, np.asarray(mesh.faces), extent_lhw
 
 
 def cameras(length: float, rng: np.random.Generator, views: int = 6) -> tuple[torch.Tensor, torch.Tensor]:
@@ -91,9 +84,7 @@ def cameras(length: float, rng: np.random.Generator, views: int = 6) -> tuple[to
 def coverage(verts: torch.Tensor, faces: torch.Tensor, poses: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """verts (B, V, 3) object frame, poses (P, 4, 4) -> (B, P, H, W) bool hard coverage."""
     batch, views = verts.shape[0], poses.shape[0]
-    rotation, translation = poses[:, :3, :3], poses[:, :3, 3]
-    camera = torch.einsum("pij,bvj->bpvi", rotation, verts) + translation[None, :, None]
-    camera = camera.reshape(batch * views, -1, 3).contiguous()
+    camera = object_to_camera(verts.repeat_interleave(views, 0), poses.repeat(batch, 1, 1), torch.ones(batch * views))
     fragments = rasterize(camera, faces, K.expand(batch * views, 3, 3).contiguous(), (SIZE, SIZE),
                           RasterSettings(double_sided=True))
     return fragments.covered.reshape(batch, views, SIZE, SIZE)

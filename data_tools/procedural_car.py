@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import trimesh
 
@@ -224,11 +225,17 @@ def _superellipse(values: np.ndarray, exponent: float) -> np.ndarray:
     return np.sign(values) * np.abs(values) ** (2.0 / exponent)
 
 
-def _section(p: CarParameters, x: np.ndarray, angle: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Body surface points at stations ``x`` in [0, 1] and section angles (0 = right side, pi / 2
-    = top), broadcast together: (lateral in metres, height in metres, vertical in [-1, 1])."""
+def _outline(p: CarParameters, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Top and bottom of the body in metres at stations ``x`` in [0, 1]."""
     top = _top_line(p, x)
-    bottom = _bottom_line(p, x, top)
+    return top, _bottom_line(p, x, top)
+
+
+def _section(p: CarParameters, x: np.ndarray, angle: np.ndarray, top: np.ndarray, bottom: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Body surface points at stations ``x`` in [0, 1] (with their ``_outline``) and section
+    angles (0 = right side, pi / 2 = top), broadcast together: (lateral in metres, height in
+    metres, vertical in [-1, 1])."""
     c, s = np.cos(angle), np.sin(angle)
     upper = s >= 0
     lateral = np.where(upper, _superellipse(c, p.roundness), _superellipse(c, p.lower_roundness))
@@ -259,7 +266,7 @@ def _body(p: CarParameters, stations: int, ring: int):
     x = 0.5 * (0.5 - 0.5 * np.cos(np.linspace(0, math.pi, stations))) + 0.5 * np.linspace(0, 1, stations)
     # ring + 1 points a station: the first and last coincide with different texture v.
     t = np.linspace(0, 1, ring + 1)
-    zs, ys, _ = _section(p, x[:, None], _SEAM_ANGLE + 2 * math.pi * t[None, :ring])
+    zs, ys, _ = _section(p, x[:, None], _SEAM_ANGLE + 2 * math.pi * t[None, :ring], *_outline(p, x[:, None]))
     # The closing point is a copy, not a recomputation: the superellipse turns the rounding of
     # cos(3 pi / 2) into micrometres, which would leave a sliver open at the seam.
     zs, ys = np.concatenate([zs, zs[:, :1]], 1), np.concatenate([ys, ys[:, :1]], 1)
@@ -333,9 +340,8 @@ def _paint(p: CarParameters, rng: np.random.Generator, size: int = 256) -> np.nd
     uu, vv = np.meshgrid(u, v)
     # Image row r holds texture v = 1 - (r + 0.5) / size (v up); invert ``_body_v``.
     ring_t = np.clip(((1 - 0.5 * vv - 0.5) * 2 - _BAND_INSET) / (1 - 2 * _BAND_INSET), 0, 1)
-    lateral, height, vertical = _section(p, uu, _SEAM_ANGLE + 2 * math.pi * ring_t)
-    top = _top_line(p, uu)
-    bottom = _bottom_line(p, uu, top)
+    top, bottom = (line[None] for line in _outline(p, u))  # per column: x runs along the image's width
+    lateral, height, vertical = _section(p, uu, _SEAM_ANGLE + 2 * math.pi * ring_t, top, bottom)
     colour = np.ones((body_rows, size, 3)) * np.array(p.colour)
     colour *= (0.9 + 0.1 * np.clip(vertical, 0, 1))[..., None]  # a little shading baked in
     runs = _runs(p)
@@ -360,8 +366,6 @@ def _paint(p: CarParameters, rng: np.random.Generator, size: int = 256) -> np.nd
     image[body_rows + band:, size // 2:] = _paint_cap(p, size - body_rows - band, size // 2, True, glass)
     # Paint is never perfectly even; a smooth variation (not per-pixel noise, which would make
     # the PNG incompressible and slow to write) breaks up the flat colours.
-    import cv2
-
     image += cv2.resize(rng.normal(0, 0.02, (size // 8, size // 8, 3)), (size, size), interpolation=cv2.INTER_LINEAR)
     return (np.clip(image, 0, 1) * 255).astype(np.uint8)
 

@@ -37,8 +37,8 @@ from .config import FitConfig
 from .hypotheses import hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
 from .losses import box_loss, depth_loss, dimension_loss, mask_loss, pixel_loss
-from .road import road_ratios
 from .parameters import Boxes3D, alpha_to_ry, boxes_from_variables, normalise_extent, place_mesh, project_points, translation_shift
+from .road import road_ratios
 
 
 @dataclass(frozen=True)
@@ -157,6 +157,8 @@ class FrameFitter:
 
     def _calibrated(self, crops: Crops) -> Crops:
         """``crops`` with each car's observed depth divided by its ``depth_ratio``."""
+        if self.config.depth_calibration == "none":
+            return crops
         ratio = torch.tensor(self.depth_ratio, dtype=crops.depth.dtype, device=self.device)
         return replace(crops, depth=crops.depth / ratio[:, None, None])
 

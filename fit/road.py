@@ -19,6 +19,9 @@ switch of the fitter (``depth_calibration: road``), off in the paper's configura
 from __future__ import annotations
 
 import numpy as np
+import torch
+
+from .parameters import translation_shift
 
 MIN_PIXELS = 10
 
@@ -36,7 +39,7 @@ def road_depth(P2: np.ndarray, image_size: tuple[int, int], camera_height: float
         raise ValueError(f"camera_height must be positive, got {camera_height}")
     height, width = image_size
     K = P2[:, :3]
-    offset = np.linalg.solve(K, P2[:, 3])
+    offset = translation_shift(torch.from_numpy(P2)).numpy()
     rows = np.arange(height, dtype=np.float64) - K[1, 2]
     column = np.where(rows > 2, K[1, 1] * (camera_height + offset[1]) / np.maximum(rows, 1e-6), 0.0)
     return np.repeat(column[:, None], width, axis=1).astype(np.float32)
