@@ -2,9 +2,11 @@
 
     PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/bench_fit.py [--weights W] [--steps 150] [--threads 2]
 
-Prints wall time, peak RSS and the time split (decoder, render, losses, scoring, optimiser,
-I/O) of the batched fitter, and in the same run the baseline the paper describes: the same
-frame fitted one car at a time with one hypothesis per renderer call.
+Prints a frame's wall time in a warm process (the once-a-process start-up is timed on its own
+line), peak RSS and the time split (decoder, render, losses, scoring, optimiser,
+I/O) of the batched fitter, and in the same run two baselines: the batched fitter with the
+PyTorch selection step (the CUDA path) instead of the compiled CPU kernels, and the paper's way,
+the same frame fitted one car at a time with one hypothesis per renderer call.
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -86,6 +89,11 @@ def main() -> None:
         config = FitConfig(steps=args.steps)
         usable = len(usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border))
         cars = min(usable, 6)
+        # Once a process, not once a frame: torch imports torch._dynamo at the first optimiser
+        # and numba loads (or, the first time, compiles) the renderer's selection kernels.
+        start = time.perf_counter()
+        FrameFitter(inputs, decoder, FitConfig(steps=2), only=[0]).run()
+        start_up = time.perf_counter() - start
         start = time.perf_counter()
         fitter = FrameFitter(inputs, decoder, config, only=list(range(cars)))
         fit = fitter.run()
@@ -99,7 +107,16 @@ def main() -> None:
         print(f"  {'I/O (load frame)':26s}{io_seconds:10.2f}")
         print(f"  {'other (autograd, python)':26s}{batched - sum(fit.timings[k] for k in ('decoder', 'render', 'losses', 'scoring', 'optimiser')):10.2f}")
         print(f"peak RSS {peak_gb:.2f} GB")
+        print(f"{'process start-up (once)':28s}{start_up:10.2f}  (not in the frame's time: lazy imports, kernel cache)")
         if not args.skip_baseline:
+            # The same fit with the vectorised PyTorch selection step (CUDA's path) instead of
+            # the compiled CPU kernels: the kernels' share of the speed.
+            fitter = FrameFitter(inputs, decoder, config, only=list(range(cars)))
+            fitter.settings = replace(fitter.settings, selection="torch")
+            start = time.perf_counter()
+            fitter.run()
+            torch_selection = time.perf_counter() - start
+            print(f"{'batched, PyTorch selection':28s}{torch_selection + io_seconds:10.2f}  ({torch_selection / batched:.2f}x the time)")
             start = time.perf_counter()
             for car in range(cars):
                 OneHypothesisPerCall(inputs, decoder, config, only=[car]).run()

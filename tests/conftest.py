@@ -21,3 +21,13 @@ def shared_dir() -> Path:
 @pytest.fixture
 def generator() -> torch.Generator:
     return torch.Generator().manual_seed(0)
+
+
+@pytest.fixture(params=["torch", "numba"])
+def selection_path(request, monkeypatch) -> str:
+    """Runs a renderer test once on each path of the selection step (RasterSettings.selection)."""
+    import importlib
+
+    rasterize_module = importlib.import_module("prior.render.rasterize")
+    monkeypatch.setattr(rasterize_module, "_use_kernels", lambda settings, device: request.param == "numba")
+    return request.param

@@ -46,6 +46,7 @@ from typing import Sequence
 
 import torch
 
+from . import selection_kernels
 from .camera import check_intrinsics
 from .checks import check_image_size, check_tensor
 
@@ -53,6 +54,7 @@ _NO_KEY = torch.iinfo(torch.int64).max
 _LOW_BITS = (1 << 32) - 1
 _TILES = (2, 4, 8, 16)
 _TILE_PAD = _TILES[-1] - 1
+_SELECTIONS = ("auto", "torch", "numba")
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,10 @@ class RasterSettings:
         are its boundary edges (an edge with no face across it), edges next to a culled face,
         and fold edges (between a face seen from the front and one seen from the back); as
         for closed meshes, an edge softens a covered pixel only where its far side is empty.
+    selection: how the no-gradient selection step runs: "torch" (vectorised tensor code, any
+        device), "numba" (compiled loops, CPU tensors only; ``selection_kernels``) or "auto"
+        (numba on the CPU, torch elsewhere). Both give the same fragments; gradients are
+        computed by the same PyTorch code either way.
     """
 
     sigma: float = 0.5
@@ -77,8 +83,11 @@ class RasterSettings:
     near: float = 0.05
     background_depth: float = 0.0
     double_sided: bool = False
+    selection: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.selection not in _SELECTIONS:
+            raise ValueError(f"selection must be one of {', '.join(_SELECTIONS)}, got {self.selection!r}")
         if not self.sigma > 0:
             raise ValueError(f"sigma must be positive, got {self.sigma}")
         if self.blur_radius is not None and not self.blur_radius >= 0:
@@ -316,6 +325,11 @@ def _weight_planes(proj_t: torch.Tensor, global_faces: torch.Tensor, candidates:
     return torch.stack([constant, (dv_next - dv_prev) * scale, (du_prev - du_next) * scale])
 
 
+def _use_kernels(settings: RasterSettings, device: torch.device) -> bool:
+    """Whether the selection runs in ``selection_kernels`` (see ``RasterSettings.selection``)."""
+    return settings.selection == "numba" or (settings.selection == "auto" and device.type == "cpu")
+
+
 @torch.no_grad()
 def _select(
     candidates: _Candidates, weights: torch.Tensor, faces: torch.Tensor, batch: int, height: int, width: int,
@@ -323,13 +337,26 @@ def _select(
 ) -> _Selection:
     """weights: (3, 3, Nf) planes from ``_weight_planes``, detached."""
     device = weights.device
-    covered_image, covered_pixel, covered_row = _coverage(candidates, weights.to(torch.float32), batch, height, width, faces.shape[0])
-    edges = _nearest_edges(candidates.u, candidates.v, candidates.front, candidates.facing, faces, covered_image, batch, height, width, settings.radius)
+    if _use_kernels(settings, device):
+        covered_image, covered_pixel, covered_row = selection_kernels.coverage(
+            weights.to(torch.float32), _tolerance(candidates), candidates.box, candidates.face_ids // faces.shape[0], batch, height, width)
+        edges = selection_kernels.nearest_edges(candidates.u, candidates.v, candidates.front, candidates.facing, face_neighbours(faces),
+                                                covered_image, batch, height, width, settings.radius)
+    else:
+        covered_image, covered_pixel, covered_row = _coverage(candidates, weights.to(torch.float32), batch, height, width, faces.shape[0])
+        edges = _nearest_edges(candidates.u, candidates.v, candidates.front, candidates.facing, faces, covered_image, batch, height, width,
+                               settings.radius)
     if edges is None:
         empty = torch.zeros(0, dtype=torch.long, device=device)
         return _Selection(covered_pixel, covered_row, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device), covered_image)
     edge_pixel, edge_face, edge_slot = edges
     return _Selection(covered_pixel, covered_row, edge_pixel, edge_face, edge_slot, covered_image.index_select(0, edge_pixel), covered_image)
+
+
+def _tolerance(candidates: _Candidates) -> torch.Tensor:
+    """(3 corners, Nf): the weights' tolerance, 1e-6 in barycentric units (1e-6 / z_k in weight
+    units), so that centres exactly on a shared edge are never lost to rounding."""
+    return 1e-6 / candidates.z.gather(1, candidates.face_ids[None].expand(3, -1))
 
 
 def _coverage(candidates: _Candidates, weights: torch.Tensor, batch: int, height: int, width: int, num_faces: int):
@@ -340,10 +367,9 @@ def _coverage(candidates: _Candidates, weights: torch.Tensor, batch: int, height
     face_ids = candidates.face_ids
     col0, col1, row0, row1 = candidates.box
     # Four planes a face in tile coordinates, value = c + a * du + b * dv: the three weights
-    # (the centre is inside when all are >= 0) and their sum, the inverse depth. The weights get
-    # a tolerance of 1e-6 in barycentric units (1e-6 / z_k in weight units), so that centres
-    # exactly on a shared edge are never lost to rounding.
-    tolerance = 1e-6 / candidates.z.gather(1, face_ids[None].expand(3, -1))
+    # (the centre is inside when all are >= 0, up to ``_tolerance``) and their sum, the
+    # inverse depth.
+    tolerance = _tolerance(candidates)
     # The z-buffer has ``_TILE_PAD`` spare columns and rows, so that a tile reaching past the
     # image's right or bottom border needs no clipping; they are cut off at the end.
     padded_width, padded_height = width + _TILE_PAD, height + _TILE_PAD
@@ -498,6 +524,8 @@ def rasterize(
     height, width = check_image_size(image_size)
     if K.dtype != verts.dtype:
         raise ValueError(f"K must have the dtype of verts ({verts.dtype}), got {K.dtype}")
+    if settings.selection == "numba" and verts.device.type != "cpu":
+        raise ValueError(f"RasterSettings(selection='numba') runs on CPU tensors only, got verts on {verts.device}")
     faces = faces.to(device=verts.device, dtype=torch.long)
     batch, num_verts = sizes["B"], sizes["V"]
     num_faces = faces.shape[0]

@@ -1,6 +1,7 @@
 """The double-sided rasteriser path on open and inside-out meshes (real car models are both)."""
 
 import numpy as np
+import pytest
 import torch
 
 from prior import RasterSettings, cube_template, rasterize, silhouette
@@ -8,6 +9,8 @@ from prior import RasterSettings, cube_template, rasterize, silhouette
 from .test_rasterize import assert_iou_gradient_matches_finite_differences, intrinsics, rotation_y
 
 DOUBLE = RasterSettings(double_sided=True)
+
+pytestmark = pytest.mark.usefixtures("selection_path")  # every test on both selection paths
 
 
 def open_box(grid=5, dtype=torch.float64, angle=0.4, distance=5.0, inside_out=False, drop_side=4):

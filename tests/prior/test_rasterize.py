@@ -9,6 +9,8 @@ from prior.render.camera import project
 
 from .reference import reference_rasterize
 
+pytestmark = pytest.mark.usefixtures("selection_path")  # every test on both selection paths
+
 
 def rotation_y(angle, dtype=torch.float64):
     c, s = math.cos(angle), math.sin(angle)

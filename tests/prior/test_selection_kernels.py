@@ -1,0 +1,64 @@
+"""The compiled selection step (numba) against the vectorised PyTorch one: equal fragments."""
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from prior import RasterSettings, cube_template, rasterize
+
+from .test_rasterize import intrinsics, posed_mesh
+
+
+def _fields(fragments):
+    return {field.name: getattr(fragments, field.name) for field in dataclasses.fields(fragments)}
+
+
+def _scene(generator, batch, grid, distances):
+    meshes = [posed_mesh(generator, grid=grid, deform=0.3, distance=d) for d in distances[:batch]]
+    return torch.stack([m[0] for m in meshes]), meshes[0][1]
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("size, sigma, double_sided", [((32, 32), 0.5, False), ((20, 44), 1.5, False), ((48, 64), 0.7, True),
+                                                       ((16, 16), 0.5, True)])
+def test_numba_selection_gives_the_torch_fragments_and_gradients(generator, dtype, size, sigma, double_sided):
+    # Distances from 1 m (big faces, every tile shape and the pair path) to 30 m (sub-pixel
+    # faces), one mesh crossing the near plane and one off-screen.
+    verts, faces = _scene(generator, 6, 9, [1.0, 3.0, 8.0, 30.0, 4.0, 5.0])
+    verts = verts.to(dtype)
+    verts[4] -= torch.tensor([0.0, 0.0, 4.3], dtype=dtype)  # straddles z = near
+    verts[5] += torch.tensor([40.0, 0.0, 0.0], dtype=dtype)  # off-screen
+    K = intrinsics(*size, dtype=dtype)[None].repeat(6, 1, 1)
+    results = {}
+    for selection in ("torch", "numba"):
+        leaf = verts.clone().requires_grad_()
+        settings = RasterSettings(sigma=sigma, double_sided=double_sided, selection=selection)
+        fragments = rasterize(leaf, faces, K, size, settings)
+        finite = torch.isfinite(fragments.signed_distance)
+        loss = (fragments.depth.sum() + fragments.bary.square().sum() + torch.where(finite, fragments.signed_distance, 0).sum())
+        results[selection] = (_fields(fragments), torch.autograd.grad(loss, leaf)[0])
+    (ours, our_grad), (theirs, their_grad) = results["numba"], results["torch"]
+    for name in ours:
+        assert torch.equal(ours[name], theirs[name]), name
+    assert torch.equal(our_grad, their_grad)
+    assert int(ours["covered"].sum()) > 100 and int(torch.isfinite(ours["signed_distance"]).sum()) > int(ours["covered"].sum()) // 10
+
+
+def test_numba_selection_without_blur_and_with_nothing_on_screen():
+    t = cube_template(grid_size=5)
+    verts = (t.verts.double() + torch.tensor([0.0, 0.0, 4.0], dtype=torch.float64))[None]
+    K = intrinsics(24, 24)[None]
+    hard = rasterize(verts, t.faces, K, (24, 24), RasterSettings(blur_radius=0.0, selection="numba"))
+    reference = rasterize(verts, t.faces, K, (24, 24), RasterSettings(blur_radius=0.0, selection="torch"))
+    assert torch.equal(hard.covered, reference.covered) and torch.equal(hard.depth, reference.depth)
+    assert int(hard.covered.sum()) > 30
+    assert bool(torch.isinf(hard.signed_distance).all())
+    away = rasterize(verts + torch.tensor([50.0, 0.0, 0.0], dtype=torch.float64), t.faces, K, (24, 24), RasterSettings(selection="numba"))
+    assert not bool(away.covered.any()) and bool((away.face_index == -1).all())
+    assert math.isinf(float(away.signed_distance.max()))
+
+
+def test_bad_selection_raises():
+    with pytest.raises(ValueError, match="selection must be one of auto, torch, numba, got 'cuda'"):
+        RasterSettings(selection="cuda")
