@@ -14,7 +14,9 @@ image_size: 64
 batch_models: 16
 views_per_model: 3
 learning_rate: 0.0003
-max_steps: 6000
+max_steps: 9000
+decay_steps: 3000          # the last 3000 steps lower the learning rate along a half cosine
+final_learning_rate: 0.00001
 silhouette_weight: 1.0
 silhouette_scales: [1, 4]
 colour_weight: 1.0

@@ -14,6 +14,8 @@ batch_models: 64
 views_per_model: 3
 learning_rate: 0.0001
 max_steps: 100000
+decay_steps: 0             # constant learning rate, as in the paper
+final_learning_rate: 0.00001
 silhouette_weight: 1.0
 silhouette_scales: [1, 2, 4, 8]
 colour_weight: 1.0

@@ -58,6 +58,8 @@ class TrainConfig:
     views_per_model: int = 3
     learning_rate: float = 3e-4
     max_steps: int = 8000
+    decay_steps: int = 0
+    final_learning_rate: float = 1e-5
     silhouette_weight: float = 1.0
     silhouette_scales: tuple[int, ...] = (1, 4)
     colour_weight: float = 1.0
@@ -83,7 +85,9 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
-        for name in ("learning_rate", "silhouette_weight", "colour_weight", "smoothness_weight", "normal_weight", "sphere_weight", "sigma"):
+        if not isinstance(self.decay_steps, int) or isinstance(self.decay_steps, bool) or not 0 <= self.decay_steps <= self.max_steps:
+            raise ValueError(f"decay_steps must be an int in [0, max_steps = {self.max_steps}], got {self.decay_steps!r}")
+        for name in ("learning_rate", "final_learning_rate", "silhouette_weight", "colour_weight", "smoothness_weight", "normal_weight", "sphere_weight", "sigma"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not value >= 0 or not math.isfinite(value):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -101,6 +105,38 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, values: dict) -> "TrainConfig":
         return strict_from_dict(cls, values, "training config")
+
+
+# What a resumed run may change: how long it runs, the end of the schedule, how often it logs.
+# Everything else must match the checkpoint's config.
+_EXTENDABLE = ("max_steps", "decay_steps", "final_learning_rate", "log_every", "eval_every", "checkpoint_every")
+
+
+def learning_rate_at(step: int, config: TrainConfig) -> float:
+    """The learning rate of step ``step`` (0-based): ``learning_rate`` until the last
+    ``decay_steps`` steps of ``max_steps``, then a half cosine down to ``final_learning_rate``.
+
+    >>> config = TrainConfig(max_steps=100, decay_steps=40, learning_rate=1e-3, final_learning_rate=0.0)
+    >>> [round(learning_rate_at(s, config), 6) for s in (0, 60, 80, 100)]
+    [0.001, 0.001, 0.0005, 0.0]
+    """
+    start = config.max_steps - config.decay_steps
+    if step < start or config.decay_steps == 0:
+        return config.learning_rate
+    progress = min(1.0, (step - start) / config.decay_steps)
+    return config.final_learning_rate + (config.learning_rate - config.final_learning_rate) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+def resume_changes(saved: dict, config: TrainConfig) -> list[str]:
+    """The ``_EXTENDABLE`` fields that differ between a checkpoint's config and ``config``
+    (``"max_steps 6000 -> 9000"``); raises ``TrainingError`` when any other field differs."""
+    current = config.to_dict()
+    saved = {**{name: getattr(TrainConfig(), name) for name in ("decay_steps", "final_learning_rate")}, **saved}
+    others = sorted(k for k in set(saved) | set(current) if k not in _EXTENDABLE and saved.get(k) != current.get(k))
+    if others:
+        raise TrainingError(f"was written with another config ({', '.join(others)} differ); resume with the same --config "
+                            f"(only {', '.join(_EXTENDABLE)} may change) or use a new --out")
+    return [f"{k} {saved[k]} -> {current[k]}" for k in _EXTENDABLE if saved.get(k) != current[k]]
 
 
 def load_config(path: str | Path) -> TrainConfig:
@@ -301,13 +337,15 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
     checkpoint_path = out / CHECKPOINT
     if resume and checkpoint_path.is_file():
         state = load_checkpoint(checkpoint_path)
-        if state.get("config") != config.to_dict():
-            raise TrainingError(f"{checkpoint_path}: was written with another config; resume with the same --config or use a new --out")
+        try:
+            changes = resume_changes(state.get("config") or {}, config)
+        except TrainingError as error:
+            raise TrainingError(f"{checkpoint_path}: {error}") from None
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["rng"])
         step = int(state["step"])
-        say(f"resumed from step {step}")
+        say(f"resumed from step {step}" + (f" ({'; '.join(changes)})" if changes else ""))
     elif checkpoint_path.is_file() and not resume:
         raise TrainingError(f"--out {out}: holds a checkpoint already; pass --resume to continue it, or choose another folder")
     wrapped: nn.Module = model
@@ -357,6 +395,8 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
             raise TrainingError(f"loss is not finite at step {step}; stopping ({kept})")
         optimizer.zero_grad(set_to_none=True)
         losses.total.backward()
+        for group in optimizer.param_groups:
+            group["lr"] = learning_rate_at(step, config)
         optimizer.step()
         step += 1
         images_done += batch.images.shape[0] * world_size
@@ -365,11 +405,13 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
             rate = images_done / max(time.perf_counter() - started, 1e-9)
             values = {k: float(getattr(losses, k).detach()) for k in ("total", "silhouette", "colour", "smoothness", "normal", "sphere")}
             bar.set_postfix(loss=f"{values['total']:.4f}", img_s=f"{rate:.1f}")
-            say(f"step {step} " + " ".join(f"{k} {v:.5f}" for k, v in values.items()) + f" images/s {rate:.2f}")
+            say(f"step {step} " + " ".join(f"{k} {v:.5f}" for k, v in values.items()) + f" images/s {rate:.2f}"
+                f" lr {optimizer.param_groups[0]['lr']:.3g}")
             if writer:
                 for k, v in values.items():
                     writer.add_scalar(f"loss/{k}", v, step)
                 writer.add_scalar("speed/images_per_second", rate, step)
+                writer.add_scalar("learning_rate", optimizer.param_groups[0]["lr"], step)
         if main_process and held_views is not None and (step % config.eval_every == 0 or step == end):
             metrics = evaluate_held_out(model, held_views, config, device, config.eval_models)
             say(f"step {step} held-out novel-view iou {metrics['iou']:.4f} colour_l1 {metrics['colour_l1']:.4f}")

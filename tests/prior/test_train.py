@@ -10,7 +10,7 @@ import pytest
 import torch
 import yaml
 
-from prior.train import TrainConfig, TrainingError, draw_batch, load_config, train
+from prior.train import TrainConfig, TrainingError, draw_batch, learning_rate_at, load_config, train
 from prior.views import ViewsError, list_view_files, load_views, split_models
 from prior.weights import load_decoder
 
@@ -183,3 +183,28 @@ def test_two_process_ddp_ends_with_identical_weights(views_dir, tmp_path):
         assert torch.equal(a[key], b[key]), key
     initial = torch.load(tmp_path / "out" / "initial.pt", weights_only=True)
     assert not torch.equal(initial["decoder.base"], a["decoder.base"])  # training moved the weights
+
+
+def test_learning_rate_holds_then_decays_along_a_half_cosine():
+    config = TrainConfig(max_steps=100, decay_steps=40, learning_rate=1e-3, final_learning_rate=1e-4)
+    rates = [learning_rate_at(s, config) for s in range(101)]
+    assert rates[0] == rates[60] == 1e-3
+    assert rates[80] == pytest.approx(5.5e-4) and rates[100] == pytest.approx(1e-4)
+    assert all(a >= b for a, b in zip(rates, rates[1:]))
+    assert learning_rate_at(50, TrainConfig(max_steps=100, learning_rate=2e-4)) == 2e-4
+    with pytest.raises(ValueError, match=r"decay_steps must be an int in \[0, max_steps = 100\], got 101"):
+        TrainConfig(max_steps=100, decay_steps=101)
+
+
+def test_resume_may_extend_the_run_and_its_schedule_but_nothing_else(views_dir, tmp_path):
+    train(TrainConfig.from_dict(TINY), [views_dir], tmp_path, progress=False, max_steps=4)
+    longer = TrainConfig.from_dict({**TINY, "max_steps": 6, "decay_steps": 2, "final_learning_rate": 0.0})
+    result = train(longer, [views_dir], tmp_path, resume=True, progress=False)
+    assert result["step"] == 6
+    log = (tmp_path / "train.log").read_text()
+    assert "resumed from step 4 (max_steps 8 -> 6; decay_steps 0 -> 2; final_learning_rate 1e-05 -> 0.0)" in log
+    last = [line for line in log.splitlines() if line.startswith("step 6 total")][-1]
+    assert last.endswith(f"lr {learning_rate_at(5, longer):.3g}")
+    other = TrainConfig.from_dict({**TINY, "max_steps": 8, "learning_rate": 0.01})
+    with pytest.raises(TrainingError, match=r"checkpoint.pt: was written with another config \(learning_rate differ\)"):
+        train(other, [views_dir], tmp_path, resume=True, progress=False)
