@@ -117,6 +117,8 @@ def main() -> None:
         synth = make_set(args.out, noise, args.frames)
         frame_ids = [f"{i:06d}" for i in range(frames)]
         folder = args.out / name.replace(":", "").replace(" ", "_").replace("+", "plus")
+        if config == base and noise == "default" and "default" in args.noise and frames <= args.frames:
+            folder = args.out / "noise_default"  # the full method under default noise: the preset run's first frames
         run(decoder, synth, folder, config, frame_ids, shard)
         results[name] = table(synth, folder, frame_ids)
     print(f"\n{'run':34s} {'3D AP40@0.7 e/m/h':>22s} {'3D AP40@0.5 e/m/h':>22s} {'BEV AP40@0.7 e/m/h':>22s} {'BEV AP40@0.5 e/m/h':>22s} {'3D AP11@0.7 e/m/h':>22s}")

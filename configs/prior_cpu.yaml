@@ -14,8 +14,8 @@ image_size: 64
 batch_models: 16
 views_per_model: 3
 learning_rate: 0.0003
-max_steps: 9000
-decay_steps: 3000          # the last 3000 steps lower the learning rate along a half cosine
+max_steps: 14000
+decay_steps: 5000          # the last 5000 steps lower the learning rate along a half cosine
 final_learning_rate: 0.00001
 silhouette_weight: 1.0
 silhouette_scales: [1, 4]
