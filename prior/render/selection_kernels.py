@@ -16,8 +16,6 @@ and the smallest wins. Non-negative float32 values order like their bit patterns
 """
 from __future__ import annotations
 
-import math
-
 import numba
 import numpy as np
 import torch
@@ -97,10 +95,11 @@ def _edge_keys(u, v, front, facing, neighbour, covered, batch, num_faces, height
             inv_length_sq = one / length_sq
             beyond_u, beyond_v = beyond * out_u, beyond * out_v
             end_u, end_v = start_u + along_u, start_v + along_v
-            col0 = max(0, int(math.ceil(min(start_u, end_u) - radius)))
-            col1 = min(width - 1, int(math.floor(max(start_u, end_u) + radius)))
-            row0 = max(0, int(math.ceil(min(start_v, end_v) - radius)))
-            row1 = min(height - 1, int(math.floor(max(start_v, end_v) + radius)))
+            # Clamped as floats, as the PyTorch path does, before any conversion to int.
+            col0 = int(min(max(np.ceil(min(start_u, end_u) - radius), 0.0), width))
+            col1 = int(min(max(np.floor(max(start_u, end_u) + radius), -1.0), width - 1.0))
+            row0 = int(min(max(np.ceil(min(start_v, end_v) - radius), 0.0), height))
+            row1 = int(min(max(np.floor(max(start_v, end_v) + radius), -1.0), height - 1.0))
             base = image * height * width
             for row in range(row0, row1 + 1):
                 dv = np.float32(row) - start_v
