@@ -29,7 +29,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="YAML training config (default: configs/prior_cpu.yaml)")
     parser.add_argument("--data", type=Path, nargs="+", required=True, help="one or more render-views output folders")
     parser.add_argument("--out", type=Path, required=True, help="output folder (checkpoints, released decoder, logs)")
-    parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt exactly where it stopped")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from OUT/checkpoint.pt exactly where it stopped; the config may differ only in max_steps, "
+                             "decay_steps, final_learning_rate and the log / eval / checkpoint intervals (to train longer)")
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     parser.add_argument("--max-steps", type=int, help="stop after this many steps in all (default: the config's max_steps)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (the log file is still written)")
