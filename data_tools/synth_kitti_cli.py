@@ -144,24 +144,22 @@ def main(argv: list[str] | None = None) -> int:
     ids = [f"{i:06d}" for i in range(args.frames)]
     coco: list = []
     errors_rel = []
-    renderer = OffscreenRenderer(IMAGE_SIZE)
-    solo = OffscreenRenderer(IMAGE_SIZE)
-    try:
-        for index, frame_id in enumerate(tqdm(ids, desc="synth-kitti", unit="frame")):
-            rng = np.random.default_rng([args.seed, index])
+    for index, frame_id in enumerate(tqdm(ids, desc="synth-kitti", unit="frame")):
+        rng = np.random.default_rng([args.seed, index])
+        # Fresh OSMesa contexts every frame (about 10 ms): a long-lived pair grows by some
+        # 170 MB a frame, memory the GL side never gives back, and ran out of 24 GiB at
+        # frame 145 of a 200-frame set.
+        with OffscreenRenderer(IMAGE_SIZE) as renderer, OffscreenRenderer(IMAGE_SIZE) as solo:
             frame = render_frame(models, kinds, rng, scene_config, noise, renderer, solo)
-            atomic_write_bytes(folders["image_2"] / f"{frame_id}.png", _png(frame.image))
-            atomic_write_bytes(folders["depth_gt"] / f"{frame_id}.png", _png(depth_to_png(frame.depth_gt)))
-            atomic_write_bytes(folders["depth"] / f"{frame_id}.png", _png(depth_to_png(frame.depth)))
-            atomic_write_bytes(folders["calib"] / f"{frame_id}.txt", format_calibration(CALIBRATION).encode())
-            atomic_write_bytes(folders["label_2"] / f"{frame_id}.txt", format_labels(frame.labels).encode())
-            atomic_write(folders["detections"] / f"{frame_id}.npz",
-                         lambda handle: np.savez_compressed(handle, masks=frame.masks, boxes=frame.boxes, scores=frame.scores))
-            coco += coco_results(frame_id, frame.masks, frame.boxes, frame.scores)
-            errors_rel.append(abs_rel(frame.depth, frame.depth_gt))
-    finally:
-        renderer.close()
-        solo.close()
+        atomic_write_bytes(folders["image_2"] / f"{frame_id}.png", _png(frame.image))
+        atomic_write_bytes(folders["depth_gt"] / f"{frame_id}.png", _png(depth_to_png(frame.depth_gt)))
+        atomic_write_bytes(folders["depth"] / f"{frame_id}.png", _png(depth_to_png(frame.depth)))
+        atomic_write_bytes(folders["calib"] / f"{frame_id}.txt", format_calibration(CALIBRATION).encode())
+        atomic_write_bytes(folders["label_2"] / f"{frame_id}.txt", format_labels(frame.labels).encode())
+        atomic_write(folders["detections"] / f"{frame_id}.npz",
+                     lambda handle: np.savez_compressed(handle, masks=frame.masks, boxes=frame.boxes, scores=frame.scores))
+        coco += coco_results(frame_id, frame.masks, frame.boxes, frame.scores)
+        errors_rel.append(abs_rel(frame.depth, frame.depth_gt))
     atomic_write_bytes(training / "detections.json", json.dumps(coco).encode())
     atomic_write_bytes(args.out / "ImageSets" / "val.txt", "".join(f"{i}\n" for i in ids).encode())
     summary = {"frames": args.frames, "seed": args.seed, "noise": args.noise, "depth_abs_rel": float(np.mean(errors_rel)),
