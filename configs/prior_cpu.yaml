@@ -14,8 +14,8 @@ image_size: 64
 batch_models: 16
 views_per_model: 3
 learning_rate: 0.0003
-max_steps: 14000
-decay_steps: 5000          # the last 5000 steps lower the learning rate along a half cosine
+max_steps: 6000
+decay_steps: 0             # constant; a run resumed with max_steps and decay_steps raised can end on a half-cosine decay
 final_learning_rate: 0.00001
 silhouette_weight: 1.0
 silhouette_scales: [1, 4]
