@@ -131,7 +131,7 @@ def resume_changes(saved: dict, config: TrainConfig) -> list[str]:
     """The ``_EXTENDABLE`` fields that differ between a checkpoint's config and ``config``
     (``"max_steps 6000 -> 9000"``); raises ``TrainingError`` when any other field differs."""
     current = config.to_dict()
-    saved = {**{name: getattr(TrainConfig(), name) for name in ("decay_steps", "final_learning_rate")}, **saved}
+    saved = {**TrainConfig().to_dict(), **saved}  # a field added since the checkpoint was written had its default
     others = sorted(k for k in set(saved) | set(current) if k not in _EXTENDABLE and saved.get(k) != current.get(k))
     if others:
         raise TrainingError(f"was written with another config ({', '.join(others)} differ); resume with the same --config "

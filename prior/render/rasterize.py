@@ -49,9 +49,8 @@ import torch
 from . import selection_kernels
 from .camera import check_intrinsics
 from .checks import check_image_size, check_tensor
+from .selection_kernels import _LOW_BITS, _NO_KEY  # one key format for both selection paths
 
-_NO_KEY = torch.iinfo(torch.int64).max
-_LOW_BITS = (1 << 32) - 1
 _TILES = (2, 4, 8, 16)
 _TILE_PAD = _TILES[-1] - 1
 _SELECTIONS = ("auto", "torch", "numba")
