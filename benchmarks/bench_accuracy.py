@@ -38,7 +38,8 @@ from prior.weights import load_decoder  # noqa: E402
 ABLATIONS = {
     "full": {},
     "without depth loss": {"depth_weight": 0.0},
-    "depth loss only": {"pixel_weight": 0.0, "box_weight": 0.0, "mask_weight": 0.0, "dimension_weight": 0.0},
+    "depth loss only": {"pixel_weight": 0.0, "box_weight": 0.0, "mask_weight": 0.0, "dimension_weight": 0.0, "ground_weight": 0.0},
+    "ground loss off (paper)": {"ground_weight": 0.0},
     "random shapes": {"shapes": "random"},
     "cuboids": {"shapes": "cuboid"},
     "confidence off": {"confidence": "none"},

@@ -7,6 +7,7 @@ box_weight: 1.0               # lambda_b, L_b = max(1 - IoU - box_margin, 0)
 mask_weight: 1.0              # lambda_m, L_m = 1 - IoU with the union of the frame's masks
 depth_weight: 0.2             # lambda_d, L_d depth L1 on foreground x rendered pixels
 dimension_weight: 0.1         # lambda_dim, L1 to the mean dimensions
+ground_weight: 5.0            # lambda_g, L_g = |y - camera_height|: the car stands on the road (not in the paper)
 box_margin: 0.1               # t_b
 crop_size: [64, 64]           # H_c, W_c: every car is rendered straight into its own crop
 crop_margin: 0.15             # the crop is the detection box grown by this fraction per side

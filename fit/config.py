@@ -7,7 +7,8 @@ Ablation switches (paper section "Ablation"): each loss weight (0 turns a loss o
 ``confidence`` (``full``, ``silhouette``, ``protrusion``, ``none``), ``depth_init`` (``mean``:
 the paper's mu_z, ``median``: the depth map inside the mask), ``scorer`` and ``hypotheses``.
 ``depth_calibration: road`` (not in the paper) divides each car's depth by the local scale
-error of the depth map measured on the road below it (``fit.road``).
+error of the depth map measured on the road below it (``fit.road``); ``ground_weight`` (not in
+the paper, 0 there) weights L_g, which keeps each car's bottom on that road (``fit.losses``).
 """
 from __future__ import annotations
 
@@ -39,6 +40,7 @@ class FitConfig:
     mask_weight: float = 1.0
     depth_weight: float = 0.2
     dimension_weight: float = 0.1
+    ground_weight: float = 0.0
     box_margin: float = 0.1
     crop_size: tuple[int, int] = (64, 64)
     crop_margin: float = 0.15
@@ -74,7 +76,7 @@ class FitConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"{name} must be an int >= 0, got {value!r}")
-        numbers = ("learning_rate", "pixel_weight", "box_weight", "mask_weight", "depth_weight", "dimension_weight", "box_margin",
+        numbers = ("learning_rate", "pixel_weight", "box_weight", "mask_weight", "depth_weight", "dimension_weight", "ground_weight", "box_margin",
                    "crop_margin", "min_height", "border", "mean_depth", "std_depth", "depth_init_offset", "camera_height", "yaw_init_std",
                    "latent_init_std", "confidence_mask", "confidence_protrusion", "sigma")
         for name in numbers:

@@ -17,6 +17,8 @@ nearest for depth so that invalid pixels stay invalid).
 Choices the paper leaves open, written down here: L_p composites the render over the observed
 crop (see ``losses.pixel_loss``); the hypotheses' scores and the final losses use the same loss
 weights; the written 2D box is the box of the projected mesh clipped to the image.
+Beyond the paper, off in its configuration: ``ground_weight`` adds L_g (``losses.ground_loss``),
+which holds each car's bottom on the flat road that ``depth_calibration: road`` assumes.
 """
 from __future__ import annotations
 
@@ -36,7 +38,7 @@ from .confidence import confidence, protrusion
 from .config import FitConfig
 from .hypotheses import hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
-from .losses import box_loss, depth_loss, dimension_loss, mask_loss, pixel_loss
+from .losses import box_loss, depth_loss, dimension_loss, ground_loss, mask_loss, pixel_loss
 from .parameters import Boxes3D, alpha_to_ry, boxes_from_variables, normalise_extent, place_mesh, project_points, translation_shift
 from .road import road_ratios
 
@@ -119,6 +121,7 @@ class CarLosses:
     mask: torch.Tensor
     depth: torch.Tensor
     dimension: torch.Tensor
+    ground: torch.Tensor
     total: torch.Tensor
     rendered_boxes: torch.Tensor
 
@@ -229,9 +232,11 @@ class FrameFitter:
             "mask": mask_loss(rendered.alpha, foreground),
             "depth": depth_loss(rendered.depth, expand(crops.depth), foreground, (rendered.depth > 0).to(rendered.depth.dtype)),
             "dimension": dimension_loss(expand(boxes.dims), self.mean_dims),
+            "ground": ground_loss(expand(boxes.location), config.camera_height),
         }
         total = (config.pixel_weight * terms["pixel"] + config.box_weight * terms["box"] + config.mask_weight * terms["mask"]
-                 + config.depth_weight * terms["depth"] + config.dimension_weight * terms["dimension"])
+                 + config.depth_weight * terms["depth"] + config.dimension_weight * terms["dimension"]
+                 + config.ground_weight * terms["ground"])
         self.timings["losses"] += time.perf_counter() - middle
         return CarLosses(**terms, total=total, rendered_boxes=rendered_boxes), rendered
 
@@ -311,7 +316,7 @@ class FrameFitter:
                 "rotation_y": float(boxes.ry[car]), "alpha": float(boxes.alpha[car]), "bbox": as_np(box_2d[car]).tolist(),
                 "variables": {"offset": as_np(self.offset[car]).tolist(), "depth": float(self.depth[car].detach()), "dims": as_np(self.dims[car]).tolist(),
                               "yaw": as_np(self.yaw[car]).tolist(), "shape": as_np(self.shape[car]).tolist(), "texture": as_np(self.texture[car]).tolist()},
-                "losses": {k: float(getattr(final, k)[car]) for k in ("pixel", "box", "mask", "depth", "dimension", "total")},
+                "losses": {k: float(getattr(final, k)[car]) for k in ("pixel", "box", "mask", "depth", "dimension", "ground", "total")},
                 "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.mask[car])},
                 "depth_ratio": float(self.depth_ratio[car]),
             })

@@ -81,3 +81,20 @@ def dimension_loss(dims: torch.Tensor, mean_dims: torch.Tensor) -> torch.Tensor:
     """L_dim: L1 distance (metres, summed over h, w, l) of ``dims (B, 3)`` from ``mean_dims (3,)``."""
     check_tensor(dims, "dims", ("B", 3), floating=True)
     return (dims - mean_dims).abs().sum(dim=1)
+
+
+def ground_loss(location: torch.Tensor, camera_height: float) -> torch.Tensor:
+    """L_g: |y - camera_height| metres, per car, of the bottom centres ``location (B, 3)``
+    (camera frame, y down): the car stands on a flat road ``camera_height`` below the camera.
+
+    Not in the paper. It is the flat-road assumption of ``depth_calibration: road`` used a second
+    way: with the car's projected bottom pinned by the box and mask losses, its height above the
+    road fixes its distance, an estimate whose error is independent of the depth map's.
+
+    >>> ground_loss(torch.tensor([[1.0, 1.5, 20.0], [0.0, 1.75, 9.0]]), 1.65)
+    tensor([0.1500, 0.1000])
+    """
+    check_tensor(location, "location", ("B", 3), floating=True)
+    if not camera_height > 0:
+        raise ValueError(f"camera_height must be positive, got {camera_height}")
+    return (location[:, 1] - camera_height).abs()

@@ -62,7 +62,7 @@ def back_project(pixel: torch.Tensor, depth: torch.Tensor, P: torch.Tensor) -> t
 
     >>> P = torch.tensor([[700.0, 0, 600, 35], [0, 700, 180, 0], [0, 0, 1, 0]])
     >>> back_project(torch.tensor([[650.0, 250.0]]), torch.tensor([14.0]), P)
-    tensor([[0.9500, 1.4000, 14.0000]])
+    tensor([[ 0.9500,  1.4000, 14.0000]])
     """
     sizes = check_tensor(pixel, "pixel", ("B", 2), floating=True)
     check_tensor(depth, "depth", ("B",), sizes, floating=True)

@@ -115,3 +115,17 @@ def test_fit_config_strict(tmp_path):
         bad.write_text(text)
         with pytest.raises(ValueError, match=message):
             load_fit_config(bad)
+
+
+def test_ground_weight_holds_cars_on_the_road(decoder, frame):
+    inputs, truth = frame
+    # A road 1 m below the camera, where the cars stand about 1.6 m below it: the ground term
+    # alone pulls them up towards it, and its loss is what it says.
+    free = FrameFitter(inputs, decoder, FitConfig(steps=15, depth_init="median", camera_height=1.0))
+    held = FrameFitter(inputs, decoder, FitConfig(steps=15, depth_init="median", camera_height=1.0, ground_weight=20.0))
+    free.run(), held.run()
+    free_y, held_y = free.boxes().location[:, 1].detach(), held.boxes().location[:, 1].detach()
+    assert ((held_y - 1.0).abs() < (free_y - 1.0).abs() - 0.1).all()
+    losses = held.step()
+    assert torch.allclose(losses.ground, (held.boxes().location[:, 1].detach() - 1.0).abs(), atol=0.05)
+    assert np.abs(truth.location[:, 1] - 1.0).min() > 0.3

@@ -1,0 +1,73 @@
+"""fit.losses: known answers, bad input, shapes, and gradcheck in float64."""
+import pytest
+import torch
+
+from fit.losses import box_iou, box_loss, depth_loss, dimension_loss, ground_loss, mask_loss, pixel_loss
+
+
+def test_mask_loss_known_answer_and_gradient():
+    alpha = torch.zeros(2, 4, 4)
+    alpha[0, :2] = 1
+    foreground = torch.zeros(2, 4, 4)
+    foreground[:, :2] = 1
+    loss = mask_loss(alpha, foreground)
+    assert loss.shape == (2,)
+    assert torch.allclose(loss, torch.tensor([0.0, 1.0]), atol=1e-5)
+    soft = torch.rand(2, 4, 4, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda a: mask_loss(a, foreground.double()), (soft,))
+    with pytest.raises(ValueError, match="foreground"):
+        mask_loss(alpha, foreground[:, :3])
+
+
+def test_box_loss_known_answer_margin_and_gradient():
+    a = torch.tensor([[0.0, 0, 2, 2], [0, 0, 2, 2]])
+    b = torch.tensor([[0.0, 0, 2, 2], [1, 0, 3, 2]])
+    assert torch.allclose(box_iou(a, b), torch.tensor([1.0, 1 / 3]))
+    assert torch.allclose(box_loss(a, b, 0.1), torch.tensor([0.0, 2 / 3 - 0.1]))
+    assert torch.allclose(box_loss(a, b, 0.9), torch.zeros(2))  # within the margin: no pull
+    boxes = torch.tensor([[0.1, 0.2, 2.3, 2.1]], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda x: box_loss(x, b[1:].double(), 0.1), (boxes,))
+    with pytest.raises(ValueError, match="detected_boxes"):
+        box_loss(a, b[:1], 0.1)
+
+
+def test_depth_loss_counts_valid_covered_foreground_only():
+    rendered = torch.full((2, 2, 2), 10.0)
+    observed = torch.tensor([[[12.0, 0.0], [10.0, 50.0]], [[0.0, 0.0], [0.0, 0.0]]])
+    foreground = torch.tensor([[[1.0, 1.0], [1.0, 0.0]], [[1.0, 1.0], [1.0, 1.0]]])
+    coverage = torch.ones(2, 2, 2)
+    loss = depth_loss(rendered, observed, foreground, coverage)
+    # car 0: pixels (0,0) |10-12| and (1,0) |10-10|; (0,1) is invalid depth, (1,1) background.
+    assert torch.allclose(loss, torch.tensor([1.0, 0.0]))  # car 1 has no valid pixel: 0
+    depth = (10 + torch.rand(2, 2, 2, dtype=torch.float64)).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda d: depth_loss(d, observed.double(), foreground.double(), coverage.double()), (depth,))
+    with pytest.raises(ValueError, match="coverage"):
+        depth_loss(rendered, observed, foreground, coverage[0])
+
+
+def test_pixel_loss_background_costs_nothing():
+    observed = torch.rand(1, 3, 3, 3)
+    assert torch.allclose(pixel_loss(torch.zeros(1, 3, 3, 3), torch.zeros(1, 3, 3), observed), torch.zeros(1))
+    white = torch.ones(1, 3, 3, 3)
+    loss = pixel_loss(white, torch.ones(1, 3, 3), torch.zeros(1, 3, 3, 3))
+    assert torch.allclose(loss, torch.ones(1))
+    rgb = torch.rand(1, 3, 3, 3, dtype=torch.float64, requires_grad=True)
+    alpha = torch.rand(1, 3, 3, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda c, a: pixel_loss(c * a[..., None], a, observed.double()), (rgb, alpha))
+    with pytest.raises(ValueError, match="observed_rgb"):
+        pixel_loss(white, torch.ones(1, 3, 3), torch.zeros(1, 3, 3))
+
+
+def test_dimension_and_ground_losses():
+    mean = torch.tensor([1.53, 1.63, 3.88])
+    assert torch.allclose(dimension_loss(torch.tensor([[1.53, 1.73, 3.58]]), mean), torch.tensor([0.4]))
+    location = torch.tensor([[2.0, 1.65, 30.0], [-1.0, 1.35, 10.0], [0.0, 2.0, 5.0]])
+    assert torch.allclose(ground_loss(location, 1.65), torch.tensor([0.0, 0.3, 0.35]))
+    point = torch.tensor([[0.3, 1.2, 20.0]], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda x: ground_loss(x, 1.65), (point,))
+    with pytest.raises(ValueError, match=r"location must be \(B, 3\)"):
+        ground_loss(location[:, :2], 1.65)
+    with pytest.raises(ValueError, match="camera_height"):
+        ground_loss(location, 0.0)
+    with pytest.raises(ValueError, match="dims"):
+        dimension_loss(mean, mean)
