@@ -8,7 +8,7 @@ box_weight: 1.0               # lambda_b, L_b = max(1 - IoU - box_margin, 0)
 mask_weight: 1.0              # lambda_m, L_m = 1 - IoU with the union of the frame's masks
 depth_weight: 0.2             # lambda_d, L_d depth L1 on foreground x rendered pixels
 dimension_weight: 0.1         # lambda_dim, L1 to the mean dimensions
-ground_weight: 0.0            # lambda_g, L_g = |y - camera_height| (not in the paper: 0)
+ground_weight: 0.0            # lambda_g, L_g: distance of the box bottom from the road plane (not in the paper: 0)
 box_margin: 0.1               # t_b
 crop_size: [64, 64]           # H_c, W_c: every car is rendered straight into its own crop
 crop_margin: 0.15             # the crop is the detection box grown by this fraction per side
@@ -22,6 +22,7 @@ depth_init: mean              # mean: the paper's mu_z; median: depth map inside
 depth_init_offset: 1.0        # metres from the visible surface to the box's bottom centre (median init)
 depth_calibration: none       # none (the paper); road: divide each car's depth by the map's error on the road below it
 camera_height: 1.65           # metres above the road (KITTI's rig), for depth_calibration: road
+road_plane: level             # level: camera_height straight down; fitted: the normal fitted to the near road (fit/road.py)
 yaw_init_std: 0.1             # h_sin, h_cos ~ N(0, 0.1)
 latent_init_std: 0.01         # shape and texture latents ~ N(0, 0.01), projected onto the sphere
 hypotheses: [h, h+15, h-15, "-h", random]   # add h+180 for the front / back ambiguity

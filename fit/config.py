@@ -8,7 +8,9 @@ Ablation switches (paper section "Ablation"): each loss weight (0 turns a loss o
 the paper's mu_z, ``median``: the depth map inside the mask), ``scorer`` and ``hypotheses``.
 ``depth_calibration: road`` (not in the paper) divides each car's depth by the local scale
 error of the depth map measured on the road below it (``fit.road``); ``ground_weight`` (not in
-the paper, 0 there) weights L_g, which keeps each car's bottom on that road (``fit.losses``).
+the paper, 0 there) weights L_g, which keeps each car's bottom on that road (``fit.losses``);
+``road_plane`` (both uses): ``level`` (``camera_height`` straight down) or ``fitted`` (the
+normal fitted to the frame's near road, ``fit.road.fit_road_plane``).
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ SHAPES = ("optimise", "random", "cuboid")
 CONFIDENCES = ("full", "silhouette", "protrusion", "none")
 DEPTH_INITS = ("mean", "median")
 DEPTH_CALIBRATIONS = ("none", "road")
+ROAD_PLANES = ("level", "fitted")
 
 
 @dataclass(frozen=True)
@@ -54,6 +57,7 @@ class FitConfig:
     depth_init_offset: float = 1.0
     depth_calibration: str = "none"
     camera_height: float = 1.65
+    road_plane: str = "level"
     yaw_init_std: float = 0.1
     latent_init_std: float = 0.01
     hypotheses: tuple[str, ...] = ("h", "h+15", "h-15", "-h", "random")
@@ -93,7 +97,7 @@ class FitConfig:
         if not self.hypotheses or self.hypotheses[0] != "h" or not set(self.hypotheses) <= set(HYPOTHESES) or len(set(self.hypotheses)) != len(self.hypotheses):
             raise ValueError(f"hypotheses must start with 'h' and use each of {', '.join(HYPOTHESES)} at most once, got {list(self.hypotheses)}")
         for name, allowed in (("scorer", SCORERS), ("shapes", SHAPES), ("confidence", CONFIDENCES), ("depth_init", DEPTH_INITS),
-                              ("depth_calibration", DEPTH_CALIBRATIONS)):
+                              ("depth_calibration", DEPTH_CALIBRATIONS), ("road_plane", ROAD_PLANES)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         if not isinstance(self.hypothesis_scale, (int, float)) or isinstance(self.hypothesis_scale, bool) or not 0.125 <= self.hypothesis_scale <= 1:

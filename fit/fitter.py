@@ -40,7 +40,7 @@ from .hypotheses import hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
 from .losses import box_loss, depth_loss, dimension_loss, ground_loss, mask_loss, pixel_loss
 from .parameters import Boxes3D, alpha_to_ry, boxes_from_variables, normalise_extent, place_mesh, project_points, translation_shift
-from .road import road_ratios
+from .road import LEVEL, RoadPlane, fit_road_plane, road_ratios
 
 
 @dataclass(frozen=True)
@@ -145,10 +145,14 @@ class FrameFitter:
         self.timings = {"decoder": 0.0, "render": 0.0, "losses": 0.0, "scoring": 0.0, "optimiser": 0.0}
         if not self.num_cars:
             return
+        self.road = RoadPlane(LEVEL, config.camera_height)
+        if config.road_plane == "fitted" and (config.depth_calibration == "road" or config.ground_weight > 0):
+            self.road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
+        self.road_normal = torch.tensor(self.road.normal, dtype=torch.float32, device=self.device)
         self.depth_ratio = np.ones(self.num_cars)
         if config.depth_calibration == "road":
             self.depth_ratio = road_ratios(inputs.depth, inputs.detections.masks, inputs.detections.boxes[self.keep], inputs.calib.P2,
-                                           config.camera_height)
+                                           config.camera_height, normal=self.road.normal)
         self.crops = self._calibrated(make_crops(inputs, self.keep, config, self.device))
         # Hypotheses are scored on the same crops at a lower resolution (hypothesis_scale): a
         # 15-degree choice needs no full-resolution render, and it is most of a step's rendering.
@@ -232,7 +236,7 @@ class FrameFitter:
             "mask": mask_loss(rendered.alpha, foreground),
             "depth": depth_loss(rendered.depth, expand(crops.depth), foreground, (rendered.depth > 0).to(rendered.depth.dtype)),
             "dimension": dimension_loss(expand(boxes.dims), self.mean_dims),
-            "ground": ground_loss(expand(boxes.location), config.camera_height),
+            "ground": ground_loss(expand(boxes.location), config.camera_height, self.road_normal),
         }
         total = (config.pixel_weight * terms["pixel"] + config.box_weight * terms["box"] + config.mask_weight * terms["mask"]
                  + config.depth_weight * terms["depth"] + config.dimension_weight * terms["dimension"]
@@ -319,6 +323,7 @@ class FrameFitter:
                 "losses": {k: float(getattr(final, k)[car]) for k in ("pixel", "box", "mask", "depth", "dimension", "ground", "total")},
                 "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.mask[car])},
                 "depth_ratio": float(self.depth_ratio[car]),
+                "road_normal": list(self.road.normal),
             })
         return FrameFit(self.inputs.frame_id, labels, cars, {**self.timings, "total": seconds})
 

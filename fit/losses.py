@@ -83,11 +83,12 @@ def dimension_loss(dims: torch.Tensor, mean_dims: torch.Tensor) -> torch.Tensor:
     return (dims - mean_dims).abs().sum(dim=1)
 
 
-def ground_loss(location: torch.Tensor, camera_height: float) -> torch.Tensor:
-    """L_g: |y - camera_height| metres, per car, of the bottom centres ``location (B, 3)``
-    (camera frame, y down): the car stands on a flat road ``camera_height`` below the camera.
+def ground_loss(location: torch.Tensor, camera_height: float, normal: torch.Tensor | None = None) -> torch.Tensor:
+    """L_g: the distance in metres of each car's bottom centre ``location (B, 3)`` (camera frame,
+    y down) from the road ``normal . X = camera_height`` (``normal (3,)`` unit, pointing down;
+    default level, so L_g = |y - camera_height|): the car stands on the road.
 
-    Not in the paper. It is the flat-road assumption of ``depth_calibration: road`` used a second
+    Not in the paper. It is the road assumption of ``depth_calibration: road`` used a second
     way: with the car's projected bottom pinned by the box and mask losses, its height above the
     road fixes its distance, an estimate whose error is independent of the depth map's.
 
@@ -97,4 +98,7 @@ def ground_loss(location: torch.Tensor, camera_height: float) -> torch.Tensor:
     check_tensor(location, "location", ("B", 3), floating=True)
     if not camera_height > 0:
         raise ValueError(f"camera_height must be positive, got {camera_height}")
-    return (location[:, 1] - camera_height).abs()
+    if normal is None:
+        return (location[:, 1] - camera_height).abs()
+    check_tensor(normal, "normal", (3,), floating=True)
+    return (location @ normal.to(location.dtype) - camera_height).abs()

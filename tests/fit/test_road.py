@@ -5,23 +5,25 @@ import torch
 from fit.config import FitConfig
 from fit.fitter import FrameFitter
 from fit.inputs import FrameInputs
-from fit.road import road_depth, road_ratios
+from fit.losses import ground_loss
+from fit.road import LEVEL, fit_road_plane, road_depth, road_ratios
 from prior.decoder import Decoder
 
 from .synthetic_frame import P2, make_frame, two_cars
 from .test_fitter import SMALL
 
 
-def slow_road_depth(P2, size, camera_height):
-    """Per pixel: intersect the pixel's ray with the plane y = camera_height of the label frame."""
+def slow_road_depth(P2, size, camera_height, normal=LEVEL):
+    """Per pixel: intersect the pixel's ray with the plane normal . X = camera_height of the label frame."""
     K, offset = P2[:, :3], np.linalg.solve(P2[:, :3], P2[:, 3])
+    normal = np.asarray(normal) / np.linalg.norm(normal)
     out = np.zeros(size)
     for v in range(size[0]):
         for u in range(0, size[1], 37):
             ray = np.linalg.solve(K, [u, v, 1.0])  # camera-2 frame, z = 1
-            if v - K[1, 2] > 2:
-                # camera-2 point s * ray; label frame y = s * ray_y - offset_y = camera_height
-                out[v, u] = (camera_height + offset[1]) / ray[1]
+            if normal @ ray * K[1, 1] > 2:
+                # camera-2 point s * ray; label frame X = s * ray - offset on the plane
+                out[v, u] = (camera_height + normal @ offset) / (normal @ ray)
     return out
 
 
@@ -32,6 +34,43 @@ def test_road_depth_known_answer_against_ray_plane_intersection():
     assert sampled.sum() > 500
     assert np.allclose(fast[sampled], slow[sampled], rtol=1e-5)
     assert (fast[: int(P2[1, 2]) + 2] == 0).all()  # at and above the horizon
+    tilted = (0.03, 0.999, 0.02)  # a road that rises ahead and falls to the right
+    fast, slow = road_depth(P2, (160, 480), 1.65, tilted), slow_road_depth(P2, (160, 480), 1.65, tilted)
+    sampled = slow > 0
+    assert sampled.sum() > 500 and np.allclose(fast[sampled], slow[sampled], rtol=1e-5)
+    assert not np.allclose(fast[sampled], road_depth(P2, (160, 480), 1.65)[sampled], rtol=0.01)
+    with pytest.raises(ValueError, match="normal must be 3 finite numbers with y > 0"):
+        road_depth(P2, (160, 480), 1.65, (0.0, -1.0, 0.0))
+
+
+def test_road_plane_fit_finds_the_tilt_whatever_the_maps_scale():
+    size = (160, 480)
+    tilted = np.array([0.02, 1.0, 0.03]) / np.linalg.norm([0.02, 1.0, 0.03])
+    truth = road_depth(P2, size, 1.65, tilted)
+    masks = np.zeros((1, *size), bool)
+    masks[0, 100:130, 200:260] = True
+    observed = truth.copy()
+    observed[100:130, 200:260] = 7.0  # a car under its mask: never road
+    observed[130:160, 0:30] = truth[130:160, 0:30] * 0.8  # a kerb: off the plane, rejected
+    for scale in (1.0, 1.15):
+        plane = fit_road_plane(scale * observed, masks, P2)
+        assert np.allclose(plane.normal, tilted, atol=2e-3) and plane.height == 1.65 and plane.inliers > 1000
+    assert fit_road_plane(np.zeros(size, np.float32), masks, P2).normal == LEVEL  # no road: level
+    wall = np.where(truth > 0, 5.0 + 0.05 * np.arange(size[1])[None, :], 0).astype(np.float32)
+    assert fit_road_plane(wall, masks, P2, max_ratio=100.0).inliers == 0  # far from level: not trusted
+    with pytest.raises(ValueError, match=r"masks must be \(M, 160, 480\)"):
+        fit_road_plane(observed, masks[:, :10], P2)
+
+
+def test_ground_loss_measures_the_distance_to_a_tilted_road():
+    normal = torch.tensor([0.0, 0.8, 0.6])
+    location = torch.tensor([[0.0, 1.65 / 0.8, 0.0], [1.0, 0.0, 1.65 / 0.6 + 1.0]])
+    assert torch.allclose(ground_loss(location, 1.65, normal), torch.tensor([0.0, 0.6]), atol=1e-6)
+    assert torch.equal(ground_loss(location, 1.65, torch.tensor(LEVEL)), ground_loss(location, 1.65))
+    point = location.double().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda x: ground_loss(x + 0.1, 1.65, normal.double()), (point,))
+    with pytest.raises(ValueError, match=r"normal must be \(3\), got \(2\)"):
+        ground_loss(location, 1.65, normal[:2])
 
 
 def test_ratios_find_a_local_scale_and_ignore_masks_and_outliers():
@@ -92,3 +131,21 @@ def test_fitter_switch_divides_each_cars_depth_by_its_ratio():
     assert torch.allclose(calibrated.boxes().location, plain.boxes().location, atol=0.02)
     assert not torch.allclose(uncalibrated.boxes().location, plain.boxes().location, atol=1.0)
     assert calibrated.run().cars[0]["depth_ratio"] == pytest.approx(1.25, abs=1e-3)
+
+
+def test_fitter_fits_the_road_plane_only_when_asked():
+    torch.manual_seed(0)
+    decoder = Decoder(SMALL).eval()
+    inputs, _ = make_frame(decoder, two_cars(decoder))
+    tilted = (0.0, np.cos(0.03), np.sin(0.03))
+    road = road_depth(inputs.calib.P2, inputs.depth.shape, 1.65, tilted)
+    depth = np.where(inputs.detections.masks.any(axis=0), inputs.depth, road).astype(np.float32)
+    frame = FrameInputs(inputs.frame_id, inputs.image, inputs.calib, inputs.detections, depth)
+    level = FrameFitter(frame, decoder, FitConfig(steps=0, ground_weight=1.0))
+    fitted = FrameFitter(frame, decoder, FitConfig(steps=0, ground_weight=1.0, road_plane="fitted"))
+    unused = FrameFitter(frame, decoder, FitConfig(steps=0, road_plane="fitted"))  # nothing uses the road
+    assert level.road.normal == LEVEL and unused.road.normal == LEVEL
+    assert np.allclose(fitted.road.normal, tilted, atol=2e-3)
+    assert fitted.run().cars[0]["road_normal"] == pytest.approx(list(fitted.road.normal))
+    with pytest.raises(ValueError, match="road_plane must be one of level, fitted"):
+        FitConfig(road_plane="tilted")
