@@ -102,7 +102,16 @@ def noise_from_dict(preset: str, overrides: dict | None) -> NoiseConfig:
 
 
 def noisy_depth(depth: np.ndarray, config: DepthNoise | None, rng: np.random.Generator) -> np.ndarray:
-    """(H, W) float32 metres, 0 invalid -> a plausible monocular estimate (0 still invalid)."""
+    """(H, W) float32 metres, 0 invalid -> a plausible monocular estimate (0 still invalid).
+
+    The bleed acts at depth discontinuities only: pixels within ``bleed_px`` of a jump of more
+    than 10 % between neighbours (or of an invalid pixel) in the true depth. A slanted surface
+    such as the road far ahead changes by a few percent a row and is left alone; testing the
+    spread of the whole window instead (as before) flagged every road pixel beyond about 35 m
+    and pulled the road 2-4 % nearer than the cars standing on it. The bleed blends the
+    smooth estimate (before per-pixel noise) with its local minimum, so the minimum of noisy
+    pixels does not pull the near side of an edge towards the camera too.
+    """
     if config is None:
         return depth.copy()
     height, width = depth.shape
@@ -111,15 +120,23 @@ def noisy_depth(depth: np.ndarray, config: DepthNoise | None, rng: np.random.Gen
     cells = max(2, config.field_cells)
     coarse = rng.normal(0, config.field_sigma, (max(2, cells * height // width), cells)).astype(np.float32)
     field = cv2.resize(coarse, (width, height), interpolation=cv2.INTER_CUBIC)
-    out = depth * scale * np.exp(field) * np.exp(rng.normal(0, config.pixel_sigma, depth.shape)).astype(np.float32)
+    smooth = (depth * scale * np.exp(field)).astype(np.float32)
+    pixel = np.exp(rng.normal(0, config.pixel_sigma, depth.shape)).astype(np.float32)
     if config.bleed_px > 0:
         # Networks blur depth across object boundaries: near depth spreads outwards a little.
+        filled = np.where(valid, depth, 1e4).astype(np.float32)
+        jump = np.zeros(depth.shape, bool)
+        for axis in (0, 1):
+            a, b = np.moveaxis(filled, axis, 0)[1:], np.moveaxis(filled, axis, 0)[:-1]
+            step = np.abs(a - b) > 0.1 * np.minimum(a, b)
+            np.moveaxis(jump, axis, 0)[1:] |= step
+            np.moveaxis(jump, axis, 0)[:-1] |= step
         kernel = np.ones((2 * config.bleed_px + 1, 2 * config.bleed_px + 1), np.uint8)
-        filled = np.where(valid, out, 1e4).astype(np.float32)
-        near = cv2.erode(filled, kernel)
-        edges = (cv2.dilate(filled, kernel) - near) > 0.2 * near
+        edges = cv2.dilate(jump.astype(np.uint8), kernel).astype(bool)
+        near = cv2.erode(np.where(valid, smooth, 1e4).astype(np.float32), kernel)
         blend = np.clip(rng.uniform(0.3, 0.7), 0, 1)
-        out = np.where(edges & valid, blend * near + (1 - blend) * out, out)
+        smooth = np.where(edges & valid, blend * near + (1 - blend) * smooth, smooth)
+    out = smooth * pixel
     far = valid & (depth > config.far_metres) & (rng.uniform(size=depth.shape) < config.far_dropout)
     out[far | ~valid] = 0
     return out.astype(np.float32)

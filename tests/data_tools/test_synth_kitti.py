@@ -143,6 +143,27 @@ def test_noise_config_is_strict(tmp_path):
     assert (noisy[:, :5] == 0).all() and (noisy[:, 5:] > 0).all()
 
 
+def test_depth_bleed_acts_at_discontinuities_only():
+    from dataclasses import replace
+
+    from data_tools.noise import DepthNoise
+
+    quiet = DepthNoise(scale_sigma=0.0, field_sigma=0.0, pixel_sigma=0.0, far_dropout=0.0, bleed_px=3)
+    # A road seen from 1.65 m: 4-8 % deeper each row up, no discontinuity anywhere.
+    rows = np.arange(40, 0, -1, dtype=np.float32)[:, None]
+    road = np.repeat(700 * 1.65 / (rows + 20), 60, axis=1).astype(np.float32)
+    assert np.array_equal(noisy_depth(road, quiet, np.random.default_rng(0)),
+                          noisy_depth(road, replace(quiet, bleed_px=0), np.random.default_rng(0)))
+    # A car 10 m away in front of a wall 30 m away: the wall's depth near the car is pulled
+    # nearer, the car itself and the wall far from it are untouched.
+    scene = np.full((40, 60), 30.0, np.float32)
+    scene[10:30, 20:40] = 10.0
+    bled = noisy_depth(scene, quiet, np.random.default_rng(0))
+    assert np.array_equal(bled[10:30, 20:40], scene[10:30, 20:40])
+    assert (bled[10:30, 17:20] < 30.0).all() and (bled[10:30, 17:20] >= 10.0).all()
+    assert np.array_equal(bled[:, :16], scene[:, :16])
+
+
 def test_bundled_config_lists_every_default():
     import yaml
     from pathlib import Path
