@@ -78,6 +78,25 @@ def road_depth(P2: np.ndarray, image_size: tuple[int, int], camera_height: float
     return depth.astype(np.float32)
 
 
+def _road_pixels(depth: np.ndarray, masks: np.ndarray, P2: np.ndarray, camera_height: float, max_ratio: float,
+                 normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Checked ``depth`` (H, W), its ratio to the plane's depth (0 off the plane's image), and the
+    candidate road pixels: valid, below the horizon, outside every mask, ratio within ``max_ratio``."""
+    depth = np.asarray(depth)
+    if depth.ndim != 2:
+        raise ValueError(f"depth must be (H, W), got {depth.shape}")
+    masks = np.asarray(masks, dtype=bool)
+    if masks.ndim != 3 or masks.shape[1:] != depth.shape:
+        raise ValueError(f"masks must be (M, {depth.shape[0]}, {depth.shape[1]}), got {masks.shape}")
+    if not max_ratio > 1:
+        raise ValueError(f"max_ratio must be > 1, got {max_ratio}")
+    truth = road_depth(P2, depth.shape, camera_height, normal)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(truth > 0, depth / truth, 0.0)
+    road = (depth > 0) & (truth > 0) & ~masks.any(axis=0) & (ratio > 1 / max_ratio) & (ratio < max_ratio)
+    return depth, ratio, road
+
+
 def fit_road_plane(depth: np.ndarray, masks: np.ndarray, P2: np.ndarray, camera_height: float = 1.65, max_ratio: float = 1.6,
                    max_tilt: float = 8.0) -> RoadPlane:
     """The road's plane from the near road of a depth map: its normal fitted, its distance
@@ -99,21 +118,9 @@ def fit_road_plane(depth: np.ndarray, masks: np.ndarray, P2: np.ndarray, camera_
     >>> np.round(plane.normal, 4).tolist(), plane.height
     ([0.0, 0.9998, 0.02], 1.65)
     """
-    depth = np.asarray(depth)
-    if depth.ndim != 2:
-        raise ValueError(f"depth must be (H, W), got {depth.shape}")
-    masks = np.asarray(masks, dtype=bool)
-    if masks.ndim != 3 or masks.shape[1:] != depth.shape:
-        raise ValueError(f"masks must be (M, {depth.shape[0]}, {depth.shape[1]}), got {masks.shape}")
-    if not max_ratio > 1:
-        raise ValueError(f"max_ratio must be > 1, got {max_ratio}")
+    depth, _, road = _road_pixels(depth, masks, P2, camera_height, max_ratio, LEVEL)
     level = RoadPlane(LEVEL, float(camera_height), 0)
-    height, width = depth.shape
-    truth = road_depth(P2, (height, width), camera_height)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(truth > 0, depth / truth, 0.0)
-    road = (depth > 0) & (truth > 0) & ~masks.any(axis=0) & (ratio > 1 / max_ratio) & (ratio < max_ratio)
-    road[: int(height * 0.55)] = False
+    road[: int(depth.shape[0] * 0.55)] = False
     rows, columns = np.nonzero(road)
     if len(rows) < MIN_PLANE_PIXELS:
         return level
@@ -152,22 +159,11 @@ def road_ratios(depth: np.ndarray, masks: np.ndarray, boxes: np.ndarray, P2: np.
     >>> round(float(ratio[0]), 6)
     1.1
     """
-    depth = np.asarray(depth)
-    if depth.ndim != 2:
-        raise ValueError(f"depth must be (H, W), got {depth.shape}")
-    masks = np.asarray(masks, dtype=bool)
-    if masks.ndim != 3 or masks.shape[1:] != depth.shape:
-        raise ValueError(f"masks must be (M, {depth.shape[0]}, {depth.shape[1]}), got {masks.shape}")
+    depth, ratio, road = _road_pixels(depth, masks, P2, camera_height, max_ratio, normal)
     boxes = np.asarray(boxes, dtype=np.float64)
     if boxes.ndim != 2 or boxes.shape[1] != 4:
         raise ValueError(f"boxes must be (N, 4), got {boxes.shape}")
-    if not max_ratio > 1:
-        raise ValueError(f"max_ratio must be > 1, got {max_ratio}")
     height, width = depth.shape
-    truth = road_depth(P2, (height, width), camera_height, normal)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(truth > 0, depth / truth, 0.0)
-    road = (depth > 0) & (truth > 0) & ~masks.any(axis=0) & (ratio > 1 / max_ratio) & (ratio < max_ratio)
     lower = road.copy()
     lower[: int(height * 0.55)] = False  # the frame's fallback: the road nearer the camera
     frame_ratio = float(np.median(ratio[lower])) if lower.sum() >= MIN_PIXELS else 1.0
