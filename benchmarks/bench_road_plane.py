@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -27,11 +28,13 @@ sys.path.insert(0, str(ROOT))
 from data_tools.kitti import read_calibration, read_frame_ids, read_labels  # noqa: E402
 from data_tools.lidar_depth_cli import lidar_depth  # noqa: E402
 from fit.inputs import load_frame, read_image  # noqa: E402
+from fit.losses import ground_loss  # noqa: E402
 from fit.road import LEVEL, fit_road_plane  # noqa: E402
 
 
 def distances(location: np.ndarray, normal, camera_height: float) -> np.ndarray:
-    return np.abs(location @ np.asarray(normal) - camera_height)
+    """(N,) metres from the plane: the fitter's own L_g."""
+    return ground_loss(torch.from_numpy(location.reshape(-1, 3)), camera_height, torch.tensor(normal, dtype=torch.float64)).numpy()
 
 
 def box_masks(boxes: np.ndarray, size: tuple[int, int]) -> np.ndarray:

@@ -125,12 +125,13 @@ def noisy_depth(depth: np.ndarray, config: DepthNoise | None, rng: np.random.Gen
     if config.bleed_px > 0:
         # Networks blur depth across object boundaries: near depth spreads outwards a little.
         filled = np.where(valid, depth, 1e4).astype(np.float32)
-        jump = np.zeros(depth.shape, bool)
-        for axis in (0, 1):
-            a, b = np.moveaxis(filled, axis, 0)[1:], np.moveaxis(filled, axis, 0)[:-1]
-            step = np.abs(a - b) > 0.1 * np.minimum(a, b)
-            np.moveaxis(jump, axis, 0)[1:] |= step
-            np.moveaxis(jump, axis, 0)[:-1] |= step
+        jump = np.zeros(depth.shape, bool)  # both pixels of every > 10 % step between neighbours
+        down = np.abs(filled[1:] - filled[:-1]) > 0.1 * np.minimum(filled[1:], filled[:-1])
+        across = np.abs(filled[:, 1:] - filled[:, :-1]) > 0.1 * np.minimum(filled[:, 1:], filled[:, :-1])
+        jump[1:] |= down
+        jump[:-1] |= down
+        jump[:, 1:] |= across
+        jump[:, :-1] |= across
         kernel = np.ones((2 * config.bleed_px + 1, 2 * config.bleed_px + 1), np.uint8)
         edges = cv2.dilate(jump.astype(np.uint8), kernel).astype(bool)
         near = cv2.erode(np.where(valid, smooth, 1e4).astype(np.float32), kernel)

@@ -18,7 +18,8 @@ Choices the paper leaves open, written down here: L_p composites the render over
 crop (see ``losses.pixel_loss``); the hypotheses' scores and the final losses use the same loss
 weights; the written 2D box is the box of the projected mesh clipped to the image.
 Beyond the paper, off in its configuration: ``ground_weight`` adds L_g (``losses.ground_loss``),
-which holds each car's bottom on the flat road that ``depth_calibration: road`` assumes.
+which holds each car's bottom on the road plane that ``depth_calibration: road`` also uses
+(level, or fitted to the frame's near road with ``road_plane: fitted``).
 """
 from __future__ import annotations
 
@@ -40,7 +41,7 @@ from .hypotheses import hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
 from .losses import box_loss, depth_loss, dimension_loss, ground_loss, mask_loss, pixel_loss
 from .parameters import Boxes3D, alpha_to_ry, boxes_from_variables, normalise_extent, place_mesh, project_points, translation_shift
-from .road import LEVEL, RoadPlane, fit_road_plane, road_ratios
+from .road import RoadPlane, fit_road_plane, road_ratios
 
 
 @dataclass(frozen=True)
@@ -145,7 +146,7 @@ class FrameFitter:
         self.timings = {"decoder": 0.0, "render": 0.0, "losses": 0.0, "scoring": 0.0, "optimiser": 0.0}
         if not self.num_cars:
             return
-        self.road = RoadPlane(LEVEL, config.camera_height)
+        self.road = RoadPlane(height=config.camera_height)
         if config.road_plane == "fitted" and (config.depth_calibration == "road" or config.ground_weight > 0):
             self.road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
         self.road_normal = torch.tensor(self.road.normal, dtype=torch.float32, device=self.device)

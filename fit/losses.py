@@ -99,6 +99,6 @@ def ground_loss(location: torch.Tensor, camera_height: float, normal: torch.Tens
     if not camera_height > 0:
         raise ValueError(f"camera_height must be positive, got {camera_height}")
     if normal is None:
-        return (location[:, 1] - camera_height).abs()
+        normal = location.new_tensor([0.0, 1.0, 0.0])
     check_tensor(normal, "normal", (3,), floating=True)
     return (location @ normal.to(location.dtype) - camera_height).abs()

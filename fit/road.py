@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .parameters import translation_shift
+from .parameters import back_project, translation_shift
 
 MIN_PIXELS = 10
 MIN_PLANE_PIXELS = 200
@@ -126,9 +126,10 @@ def fit_road_plane(depth: np.ndarray, masks: np.ndarray, P2: np.ndarray, camera_
         return level
     stride = max(1, len(rows) // 20000)  # a plane needs no more points; a fixed stride keeps it deterministic
     rows, columns = rows[::stride], columns[::stride]
-    P2 = np.asarray(P2, dtype=np.float64)
-    w = depth[rows, columns].astype(np.float64)
-    points = (np.linalg.inv(P2[:, :3]) @ np.stack([columns * w, rows * w, w])).T - translation_shift(torch.from_numpy(P2)).numpy()
+    P2 = torch.as_tensor(np.asarray(P2, dtype=np.float64))
+    pixels = torch.from_numpy(np.stack([columns, rows], axis=1).astype(np.float64))
+    w = torch.from_numpy(depth[rows, columns].astype(np.float64))  # the map holds w = z + P2[2, 3]
+    points = back_project(pixels, w - P2[2, 3], P2).numpy()
     keep = np.ones(len(points), bool)
     for _ in range(5):
         centre = points[keep].mean(axis=0)
