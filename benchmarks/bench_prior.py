@@ -151,8 +151,13 @@ def model_extents(cars_roots: list[Path], model_ids) -> dict:
     return out
 
 
-def latent_fit(decoder: Decoder, views, index: int, extent: torch.Tensor, fit_views=(0, 1, 2, 3), test_views=(4, 5), steps: int = 200) -> dict:
-    """Shape latent alone (texture unused) fitted to silhouettes at ``fit_views``; IoU at ``test_views``."""
+def latent_fit(decoder: Decoder, views, index: int, extent: torch.Tensor, fit_views=(0, 1, 2, 3), test_views=(4, 5), steps: int = 200,
+               init_norm: float = 0.0) -> dict:
+    """Shape latent alone (texture unused) fitted to silhouettes at ``fit_views``; IoU at ``test_views``.
+
+    The latent starts from an N(0, 0.01) draw (the paper's), rescaled to ``init_norm`` when that
+    is > 0 (fit-kitti's ``shape_init_norm``; 1 in ``configs/fit_demo.yaml``).
+    """
     def cameras(cols):
         cols = torch.tensor(cols)
         return views.K[index, cols], views.world_to_camera[index, cols], views.alpha[index, cols]
@@ -166,7 +171,10 @@ def latent_fit(decoder: Decoder, views, index: int, extent: torch.Tensor, fit_vi
         colours = torch.ones(K.shape[0], verts.shape[1], 3)
         return render_mesh(verts, decoder.faces, K, views.alpha.shape[-2:], vertex_colors=colours).alpha
 
-    latent = (torch.randn(1, 8, generator=torch.Generator().manual_seed(index)) * 0.01).requires_grad_(True)
+    latent = torch.randn(1, 8, generator=torch.Generator().manual_seed(index)) * 0.01
+    if init_norm > 0:
+        latent = latent * (init_norm / latent.norm())
+    latent.requires_grad_(True)
     optimizer = torch.optim.Adam([latent], lr=0.03, betas=(0.5, 0.9))
     for _ in range(steps):
         unit = normalise_extent(decoder.decode_shape(latent))
@@ -221,10 +229,13 @@ def main() -> None:
     parser.add_argument("--held-out", type=int, default=24, help="held-out procedural models to measure (default 24)")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--skip-speed", action="store_true", help="only the quality part")
+    parser.add_argument("--init-norm", type=float, default=0.0,
+                        help="rescale the latent fit's N(0, 0.01) starting draw to this norm (fit-kitti's shape_init_norm; default 0: the draw as it is, the paper's start)")
+    parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", type=Path)
     parser.add_argument("--figure", type=Path, default=ROOT / "outputs" / "bench" / "prior_latent_fits.png")
     args = parser.parse_args()
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
     keep_freed_memory()
     repeats = 5 if args.quick else 15
     results: dict = {"decoder": []}
@@ -270,7 +281,7 @@ def main() -> None:
         figure_rows = []
         for name, views in sets.items():
             encoded = evaluate_held_out(model, views, config, "cpu", novel_views=4)
-            fits = [latent_fit(model.decoder, views, i, extents[m]) for i, m in enumerate(views.model_ids) if m in extents]
+            fits = [latent_fit(model.decoder, views, i, extents[m], init_norm=args.init_norm) for i, m in enumerate(views.model_ids) if m in extents]
             mean = {k: float(np.mean([f[k] for f in fits])) for k in ("fitted", "cuboid", "base")} if fits else {}
             figure_rows += [(f"{m}", f) for m, f in zip(views.model_ids, fits)][:6]
             results["quality"][name] = {"encoder_decoder_iou": encoded["iou"], "colour_l1": encoded["colour_l1"], "latent_fit": mean,

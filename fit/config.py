@@ -10,7 +10,9 @@ the paper's mu_z, ``median``: the depth map inside the mask), ``scorer`` and ``h
 error of the depth map measured on the road below it (``fit.road``); ``ground_weight`` (not in
 the paper, 0 there) weights L_g, which keeps each car's bottom on that road (``fit.losses``);
 ``road_plane`` (both uses): ``level`` (``camera_height`` straight down) or ``fitted`` (the
-normal fitted to the frame's near road, ``fit.road.fit_road_plane``).
+normal fitted to the frame's near road, ``fit.road.fit_road_plane``). ``shape_init_norm`` (not in
+the paper, 0 there: the draw is kept as it is) rescales each car's initial shape latent to this
+norm; ``fit.fitter`` says why.
 """
 from __future__ import annotations
 
@@ -60,6 +62,7 @@ class FitConfig:
     road_plane: str = "level"
     yaw_init_std: float = 0.1
     latent_init_std: float = 0.01
+    shape_init_norm: float = 0.0
     hypotheses: tuple[str, ...] = ("h", "h+15", "h-15", "-h", "random")
     scorer: str = "loss"
     hypothesis_scale: float = 0.5
@@ -82,7 +85,7 @@ class FitConfig:
                 raise ValueError(f"{name} must be an int >= 0, got {value!r}")
         numbers = ("learning_rate", "pixel_weight", "box_weight", "mask_weight", "depth_weight", "dimension_weight", "ground_weight", "box_margin",
                    "crop_margin", "min_height", "border", "mean_depth", "std_depth", "depth_init_offset", "camera_height", "yaw_init_std",
-                   "latent_init_std", "confidence_mask", "confidence_protrusion", "sigma")
+                   "latent_init_std", "shape_init_norm", "confidence_mask", "confidence_protrusion", "sigma")
         for name in numbers:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value < 0:

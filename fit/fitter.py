@@ -17,6 +17,15 @@ nearest for depth so that invalid pixels stay invalid).
 Choices the paper leaves open, written down here: L_p composites the render over the observed
 crop (see ``losses.pixel_loss``); the hypotheses' scores and the final losses use the same loss
 weights; the written 2D box is the box of the projected mesh clipped to the image.
+Initial shape latent: the decoder sees only the latent's direction, and Adam moves every
+coordinate by about ``learning_rate`` a step whatever the gradient's scale, so a latent of norm r
+turns by up to about lr * sqrt(D) / r radians a step. The paper's N(0, 0.01) draw has r ~ 0.03:
+at lr 0.03 the first steps throw the shape across the sphere, and it settles only as Adam's
+steps grow the norm. ``shape_init_norm: 1`` keeps the draw's direction (the same uniform random
+point of the sphere) at norm 1, so the shape moves by at most about 5 degrees a step from where
+it started. On 200 ``synth-kitti`` default frames this turned "optimised shapes" from worse
+than frozen random ones into better (3D AP40@0.7 moderate 17.7 -> 22.4, random 20.3;
+benchmarks/RESULTS.md). The texture latent keeps the paper's draw (unit norm measured no better).
 Beyond the paper, off in its configuration: ``ground_weight`` adds L_g (``losses.ground_loss``),
 which holds each car's bottom on the road plane that ``depth_calibration: road`` also uses
 (level, or fitted to the frame's near road with ``road_plane: fitted``).
@@ -188,7 +197,10 @@ class FrameFitter:
         self.depth = depth.requires_grad_(True)
         self.dims = torch.zeros(count, 3, device=self.device, requires_grad=True)
         self.yaw = self._randn(count, 2, std=config.yaw_init_std).requires_grad_(True)
-        self.shape = self._randn(count, dim, std=config.latent_init_std).requires_grad_(True)
+        shape = self._randn(count, dim, std=config.latent_init_std)
+        if config.shape_init_norm > 0:
+            shape = shape * (config.shape_init_norm / shape.norm(dim=1, keepdim=True).clamp(min=1e-12))
+        self.shape = shape.requires_grad_(True)
         self.texture = self._randn(count, dim, std=config.latent_init_std).requires_grad_(True)
         variables = [self.offset, self.depth, self.dims, self.yaw, self.texture]
         if config.shapes == "optimise":

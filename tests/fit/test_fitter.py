@@ -93,6 +93,18 @@ def test_ablation_switches_do_what_they_say(decoder, frame):
     single.run()
 
 
+def test_shape_init_norm_keeps_the_draw_direction(decoder, frame):
+    inputs, _ = frame
+    paper = FrameFitter(inputs, decoder, FitConfig(steps=0))
+    unit = FrameFitter(inputs, decoder, FitConfig(steps=0, shape_init_norm=1.0))
+    assert paper.shape.norm(dim=1).max() < 0.1  # N(0, 0.01) in 8 dimensions: |h| ~ 0.03
+    assert torch.allclose(unit.shape.norm(dim=1), torch.ones(2))
+    assert torch.allclose(unit.shape, paper.shape / paper.shape.norm(dim=1, keepdim=True))
+    assert torch.equal(unit.texture, paper.texture)  # the texture keeps the paper's draw
+    with pytest.raises(ValueError, match="shape_init_norm must be a finite number >= 0"):
+        FitConfig(shape_init_norm=-1.0)
+
+
 def test_filtering_and_frames_without_cars(decoder, frame):
     inputs, _ = frame
     small = Detections(inputs.detections.masks, inputs.detections.boxes * np.array([1, 1, 1, 0]) + np.array([0, 0, 0, 90.0]), inputs.detections.scores)
