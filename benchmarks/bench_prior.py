@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 from prior import keep_freed_memory, render_mesh  # noqa: E402
 from prior.decoder import Decoder  # noqa: E402
 from prior.render.mesh_template import cube_template  # noqa: E402
-from prior.train import PriorModel, compute_losses, draw_batch, evaluate_held_out, load_config, object_to_camera  # noqa: E402
+from prior.train import PriorModel, TrainConfig, compute_losses, draw_batch, evaluate_held_out, load_config, object_to_camera  # noqa: E402
 from prior.losses import face_pairs, hard_iou, mesh_edges, silhouette_iou_loss  # noqa: E402
 from prior.views import list_view_files, load_views  # noqa: E402
 from fit.parameters import normalise_extent  # noqa: E402
@@ -262,7 +262,8 @@ def main() -> None:
         print(f"training (prior_cpu, batch 16 x 3 renders): {rate:.1f} images/s")
     if args.run:
         state = torch.load(args.run / "checkpoint.pt", map_location="cpu", weights_only=True)
-        config = load_config(ROOT / "configs" / "prior_cpu.yaml")
+        # The run's own architecture (a run of another width than the bundled one loads too).
+        config = TrainConfig.from_dict(state["config"]) if state.get("config") else load_config(ROOT / "configs" / "prior_cpu.yaml")
         model = PriorModel(config.decoder)
         model.load_state_dict(state["model"])
         model.eval()

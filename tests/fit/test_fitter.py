@@ -88,7 +88,7 @@ def test_ablation_switches_do_what_they_say(decoder, frame):
     none = fit_frame(inputs, decoder, FitConfig(steps=2, confidence="none"))
     assert np.allclose(none.labels.score, 0.9) and (full.labels.score < 0.9).all()
     median = FrameFitter(inputs, decoder, FitConfig(steps=0, depth_init="median"))
-    assert 8 < float(median.boxes().location[0, 2]) < 16  # from the depth map, not mu_z = 28 m
+    assert 8 < float(median.boxes().location[0, 2].detach()) < 16  # from the depth map, not mu_z = 28 m
     single = FrameFitter(inputs, decoder, FitConfig(steps=2, hypotheses=["h"], scorer="ssim"))
     single.run()
 
