@@ -6,7 +6,7 @@
 Makes (once) a synth-kitti set per noise preset from ``make-cars --seed 424242`` (a seed the
 bundled prior's training cars do not use), fits it with ``fit-kitti`` semantics in this process
 (resumable: frames already in OUT/<run>/data are kept), evaluates, and prints the paper's
-tables: AP|R40 and AP|R11 at IoU 0.7 and 0.5, 3D and BEV, easy / moderate / hard. With
+tables: AP|R40, then AP|R11, at IoU 0.7 and 0.5, 3D and BEV, easy / moderate / hard. With
 ``--ablations`` the paper's switches run side by side under ``default`` on the first
 ``--ablation-frames`` frames. Sharding splits the frames of every run, so two processes
 (``--shard 0/2``, ``--shard 1/2``) use both cores, after one ``--make-sets-only`` run makes the
@@ -122,13 +122,15 @@ def main() -> None:
             folder = args.out / "noise_default"  # the full method under default noise: the preset run's first frames
         run(decoder, synth, folder, config, frame_ids, shard)
         results[name] = table(synth, folder, frame_ids)
-    print(f"\n{'run':34s} {'3D AP40@0.7 e/m/h':>22s} {'3D AP40@0.5 e/m/h':>22s} {'BEV AP40@0.7 e/m/h':>22s} {'BEV AP40@0.5 e/m/h':>22s} {'3D AP11@0.7 e/m/h':>22s}")
-    for name, ap in results.items():
-        if ap is None:
-            print(f"{name:34s} (not all frames fitted yet)")
-            continue
-        cells = [ap["3d"]["R40"]["0.70"], ap["3d"]["R40"]["0.50"], ap["bev"]["R40"]["0.70"], ap["bev"]["R40"]["0.50"], ap["3d"]["R11"]["0.70"]]
-        print(f"{name:34s} " + " ".join(f"{' / '.join(f'{v:5.1f}' for v in cell):>22s}" for cell in cells))
+    for metric in ("R40", "R11"):
+        heads = [f"{box} AP{metric[1:]}@{iou} e/m/h" for box in ("3D", "BEV") for iou in ("0.7", "0.5")]
+        print(f"\n{'run':34s} " + " ".join(f"{h:>22s}" for h in heads))
+        for name, ap in results.items():
+            if ap is None:
+                print(f"{name:34s} (not all frames fitted yet)")
+                continue
+            cells = [ap[box][metric][iou] for box in ("3d", "bev") for iou in ("0.70", "0.50")]
+            print(f"{name:34s} " + " ".join(f"{' / '.join(f'{v:5.1f}' for v in cell):>22s}" for cell in cells))
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
 
 
