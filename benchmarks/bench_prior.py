@@ -173,7 +173,7 @@ def latent_fit(decoder: Decoder, views, index: int, extent: torch.Tensor, fit_vi
 
     latent = torch.randn(1, 8, generator=torch.Generator().manual_seed(index)) * 0.01
     if init_norm > 0:
-        latent = latent * (init_norm / latent.norm())
+        latent = latent * (init_norm / latent.norm())  # as fit-kitti rescales its start
     latent.requires_grad_(True)
     optimizer = torch.optim.Adam([latent], lr=0.03, betas=(0.5, 0.9))
     for _ in range(steps):
@@ -262,8 +262,7 @@ def main() -> None:
         print(f"training (prior_cpu, batch 16 x 3 renders): {rate:.1f} images/s")
     if args.run:
         state = torch.load(args.run / "checkpoint.pt", map_location="cpu", weights_only=True)
-        # The run's own architecture (a run of another width than the bundled one loads too).
-        config = TrainConfig.from_dict(state["config"]) if state.get("config") else load_config(ROOT / "configs" / "prior_cpu.yaml")
+        config = TrainConfig.from_dict(state["config"])  # the run's own architecture, whatever its widths
         model = PriorModel(config.decoder)
         model.load_state_dict(state["model"])
         model.eval()

@@ -199,6 +199,8 @@ class FrameFitter:
         self.yaw = self._randn(count, 2, std=config.yaw_init_std).requires_grad_(True)
         shape = self._randn(count, dim, std=config.latent_init_std)
         if config.shape_init_norm > 0:
+            # A multiply, not prior.normalize's divide: the fit is chaotic enough that a one-ulp
+            # change of the start moves a car by centimetres, and the recorded tables used this.
             shape = shape * (config.shape_init_norm / shape.norm(dim=1, keepdim=True).clamp(min=1e-12))
         self.shape = shape.requires_grad_(True)
         self.texture = self._randn(count, dim, std=config.latent_init_std).requires_grad_(True)
