@@ -31,3 +31,6 @@ eval_every: 500
 eval_models: 48
 checkpoint_every: 200
 sigma: 0.5
+free_latent_steps: 0        # > 0: the last steps train the decoder with a free latent per training car
+latent_learning_rate: 0.01  # those latents' Adam (lazy: only the batch's rows move)
+latent_match_weight: 1.0    # the encoder meanwhile learns to predict them (cosine distance)

@@ -8,6 +8,14 @@ encoded view's camera and at ``views_per_model - 1`` other views of the same mod
 renderer call. Losses: silhouette 1 - IoU (multi-scale), colour L1 inside the target
 silhouette, a Laplacian smoothness term and the hypersphere regulariser L_h on both codes.
 
+Free latents (``free_latent_steps``, 0 by default): the last steps of a run may train the
+decoder auto-decoder style. Each training model then has its own shape and texture latent, a
+row of a table started from the encoder's codes of its view 0 and optimised (lazy Adam: only
+the batch's rows move) together with the decoder, with the same losses. This is the setting the
+fitter uses the decoder in (a latent optimised through the renderer, no encoder), so the
+decoder's shape space is trained for it. The encoder keeps learning to predict each model's
+latent (cosine distance to the table row, ``latent_match_weight``), so encoding still works.
+
 Reproducibility: the batch of step ``s`` (models, views, L_h samples) comes from a generator
 seeded with (seed, s) alone, so a resumed run sees exactly the batches an uninterrupted one
 would; the checkpoint holds model, optimiser, step and torch's global RNG state. With several
@@ -36,7 +44,7 @@ from .encoder import Codes, Encoder
 from .losses import face_pairs, hard_iou, laplacian_loss, masked_l1, mesh_edges, normal_consistency_loss, silhouette_iou_loss
 from .render.rasterize import RasterSettings
 from .render import render_mesh
-from .sphere import sample_sphere, sphere_regularizer
+from .sphere import normalize, sample_sphere, sphere_regularizer
 from .views import ViewSet, list_view_files, load_views, split_models
 from .weights import save_decoder
 
@@ -75,6 +83,9 @@ class TrainConfig:
     eval_models: int = 48
     checkpoint_every: int = 200
     sigma: float = 0.5
+    free_latent_steps: int = 0
+    latent_learning_rate: float = 0.01
+    latent_match_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if isinstance(self.decoder, dict):
@@ -85,9 +96,12 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if not isinstance(self.decay_steps, int) or isinstance(self.decay_steps, bool) or not 0 <= self.decay_steps <= self.max_steps:
-            raise ValueError(f"decay_steps must be an int in [0, max_steps = {self.max_steps}], got {self.decay_steps!r}")
-        for name in ("learning_rate", "final_learning_rate", "silhouette_weight", "colour_weight", "smoothness_weight", "normal_weight", "sphere_weight", "sigma"):
+        for name in ("decay_steps", "free_latent_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= self.max_steps:
+                raise ValueError(f"{name} must be an int in [0, max_steps = {self.max_steps}], got {value!r}")
+        for name in ("learning_rate", "final_learning_rate", "silhouette_weight", "colour_weight", "smoothness_weight", "normal_weight",
+                     "sphere_weight", "sigma", "latent_learning_rate", "latent_match_weight"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not value >= 0 or not math.isfinite(value):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -107,9 +121,10 @@ class TrainConfig:
         return strict_from_dict(cls, values, "training config")
 
 
-# What a resumed run may change: how long it runs, the end of the schedule, how often it logs.
-# Everything else must match the checkpoint's config.
-_EXTENDABLE = ("max_steps", "decay_steps", "final_learning_rate", "log_every", "eval_every", "checkpoint_every")
+# What a resumed run may change: how long it runs, the end of the schedule (a free-latent
+# phase included), how often it logs. Everything else must match the checkpoint's config.
+_EXTENDABLE = ("max_steps", "decay_steps", "final_learning_rate", "log_every", "eval_every", "checkpoint_every",
+               "free_latent_steps", "latent_learning_rate", "latent_match_weight")
 
 
 def learning_rate_at(step: int, config: TrainConfig) -> float:
@@ -176,6 +191,7 @@ class Batch:
     K: torch.Tensor
     world_to_camera: torch.Tensor
     scale: torch.Tensor  # (B * P,)
+    models: torch.Tensor  # (B,) int64 rows of the ViewSet
 
 
 def gather_batch(views: ViewSet, models: torch.Tensor, encoded: torch.Tensor, targets: torch.Tensor,
@@ -190,6 +206,7 @@ def gather_batch(views: ViewSet, models: torch.Tensor, encoded: torch.Tensor, ta
         K=views.K[rows, cols].to(device),
         world_to_camera=views.world_to_camera[rows, cols].to(device),
         scale=views.scale[rows].to(device),
+        models=models.to(device),
     )
 
 
@@ -243,6 +260,37 @@ def compute_losses(codes: Codes, decoded: Decoded, decoder: Decoder, batch: Batc
     total = (config.silhouette_weight * silhouette + config.colour_weight * colour
              + config.smoothness_weight * smoothness + config.normal_weight * normal + config.sphere_weight * sphere)
     return StepLosses(total, silhouette, colour, smoothness, normal, sphere)
+
+
+@torch.no_grad()
+def encode_latent_table(model: PriorModel, views: ViewSet, device, chunk: int = 64) -> torch.Tensor:
+    """The free-latent phase's start: every model's codes of its view 0, encoded in eval mode.
+
+    Returns (M, 2 D) float32 on ``device``: shape latent in the first D columns, texture in the
+    last D (both unit norm), one row per model of ``views``.
+    """
+    was_training = model.training
+    model.eval()
+    rows = []
+    for start in range(0, views.num_models, chunk):
+        codes = model.encoder(views.rgb[start:start + chunk, 0].to(device))
+        rows.append(torch.cat([codes.shape, codes.texture], dim=1))
+    model.train(was_training)
+    return torch.cat(rows)
+
+
+def table_codes(table: torch.Tensor, models: torch.Tensor) -> Codes:
+    """The batch's rows of a latent table (M, 2 D) as unit-norm Codes; the rows' gradient is
+    sparse (only ``models`` get one), for ``torch.optim.SparseAdam``."""
+    rows = nn.functional.embedding(models, table, sparse=True)
+    dim = table.shape[1] // 2
+    return Codes(shape=normalize(rows[:, :dim]), texture=normalize(rows[:, dim:]))
+
+
+def latent_match_loss(predicted: Codes, target: Codes) -> torch.Tensor:
+    """Mean cosine distance of the encoder's codes to the table's (held fixed), shape plus texture."""
+    return ((1 - (predicted.shape * target.shape.detach()).sum(1)).mean()
+            + (1 - (predicted.texture * target.texture.detach()).sum(1)).mean())
 
 
 @torch.no_grad()
@@ -334,6 +382,9 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
     model = PriorModel(config.decoder).to(device)
     optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=config.learning_rate)
     step = 0
+    table: torch.Tensor | None = None
+    latent_optimizer = None
+    saved_latents = saved_latent_optimizer = None
     checkpoint_path = out / CHECKPOINT
     if resume and checkpoint_path.is_file():
         state = load_checkpoint(checkpoint_path)
@@ -345,6 +396,8 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["rng"])
         step = int(state["step"])
+        if "latents" in state:
+            saved_latents, saved_latent_optimizer = state["latents"], state["latent_optimizer"]
         say(f"resumed from step {step}" + (f" ({'; '.join(changes)})" if changes else ""))
     elif checkpoint_path.is_file() and not resume:
         raise TrainingError(f"--out {out}: holds a checkpoint already; pass --resume to continue it, or choose another folder")
@@ -378,6 +431,9 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
             return
         payload = {"step": at_step, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
                    "rng": torch.get_rng_state(), "config": config.to_dict()}
+        if table is not None:
+            payload["latents"] = table.detach().cpu()
+            payload["latent_optimizer"] = latent_optimizer.state_dict()
         atomic_write(checkpoint_path, lambda handle: torch.save(payload, handle))
         save_decoder(model.decoder, out / RELEASED, {"step": at_step, "train_models": len(train_ids), "held_out_models": len(held_ids),
                                                      "data": [str(d) for d in data], "image_size": config.image_size})
@@ -386,24 +442,57 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
     bar = tqdm(total=end, initial=step, desc="train-prior", unit="step", disable=not (progress and main_process))
     images_done, started = 0, time.perf_counter()
     model.train()
+    free_from = config.max_steps - config.free_latent_steps if config.free_latent_steps else None
     while step < end:
+        if free_from is not None and step >= free_from and table is None:
+            if saved_latents is not None:
+                table = nn.Parameter(saved_latents.to(device))
+            else:
+                table = nn.Parameter(encode_latent_table(model, train_views, device))
+                say(f"step {step}: free latents from here on ({train_views.num_models} models' codes of view 0 as the start)")
+            latent_optimizer = torch.optim.SparseAdam([table], lr=config.latent_learning_rate)
+            if saved_latent_optimizer is not None:
+                latent_optimizer.load_state_dict(saved_latent_optimizer)
         batch, generator = draw_batch(train_views, config, step, rank, world_size, device)
-        codes, decoded = wrapped(batch.images)
+        if table is None:
+            codes, decoded = wrapped(batch.images)
+            match = None
+        else:
+            # Outside DDP: the encoder and the decoder are used apart here; the gradients are
+            # averaged over ranks by hand below.
+            codes = table_codes(table, batch.models)
+            decoded = model.decoder(codes.shape, codes.texture)
+            match = latent_match_loss(model.encoder(batch.images), codes) if config.latent_match_weight > 0 else None
         losses = compute_losses(codes, decoded, model.decoder, batch, config, edges, pairs, generator)
-        if not bool(torch.isfinite(losses.total)):
+        total = losses.total if match is None else losses.total + config.latent_match_weight * match
+        if not bool(torch.isfinite(total)):
             kept = f"the last good checkpoint {checkpoint_path} is kept" if checkpoint_path.is_file() else "no checkpoint was written yet"
             raise TrainingError(f"loss is not finite at step {step}; stopping ({kept})")
         optimizer.zero_grad(set_to_none=True)
-        losses.total.backward()
+        if table is not None:
+            latent_optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        if table is not None and distributed:
+            for parameter in model.parameters():
+                if parameter.grad is not None:
+                    dist.all_reduce(parameter.grad)
+                    parameter.grad.div_(world_size)
+            dense = table.grad.to_dense()
+            dist.all_reduce(dense)
+            table.grad = (dense / world_size).to_sparse(1)
         for group in optimizer.param_groups:
             group["lr"] = learning_rate_at(step, config)
         optimizer.step()
+        if table is not None:
+            latent_optimizer.step()
         step += 1
         images_done += batch.images.shape[0] * world_size
         bar.update(1)
         if step % config.log_every == 0 or step == end:
             rate = images_done / max(time.perf_counter() - started, 1e-9)
             values = {k: float(getattr(losses, k).detach()) for k in ("total", "silhouette", "colour", "smoothness", "normal", "sphere")}
+            if match is not None:
+                values["latent_match"] = float(match.detach())
             bar.set_postfix(loss=f"{values['total']:.4f}", img_s=f"{rate:.1f}")
             say(f"step {step} " + " ".join(f"{k} {v:.5f}" for k, v in values.items()) + f" images/s {rate:.2f}"
                 f" lr {optimizer.param_groups[0]['lr']:.3g}")

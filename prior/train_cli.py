@@ -31,7 +31,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, required=True, help="output folder (checkpoints, released decoder, logs)")
     parser.add_argument("--resume", action="store_true",
                         help="continue from OUT/checkpoint.pt exactly where it stopped; the config may differ only in max_steps, "
-                             "decay_steps, final_learning_rate and the log / eval / checkpoint intervals (to train longer)")
+                             "decay_steps, final_learning_rate, the free-latent phase (free_latent_steps, latent_learning_rate, latent_match_weight) "
+                             "and the log / eval / checkpoint intervals (to train longer)")
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     parser.add_argument("--max-steps", type=int, help="stop after this many steps in all (default: the config's max_steps)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (the log file is still written)")

@@ -171,7 +171,8 @@ def test_command_line_errors_are_one_line(views_dir, tmp_path):
 
 
 def test_two_process_ddp_ends_with_identical_weights(views_dir, tmp_path):
-    config = write_config(tmp_path / "c.yaml", max_steps=3, eval_every=100)
+    # Both phases: the encoder's (DDP) and the free latents' (gradients averaged by hand).
+    config = write_config(tmp_path / "c.yaml", max_steps=4, free_latent_steps=2, eval_every=100)
     worker = Path(__file__).with_name("ddp_worker.py")
     done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29517", str(worker),
                            str(config), str(views_dir), str(tmp_path / "out")], env=_env(), cwd=ROOT, capture_output=True, text=True, timeout=300)
@@ -208,3 +209,37 @@ def test_resume_may_extend_the_run_and_its_schedule_but_nothing_else(views_dir, 
     other = TrainConfig.from_dict({**TINY, "max_steps": 8, "learning_rate": 0.01})
     with pytest.raises(TrainingError, match=r"checkpoint.pt: was written with another config \(learning_rate differ\)"):
         train(other, [views_dir], tmp_path, resume=True, progress=False)
+
+
+def test_free_latent_phase_trains_a_table_and_resumes_exactly(views_dir, tmp_path):
+    config = TrainConfig.from_dict({**TINY, "max_steps": 8, "free_latent_steps": 5, "learning_rate": 0.003, "latent_learning_rate": 0.05})
+    straight = train(config, [views_dir], tmp_path / "straight", progress=False)
+    assert straight["step"] == 8
+    log = (tmp_path / "straight" / "train.log").read_text()
+    assert "step 3: free latents from here on (" in log
+    state = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
+    train_models = len(json.loads((tmp_path / "straight" / "split.json").read_text())["train"])
+    assert state["latents"].shape == (train_models, 2 * config.decoder.latent_size)
+    # The rows moved away from the encoder's unit-norm start.
+    assert not torch.allclose(state["latents"].norm(dim=1), torch.ones(train_models), atol=1e-4)
+    assert all(" latent_match " in line for line in log.splitlines() if line.startswith(("step 4 total", "step 6 total", "step 8 total")))
+    # Stopped inside the phase and resumed: the same weights and the same table.
+    train(config, [views_dir], tmp_path / "split", progress=False, max_steps=5)
+    assert "latents" in torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)
+    train(config, [views_dir], tmp_path / "split", resume=True, progress=False)
+    resumed = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)
+    assert torch.allclose(resumed["latents"], state["latents"], atol=1e-6)
+    for key in state["model"]:
+        assert torch.allclose(resumed["model"][key].float(), state["model"][key].float(), atol=1e-6), key
+
+
+def test_free_latent_phase_can_be_added_to_a_finished_run(views_dir, tmp_path):
+    train(TrainConfig.from_dict(TINY), [views_dir], tmp_path, progress=False)
+    longer = TrainConfig.from_dict({**TINY, "max_steps": 10, "free_latent_steps": 2, "decay_steps": 2})
+    assert train(longer, [views_dir], tmp_path, resume=True, progress=False)["step"] == 10
+    log = (tmp_path / "train.log").read_text()
+    assert "free_latent_steps 0 -> 2" in log and "step 8: free latents from here on" in log
+    with pytest.raises(ValueError, match=r"free_latent_steps must be an int in \[0, max_steps = 8\], got 9"):
+        TrainConfig.from_dict({**TINY, "free_latent_steps": 9})
+    with pytest.raises(ValueError, match="latent_learning_rate must be a finite number >= 0, got -1"):
+        TrainConfig.from_dict({**TINY, "latent_learning_rate": -1})
