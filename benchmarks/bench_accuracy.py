@@ -1,14 +1,14 @@
 """fit-kitti accuracy on synth-kitti frames made with cars the prior never saw.
 
     PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/bench_accuracy.py --frames 200 --out outputs/accuracy \\
-        [--noise none default harsh] [--ablations] [--ablation-frames 50] [--shard I/N]
+        [--noise none default harsh] [--ablations [NAME ...]] [--ablation-frames 50] [--shard I/N] [--weights W]
 
 Makes (once) a synth-kitti set per noise preset from ``make-cars --seed 424242`` (a seed the
 bundled prior's training cars do not use), fits it with ``fit-kitti`` semantics in this process
 (resumable: frames already in OUT/<run>/data are kept), evaluates, and prints the paper's
 tables: AP|R40, then AP|R11, at IoU 0.7 and 0.5, 3D and BEV, easy / moderate / hard. With
 ``--ablations`` the paper's switches run side by side under ``default`` on the first
-``--ablation-frames`` frames. Sharding splits the frames of every run, so two processes
+``--ablation-frames`` frames (all of them, or only those named). Sharding splits the frames of every run, so two processes
 (``--shard 0/2``, ``--shard 1/2``) use both cores, after one ``--make-sets-only`` run makes the
 frames; run once more without --shard to print.
 """
@@ -89,7 +89,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=200)
     parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "accuracy")
     parser.add_argument("--noise", nargs="+", default=["none", "default", "harsh"])
-    parser.add_argument("--ablations", action="store_true")
+    parser.add_argument("--ablations", nargs="*", metavar="NAME",
+                        help="run the paper's switches under default noise: all of them, or only those named (e.g. 'random shapes' cuboids)")
     parser.add_argument("--ablation-frames", type=int, default=50)
     parser.add_argument("--weights", type=Path)
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "fit_demo.yaml", help="base fit config (default: paper + median depth init + road calibration)")
@@ -107,8 +108,12 @@ def main() -> None:
         p.requires_grad_(False)
     base = load_fit_config(args.config)
     runs = [(f"noise {n}", n, base, args.frames) for n in args.noise]
-    if args.ablations:
-        runs += [(f"ablation: {name}", "default", replace(base, **changes), args.ablation_frames) for name, changes in ABLATIONS.items()]
+    if args.ablations is not None:
+        unknown = sorted(set(args.ablations) - set(ABLATIONS))
+        if unknown:
+            parser.error(f"--ablations: unknown {', '.join(map(repr, unknown))}; known: {', '.join(map(repr, ABLATIONS))}")
+        runs += [(f"ablation: {name}", "default", replace(base, **changes), args.ablation_frames) for name, changes in ABLATIONS.items()
+                 if not args.ablations or name in args.ablations]
     if args.make_sets_only:
         for noise in sorted({r[1] for r in runs}):
             make_set(args.out, noise, args.frames)

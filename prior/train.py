@@ -436,7 +436,8 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
             payload["latent_optimizer"] = latent_optimizer.state_dict()
         atomic_write(checkpoint_path, lambda handle: torch.save(payload, handle))
         save_decoder(model.decoder, out / RELEASED, {"step": at_step, "train_models": len(train_ids), "held_out_models": len(held_ids),
-                                                     "data": [str(d) for d in data], "image_size": config.image_size})
+                                                     "data": [str(d) for d in data], "image_size": config.image_size,
+                                                     "free_latent_steps": config.free_latent_steps})
 
     metrics: dict = {}
     bar = tqdm(total=end, initial=step, desc="train-prior", unit="step", disable=not (progress and main_process))
