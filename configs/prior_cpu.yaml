@@ -1,4 +1,6 @@
-# The CPU-size prior (the bundled weights): T = 16 textures, small widths.
+# The CPU-size prior (the bundled weights): T = 16 textures, small widths. The bundled run:
+# 6000 steps through the encoder at a constant rate, then 2500 with free latents while the
+# rate decays (prior/weights/README.md).
 # Decoder forward + backward for 6 cars ~13 ms on 2 cores (benchmarks/bench_prior.py).
 decoder:
   latent_size: 8
@@ -14,8 +16,8 @@ image_size: 64
 batch_models: 16
 views_per_model: 3
 learning_rate: 0.0003
-max_steps: 6000
-decay_steps: 0             # constant; a run resumed with max_steps and decay_steps raised can end on a half-cosine decay
+max_steps: 8500
+decay_steps: 2500          # a half cosine to final_learning_rate over the last 2500 steps
 final_learning_rate: 0.00001
 silhouette_weight: 1.0
 silhouette_scales: [1, 4]
@@ -32,6 +34,6 @@ eval_every: 500
 eval_models: 48
 checkpoint_every: 200
 sigma: 0.5
-free_latent_steps: 0        # > 0: the last steps train the decoder with a free latent per training car
+free_latent_steps: 2500     # the last 2500 steps train the decoder with a free latent per training car
 latent_learning_rate: 0.01  # those latents' Adam (lazy: only the batch's rows move)
 latent_match_weight: 1.0    # the encoder meanwhile learns to predict them (cosine distance)
