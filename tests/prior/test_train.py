@@ -10,7 +10,8 @@ import pytest
 import torch
 import yaml
 
-from prior.train import TrainConfig, TrainingError, draw_batch, learning_rate_at, load_config, train
+from prior.encoder import Codes
+from prior.train import TrainConfig, TrainingError, draw_batch, latent_match_loss, learning_rate_at, load_config, table_codes, train
 from prior.views import ViewsError, list_view_files, load_views, split_models
 from prior.weights import load_decoder
 
@@ -243,3 +244,23 @@ def test_free_latent_phase_can_be_added_to_a_finished_run(views_dir, tmp_path):
         TrainConfig.from_dict({**TINY, "free_latent_steps": 9})
     with pytest.raises(ValueError, match="latent_learning_rate must be a finite number >= 0, got -1"):
         TrainConfig.from_dict({**TINY, "latent_learning_rate": -1})
+
+
+def test_table_codes_are_unit_rows_with_a_sparse_gradient_on_the_batch_only():
+    table = torch.nn.Parameter(torch.tensor([[3.0, 4.0, 0.0, 2.0], [1.0, 0.0, 0.0, 1.0], [0.0, 2.0, 5.0, 0.0]]))
+    codes = table_codes(table, torch.tensor([2, 0]))
+    assert torch.allclose(codes.shape, torch.tensor([[0.0, 1.0], [0.6, 0.8]]))
+    assert torch.allclose(codes.texture, torch.tensor([[1.0, 0.0], [0.0, 1.0]]))
+    (codes.shape.sum() + codes.texture.sum()).backward()
+    assert table.grad.is_sparse
+    assert set(table.grad.coalesce().indices()[0].tolist()) == {0, 2}  # row 1 was not in the batch
+
+
+def test_latent_match_loss_is_the_cosine_distance_and_moves_only_the_prediction():
+    target = Codes(shape=torch.tensor([[1.0, 0.0]], requires_grad=True), texture=torch.tensor([[0.0, 1.0]], requires_grad=True))
+    assert float(latent_match_loss(target, target).detach()) == 0.0
+    predicted = Codes(shape=torch.tensor([[-1.0, 0.0]], requires_grad=True), texture=torch.tensor([[1.0, 0.0]], requires_grad=True))
+    loss = latent_match_loss(predicted, target)
+    assert float(loss.detach()) == pytest.approx(3.0)  # opposite shape (2) + orthogonal texture (1)
+    loss.backward()
+    assert target.shape.grad is None and predicted.shape.grad is not None
