@@ -13,7 +13,7 @@ def test_shapes_bound_and_template_layout(generator):
     assert isinstance(out, Decoded)
     assert out.verts.shape == (3, 1538, 3) and out.textures.shape == (3, 6, 16, 16, 3)
     assert float(out.verts.detach().abs().max()) <= 0.6
-    assert float(out.textures.min()) > 0 and float(out.textures.max()) < 1
+    assert float(out.textures.detach().min()) > 0 and float(out.textures.detach().max()) < 1
     assert decoder.faces.shape == (3072, 3)
 
 
