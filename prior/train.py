@@ -454,6 +454,8 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
             latent_optimizer = torch.optim.SparseAdam([table], lr=config.latent_learning_rate)
             if saved_latent_optimizer is not None:
                 latent_optimizer.load_state_dict(saved_latent_optimizer)
+                for group in latent_optimizer.param_groups:  # a resumed config may change it; the saved state would win
+                    group["lr"] = config.latent_learning_rate
         batch, generator = draw_batch(train_views, config, step, rank, world_size, device)
         if table is None:
             codes, decoded = wrapped(batch.images)

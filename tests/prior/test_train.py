@@ -232,6 +232,10 @@ def test_free_latent_phase_trains_a_table_and_resumes_exactly(views_dir, tmp_pat
     assert torch.allclose(resumed["latents"], state["latents"], atol=1e-6)
     for key in state["model"]:
         assert torch.allclose(resumed["model"][key].float(), state["model"][key].float(), atol=1e-6), key
+    # A changed latent rate takes effect on resume inside the phase (not the saved optimiser's).
+    faster = TrainConfig.from_dict({**config.to_dict(), "max_steps": 9, "latent_learning_rate": 0.2})
+    train(faster, [views_dir], tmp_path / "split", resume=True, progress=False)
+    assert torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)["latent_optimizer"]["param_groups"][0]["lr"] == 0.2
 
 
 def test_free_latent_phase_can_be_added_to_a_finished_run(views_dir, tmp_path):
