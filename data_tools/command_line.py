@@ -82,6 +82,27 @@ def writable_folder(path: Path, flag: str) -> Path:
     return path
 
 
+def check_output_folder(path: Path, flag: str) -> Path:
+    """Check that ``path`` is, or can be created as, a writable folder, creating nothing: a
+    command checks every input first and makes its output folder only once it has work, so a
+    command that fails on bad input leaves no empty folder behind."""
+    path = Path(path)
+    if path.exists():
+        return writable_folder(path, flag)
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise CommandError(f"{flag} {path}: {parent} exists and is not a folder")
+    try:
+        handle, probe = tempfile.mkstemp(prefix=".monodr-write-probe", dir=parent)
+        os.close(handle)
+        os.unlink(probe)
+    except OSError as error:
+        raise CommandError(f"{flag} {path}: cannot create the folder in {parent} ({error.strerror or error})") from None
+    return path
+
+
 def existing_file(path: Path, flag: str) -> Path:
     """``path`` if it is a readable file, else ``CommandError`` naming ``flag``."""
     path = Path(path)

@@ -24,15 +24,53 @@ def strict_from_dict(cls: type[T], values: Any, what: str = "config") -> T:
     return cls(**values)
 
 
+def _strict_loader():
+    """A ``yaml.SafeLoader`` that refuses a mapping key given twice (PyYAML keeps the last one
+    silently, so a pasted override would win or lose by its position in the file)."""
+    import yaml
+
+    class StrictLoader(yaml.SafeLoader):
+        pass
+
+    def mapping(loader, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = loader.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+            seen.add(key)
+        return yaml.SafeLoader.construct_mapping(loader, node, deep)
+
+    StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, mapping)
+    return StrictLoader
+
+
 def read_yaml(path: str | Path) -> Any:
-    """The parsed YAML document (``{}`` for an empty file); ``ValueError`` with the line on bad syntax."""
+    """The parsed YAML document (``{}`` for an empty file); ``ValueError`` with the line on bad
+    syntax or on a key given twice in one mapping.
+
+    Example:
+        >>> import tempfile, os
+        >>> with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as handle:
+        ...     _ = handle.write("steps: 3\\nsteps: 4\\n")
+        >>> try:
+        ...     read_yaml(handle.name)
+        ... except ValueError as error:
+        ...     print(str(error).split(": ", 1)[1])
+        duplicate key 'steps' at line 2
+        >>> os.unlink(handle.name)
+    """
     import yaml
 
     try:
-        values = yaml.safe_load(Path(path).read_text())
+        values = yaml.load(Path(path).read_text(), Loader=_strict_loader())
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
-        raise ValueError(f"{path}: not valid YAML{f' at line {mark.line + 1}' if mark is not None else ''}") from None
+        line = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(error, "problem", None) or ""
+        if problem.startswith("duplicate key"):
+            raise ValueError(f"{path}: {problem}{line}") from None
+        raise ValueError(f"{path}: not valid YAML{line}") from None
     return {} if values is None else values
 
 

@@ -250,15 +250,21 @@ def projected_boxes(labels: Labels, calib: Calibration) -> np.ndarray:
 
 
 def read_frame_ids(path: str | Path) -> list[str]:
-    """A split file (one six-digit id a line) to its ids, in order."""
-    ids = []
+    """A split file (one six-digit id a line) to its ids, in order. An id listed twice is an
+    error: it would be fitted twice and counted twice by the evaluation."""
+    ids: list[str] = []
+    first_line: dict[str, int] = {}
     for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
         token = line.strip()
         if not token:
             continue
         if not token.isdigit():
             raise KittiFormatError(f"{path}:{number}: frame id must be digits, got {token!r}")
-        ids.append(token.zfill(6))
+        frame_id = token.zfill(6)
+        if frame_id in first_line:
+            raise KittiFormatError(f"{path}:{number}: frame id {frame_id} is listed twice (first at line {first_line[frame_id]})")
+        first_line[frame_id] = number
+        ids.append(frame_id)
     return ids
 
 

@@ -1,20 +1,50 @@
 """``fit-kitti``: 3D car labels from image, calibration, 2D detections and a depth map.
 
+Example (a synth-kitti set; a KITTI training folder works the same way):
+  fit-kitti --kitti-root synth/training --split synth/ImageSets/val.txt \\
+      --detections synth/training/detections.json --depth synth/training/depth --out fits --viz
+
+Inputs:
+  --kitti-root   image_2/<id>.png and calib/<id>.txt (KITTI's P2 is used); <id>: six digits
+  --split        frame ids, one a line (an id listed twice is an error)
+  --detections   a COCO results JSON: [{image_id, category_id, bbox [x, y, w, h], score,
+                 segmentation {size, counts}}], RLE masks, as detectron2 and pycocotools write
+                 them. image_id: the frame number (123 or "000123"), a file name
+                 ("000123.png"), or an id of an images table [{id, file_name}] (a JSON object
+                 {"images": [...], "annotations": [...]}, or --images DATASET.json), matched by
+                 the file name's stem. Only --categories count (default: COCO car, id 3).
+                 Or a folder of <id>.npz: masks (N, H, W) bool, boxes (N, 4) x1 y1 x2 y2,
+                 scores (N,).
+                 Scores must lie in [0, 1] and boxes be 4 finite numbers of positive size
+                 inside the image: a frame breaking this is refused and recorded, not fitted.
+                 Usable but dropped (listed in frames/<id>.json "dropped"): boxes under the
+                 config's min_height (20 px) and boxes touching the image border (truncated).
+  --depth        <id>.png: 16-bit, metres x 256, 0 = invalid (KITTI depth, lidar-depth maps);
+                 <id>.npy / .npz (key "depth"): float metres, <= 0 or NaN = invalid. Anything
+                 else needs --depth-scale (metres per stored unit, e.g. 0.001 for integer
+                 millimetres; an integer array without it is refused). --depth-kind
+                 inverse-relative reads affine-invariant inverse depth (MiDaS, Depth Anything's
+                 relative models): each frame's scale and shift are fitted on the road below
+                 the cars; a frame with too little road in view is refused with that reason.
+
 Writes into OUT:
-  data/<id>.txt      KITTI labels with scores (eval-ready); an empty file when a frame has no
-                     usable detection;
-  frames/<id>.json   every fitted variable, the final losses and the confidence terms per car;
-  errors.jsonl       one {"frame", "error"} line per frame that could not be fitted;
-  summary.json       frames, cars, seconds per frame, failures;
-  viz/<id>.png, viz/<id>_bev.png (with --viz): renders over the image and a bird's-eye view.
+  manifest.json      what the results were made from (config, weights digest, inputs); a
+                     rerun with other inputs stops and names the difference, unless --overwrite
+  data/<id>.txt      KITTI labels with scores (eval-ready); empty when no usable detection;
+  frames/<id>.json   every fitted variable, the final losses, the confidence terms per car,
+                     and the dropped detections with their reasons;
+  errors.jsonl       one {"frame", "error"} line per frame that could not be fitted (all shards);
+  summary.json       frames, cars, seconds per frame, failures (every frame under OUT);
+  viz/<id>.png, viz/<id>_bev.png, viz/<id>.glb (with --viz): renders over the image, a
+                     bird's-eye view, and the frame's fitted cars posed in metres in one glTF
+                     scene (camera frame turned y-up); a rerun with --viz draws what is missing.
 
 Runs are resumable: a frame whose outputs exist is skipped, and every file is written
 atomically, so a killed run loses only the frame in flight. Each frame's random numbers come
 from (seed, frame id), so a resumed or sharded run gives the same labels as one straight run.
 
 Sharding: --shard I/N takes every N-th frame of the split starting at I. Under torchrun (RANK
-and WORLD_SIZE set) each process takes its share by rank, and rank 0 writes the summary once
-every rank is done, e.g. on two machines with 8 processes each:
+and WORLD_SIZE set) each process takes its share by rank, e.g. on two machines with 8 each:
   torchrun --nnodes=2 --node_rank=R --master_addr=HOST --nproc_per_node=8 -m fit.fit_cli \\
       --kitti-root ... --split ... --detections ... --depth ... --out OUT
 (OUT must be one shared folder.)
@@ -29,7 +59,9 @@ import time
 import traceback
 from pathlib import Path
 
-from data_tools.command_line import CommandParser, CommandError, atomic_write_text, command, existing_file, existing_folder, writable_folder
+from data_tools.command_line import CommandParser, CommandError, check_output_folder, command, existing_file, existing_folder
+
+from .run_folder import frame_done, write_frame  # noqa: F401  (benchmarks import them from here)
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "fit_paper.yaml"
 
@@ -39,14 +71,21 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--kitti-root", type=Path, required=True, help="folder with image_2/ and calib/ (e.g. KITTI's training/)")
     parser.add_argument("--split", type=Path, required=True, help="text file of frame ids (one six-digit id a line)")
     parser.add_argument("--detections", type=Path, required=True, help="COCO results JSON (RLE masks) or a folder of <id>.npz")
+    parser.add_argument("--images", type=Path, help="COCO dataset JSON whose 'images' table maps the detections' image_id to file names")
+    parser.add_argument("--categories", nargs="+", default=["car"], metavar="NAME_OR_ID",
+                        help="detection categories that are cars: COCO names or ids (default: car, id 3), e.g. --categories car truck")
     parser.add_argument("--depth", type=Path, required=True, help="folder of depth maps <id>.png (KITTI uint16), .npy or .npz")
+    parser.add_argument("--depth-kind", choices=["metric", "inverse-relative"], default="metric",
+                        help="metric (default): metres; inverse-relative: affine-invariant inverse depth, fitted to the road per frame")
+    parser.add_argument("--depth-scale", type=float, help="multiply stored depth values by this (metres per unit; e.g. 0.001 for mm)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--weights", type=Path, help="decoder weights (.safetensors with its .json; default: the bundled prior)")
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="YAML fit config (default: configs/fit_paper.yaml)")
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     parser.add_argument("--shard", default=None, help="I/N: fit only every N-th frame starting at I (0 <= I < N)")
-    parser.add_argument("--max-frames", type=int, help="fit at most this many frames of this shard")
-    parser.add_argument("--viz", action="store_true", help="also write overlays, bird's-eye views and GLB meshes under OUT/viz")
+    parser.add_argument("--max-frames", type=int, help="fit at most this many frames of this shard now (a rerun fits the rest)")
+    parser.add_argument("--viz", action="store_true", help="also write overlays, bird's-eye views and a GLB scene per frame under OUT/viz")
+    parser.add_argument("--overwrite", action="store_true", help="replace results in OUT made from other inputs (default: stop and say what differs)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -64,45 +103,43 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     return index, count
 
 
-def frame_done(out: Path, frame_id: str) -> bool:
-    return (out / "data" / f"{frame_id}.txt").is_file() and (out / "frames" / f"{frame_id}.json").is_file()
+def _check_matches(source, frame_ids: list[str]) -> None:
+    """A run whose detections match no frame of the split is a mistake, never an empty result."""
+    if set(frame_ids) & source.frames:
+        return
+    if source.kind == "npz":
+        raise CommandError(f"--detections {source.path}: no <id>.npz for any frame of the split (e.g. {frame_ids[0]}.npz)")
+    if source.frames or not source.seen or source.unmatched == sum(source.seen.values()):
+        hint = f"its detections name frames such as {min(source.frames)}" if source.frames else \
+            f"no image_id names a KITTI frame (e.g. {source.unmatched_example}; pass --images with the dataset's images table)"
+        raise CommandError(f"--detections {source.path}: no detection matches a frame of the split ({hint})")
+    found = ", ".join(f"{k} ({v} detections)" for k, v in source.seen.items())
+    raise CommandError(f"--detections {source.path}: no detection of --categories {list(source.categories)} in the split's frames; "
+                       f"the file has categories {found}")
 
 
-def write_frame(out: Path, fit, seconds: float) -> None:
-    from data_tools.kitti import write_labels
+def _stamps(args) -> dict:
+    from .run_folder import input_stamp
 
-    # The JSON goes first: a frame counts as done only once its label file exists too.
-    atomic_write_text(out / "frames" / f"{fit.frame_id}.json", json.dumps({"frame": fit.frame_id, "seconds": seconds, "cars": fit.cars,
-                                                                           "timings": fit.timings}, indent=1))
-    write_labels(out / "data" / f"{fit.frame_id}.txt", fit.labels)
-
-
-def append_error(out: Path, frame_id: str, message: str, rank: int, details: str | None = None) -> None:
-    record = {"frame": frame_id, "error": message}
-    if details:
-        record["traceback"] = details
-    line = json.dumps(record) + "\n"
-    name = "errors.jsonl" if rank == 0 else f"errors.rank{rank}.jsonl"
-    with open(out / name, "a") as handle:
-        handle.write(line)
-        handle.flush()
-        os.fsync(handle.fileno())
+    stamps = {"--kitti-root": input_stamp(args.kitti_root, ("image_2/*", "calib/*")), "--split": input_stamp(args.split),
+              "--detections": input_stamp(args.detections, ("*.npz",)), "--depth": input_stamp(args.depth)}
+    if args.images:
+        stamps["--images"] = input_stamp(args.images)
+    return stamps
 
 
-def write_summary(out: Path, frame_ids: list[str]) -> dict:
-    frames = [json.loads((out / "frames" / f"{f}.json").read_text()) for f in frame_ids if (out / "frames" / f"{f}.json").is_file()]
-    failures = {}
-    for path in sorted(out.glob("errors*.jsonl")):
-        for line in path.read_text().splitlines():
-            if line.strip():
-                entry = json.loads(line)
-                if not frame_done(out, entry["frame"]):
-                    failures[entry["frame"]] = entry["error"]
-    seconds = [f["seconds"] for f in frames]
-    summary = {"frames": len(frames), "frames_in_split": len(frame_ids), "cars": sum(len(f["cars"]) for f in frames),
-               "seconds_per_frame": sum(seconds) / len(seconds) if seconds else None, "failures": len(failures), "failed_frames": failures}
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
-    return summary
+def _redraw(out: Path, frame_id: str):
+    """A done frame's ``FrameFit`` rebuilt from its files, for drawing the pictures a run lacks."""
+    from data_tools.kitti import read_labels
+
+    from .fitter import FrameFit
+
+    record = json.loads((out / "frames" / f"{frame_id}.json").read_text())
+    return FrameFit(frame_id, read_labels(out / "data" / f"{frame_id}.txt"), record["cars"], record.get("timings", {}))
+
+
+def viz_done(out: Path, frame_id: str) -> bool:
+    return all((out / "viz" / f"{frame_id}{suffix}").is_file() for suffix in (".png", "_bev.png", ".glb"))
 
 
 @command("fit-kitti")
@@ -112,21 +149,27 @@ def main(argv: list[str] | None = None) -> int:
     existing_file(args.split, "--split")
     if not args.detections.exists():
         raise CommandError(f"--detections {args.detections}: no such file or folder")
+    if args.images:
+        existing_file(args.images, "--images")
     existing_folder(args.depth, "--depth")
     existing_file(args.config, "--config")
     if args.max_frames is not None and args.max_frames < 1:
         raise CommandError(f"--max-frames must be >= 1, got {args.max_frames}")
+    if args.depth_scale is not None and not args.depth_scale > 0:
+        raise CommandError(f"--depth-scale must be a positive number, got {args.depth_scale}")
     shard_index, shard_count = parse_shard(args.shard)
+    check_output_folder(args.out, "--out")
     import torch
     from tqdm import tqdm
 
     from data_tools.kitti import KittiFormatError, read_frame_ids
     from prior import keep_freed_memory
-    from prior.weights import WeightsError, load_decoder
+    from prior.weights import BUNDLED, WeightsError, load_decoder
 
     from .config import load_fit_config
     from .fitter import fit_frame
-    from .inputs import FrameError, load_frame
+    from .inputs import DepthSource, FrameError, InputError, dropped_detections, load_frame, open_detections
+    from .run_folder import ManifestMismatch, claim, make_manifest, record_error, write_summary
 
     if args.device not in ("cpu", "cuda") and not args.device.startswith("cuda:"):
         raise CommandError(f"--device must be cpu or cuda, got {args.device!r}")
@@ -135,42 +178,57 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = load_fit_config(args.config)
         frame_ids = read_frame_ids(args.split)
+        if not frame_ids:
+            raise CommandError(f"--split {args.split}: lists no frames")
         decoder = load_decoder(args.weights, device=args.device)
+        detections = open_detections(args.detections, args.categories, args.images)
+        depth = DepthSource(args.depth, args.depth_kind, args.depth_scale)
     except (ValueError, KittiFormatError, WeightsError) as error:
         raise CommandError(str(error)) from None
-    if not frame_ids:
-        raise CommandError(f"--split {args.split}: lists no frames")
-    out = writable_folder(args.out, "--out")
-    for sub in ("data", "frames"):
-        (out / sub).mkdir(exist_ok=True)
+    _check_matches(detections, frame_ids)
+    if detections.unmatched:
+        print(f"note: {detections.unmatched} detections name no KITTI frame (e.g. image_id {detections.unmatched_example}) and are ignored")
+    manifest = make_manifest(config.to_dict(), args.weights or BUNDLED, _stamps(args),
+                             {"categories": list(detections.categories), "depth_kind": depth.kind, "depth_scale": depth.scale})
+    out = args.out
+    try:
+        claim(out, manifest, args.overwrite)
+    except ManifestMismatch as error:
+        raise CommandError(str(error)) from None
     keep_freed_memory()
     mine = frame_ids[shard_index::shard_count]
-    todo = [f for f in mine if not frame_done(out, f)]
-    if args.max_frames is not None:
-        todo = todo[: args.max_frames]
-    print(f"{len(frame_ids)} frames in the split, {len(mine)} in this shard, {len(mine) - len(todo)} already done, {len(todo)} to fit")
+    remaining = [f for f in mine if not frame_done(out, f)]
+    todo = remaining if args.max_frames is None else remaining[: args.max_frames]
+    later = f", {len(remaining) - len(todo)} left for a later run" if len(todo) < len(remaining) else ""
+    print(f"{len(frame_ids)} frames in the split, {len(mine)} in this shard: {len(mine) - len(remaining)} already done, "
+          f"{len(todo)} to fit now{later}")
+    redraw = [f for f in mine if f not in remaining and not viz_done(out, f)] if args.viz else []
     failed = 0
-    bar = tqdm(todo, desc="fit-kitti", unit="frame", disable=args.no_progress)
+    bar = tqdm(redraw + todo, desc="fit-kitti", unit="frame", disable=args.no_progress)
     started = time.perf_counter()
     for count, frame_id in enumerate(bar, start=1):
         try:
-            inputs = load_frame(args.kitti_root, frame_id, args.detections, args.depth)
-            start = time.perf_counter()
-            fit = fit_frame(inputs, decoder, config, args.device)
-            write_frame(out, fit, time.perf_counter() - start)
+            inputs = load_frame(args.kitti_root, frame_id, detections, depth, config.camera_height)
+            if frame_id in remaining:
+                start = time.perf_counter()
+                fit = fit_frame(inputs, decoder, config, args.device)
+                dropped = dropped_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
+                write_frame(out, fit, time.perf_counter() - start, dropped)
+            else:
+                fit = _redraw(out, frame_id)
             if args.viz:
                 from .viz import write_visuals
 
                 write_visuals(out / "viz", inputs, fit, decoder, config, args.kitti_root)
         except FrameError as error:
             failed += 1
-            append_error(out, frame_id, str(error).splitlines()[0], shard_index)
+            record_error(out, frame_id, str(error).splitlines()[0])
         except (KeyboardInterrupt, MemoryError):
             raise
         except Exception as error:  # a bug met by one frame must not cost the other 3768
             failed += 1
             reason = f"internal error, please report it: {type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
-            append_error(out, frame_id, reason, shard_index, traceback.format_exc())
+            record_error(out, frame_id, reason, traceback.format_exc())
         bar.set_postfix(frames_per_min=f"{60 * count / max(time.perf_counter() - started, 1e-9):.1f}", failed=failed)
     bar.close()
     if shard_count > 1 and "WORLD_SIZE" in os.environ and args.shard is None:
@@ -181,10 +239,10 @@ def main(argv: list[str] | None = None) -> int:
         dist.barrier()
         if shard_index != 0:
             return 1 if failed else 0
-    summary = write_summary(out, frame_ids if shard_count == 1 or args.shard is None else mine)
-    print(f"{summary['frames']} frames fitted, {summary['cars']} cars, "
+    summary = write_summary(out, frame_ids)
+    print(f"{summary['frames']} of {summary['frames_in_split']} frames fitted in {out} (all shards), {summary['cars']} cars, "
           f"{summary['seconds_per_frame'] or 0:.1f} s a frame, {summary['failures']} failed; labels in {out / 'data'}")
-    if summary["failures"]:
+    if failed or summary["failures"]:
         print(f"failed frames are listed in {out / 'errors.jsonl'}", file=sys.stderr)
         return 1
     return 0

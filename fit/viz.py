@@ -1,8 +1,9 @@
 """Pictures of a fitted frame: renders over the image, a bird's-eye view, the cars as GLB.
 
 ``write_visuals`` writes ``<id>.png`` (the image with each fitted car's render blended over
-it and its projected 3D box), ``<id>_bev.png`` (ground truth green when ``label_2`` exists,
-predictions red, depth-map points grey; x right, z forward, metres) and ``<id>_car<k>.glb``.
+it and its 2D box), ``<id>_bev.png`` (ground truth green when ``label_2`` exists,
+predictions red, depth-map points grey; x right, z forward, metres) and ``<id>.glb`` (every
+fitted car, metric-sized and posed, in one scene: ``posed_meshes``).
 """
 from __future__ import annotations
 
@@ -45,6 +46,26 @@ def overlay(inputs, fit, decoder) -> np.ndarray:
     return np.clip(image * (1 - weight) + colour * weight, 0, 1)
 
 
+def posed_meshes(cars: list[dict], decoder, prefix: str = "car") -> list:
+    """Textured trimesh meshes of fitted cars (``frames/<id>.json`` records with ``finite``
+    true), each at its fitted size and pose in the camera (label) frame, turned to glTF's y up
+    (``prior.export``), named ``<prefix><k>`` after the car's position in ``cars``."""
+    from prior.export import textured_trimesh
+
+    from .parameters import normalise_extent, place_mesh
+
+    chosen = [(k, c) for k, c in enumerate(cars) if c.get("finite", True)]
+    if not chosen:
+        return []
+    as_tensor = lambda key: torch.tensor([c[key] for _, c in chosen], dtype=torch.float32)
+    with torch.no_grad():
+        decoded = decoder(torch.tensor([c["variables"]["shape"] for _, c in chosen], dtype=torch.float32),
+                          torch.tensor([c["variables"]["texture"] for _, c in chosen], dtype=torch.float32))
+        verts = place_mesh(normalise_extent(decoded.verts), as_tensor("location"), as_tensor("dimensions"), as_tensor("rotation_y"))
+    return [textured_trimesh(verts[i], decoder.faces, decoder.face_uvs, decoder.face_tiles, decoded.textures[i], name=f"{prefix}{k}")
+            for i, (k, _) in enumerate(chosen)]
+
+
 def write_visuals(folder: Path, inputs, fit, decoder, config, kitti_root: Path | None = None) -> list[Path]:
     import cv2
     import matplotlib
@@ -53,7 +74,7 @@ def write_visuals(folder: Path, inputs, fit, decoder, config, kitti_root: Path |
     import matplotlib.pyplot as plt
 
     from data_tools.kitti import box_corners, read_labels
-    from prior.export import export_mesh
+    from prior.export import export_scene
 
     folder.mkdir(parents=True, exist_ok=True)
     written = []
@@ -101,10 +122,5 @@ def write_visuals(folder: Path, inputs, fit, decoder, config, kitti_root: Path |
     plt.close(fig)
     written.append(path)
 
-    finite = [c for c in fit.cars if c["finite"]]
-    if finite:
-        with torch.no_grad():
-            decoded = decoder(torch.tensor([c["variables"]["shape"] for c in finite]), torch.tensor([c["variables"]["texture"] for c in finite]))
-        for k in range(len(finite)):
-            written.append(export_mesh(decoded, folder / f"{fit.frame_id}_car{k}.glb", index=k, decoder=decoder))
+    written.append(export_scene(posed_meshes(fit.cars, decoder), folder / f"{fit.frame_id}.glb"))
     return written

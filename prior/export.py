@@ -5,6 +5,12 @@ exact repacking of square tiles, so no chart packing (xatlas) is needed. A templ
 that several tiles share is written once per tile. The mesh is written in the canonical
 object frame turned to the viewers' y-up convention: (x, y, z) -> (x, -y, -z), i.e. x forward,
 y up, z to the car's right; units are canonical (length about 1) unless ``scale`` is given.
+The same turn takes camera-frame vertices (x right, y down, z forward; ``fit-kitti``'s posed
+cars) to glTF's convention (y up, the camera looking down -z), so ``export_scene`` writes a
+street's fitted cars where the camera saw them.
+
+Each mesh's material, and so the texture file an OBJ export writes beside it, is named after
+the mesh (``<name>.png``), so several exports into one folder keep their own textures.
 """
 from __future__ import annotations
 
@@ -28,9 +34,10 @@ def atlas_image(textures: torch.Tensor) -> np.ndarray:
 
 
 def textured_trimesh(verts: torch.Tensor, faces: torch.Tensor, face_uvs: torch.Tensor, face_tiles: torch.Tensor,
-                     textures: torch.Tensor, scale: float = 1.0):
-    """A ``trimesh.Trimesh`` with a texture atlas. verts: (V, 3) canonical; faces: (F, 3);
-    face_uvs: (F, 3, 2) in-tile (u, v); face_tiles: (F,); textures: (6, T, T, 3)."""
+                     textures: torch.Tensor, scale: float = 1.0, name: str = "car"):
+    """A ``trimesh.Trimesh`` with a texture atlas. verts: (V, 3) canonical or camera frame;
+    faces: (F, 3); face_uvs: (F, 3, 2) in-tile (u, v); face_tiles: (F,); textures: (6, T, T, 3);
+    name: the material's (and an OBJ texture file's) name."""
     import trimesh
     from PIL import Image
 
@@ -49,9 +56,45 @@ def textured_trimesh(verts: torch.Tensor, faces: torch.Tensor, face_uvs: torch.T
     uvs = np.stack([u_atlas.reshape(-1)[first], 1.0 - v_atlas.reshape(-1)[first]], axis=1)  # trimesh: v up
     new_faces = inverse.reshape(-1, 3)
     image = Image.fromarray(atlas_image(textures))
-    material = trimesh.visual.material.SimpleMaterial(image=image, diffuse=[255, 255, 255, 255])
+    material = trimesh.visual.material.SimpleMaterial(image=image, diffuse=[255, 255, 255, 255], name=name)
     visual = trimesh.visual.TextureVisuals(uv=uvs, image=image, material=material)
-    return trimesh.Trimesh(vertices=positions, faces=new_faces, visual=visual, process=False)
+    mesh = trimesh.Trimesh(vertices=positions, faces=new_faces, visual=visual, process=False)
+    mesh.metadata["name"] = name
+    return mesh
+
+
+def _write(geometry, path: Path) -> Path:
+    """``geometry`` (a Trimesh or Scene) to ``path`` (.glb, or .obj with .mtl and textures beside it)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".glb":
+        geometry.export(path, file_type="glb")
+    else:
+        geometry.export(path, file_type="obj", mtl_name=path.with_suffix(".mtl").name)
+    return path
+
+
+def _check_suffix(path: Path) -> Path:
+    path = Path(path)
+    if path.suffix.lower() not in (".glb", ".obj"):
+        raise ValueError(f"path must end in .glb or .obj, got {path}")
+    return path
+
+
+def export_scene(meshes: list, path: str | Path) -> Path:
+    """Write several ``textured_trimesh`` meshes (each with its own name) into one ``.glb`` or
+    ``.obj`` at ``path``; an empty list writes a scene with no geometry (GLB only)."""
+    import trimesh
+
+    path = _check_suffix(path)
+    names = [m.metadata.get("name", "car") for m in meshes]
+    if len(set(names)) != len(names):
+        raise ValueError(f"meshes must have distinct names, got {names}")
+    scene = trimesh.Scene()
+    for mesh, name in zip(meshes, names):
+        scene.add_geometry(mesh, geom_name=name, node_name=name)
+    if not meshes and path.suffix.lower() == ".obj":
+        raise ValueError("an OBJ needs at least one mesh")
+    return _write(scene, path)
 
 
 def export_mesh(decoded, path: str | Path, index: int = 0, decoder=None, scale: float = 1.0) -> Path:
@@ -60,9 +103,7 @@ def export_mesh(decoded, path: str | Path, index: int = 0, decoder=None, scale: 
     cube template of the decoded vertex count's grid)."""
     from .render.mesh_template import cube_template
 
-    path = Path(path)
-    if path.suffix.lower() not in (".glb", ".obj"):
-        raise ValueError(f"path must end in .glb or .obj, got {path}")
+    path = _check_suffix(path)
     num_verts = decoded.verts.shape[1]
     if decoder is not None:
         faces, face_uvs, face_tiles = decoder.faces, decoder.face_uvs, decoder.face_tiles
@@ -72,10 +113,5 @@ def export_mesh(decoded, path: str | Path, index: int = 0, decoder=None, scale: 
             raise ValueError(f"decoded.verts has {num_verts} vertices, not a cube-grid template's count")
         template = cube_template(grid)
         faces, face_uvs, face_tiles = template.faces, template.face_uvs, template.face_tiles
-    mesh = textured_trimesh(decoded.verts[index], faces, face_uvs, face_tiles, decoded.textures[index], scale)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if path.suffix.lower() == ".glb":
-        mesh.export(path, file_type="glb")
-    else:
-        mesh.export(path, file_type="obj", mtl_name=path.with_suffix(".mtl").name)
-    return path
+    mesh = textured_trimesh(decoded.verts[index], faces, face_uvs, face_tiles, decoded.textures[index], scale, name=path.stem)
+    return _write(mesh, path)

@@ -62,7 +62,7 @@ def test_fits_a_split_and_resumes(dataset, tmp_path, capsys):
     record = json.loads((out / "frames" / "000001.json").read_text())
     assert len(record["cars"][0]["variables"]["shape"]) == 8
     assert (out / "viz" / "000003.png").is_file() and (out / "viz" / "000003_bev.png").is_file()
-    assert (out / "viz" / "000003_car0.glb").is_file()
+    assert (out / "viz" / "000003.glb").is_file()
 
 
 def test_two_shards_equal_one_run(dataset, tmp_path):
