@@ -5,16 +5,25 @@ camera frame (``R0_rect @ Tr_velo_to_cam``), projected through the full ``P2`` o
 and written at its pixel; where several points fall on one pixel the nearest wins. Points
 behind the camera (z < 0.5 m) or outside the image are dropped. The image size is read from
 ``image_2/<id>.png``. Output: ``OUT/<id>.png``, written atomically, so reruns resume.
+
+A frame that cannot be read (no image, a scan that is not float32 x 4, a bad calibration) is
+skipped and recorded in ``OUT/errors.jsonl`` (one ``{"frame", "error"}`` line each, rewritten
+every run), as ``fit-kitti`` does; the command then exits 1. Bad arguments stop it before it
+writes anything.
+
+Example:
+  lidar-depth --kitti-root KITTI/object/training --out KITTI/object/training/depth_lidar
 """
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from .command_line import CommandParser, CommandError, atomic_write_bytes, command, existing_folder, writable_folder
+from .command_line import CommandParser, CommandError, atomic_write_bytes, atomic_write_text, check_output_folder, command, existing_folder
 
 
 def lidar_depth(points: np.ndarray, calib, image_size: tuple[int, int]) -> np.ndarray:
@@ -48,29 +57,38 @@ def main(argv: list[str] | None = None) -> int:
     frames = sorted(p.stem for p in (args.kitti_root / "velodyne").glob("*.bin"))
     if not frames:
         raise CommandError(f"--kitti-root {args.kitti_root}: velodyne/ holds no .bin scans")
-    out = writable_folder(args.out, "--out")
-    written = 0
+    out = check_output_folder(args.out, "--out")
+    out.mkdir(parents=True, exist_ok=True)
+    written, failed = 0, {}
     for frame in tqdm(frames, desc="lidar-depth", unit="frame"):
         target = out / f"{frame}.png"
         if target.is_file():
             continue
-        image = cv2.imread(str(args.kitti_root / "image_2" / f"{frame}.png"), cv2.IMREAD_UNCHANGED)
+        image_path = args.kitti_root / "image_2" / f"{frame}.png"
+        scan_path = args.kitti_root / "velodyne" / f"{frame}.bin"
+        image = cv2.imread(str(image_path), cv2.IMREAD_UNCHANGED)
         if image is None:
-            raise CommandError(f"{args.kitti_root / 'image_2' / f'{frame}.png'}: missing or not an image")
-        raw = np.fromfile(args.kitti_root / "velodyne" / f"{frame}.bin", dtype=np.float32)
+            failed[frame] = f"{image_path}: missing or not an image"
+            continue
+        raw = np.fromfile(scan_path, dtype=np.float32)
         if raw.size % 4:
-            raise CommandError(f"{args.kitti_root / 'velodyne' / f'{frame}.bin'}: not a KITTI scan (float32 x 4 per point)")
+            failed[frame] = f"{scan_path}: not a KITTI scan (float32 x 4 per point)"
+            continue
         try:
             calib = read_calibration(args.kitti_root / "calib" / f"{frame}.txt")
-        except KittiFormatError as error:
-            raise CommandError(str(error)) from None
+        except (KittiFormatError, OSError) as error:
+            failed[frame] = str(error).splitlines()[0] if isinstance(error, KittiFormatError) else f"{error.filename}: {error.strerror}"
+            continue
         depth = lidar_depth(raw.reshape(-1, 4), calib, image.shape[:2])
         ok, data = cv2.imencode(".png", depth_to_png(depth))
         atomic_write_bytes(target, data.tobytes())
         written += 1
-    print(f"{written} depth maps written to {out} ({len(frames) - written} already there)")
+    atomic_write_text(out / "errors.jsonl", "".join(json.dumps({"frame": f, "error": e}) + "\n" for f, e in sorted(failed.items())))
+    print(f"{written} depth maps written to {out} ({len(frames) - written - len(failed)} already there, {len(failed)} failed)")
+    if failed:
+        print(f"lidar-depth: {len(failed)} frames skipped, reasons in {out / 'errors.jsonl'}", file=sys.stderr)
+        return 1
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

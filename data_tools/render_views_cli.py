@@ -22,7 +22,7 @@ import os
 import sys
 from pathlib import Path
 
-from .command_line import CommandParser, atomic_write, command, writable_folder
+from .command_line import CommandParser, CommandError, atomic_write, check_output_folder, command
 
 import numpy as np
 from tqdm import tqdm
@@ -82,7 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     folders = list_models(args.models, args.synset, ids)
     if not folders:
         parser.error(f"--models {args.models}: no model folders found")
-    writable_folder(args.out, "--out")
+    check_output_folder(args.out, "--out")
+    created = not args.out.exists()
+    args.out.mkdir(parents=True, exist_ok=True)
     todo = [f for f in folders if not (args.out / f"{f.name}.npz").is_file()]
     print(f"{len(folders)} models, {len(folders) - len(todo)} already done, {len(todo)} to render")
     settings_dict = {k: getattr(settings, k) for k in settings.__dataclass_fields__}
@@ -94,6 +96,10 @@ def main(argv: list[str] | None = None) -> int:
     else:
         results = [_work(t) for t in tqdm(tasks, desc="render-views", unit="model")]
     skipped = sorted((model_id, reason) for model_id, reason in results if reason)
+    if results and len(skipped) == len(results) and not any(args.out.glob("*.npz")):
+        if created:
+            args.out.rmdir()
+        raise CommandError(f"--models {args.models}: none of the {len(results)} models rendered; the first: {skipped[0][1]}")
     index_path = args.out / "index.json"
     previous = json.loads(index_path.read_text()) if index_path.is_file() else {}
     done = sorted(p.stem for p in args.out.glob("*.npz") if not p.name.startswith("."))

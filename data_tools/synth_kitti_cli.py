@@ -117,6 +117,17 @@ def main(argv: list[str] | None = None) -> int:
         noise = noise_from_dict(args.noise, overrides.get("noise"))
     except (TypeError, ValueError) as error:
         raise CommandError(f"--config {args.config}: {error}") from None
+    def usable_models(root: Path) -> list:
+        errors: list = []
+        found = list(iter_models(list_models(root), errors))
+        for model_id, reason in errors:
+            print(f"skipping car model {reason}")
+        if not found:
+            parser.error(f"--cars {root}: no usable car models")
+        return found
+
+    # A given --cars folder is read before OUT is touched, so a folder without cars costs nothing.
+    models = usable_models(args.cars) if args.cars is not None else None
     claim_output(args.out)
     cars_root = args.cars
     if cars_root is None:
@@ -124,12 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         for index in range(40):
             if not (cars_root / CAR_SYNSET / f"monodr{args.seed:04d}x{index:05d}" / "models" / "model_normalized.obj").is_file():
                 write_car(cars_root, args.seed, index)
-    errors: list = []
-    models = list(iter_models(list_models(cars_root), errors))
-    for model_id, reason in errors:
-        print(f"skipping car model {reason}")
-    if not models:
-        parser.error(f"--cars {cars_root}: no usable car models")
+        models = usable_models(cars_root)
     kinds = []
     for model in models:
         info = Path(cars_root) / CAR_SYNSET / model.model_id / "models" / "model_normalized.json"

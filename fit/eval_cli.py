@@ -5,7 +5,6 @@ import argparse
 import json
 import sys
 import time
-import warnings
 from pathlib import Path
 
 from data_tools.command_line import CommandParser, CommandError, command, existing_file, existing_folder, writable_folder
@@ -23,7 +22,8 @@ def _parser() -> argparse.ArgumentParser:
         "in percent (curves in [0, 1]); with several --classes, one such object per class.",
     )
     parser.add_argument("--gt", required=True, type=Path, help="folder of ground-truth label_2 files (<id>.txt)")
-    parser.add_argument("--pred", required=True, type=Path, help="folder of prediction files: label_2 format plus a score column; a missing file means no detections")
+    parser.add_argument("--pred", required=True, type=Path, help="folder of prediction files named like the ground truth (<id>.txt): label_2 format plus a score column; "
+                        "a missing file means no detections in that frame, but at least one must match")
     parser.add_argument("--split", type=Path, help="text file of frame ids to evaluate (default: every ground-truth file)")
     parser.add_argument("--classes", nargs="+", default=["Car"], choices=["Car", "Pedestrian", "Cyclist"], help="classes (default: Car)")
     parser.add_argument("--iou", nargs="+", type=float, default=[0.7, 0.5, 0.3], help="overlap thresholds, each applied to bbox, BEV and 3D (default: 0.7 0.5 0.3)")
@@ -88,12 +88,15 @@ def main(argv: list[str] | None = None) -> int:
         if not frame_ids:
             raise CommandError(f"--gt {args.gt}: no frames to evaluate")
         pred_files = label_files(args.pred)
-        if not pred_files:
-            print(f"eval-kitti: warning: --pred {args.pred} holds no .txt prediction files; every AP will be 0", file=sys.stderr)
         wanted = set(frame_ids)
+        if not wanted & set(pred_files):
+            found = f"it holds {min(pred_files)}.txt" if pred_files else "it holds no .txt files"
+            raise CommandError(f"--pred {args.pred}: no prediction file matches a frame to evaluate ({found}; expected names like "
+                               f"{frame_ids[0]}.txt)")
         extra = [f for f in pred_files if f not in wanted]
         if extra:
-            warnings.warn(f"ignoring {len(extra)} prediction files not in the split (e.g. {extra[0]}.txt)", stacklevel=1)
+            print(f"eval-kitti: note: ignoring {len(extra)} prediction files not among the frames evaluated (e.g. {extra[0]}.txt)",
+                  file=sys.stderr)
         start = time.perf_counter()
         ground_truth = {f: read_labels(gt_files[f], lenient=args.lenient) for f in frame_ids}
         predictions = {f: read_labels(pred_files[f], lenient=args.lenient) for f in frame_ids if f in pred_files}

@@ -122,5 +122,5 @@ def write_visuals(folder: Path, inputs, fit, decoder, config, kitti_root: Path |
     plt.close(fig)
     written.append(path)
 
-    written.append(export_scene(posed_meshes(fit.cars, decoder), folder / f"{fit.frame_id}.glb"))
+    written.append(export_scene(posed_meshes(fit.cars, decoder, prefix=f"{fit.frame_id}_car"), folder / f"{fit.frame_id}.glb"))
     return written

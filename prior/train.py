@@ -358,6 +358,26 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
     if distributed and not device.startswith("cuda"):
         torch.set_num_threads(max(1, (os.cpu_count() or 1) // int(os.environ.get("LOCAL_WORLD_SIZE", world_size))))
     main_process = rank == 0
+    checkpoint_path = out / CHECKPOINT
+    # Everything that can refuse the run is checked before OUT gets a file: a run stopped by
+    # bad input leaves no log, split or empty folder behind.
+    if resume and not checkpoint_path.is_file():
+        raise TrainingError(f"--resume: {checkpoint_path} does not exist; drop --resume to start a new run")
+    if checkpoint_path.is_file() and not resume:
+        raise TrainingError(f"--out {out}: holds a checkpoint already; pass --resume to continue it, or choose another folder")
+    files = list_view_files(data)
+    train_ids, held_ids = split_models([f.stem for f in files], config.held_out_fraction, config.split_seed)
+    if not train_ids:
+        raise TrainingError("every model fell into the held-out split; lower held_out_fraction or add models")
+    by_id = {f.stem: f for f in files}
+    train_views = load_views([by_id[m] for m in train_ids], config.image_size, progress=progress and main_process)
+    held_views = load_views([by_id[m] for m in held_ids], config.image_size) if held_ids else None
+    state = load_checkpoint(checkpoint_path) if resume else None
+    if state is not None:
+        try:
+            changes = resume_changes(state.get("config") or {}, config)
+        except TrainingError as error:
+            raise TrainingError(f"{checkpoint_path}: {error}") from None
     out.mkdir(parents=True, exist_ok=True)
     log_file = open(out / "train.log", "a") if main_process else None
 
@@ -368,15 +388,8 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
         if log and main_process:
             log(message)
 
-    files = list_view_files(data)
-    train_ids, held_ids = split_models([f.stem for f in files], config.held_out_fraction, config.split_seed)
-    if not train_ids:
-        raise TrainingError("every model fell into the held-out split; lower held_out_fraction or add models")
-    by_id = {f.stem: f for f in files}
     if main_process:
         (out / "split.json").write_text(json.dumps({"train": train_ids, "held_out": held_ids, "data": [str(d) for d in data]}, indent=1))
-    train_views = load_views([by_id[m] for m in train_ids], config.image_size, progress=progress and main_process)
-    held_views = load_views([by_id[m] for m in held_ids], config.image_size) if held_ids else None
 
     torch.manual_seed(config.seed)
     model = PriorModel(config.decoder).to(device)
@@ -385,13 +398,7 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
     table: torch.Tensor | None = None
     latent_optimizer = None
     saved_latents = saved_latent_optimizer = None
-    checkpoint_path = out / CHECKPOINT
-    if resume and checkpoint_path.is_file():
-        state = load_checkpoint(checkpoint_path)
-        try:
-            changes = resume_changes(state.get("config") or {}, config)
-        except TrainingError as error:
-            raise TrainingError(f"{checkpoint_path}: {error}") from None
+    if state is not None:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["rng"])
@@ -399,8 +406,6 @@ def train(config: TrainConfig, data: list[Path], out: Path, *, resume: bool = Fa
         if "latents" in state:
             saved_latents, saved_latent_optimizer = state["latents"], state["latent_optimizer"]
         say(f"resumed from step {step}" + (f" ({'; '.join(changes)})" if changes else ""))
-    elif checkpoint_path.is_file() and not resume:
-        raise TrainingError(f"--out {out}: holds a checkpoint already; pass --resume to continue it, or choose another folder")
     wrapped: nn.Module = model
     if distributed:
         wrapped = nn.parallel.DistributedDataParallel(model)

@@ -19,7 +19,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from data_tools.command_line import CommandParser, CommandError, command, existing_file, writable_folder
+from data_tools.command_line import CommandParser, CommandError, check_output_folder, command, existing_file
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "prior_cpu.yaml"
 
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         raise CommandError(f"--device must be cpu or cuda, got {args.device!r}")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise CommandError("--device cuda: no CUDA device is available to this torch")
-    writable_folder(args.out, "--out")
+    check_output_folder(args.out, "--out")
     try:
         config = load_config(args.config)
         result = train(config, list(args.data), args.out, resume=args.resume, device=args.device,

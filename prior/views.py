@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -132,7 +133,7 @@ def load_views(files: Sequence[Path], size: int, progress: bool = False) -> View
                 model_rgb = data["rgb"].astype(np.float32) / 255.0
                 model_alpha = data["alpha"].astype(np.float32) / 255.0
                 model_K, model_w2c, model_scale = data["K"], data["world_to_camera"], float(data["scale"])
-        except (OSError, KeyError, ValueError) as error:
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as error:
             raise ViewsError(f"{path}: not a readable render-views file ({type(error).__name__}: {error})") from None
         if num_views is None:
             num_views = model_rgb.shape[0]

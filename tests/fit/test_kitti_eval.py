@@ -167,10 +167,10 @@ def test_cli_end_to_end(tmp_path, capsys):
             _write(tmp_path / "pred", f"{i:06d}", car(x=i % 5, score=0.8))
     _write(tmp_path / "pred", "999999", car(score=0.8))
     (tmp_path / "split.txt").write_text("\n".join(f"{i:06d}" for i in range(45)) + "\n")
-    with pytest.warns(UserWarning, match="not in the split"):
-        rc = eval_main(["--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred"), "--split", str(tmp_path / "split.txt"),
-                        "--iou", "0.7", "0.5", "--json", str(tmp_path / "out.json"), "--plot", str(tmp_path / "plots")])
+    rc = eval_main(["--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred"), "--split", str(tmp_path / "split.txt"),
+                    "--iou", "0.7", "0.5", "--json", str(tmp_path / "out.json"), "--plot", str(tmp_path / "plots")])
     assert rc == 0
+    assert "note: ignoring 1 prediction files not among the frames evaluated (e.g. 999999.txt)" in capsys.readouterr().err
     data = json.loads((tmp_path / "out.json").read_text())
     assert set(data) == {"bbox", "bev", "3d", "aos", "P41"}
     assert set(data["3d"]) == {"R11", "R40"} and set(data["3d"]["R40"]) == {"0.70", "0.50"}
