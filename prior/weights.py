@@ -76,7 +76,10 @@ def load_decoder(path: str | Path | None = None, device: str | torch.device = "c
         raise WeightsError(f"{path}: no such weights file{hint}")
     with open(path, "rb") as handle:
         head = handle.read(16)
-    if head[:1] == b"\x80" or head[:2] == b"PK":
+    # A safetensors file opens with its header's length (8 bytes, little-endian) and then "{";
+    # only without that is a leading 0x80 (pickle's protocol mark) or "PK" (torch.save's zip)
+    # a sign of a foreign file: a header 896 bytes long also starts with 0x80.
+    if head[8:9] != b"{" and (head[:1] == b"\x80" or head[:2] == b"PK"):
         raise WeightsError(f"{path}: is a pickle / torch.save file, not safetensors; monodr loads released weights only from safetensors")
     meta = read_config(path)
     try:

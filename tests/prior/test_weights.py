@@ -41,6 +41,15 @@ def test_pickle_renamed_safetensors(tmp_path):
         load_decoder(path)
 
 
+def test_a_header_whose_length_starts_with_0x80_is_still_safetensors(tmp_path):
+    # This architecture's safetensors header is 896 = 0x380 bytes long: its first byte is
+    # pickle's protocol mark, 0x80, and the file must still load.
+    small = DecoderConfig(grid_size=4, texture_size=8, texture_widths=(4, 4), shape_widths=(8,))
+    path = save_decoder(Decoder(small), tmp_path / "d.safetensors")
+    assert path.read_bytes()[:1] == b"\x80"
+    assert load_decoder(path).config == small
+
+
 def test_other_architecture(tmp_path):
     path = save_decoder(Decoder(SMALL), tmp_path / "d.safetensors")
     meta = json.loads((tmp_path / "d.json").read_text())
