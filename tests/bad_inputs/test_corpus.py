@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import pickle
+import re
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,7 @@ from data_tools.make_cars_cli import main as make_cars
 from data_tools.render_views_cli import main as render_views
 from data_tools.synth_kitti_cli import main as synth_kitti
 from fit.eval_cli import main as eval_kitti
+from fit.export_cli import main as export_mesh
 from fit.fit_cli import main as fit_kitti
 from prior.train_cli import main as train_prior
 
@@ -53,6 +55,33 @@ def weights_pair(root: Path, payload: bytes) -> Path:
     return path
 
 
+def broken_models(root: Path) -> Path:
+    """A ShapeNet-layout folder whose only car has no faces."""
+    folder = root / "models" / "02958343" / "broken" / "models"
+    folder.mkdir(parents=True)
+    (folder / "model_normalized.obj").write_text("garbage\n")
+    return root / "models"
+
+
+def truncated_views(root: Path) -> Path:
+    from tests.prior.fake_views import write_fake_views
+
+    folder = write_fake_views(root / "views", models=3)
+    victim = sorted(folder.glob("*.npz"))[0]
+    victim.write_bytes(victim.read_bytes()[:200])
+    return folder
+
+
+def cars_folder_without_cars(root: Path) -> Path:
+    (root / "cars" / "02958343").mkdir(parents=True)
+    return root / "cars"
+
+
+def velodyne_without_scans(root: Path) -> Path:
+    (root / "kitti" / "velodyne").mkdir(parents=True)
+    return root / "kitti"
+
+
 def real_weights(root: Path) -> Path:
     from prior.decoder import Decoder, DecoderConfig
     from prior.weights import save_decoder
@@ -75,9 +104,18 @@ CASES = {
                                         "000000.txt:1:", []),
     "eval: split frame without labels": lambda r: (eval_kitti, ["--gt", str(labels_dir(r)), "--pred", str(labels_dir(r, "pred")), "--split",
                                                                 str(yaml_file(r, "000001\n", "s.txt"))], "no label file for 1 frames of the split", []),
+    "eval: predictions named 0.txt": lambda r: (eval_kitti, ["--gt", str(labels_dir(r)), "--pred", str(yaml_file((r / "p").mkdir() or r / "p", LABEL, "0.txt").parent)],
+                                                "no prediction file matches a frame to evaluate (it holds 0.txt; expected names like 000000.txt)", []),
+    "eval: empty prediction folder": lambda r: (eval_kitti, ["--gt", str(labels_dir(r)), "--pred", str((r / "p").mkdir() or r / "p"), "--json", str(r / "j" / "r.json")],
+                                                "no prediction file matches a frame to evaluate (it holds no .txt files", [r / "j" / "r.json"]),
     "eval: predictions without scores": lambda r: (eval_kitti, ["--gt", str(labels_dir(r)), "--pred", str(labels_dir(r, "pred"))],
                                                    "predictions need a 16th (score) column", []),
     # synth-kitti
+    "synth: cars folder without cars": lambda r: (synth_kitti, ["--out", str(r / "s"), "--cars", str(cars_folder_without_cars(r))],
+                                                  "no usable car models", [r / "s"]),
+    "synth: cars folder without cars, out exists": lambda r: (synth_kitti, ["--out", str((r / "s").mkdir() or r / "s"), "--cars",
+                                                                            str(cars_folder_without_cars(r))], "no usable car models",
+                                                              [r / "s" / ".synth-kitti", r / "s" / "training"]),
     "synth: missing config": lambda r: (synth_kitti, ["--out", str(r / "s"), "--config", str(r / "none.yaml")], "--config", [r / "s"]),
     "synth: malformed yaml": lambda r: (synth_kitti, ["--out", str(r / "s"), "--config", str(yaml_file(r, "scene: [1,\n"))], "not valid YAML at line", [r / "s"]),
     "synth: wrong type": lambda r: (synth_kitti, ["--out", str(r / "s"), "--config", str(yaml_file(r, "scene:\n  cars_per_frame: lots\n"))],
@@ -100,8 +138,14 @@ CASES = {
     "views: models missing": lambda r: (render_views, ["--models", str(r / "none"), "--out", str(r / "v")], "not a folder", [r / "v"]),
     "views: views 0": lambda r: (render_views, ["--models", str(r), "--out", str(r / "v"), "--views", "0"], "--views must be >= 1, got 0", [r / "v"]),
     "views: no models": lambda r: (render_views, ["--models", str(r), "--out", str(r / "v")], "no model folders found", [r / "v"]),
+    "views: every model broken": lambda r: (render_views, ["--models", str(broken_models(r)), "--out", str(r / "v"), "--workers", "1"],
+                                            "none of the 1 models rendered; the first: broken: model_normalized.obj has no faces", [r / "v"]),
     # train-prior
-    "train: empty data folder": lambda r: (train_prior, ["--data", str((r / "d").mkdir() or r / "d"), "--out", str(r / "o")], "no index.json", [r / "o" / "checkpoint.pt"]),
+    "train: empty data folder": lambda r: (train_prior, ["--data", str((r / "d").mkdir() or r / "d"), "--out", str(r / "o")], "no index.json", [r / "o"]),
+    "train: resume without a checkpoint": lambda r: (train_prior, ["--data", str(truncated_views(r)), "--out", str(r / "o"), "--resume"],
+                                                     f"--resume: {r / 'o' / 'checkpoint.pt'} does not exist", [r / "o"]),
+    "train: truncated views file": lambda r: (train_prior, ["--data", str(truncated_views(r)), "--out", str(r / "o")],
+                                              "not a readable render-views file (BadZipFile", [r / "o"]),
     "train: wrong format version": lambda r: (train_prior, ["--data", str(yaml_file((r / "d").mkdir() or r / "d", json.dumps({"format_version": 9}), "index.json").parent),
                                                             "--out", str(r / "o")], "render-views format version 9, expected 1", [r / "o" / "checkpoint.pt"]),
     "train: unknown config key": lambda r: (train_prior, ["--data", str(r), "--out", str(r / "o"), "--config", str(yaml_file(r, "image_sise: 3\n"))],
@@ -120,6 +164,16 @@ CASES = {
                                         "scorer must be one of loss, ssim, got 'lpips'", [r / "fit_out"]),
     # lidar-depth
     "lidar: no velodyne": lambda r: (lidar_depth, ["--kitti-root", str(r), "--out", str(r / "d")], "no such folder", [r / "d"]),
+    "lidar: no scans": lambda r: (lidar_depth, ["--kitti-root", str(velodyne_without_scans(r)), "--out", str(r / "d")], "velodyne/ holds no .bin scans", [r / "d"]),
+    # export-mesh
+    "export: not json": lambda r: (export_mesh, [str(yaml_file(r, "{", "f.json")), "--out", str(r / "e" / "c.glb")], "f.json: not valid JSON", [r / "e"]),
+    "export: wrong suffix": lambda r: (export_mesh, [str(yaml_file(r, "{}", "f.json")), "--out", str(r / "e" / "c.ply")], "--out must end in .glb or .obj", [r / "e"]),
+    "export: short latent": lambda r: (export_mesh, [str(yaml_file(r, json.dumps({"shape": [1, 2], "texture": [0] * 8}), "f.json")), "--out", str(r / "e" / "c.glb")],
+                                       "'shape' must be 8 numbers, got [1, 2]", [r / "e"]),
+    "export: neither record nor latents": lambda r: (export_mesh, [str(yaml_file(r, json.dumps({"cats": []}), "f.json")), "--out", str(r / "e" / "c.glb")],
+                                                     "expected a fit-kitti frame record (with 'cars') or latents", [r / "e"]),
+    "export: car out of range": lambda r: (export_mesh, [str(yaml_file(r, json.dumps({"cars": []}), "f.json")), "--out", str(r / "e" / "c.glb"), "--car", "2"],
+                                           "--car 2: ", [r / "e"]),
 }
 
 
@@ -128,7 +182,8 @@ def test_bad_input_gets_one_line_and_leaves_nothing(name, tmp_path, capsys):
     command, argv, message, must_not_exist = CASES[name](tmp_path)
     capsys.readouterr()
     assert command(argv) == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    # A progress bar that had started is not a message: only tqdm's lines are left out.
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if not re.search(r"\d+%\|", line)]
     assert len(err) == 1, err
     assert ": error: " in err[0] and message in err[0], err[0]
     for path in must_not_exist:
@@ -136,4 +191,4 @@ def test_bad_input_gets_one_line_and_leaves_nothing(name, tmp_path, capsys):
 
 
 def test_the_corpus_is_large_enough():
-    assert len(CASES) >= 25
+    assert len(CASES) >= 45

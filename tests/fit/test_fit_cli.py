@@ -162,3 +162,152 @@ def test_command_line_errors_are_one_line(dataset, tmp_path, capsys, change, mes
     err = capsys.readouterr().err.strip()
     assert err.startswith("fit-kitti: error: ") and len(err.splitlines()) == 1
     assert message.format(value) in err
+
+
+def _coco(root, image_id=lambda frame: int(frame), category=3) -> list:
+    """The dataset's npz detections as COCO results, ``image_id`` written by the given rule."""
+    from data_tools.synth_kitti_cli import coco_results
+
+    entries = []
+    for path in sorted((root / "training" / "detections").glob("*.npz")):
+        with np.load(path) as data:
+            for entry in coco_results(path.stem, data["masks"], data["boxes"], data["scores"]):
+                entries.append({**entry, "image_id": image_id(path.stem), "category_id": category})
+    return entries
+
+
+def _with_detections(args, path):
+    args = list(args)
+    args[args.index("--detections") + 1] = str(path)
+    return args
+
+
+def test_every_image_id_form_finds_the_same_frames(dataset, tmp_path):
+    root, weights = dataset
+    assert main(argv(root, weights, tmp_path / "npz", "--max-frames", "2")) == 0
+    expected = outputs(tmp_path / "npz")
+    numbered = _coco(root, lambda f: 100 + int(f))
+    forms = {
+        "int": (_coco(root), []),
+        "digits": (_coco(root, lambda f: f), []),
+        "file name": (_coco(root, lambda f: f"{f}.png"), []),
+        "images table inside": ({"images": [{"id": 100 + int(f), "file_name": f"image_2/{f}.png"} for f in ("000000", "000001", "000002", "000003")],
+                                 "annotations": numbered}, []),
+        "truck via --categories": (_coco(root, category=8), ["--categories", "truck"]),
+    }
+    (tmp_path / "images.json").write_text(json.dumps({"images": [{"id": 100 + k, "file_name": f"{k:06d}.png"} for k in range(4)]}))
+    forms["--images table"] = (numbered, ["--images", str(tmp_path / "images.json")])
+    for name, (document, extra) in forms.items():
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(document))
+        out = tmp_path / name.replace(" ", "_")
+        assert main(_with_detections(argv(root, weights, out, "--max-frames", "2", *extra), path)) == 0, name
+        assert outputs(out) == expected, name
+
+
+def test_integer_millimetres_with_depth_scale_read_as_metres(dataset, tmp_path):
+    import shutil
+
+    from fit.inputs import DepthSource, read_depth
+
+    root, _ = dataset
+    shutil.copytree(root / "training" / "depth", tmp_path / "depth")
+    metres = np.load(tmp_path / "depth" / "000000.npy")
+    np.save(tmp_path / "depth" / "000000.npy", np.round(metres * 1000).astype(np.uint16))
+    read = read_depth(DepthSource(tmp_path / "depth", scale=0.001), "000000")
+    assert np.abs(read - metres).max() <= 0.0005 + 1e-6
+
+
+def test_reruns_count_overwrite_and_forget_fixed_failures(dataset, tmp_path, capsys):
+    import shutil
+
+    root, weights = dataset
+    bad = tmp_path / "kitti"
+    shutil.copytree(root / "training", bad)
+    image = (bad / "image_2" / "000002.png").read_bytes()
+    (bad / "image_2" / "000002.png").write_bytes(b"not a png")
+    args = argv(root, weights, tmp_path / "out", "--shard", "0/2")
+    args[args.index("--kitti-root") + 1] = str(bad)
+    assert main(args + ["--max-frames", "1"]) == 0
+    assert "4 frames in the split, 2 in this shard: 0 already done, 1 to fit now, 1 left for a later run" in capsys.readouterr().out
+    assert main(args) == 1  # frame 000002 fails
+    out = tmp_path / "out"
+    assert [json.loads(line)["frame"] for line in (out / "errors.jsonl").read_text().splitlines()] == ["000002"]
+    other = list(args)
+    other[other.index("--shard") + 1] = "1/2"
+    assert main(other) == 1  # its own frames fit; the summary still counts shard 0's failure
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 3 and summary["failures"] == 1 and summary["to_fit"] == 0
+    (bad / "image_2" / "000002.png").write_bytes(image)
+    os.utime(bad / "image_2" / "000002.png", ns=(os.stat(root / "training" / "image_2" / "000002.png").st_mtime_ns,) * 2)
+    capsys.readouterr()
+    assert main(args) == 2  # the image changed since the manifest was written
+    assert "--kitti-root" in capsys.readouterr().err
+    assert main(args + ["--overwrite"]) == 0 and main(other) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 4 and summary["failures"] == 0
+    assert (out / "errors.jsonl").read_text() == "" and not list((out / "errors").iterdir())
+
+
+def test_viz_draws_what_is_missing(dataset, tmp_path):
+    root, weights = dataset
+    out = tmp_path / "out"
+    assert main(argv(root, weights, out, "--max-frames", "2")) == 0
+    assert main(argv(root, weights, out, "--viz", "--max-frames", "1")) == 0
+    drawn = sorted(p.name for p in (out / "viz").glob("*.png") if not p.name.endswith("_bev.png"))
+    assert drawn == ["000000.png", "000001.png", "000002.png"]  # two fitted before, one now
+    (out / "viz" / "000001_bev.png").unlink()
+    assert main(argv(root, weights, out, "--viz")) == 0
+    assert (out / "viz" / "000001_bev.png").is_file() and (out / "viz" / "000003.glb").is_file()
+
+
+def test_glb_holds_every_car_posed_in_metres(dataset, tmp_path):
+    import trimesh
+
+    root, weights = dataset
+    out = tmp_path / "out"
+    assert main(argv(root, weights, out, "--viz", "--max-frames", "2")) == 0
+    record = json.loads((out / "frames" / "000001.json").read_text())
+    scene = trimesh.load(out / "viz" / "000001.glb")
+    assert sorted(scene.geometry) == [f"000001_car{k}" for k in range(len(record["cars"]))]
+    for k, car in enumerate(record["cars"]):
+        low, high = scene.geometry[f"000001_car{k}"].bounds
+        x, y, z = car["location"]  # the bottom centre, camera frame (y down); glTF is y up, z backwards
+        assert np.allclose([(low[0] + high[0]) / 2, low[1], (low[2] + high[2]) / 2], [x, -y, -z], atol=0.05)
+        assert abs((high[1] - low[1]) - car["dimensions"][0]) < 0.05
+
+
+def test_export_mesh_names_textures_after_the_file(dataset, tmp_path, capsys):
+    from fit.export_cli import main as export_mesh
+
+    root, weights = dataset
+    out = tmp_path / "out"
+    assert main(argv(root, weights, out, "--max-frames", "2")) == 0
+    record = out / "frames" / "000001.json"
+    assert export_mesh([str(record), "--out", str(tmp_path / "e" / "a.obj"), "--weights", str(weights)]) == 0
+    assert export_mesh([str(record), "--car", "0", "--out", str(tmp_path / "e" / "b.obj"), "--weights", str(weights)]) == 0
+    names = sorted(p.name for p in (tmp_path / "e").glob("*.png"))
+    cars = len(json.loads(record.read_text())["cars"])
+    assert names == sorted([f"a_car{k}.png" for k in range(cars)] + ["b_car0.png"])
+    latents = tmp_path / "latents.json"
+    latents.write_text(json.dumps({"shape": [1.0] + [0.0] * 7, "texture": [0.0] * 8}))
+    assert export_mesh([str(latents), "--out", str(tmp_path / "e" / "c.glb"), "--weights", str(weights), "--scale", "4"]) == 0
+    assert "1 car written to" in capsys.readouterr().out
+
+
+def test_frame_record_lists_dropped_detections_with_reasons(dataset, tmp_path):
+    import shutil
+
+    root, weights = dataset
+    shutil.copytree(root / "training", tmp_path / "kitti")
+    path = tmp_path / "kitti" / "detections" / "000000.npz"
+    with np.load(path) as data:
+        masks, boxes, scores = data["masks"], data["boxes"].copy(), data["scores"]
+    boxes[0] = [0.0, 20.0, 60.0, 90.0]  # touches the left edge: a truncated car
+    np.savez(path, masks=masks, boxes=boxes, scores=scores)
+    args = argv(root, weights, tmp_path / "out", "--max-frames", "1")
+    for flag, value in (("--kitti-root", tmp_path / "kitti"), ("--detections", tmp_path / "kitti" / "detections")):
+        args[args.index(flag) + 1] = str(value)
+    assert main(args) == 0
+    record = json.loads((tmp_path / "out" / "frames" / "000000.json").read_text())
+    assert record["dropped"] == [{"detection": 0, "reason": "box within 1.0 px of the image edge (a truncated car)"}]
