@@ -53,7 +53,7 @@ demo: setup
 	@echo; echo "demo outputs:"; \
 	  echo "  $(OUT)/demo/fit/data/*.txt          fitted KITTI labels (eval table above; $(OUT)/demo/eval.json)"; \
 	  echo "  $(OUT)/demo/fit/viz/*.png           renders over each frame and bird's-eye views (green truth, red fits)"; \
-	  echo "  $(OUT)/demo/fit/viz/*.glb           each fitted car as a textured mesh"; \
+	  echo "  $(OUT)/demo/fit/viz/*.glb           each frame's fitted cars, posed in metres, as one glTF scene"; \
 	  echo "  $(OUT)/demo/notebook/*.png          latent interpolation grids from the bundled prior"; \
 	  echo "  $(OUT)/demo/latent_interpolation.ipynb  the executed notebook"; \
 	  echo "  $(OUT)/demo/cars/contact_sheet.png  the procedural cars the frames were made of"

@@ -11,6 +11,14 @@ tables: AP|R40, then AP|R11, at IoU 0.7 and 0.5, 3D and BEV, easy / moderate / h
 ``--ablation-frames`` frames (all of them, or only those named). Sharding splits the frames of every run, so two processes
 (``--shard 0/2``, ``--shard 1/2``) use both cores, after one ``--make-sets-only`` run makes the
 frames; run once more without --shard to print.
+
+``--depth-kinds metric inverse-relative`` adds, under ``default`` noise, a run whose depth maps
+are the same noisy metres turned into affine-invariant inverse depth, ``r = a / w + b`` with
+a random a in [0.1, 100] (log-uniform) and b in [-0.02, 0.2] a per frame (written once as
+``synth_default/training/depth_inverse/<id>.npy``), read back by fit-kitti's own
+``--depth-kind inverse-relative`` path (``fit.inputs.load_frame``); pixels without depth (the
+sky) get r = b, as if infinitely far. A frame that path refuses (too little road) keeps no
+labels and counts as missed.
 """
 from __future__ import annotations
 
@@ -30,7 +38,7 @@ from data_tools.kitti import read_labels  # noqa: E402
 from fit.config import FitConfig  # noqa: E402
 from fit.fit_cli import frame_done, write_frame  # noqa: E402
 from fit.fitter import fit_frame  # noqa: E402
-from fit.inputs import load_frame  # noqa: E402
+from fit.inputs import DepthSource, FrameError, load_frame, read_depth  # noqa: E402
 from fit.kitti_eval import evaluate  # noqa: E402
 from prior import keep_freed_memory  # noqa: E402
 from prior.weights import load_decoder  # noqa: E402
@@ -63,14 +71,43 @@ def make_set(out: Path, noise: str, frames: int) -> Path:
     return synth
 
 
-def run(decoder, synth: Path, out: Path, config: FitConfig, frame_ids: list[str], shard: tuple[int, int]) -> None:
+def inverse_depth_set(synth: Path, frame_ids: list[str]) -> Path:
+    """The set's noisy metric maps as inverse-relative ones under a random scale and shift a frame."""
+    import numpy as np
+
+    folder = synth / "training" / "depth_inverse"
+    folder.mkdir(exist_ok=True)
+    for frame_id in frame_ids:
+        target = folder / f"{frame_id}.npy"
+        if target.is_file():
+            continue
+        metres = read_depth(synth / "training" / "depth", frame_id)
+        rng = np.random.default_rng([29, int(frame_id)])
+        scale = 10 ** rng.uniform(-1, 2)
+        shift = scale * rng.uniform(-0.02, 0.2)
+        inverse = np.where(metres > 0, scale / np.where(metres > 0, metres, 1.0) + shift, shift).astype(np.float32)
+        np.save(folder.with_name(f".{target.name}"), inverse)
+        folder.with_name(f".{target.name}").replace(target)
+    return folder
+
+
+def run(decoder, synth: Path, out: Path, config: FitConfig, frame_ids: list[str], shard: tuple[int, int], depth_kind: str = "metric") -> None:
+    from data_tools.kitti import Labels
+
+    from fit.fitter import FrameFit
+
     training = synth / "training"
     (out / "data").mkdir(parents=True, exist_ok=True)
     (out / "frames").mkdir(exist_ok=True)
+    depth = DepthSource(training / "depth") if depth_kind == "metric" else DepthSource(inverse_depth_set(synth, frame_ids), depth_kind)
     for frame_id in frame_ids[shard[0]::shard[1]]:
         if frame_done(out, frame_id):
             continue
-        inputs = load_frame(training, frame_id, training / "detections.json", training / "depth")
+        try:
+            inputs = load_frame(training, frame_id, training / "detections.json", depth, config.camera_height)
+        except FrameError as error:  # refused: no labels, every car of the frame missed
+            write_frame(out, FrameFit(frame_id, Labels(), [], {"refused": str(error)}), 0.0)
+            continue
         fit = fit_frame(inputs, decoder, config)
         write_frame(out, fit, fit.timings.get("total", 0.0))
 
@@ -92,6 +129,8 @@ def main() -> None:
     parser.add_argument("--ablations", nargs="*", metavar="NAME",
                         help="run the paper's switches under default noise: all of them, or only those named (e.g. 'random shapes' cuboids)")
     parser.add_argument("--ablation-frames", type=int, default=50)
+    parser.add_argument("--depth-kinds", nargs="+", default=["metric"], choices=["metric", "inverse-relative"],
+                        help="depth inputs under default noise: metric (the preset run) and/or inverse-relative (see above)")
     parser.add_argument("--weights", type=Path)
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "fit_demo.yaml", help="base fit config (default: paper + median depth init + road calibration)")
     parser.add_argument("--shard", default="0/1")
@@ -107,26 +146,32 @@ def main() -> None:
     for p in decoder.parameters():
         p.requires_grad_(False)
     base = load_fit_config(args.config)
-    runs = [(f"noise {n}", n, base, args.frames) for n in args.noise]
+    runs = [(f"noise {n}", n, base, args.frames, "metric") for n in args.noise]
+    runs += [(f"depth {kind} (default noise)", "default", base, args.frames, kind) for kind in args.depth_kinds if kind != "metric"]
     if args.ablations is not None:
         unknown = sorted(set(args.ablations) - set(ABLATIONS))
         if unknown:
             parser.error(f"--ablations: unknown {', '.join(map(repr, unknown))}; known: {', '.join(map(repr, ABLATIONS))}")
-        runs += [(f"ablation: {name}", "default", replace(base, **changes), args.ablation_frames) for name, changes in ABLATIONS.items()
+        runs += [(f"ablation: {name}", "default", replace(base, **changes), args.ablation_frames, "metric") for name, changes in ABLATIONS.items()
                  if not args.ablations or name in args.ablations]
     if args.make_sets_only:
         for noise in sorted({r[1] for r in runs}):
             make_set(args.out, noise, args.frames)
+        if "inverse-relative" in args.depth_kinds:
+            inverse_depth_set(make_set(args.out, "default", args.frames), [f"{i:06d}" for i in range(args.frames)])
         return
     results = {}
-    for name, noise, config, frames in runs:
+    for name, noise, config, frames, depth_kind in runs:
         synth = make_set(args.out, noise, args.frames)
         frame_ids = [f"{i:06d}" for i in range(frames)]
         folder = args.out / name.replace(":", "").replace(" ", "_").replace("+", "plus")
-        if config == base and noise == "default" and "default" in args.noise and frames <= args.frames:
+        if config == base and noise == "default" and depth_kind == "metric" and "default" in args.noise and frames <= args.frames:
             folder = args.out / "noise_default"  # the full method under default noise: the preset run's first frames
-        run(decoder, synth, folder, config, frame_ids, shard)
+        run(decoder, synth, folder, config, frame_ids, shard, depth_kind)
         results[name] = table(synth, folder, frame_ids)
+        refused = [f for f in frame_ids if frame_done(folder, f) and "refused" in json.loads((folder / "frames" / f"{f}.json").read_text())["timings"]]
+        if refused:
+            print(f"{name}: {len(refused)} of {len(frame_ids)} frames refused (e.g. {refused[0]})")
     for metric in ("R40", "R11"):
         heads = [f"{box} AP{metric[1:]}@{iou} e/m/h" for box in ("3D", "BEV") for iou in ("0.7", "0.5")]
         print(f"\n{'run':34s} " + " ".join(f"{h:>22s}" for h in heads))
