@@ -113,12 +113,16 @@ def run(decoder, synth: Path, out: Path, config: FitConfig, frame_ids: list[str]
 
 
 def table(synth: Path, out: Path, frame_ids: list[str]) -> dict | None:
+    """The run's KITTI AP table, plus (under "quality") the flip rate and dimension errors of
+    cars under 40 m matched at BEV IoU 0.5 (``fit.box_quality``); None until every frame is fitted."""
+    from fit.box_quality import collect_matches, quality_table
+
     if not all(frame_done(out, f) for f in frame_ids):
         return None
     gt = {f: read_labels(synth / "training" / "label_2" / f"{f}.txt") for f in frame_ids}
     pred = {f: read_labels(out / "data" / f"{f}.txt") for f in frame_ids}
     result = evaluate(gt, pred, frame_ids, classes=["Car"], ious=[0.7, 0.5])
-    return result.ap["Car"]
+    return {**result.ap["Car"], "quality": quality_table(collect_matches(gt, pred, frame_ids, 0.5, max_depth=40.0))}
 
 
 def main() -> None:
@@ -181,6 +185,19 @@ def main() -> None:
                 continue
             cells = [ap[box][metric][iou] for box in ("3d", "bev") for iou in ("0.70", "0.50")]
             print(f"{name:34s} " + " ".join(f"{' / '.join(f'{v:5.1f}' for v in cell):>22s}" for cell in cells))
+    print(f"\n{'run (cars < 40 m, BEV IoU >= 0.5)':34s} {'matched':>7s} {'AOS@0.7 m':>9s} {'flipped':>7s} {'yaw med':>7s} "
+          + " ".join(f"{d + ' err/r/pin':>22s}" for d in ("h", "w", "l")))
+    for name, ap in results.items():
+        if ap is None:
+            continue
+        quality = ap["quality"]
+        if not quality["matched"]:
+            print(f"{name:34s} {0:7d}")
+            continue
+        cells = [f"{100 * quality[d]['median_rel_error']:4.1f}% / {quality[d]['pearson']:5.2f} / {100 * quality[d]['pinned']:3.0f}%"
+                 for d in ("height", "width", "length")]
+        print(f"{name:34s} {quality['matched']:7d} {ap['aos']['R40']['0.70'][1]:9.1f} {100 * quality['flip_rate']:6.1f}% "
+              f"{quality['median_heading_deg']:6.1f}d " + " ".join(f"{c:>22s}" for c in cells))
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
 
 

@@ -170,7 +170,8 @@ def test_cli_end_to_end(tmp_path, capsys):
     rc = eval_main(["--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred"), "--split", str(tmp_path / "split.txt"),
                     "--iou", "0.7", "0.5", "--json", str(tmp_path / "out.json"), "--plot", str(tmp_path / "plots")])
     assert rc == 0
-    assert "note: ignoring 1 prediction files not among the frames evaluated (e.g. 999999.txt)" in capsys.readouterr().err
+    printed = capsys.readouterr()
+    assert "note: ignoring 1 prediction files not among the frames evaluated (e.g. 999999.txt)" in printed.err
     data = json.loads((tmp_path / "out.json").read_text())
     assert set(data) == {"bbox", "bev", "3d", "aos", "P41"}
     assert set(data["3d"]) == {"R11", "R40"} and set(data["3d"]["R40"]) == {"0.70", "0.50"}
@@ -178,7 +179,7 @@ def test_cli_end_to_end(tmp_path, capsys):
     # 44 of 45 cars found at precision 1: the sampled curve stops at recall 39/40 (44/45 = 0.978).
     assert data["3d"]["R40"]["0.70"][0] == pytest.approx(97.5)
     assert (tmp_path / "plots" / "pr_car_0.70.png").stat().st_size > 1000
-    assert "AP|R40" in capsys.readouterr().out
+    assert "AP|R40" in printed.out
 
 
 def test_cli_reports_malformed_lines_with_file_and_line(tmp_path, capsys):

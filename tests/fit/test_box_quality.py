@@ -1,0 +1,48 @@
+import math
+
+import numpy as np
+import pytest
+
+from data_tools.kitti import Labels
+from fit.box_quality import collect_matches, match_cars, pinned_fraction, quality_table
+
+
+def labels(rows, kind="Car"):
+    """rows: (x, z, ry, l) cars 1.5 m high and 1.6 m wide."""
+    n = len(rows)
+    return Labels(type=np.array([kind] * n, dtype=object), truncated=np.zeros(n), occluded=np.zeros(n, dtype=np.int64),
+                  alpha=np.zeros(n), bbox=np.zeros((n, 4)), dimensions=np.array([[1.5, 1.6, r[3]] for r in rows]),
+                  location=np.array([[r[0], 1.65, r[1]] for r in rows]), rotation_y=np.array([r[2] for r in rows]),
+                  score=np.full(n, 0.9))
+
+
+def test_a_flipped_car_is_matched_and_counted_as_flipped():
+    truth = labels([(0, 10, 0.3, 4.0), (5, 20, -1.0, 4.4), (-6, 30, 2.0, 3.6)])
+    fitted = labels([(5.1, 20.2, -1.0 + math.pi, 4.3), (0.1, 10.1, 0.35, 4.0)])  # the third car missed
+    assert sorted((i, j) for i, j, _ in match_cars(truth, fitted)) == [(0, 1), (1, 0)]
+    matches = collect_matches({"1": truth}, {"1": fitted}, ["1"])
+    table = quality_table(matches)
+    assert table["matched"] == 2 and table["flip_rate"] == 0.5
+    assert table["length"]["median_rel_error"] == pytest.approx((0 + 0.1 / 4.4) / 2)
+
+
+def test_only_cars_and_near_cars_count():
+    truth = Labels.concatenate([labels([(0, 10, 0.0, 4.0), (3, 50, 0.0, 4.0)]), labels([(-3, 10, 0.0, 5.0)], kind="Van")])
+    fitted = labels([(0, 10, 0.0, 4.0), (3, 50, 0.0, 4.0), (-3, 10, 0.0, 5.0)])
+    assert [(i, j) for i, j, _ in match_cars(truth, fitted, max_depth=40)] == [(0, 0)]
+
+
+def test_pinned_lengths_are_seen_and_correlation_is_measured():
+    true = np.linspace(3.5, 4.5, 10)
+    truth = labels([(3 * k, 10 + 3 * k, 0.0, v) for k, v in enumerate(true)])
+    pinned = labels([(3 * k, 10 + 3 * k, 0.0, 3.88 + 0.001 * (k % 2)) for k in range(10)])
+    table = quality_table(collect_matches({"a": truth}, {"a": pinned}, ["a"]))
+    assert table["length"]["pinned"] == 1.0
+    following = labels([(3 * k, 10 + 3 * k, 0.0, v * 1.02) for k, v in enumerate(true)])
+    table = quality_table(collect_matches({"a": truth}, {"a": following}, ["a"]))
+    assert table["length"]["pearson"] == pytest.approx(1.0) and table["length"]["pinned"] == 0.1
+    assert pinned_fraction(np.array([])) == 0.0
+
+
+def test_no_match_gives_an_empty_table():
+    assert quality_table(collect_matches({"a": labels([(0, 10, 0, 4)])}, {"a": labels([(20, 40, 0, 4)])}, ["a"])) == {"matched": 0}
