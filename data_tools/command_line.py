@@ -72,14 +72,19 @@ def writable_folder(path: Path, flag: str) -> Path:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise CommandError(f"{flag} {path}: cannot create the folder ({error.strerror or error})") from None
-    # A real probe, not os.access: root passes access checks on read-only mounts.
+    _probe(path, f"{flag} {path}: folder is not writable")
+    return path
+
+
+def _probe(folder: Path, message: str) -> None:
+    """``CommandError(message (reason))`` unless a file can be created in ``folder``: a real
+    probe, not os.access, since root passes access checks on read-only mounts."""
     try:
-        handle, probe = tempfile.mkstemp(prefix=".monodr-write-probe", dir=path)
+        handle, probe = tempfile.mkstemp(prefix=".monodr-write-probe", dir=folder)
         os.close(handle)
         os.unlink(probe)
     except OSError as error:
-        raise CommandError(f"{flag} {path}: folder is not writable ({error.strerror or error})") from None
-    return path
+        raise CommandError(f"{message} ({error.strerror or error})") from None
 
 
 def check_output_folder(path: Path, flag: str) -> Path:
@@ -94,12 +99,7 @@ def check_output_folder(path: Path, flag: str) -> Path:
         parent = parent.parent
     if not parent.is_dir():
         raise CommandError(f"{flag} {path}: {parent} exists and is not a folder")
-    try:
-        handle, probe = tempfile.mkstemp(prefix=".monodr-write-probe", dir=parent)
-        os.close(handle)
-        os.unlink(probe)
-    except OSError as error:
-        raise CommandError(f"{flag} {path}: cannot create the folder in {parent} ({error.strerror or error})") from None
+    _probe(parent, f"{flag} {path}: cannot create the folder in {parent}")
     return path
 
 

@@ -168,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from .config import load_fit_config
     from .fitter import fit_frame
-    from .inputs import DepthSource, FrameError, InputError, dropped_detections, load_frame, open_detections
+    from .inputs import DepthSource, FrameError, dropped_detections, load_frame, open_detections
     from .run_folder import ManifestMismatch, claim, make_manifest, record_error, write_summary
 
     if args.device not in ("cpu", "cuda") and not args.device.startswith("cuda:"):

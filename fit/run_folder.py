@@ -22,7 +22,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import shutil
 from pathlib import Path
 
@@ -188,11 +187,3 @@ def write_summary(out: Path, split: list[str]) -> dict:
                "failures": len(failed), "failed_frames": {f: failed[f]["error"] for f in sorted(failed)}}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     return summary
-
-
-def remove_empty(path: Path) -> None:
-    """Remove ``path`` if it is an empty folder (a command that stopped before any work)."""
-    try:
-        os.rmdir(path)
-    except OSError:
-        pass
