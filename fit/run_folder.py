@@ -80,20 +80,20 @@ def manifest_difference(old: dict, new: dict) -> str | None:
     if changed:
         k = changed[0]
         more = f" and {len(changed) - 1} more keys" if len(changed) > 1 else ""
-        return f"another --config ({k}: {old['config'].get(k)!r} there, {new['config'].get(k)!r} now{more})"
+        return f"--config differs: {k} {old['config'].get(k)!r} there, {new['config'].get(k)!r} now{more}"
     if old["weights"]["sha256"] != new["weights"]["sha256"]:
-        return f"other --weights ({old['weights']['path']} there, {new['weights']['path']} now)"
+        return f"--weights differ: {old['weights']['path']} there, {new['weights']['path']} now"
     for flag in sorted(set(old["inputs"]) | set(new["inputs"])):
         before, now = old["inputs"].get(flag), new["inputs"].get(flag)
         if before == now:
             continue
         if before is None or now is None or before["path"] != now["path"]:
-            return f"another {flag} ({(before or {}).get('path')} there, {(now or {}).get('path')} now)"
+            return f"{flag} differs: {(before or {}).get('path')} there, {(now or {}).get('path')} now"
         what = next(k for k in ("files", "bytes", "mtime") if before[k] != now[k])
-        return f"{flag} {now['path']} changed since ({what} differ)"
+        return f"{flag} {now['path']} changed since (its {what} differ)"
     for key in sorted(set(old["options"]) | set(new["options"])):
         if old["options"].get(key) != new["options"].get(key):
-            return f"another --{key.replace('_', '-')} ({old['options'].get(key)!r} there, {new['options'].get(key)!r} now)"
+            return f"--{key.replace('_', '-')} differs: {old['options'].get(key)!r} there, {new['options'].get(key)!r} now"
     return None
 
 
@@ -105,15 +105,15 @@ def claim(out: Path, manifest: dict, overwrite: bool) -> None:
     path = out / MANIFEST
     has_results = (out / "data").exists() or (out / "frames").exists()
     if path.is_file() or has_results:
-        difference = "results with no manifest"
+        difference = f"no {MANIFEST} to compare with"
         if path.is_file():
             try:
                 difference = manifest_difference(json.loads(path.read_text()), manifest)
             except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
                 difference = f"an unreadable {MANIFEST}"
         if difference is not None and not overwrite:
-            raise ManifestMismatch(f"--out {out}: holds results made with {difference}; pass --overwrite to replace them, "
-                                   "or choose another --out")
+            raise ManifestMismatch(f"--out {out}: holds results made from other inputs ({difference}); pass --overwrite to replace "
+                                   "them, or choose another --out")
         if difference is not None:
             for name in RESULTS:
                 target = out / name

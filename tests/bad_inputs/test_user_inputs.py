@@ -123,10 +123,10 @@ def test_run_level_mistake_is_one_line_and_leaves_no_output(name, world, tmp_pat
 
 
 RERUNS = {
-    "another config": (lambda f: f.update({"--config": f["--config"].with_name("slow.yaml")}), "another --config (steps: 2 there, 3 now)"),
-    "other weights": (lambda f: f.update({"--weights": f["--weights"].with_name("other.safetensors")}), "other --weights"),
+    "another config": (lambda f: f.update({"--config": f["--config"].with_name("slow.yaml")}), "(--config differs: steps 2 there, 3 now)"),
+    "other weights": (lambda f: f.update({"--weights": f["--weights"].with_name("other.safetensors")}), "(--weights differ: "),
     "changed detections": (lambda f: edit_coco(f, lambda e: e[:-1]), "--detections"),
-    "another depth kind": (lambda f: None, "another --depth-kind ('metric' there, 'inverse-relative' now)"),
+    "another depth kind": (lambda f: None, "(--depth-kind differs: 'metric' there, 'inverse-relative' now)"),
 }
 
 
@@ -150,7 +150,7 @@ def test_results_without_a_manifest_are_not_mixed_with_new_ones(world, tmp_path,
     (tmp_path / "out" / "data").mkdir(parents=True)
     (tmp_path / "out" / "data" / "000000.txt").write_text("")
     assert fit_kitti(argv(flags)) == 2
-    assert "holds results made with results with no manifest" in capsys.readouterr().err
+    assert "holds results made from other inputs (no manifest.json to compare with)" in capsys.readouterr().err
     assert (tmp_path / "out" / "data" / "000000.txt").read_text() == ""
 
 
