@@ -7,7 +7,8 @@ pixel_weight: 1.0             # lambda_p, L_p colour L1 (render composited over 
 box_weight: 1.0               # lambda_b, L_b = max(1 - IoU - box_margin, 0)
 mask_weight: 1.0              # lambda_m, L_m = 1 - IoU with the union of the frame's masks
 depth_weight: 0.2             # lambda_d, L_d depth L1 on foreground x rendered pixels
-dimension_weight: 0.1         # lambda_dim, L1 to the mean dimensions
+dimension_weight: 0.1         # lambda_dim, weight of the size prior L_dim
+dimension_prior: l1           # l1: the paper's L1 to the mean dimensions (metres); gaussian: 0.5 sum(((d - mean) / std)^2)
 ground_weight: 0.0            # lambda_g, L_g: distance of the box bottom from the road plane (not in the paper: 0)
 box_margin: 0.1               # t_b
 crop_size: [64, 64]           # H_c, W_c: every car is rendered straight into its own crop

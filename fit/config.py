@@ -12,7 +12,9 @@ the paper, 0 there) weights L_g, which keeps each car's bottom on that road (``f
 ``road_plane`` (both uses): ``level`` (``camera_height`` straight down) or ``fitted`` (the
 normal fitted to the frame's near road, ``fit.road.fit_road_plane``). ``shape_init_norm`` (not in
 the paper, 0 there: the draw is kept as it is) rescales each car's initial shape latent to this
-norm; ``fit.fitter`` says why.
+norm; ``fit.fitter`` says why. ``dimension_prior`` (``l1``: the paper's L1 in metres;
+``gaussian``: half the squared distance in standard deviations, ``fit.losses.dimension_loss``)
+is the form of L_dim.
 """
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ CONFIDENCES = ("full", "silhouette", "protrusion", "none")
 DEPTH_INITS = ("mean", "median")
 DEPTH_CALIBRATIONS = ("none", "road")
 ROAD_PLANES = ("level", "fitted")
+DIMENSION_PRIORS = ("l1", "gaussian")
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,7 @@ class FitConfig:
     mask_weight: float = 1.0
     depth_weight: float = 0.2
     dimension_weight: float = 0.1
+    dimension_prior: str = "l1"
     ground_weight: float = 0.0
     box_margin: float = 0.1
     crop_size: tuple[int, int] = (64, 64)
@@ -100,7 +104,8 @@ class FitConfig:
         if not self.hypotheses or self.hypotheses[0] != "h" or not set(self.hypotheses) <= set(HYPOTHESES) or len(set(self.hypotheses)) != len(self.hypotheses):
             raise ValueError(f"hypotheses must start with 'h' and use each of {', '.join(HYPOTHESES)} at most once, got {list(self.hypotheses)}")
         for name, allowed in (("scorer", SCORERS), ("shapes", SHAPES), ("confidence", CONFIDENCES), ("depth_init", DEPTH_INITS),
-                              ("depth_calibration", DEPTH_CALIBRATIONS), ("road_plane", ROAD_PLANES)):
+                              ("depth_calibration", DEPTH_CALIBRATIONS), ("road_plane", ROAD_PLANES),
+                              ("dimension_prior", DIMENSION_PRIORS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         if not isinstance(self.hypothesis_scale, (int, float)) or isinstance(self.hypothesis_scale, bool) or not 0.125 <= self.hypothesis_scale <= 1:

@@ -170,6 +170,7 @@ class FrameFitter:
             make_crops(inputs, self.keep, config, self.device, config.hypothesis_scale))
         self.score_2d = torch.tensor(inputs.detections.scores[self.keep], dtype=torch.float32, device=self.device)
         self.mean_dims = torch.tensor(config.mean_dims, dtype=torch.float32, device=self.device)
+        self.std_dims = torch.tensor(config.std_dims, dtype=torch.float32, device=self.device) if config.dimension_prior == "gaussian" else None
         self._init_variables()
 
     def _calibrated(self, crops: Crops) -> Crops:
@@ -250,7 +251,7 @@ class FrameFitter:
             "box": box_loss(rendered_boxes, expand(crops.boxes), config.box_margin),
             "mask": mask_loss(rendered.alpha, foreground),
             "depth": depth_loss(rendered.depth, expand(crops.depth), foreground, (rendered.depth > 0).to(rendered.depth.dtype)),
-            "dimension": dimension_loss(expand(boxes.dims), self.mean_dims),
+            "dimension": dimension_loss(expand(boxes.dims), self.mean_dims, self.std_dims),
             "ground": ground_loss(expand(boxes.location), config.camera_height, self.road_normal),
         }
         total = (config.pixel_weight * terms["pixel"] + config.box_weight * terms["box"] + config.mask_weight * terms["mask"]

@@ -77,10 +77,24 @@ def pixel_loss(rendered_rgb: torch.Tensor, alpha: torch.Tensor, observed_rgb: to
     return (composite - observed_rgb).abs().mean(dim=(1, 2, 3))
 
 
-def dimension_loss(dims: torch.Tensor, mean_dims: torch.Tensor) -> torch.Tensor:
-    """L_dim: L1 distance (metres, summed over h, w, l) of ``dims (B, 3)`` from ``mean_dims (3,)``."""
+def dimension_loss(dims: torch.Tensor, mean_dims: torch.Tensor, std_dims: torch.Tensor | None = None) -> torch.Tensor:
+    """L_dim, the prior on a car's size; ``dims (B, 3)`` h, w, l metres, ``mean_dims (3,)``.
+
+    Without ``std_dims``: the paper's L1 distance in metres, summed over h, w, l. Its gradient
+    has the same size however near the mean, so it pins every dimension whose evidence pulls
+    more weakly than the prior's weight at exactly the mean. With ``std_dims (3,)``: a Gaussian,
+    half the squared distance in standard deviations, ``0.5 sum(((d - mean) / std)^2)``, whose
+    pull fades at the mean, so weak evidence still moves the size.
+
+    >>> mean, std = torch.tensor([1.5, 1.6, 3.9]), torch.tensor([0.1, 0.1, 0.4])
+    >>> dimension_loss(torch.tensor([[1.5, 1.6, 4.3]]), mean), dimension_loss(torch.tensor([[1.5, 1.6, 4.3]]), mean, std)
+    (tensor([0.4000]), tensor([0.5000]))
+    """
     check_tensor(dims, "dims", ("B", 3), floating=True)
-    return (dims - mean_dims).abs().sum(dim=1)
+    if std_dims is None:
+        return (dims - mean_dims).abs().sum(dim=1)
+    check_tensor(std_dims, "std_dims", (3,), floating=True)
+    return 0.5 * ((dims - mean_dims) / std_dims).square().sum(dim=1)
 
 
 def ground_loss(location: torch.Tensor, camera_height: float, normal: torch.Tensor | None = None) -> torch.Tensor:

@@ -71,3 +71,18 @@ def test_dimension_and_ground_losses():
         ground_loss(location, 0.0)
     with pytest.raises(ValueError, match="dims"):
         dimension_loss(mean, mean)
+
+
+def test_gaussian_dimension_prior_fades_at_the_mean():
+    mean, std = torch.tensor([1.53, 1.63, 3.88]), torch.tensor([0.14, 0.10, 0.43])
+    # One standard deviation of length costs 0.5; its gradient is 1 / std there and 0 at the mean.
+    assert torch.allclose(dimension_loss(torch.tensor([[1.53, 1.63, 4.31]]), mean, std), torch.tensor([0.5]))
+    dims = torch.tensor([[1.53, 1.63, 3.88], [1.53, 1.63, 4.31]], dtype=torch.float64, requires_grad=True)
+    dimension_loss(dims, mean.double(), std.double()).sum().backward()
+    assert torch.allclose(dims.grad[:, 2], torch.tensor([0.0, 1 / 0.43], dtype=torch.float64), atol=1e-5)
+    l1 = torch.tensor([[1.53, 1.63, 3.8801]], requires_grad=True)
+    dimension_loss(l1, mean).sum().backward()
+    assert l1.grad[0, 2] == 1.0  # the paper's L1 pulls as hard a millimetre from the mean as a metre
+    assert torch.autograd.gradcheck(lambda d: dimension_loss(d, mean.double(), std.double()), (dims,))
+    with pytest.raises(ValueError, match=r"std_dims must be \(3\), got \(2\)"):
+        dimension_loss(dims.detach(), mean.double(), std[:2].double())
