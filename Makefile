@@ -7,6 +7,8 @@ STAMP := $(VENV)/.monodr-installed
 # Root installs apt packages directly; other users go through sudo.
 SUDO := $(shell [ "$$(id -u)" = "0" ] || echo sudo)
 APT_PACKAGES := libosmesa6 libgl1 libglu1-mesa
+# A headless browser: the tests load fit-kitti's report.html in it (tests/fit/test_report.py).
+BROWSER_PACKAGE := chromium-headless-shell
 OUT ?= outputs
 
 .PHONY: setup system-deps demo test bench clean
@@ -16,6 +18,7 @@ setup: $(STAMP)
 system-deps:
 	@need="$(APT_PACKAGES)"; \
 	ldconfig -p | grep -q libOSMesa && need=""; \
+	command -v chromium-headless-shell >/dev/null || command -v chromium >/dev/null || need="$$need $(BROWSER_PACKAGE)"; \
 	$(PYTHON) -c "import venv, ensurepip" 2>/dev/null || need="$$need python3-venv"; \
 	if [ -z "$$need" ]; then \
 	  echo "[setup] system packages already present"; \

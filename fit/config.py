@@ -67,6 +67,7 @@ class FitConfig:
     yaw_init_std: float = 0.1
     latent_init_std: float = 0.01
     shape_init_norm: float = 0.0
+    texture_init_norm: float = 0.0
     hypotheses: tuple[str, ...] = ("h", "h+15", "h-15", "-h", "random")
     scorer: str = "loss"
     hypothesis_scale: float = 0.5
@@ -89,7 +90,7 @@ class FitConfig:
                 raise ValueError(f"{name} must be an int >= 0, got {value!r}")
         numbers = ("learning_rate", "pixel_weight", "box_weight", "mask_weight", "depth_weight", "dimension_weight", "ground_weight", "box_margin",
                    "crop_margin", "min_height", "border", "mean_depth", "std_depth", "depth_init_offset", "camera_height", "yaw_init_std",
-                   "latent_init_std", "shape_init_norm", "confidence_mask", "confidence_protrusion", "sigma")
+                   "latent_init_std", "shape_init_norm", "texture_init_norm", "confidence_mask", "confidence_protrusion", "sigma")
         for name in numbers:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value < 0:

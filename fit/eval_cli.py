@@ -33,7 +33,8 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _plot(result, folder: Path) -> list[Path]:
+def plot_curves(result, folder: Path) -> list[Path]:
+    """One PNG of precision-recall curves per class and IoU (3D, BEV, 2D box, AOS) in ``folder``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -51,7 +52,7 @@ def _plot(result, folder: Path) -> list[Path]:
                     ap = result.ap[cls][metric]["R40"][iou][level]
                     ax.plot(recall, metrics[metric][iou][level], label=f"{name} (AP|R40 {ap:.2f})")
                 ax.set_title(f"{cls} {metric} @ {iou}")
-                ax.set_xlabel("recall")
+                ax.set_xlabel("recall: share of the level's ground-truth cars found")
                 ax.set_xlim(0, 1)
                 ax.set_ylim(0, 1.02)
                 ax.grid(alpha=0.3)
@@ -113,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         args.json.write_text(json.dumps(result.to_json(), indent=1))
         print(f"json: {args.json}")
     if args.plot:
-        for path in _plot(result, args.plot):
+        for path in plot_curves(result, args.plot):
             print(f"plot: {path}")
     return 0
 

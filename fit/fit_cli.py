@@ -35,6 +35,9 @@ Writes into OUT:
                      and the dropped detections with their reasons;
   errors.jsonl       one {"frame", "error"} line per frame that could not be fitted (all shards);
   summary.json       frames, cars, seconds per frame, failures (every frame under OUT);
+  report.html        the run for a person: failures, pictures, every car in a sortable table, and
+                     with KITTI_ROOT/label_2 the KITTI table, flips and size errors (fit-report
+                     rebuilds it);
   viz/<id>.png, viz/<id>_bev.png, viz/<id>.glb (with --viz): renders over the image, a
                      bird's-eye view, and the frame's fitted cars posed in metres in one glTF
                      scene (camera frame turned y-up); a rerun with --viz draws what is missing.
@@ -138,6 +141,15 @@ def _redraw(out: Path, frame_id: str):
     return FrameFit(frame_id, read_labels(out / "data" / f"{frame_id}.txt"), record["cars"], record.get("timings", {}))
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("monodr")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def viz_done(out: Path, frame_id: str) -> bool:
     return all((out / "viz" / f"{frame_id}{suffix}").is_file() for suffix in (".png", "_bev.png", ".glb"))
 
@@ -239,9 +251,14 @@ def main(argv: list[str] | None = None) -> int:
         dist.barrier()
         if shard_index != 0:
             return 1 if failed else 0
-    summary = write_summary(out, frame_ids)
+    summary = write_summary(out, frame_ids, {"device": args.device, "version": _version()})
+    from .report import build_report
+
+    truth = args.kitti_root / "label_2"
+    report = build_report(out, truth if truth.is_dir() else None)
     print(f"{summary['frames']} of {summary['frames_in_split']} frames fitted in {out} (all shards), {summary['cars']} cars, "
           f"{summary['seconds_per_frame'] or 0:.1f} s a frame, {summary['failures']} failed; labels in {out / 'data'}")
+    print(f"report: {report}")
     if failed or summary["failures"]:
         print(f"failed frames are listed in {out / 'errors.jsonl'}", file=sys.stderr)
         return 1

@@ -153,6 +153,7 @@ class FrameFitter:
         self.shift = translation_shift(self.P)
         self.settings = RasterSettings(sigma=config.sigma)
         self.timings = {"decoder": 0.0, "render": 0.0, "losses": 0.0, "scoring": 0.0, "optimiser": 0.0}
+        self.chosen = None  # (B,) index into config.hypotheses of each car's last winner
         if not self.num_cars:
             return
         self.road = RoadPlane(height=config.camera_height)
@@ -204,7 +205,10 @@ class FrameFitter:
             # change of the start moves a car by centimetres, and the recorded tables used this.
             shape = shape * (config.shape_init_norm / shape.norm(dim=1, keepdim=True).clamp(min=1e-12))
         self.shape = shape.requires_grad_(True)
-        self.texture = self._randn(count, dim, std=config.latent_init_std).requires_grad_(True)
+        texture = self._randn(count, dim, std=config.latent_init_std)
+        if config.texture_init_norm > 0:  # as for the shape: the same direction, steadier steps
+            texture = texture * (config.texture_init_norm / texture.norm(dim=1, keepdim=True).clamp(min=1e-12))
+        self.texture = texture.requires_grad_(True)
         variables = [self.offset, self.depth, self.dims, self.yaw, self.texture]
         if config.shapes == "optimise":
             variables.append(self.shape)
@@ -278,6 +282,7 @@ class FrameFitter:
         else:
             scores = losses.total
         best = scores.reshape(self.num_cars, count).argmin(dim=1)
+        self.chosen = best
         self.set_alpha(angles[torch.arange(self.num_cars, device=self.device), best])
         self.timings["scoring"] += time.perf_counter() - start
 
@@ -339,6 +344,7 @@ class FrameFitter:
                 "losses": {k: float(getattr(final, k)[car]) for k in ("pixel", "box", "mask", "depth", "dimension", "ground", "total")},
                 "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.mask[car])},
                 "depth_ratio": float(self.depth_ratio[car]),
+                "hypothesis": config.hypotheses[int(self.chosen[car])] if self.chosen is not None else "h",
                 "road_normal": list(self.road.normal),
             })
         return FrameFit(self.inputs.frame_id, labels, cars, {**self.timings, "total": seconds})

@@ -29,7 +29,7 @@ from data_tools.command_line import atomic_write_text
 
 MANIFEST = "manifest.json"
 MANIFEST_VERSION = 1
-RESULTS = ("data", "frames", "errors", "viz", "errors.jsonl", "summary.json", "report.html", MANIFEST)
+RESULTS = ("data", "frames", "errors", "viz", "errors.jsonl", "summary.json", "report.html", "report_files", MANIFEST)
 
 
 class ManifestMismatch(ValueError):
@@ -172,8 +172,9 @@ def done_frames(out: Path) -> list[str]:
     return sorted(p.stem for p in (out / "frames").glob("*.json") if frame_done(out, p.stem))
 
 
-def write_summary(out: Path, split: list[str]) -> dict:
-    """Rewrite ``errors.jsonl`` and ``summary.json`` from everything under ``out`` (all shards)."""
+def write_summary(out: Path, split: list[str], run: dict | None = None) -> dict:
+    """Rewrite ``errors.jsonl`` and ``summary.json`` from everything under ``out`` (all shards);
+    ``run`` (e.g. device, version) is written into the summary as it is."""
     failed = failures(out)
     atomic_write_text(out / "errors.jsonl", "".join(json.dumps(failed[f]) + "\n" for f in sorted(failed)))
     done = done_frames(out)
@@ -184,6 +185,6 @@ def write_summary(out: Path, split: list[str]) -> dict:
                "to_fit": len([f for f in split if f not in set(done) and f not in failed]),
                "cars": sum(len(r["cars"]) for r in records), "dropped_detections": sum(len(r.get("dropped", [])) for r in records),
                "seconds_per_frame": sum(seconds) / len(seconds) if seconds else None,
-               "failures": len(failed), "failed_frames": {f: failed[f]["error"] for f in sorted(failed)}}
+               "failures": len(failed), "failed_frames": {f: failed[f]["error"] for f in sorted(failed)}, **(run or {})}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     return summary
