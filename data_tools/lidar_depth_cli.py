@@ -4,7 +4,8 @@ Each point of ``velodyne/<id>.bin`` (float32 x y z reflectance) is moved into th
 camera frame (``R0_rect @ Tr_velo_to_cam``), projected through the full ``P2`` onto image_2,
 and written at its pixel; where several points fall on one pixel the nearest wins. Points
 behind the camera (z < 0.5 m) or outside the image are dropped. The image size is read from
-``image_2/<id>.png``. Output: ``OUT/<id>.png``, written atomically, so reruns resume.
+``image_2/<id>.png``. Output: ``OUT/<id>.png``, written atomically, so reruns resume, and
+``OUT/preview/<id>.png``, the same in colour for a person (near yellow, far purple).
 
 A frame that cannot be read (no image, a scan that is not float32 x 4, a bad calibration) is
 skipped and recorded in ``OUT/errors.jsonl`` (one ``{"frame", "error"}`` line each, rewritten
@@ -51,14 +52,14 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     from .kitti import KittiFormatError, read_calibration
-    from .synth_kitti_cli import depth_to_png
+    from .synth_kitti_cli import depth_preview, depth_to_png
 
     existing_folder(args.kitti_root / "velodyne", "--kitti-root")
     frames = sorted(p.stem for p in (args.kitti_root / "velodyne").glob("*.bin"))
     if not frames:
         raise CommandError(f"--kitti-root {args.kitti_root}: velodyne/ holds no .bin scans")
     out = check_output_folder(args.out, "--out")
-    out.mkdir(parents=True, exist_ok=True)
+    (out / "preview").mkdir(parents=True, exist_ok=True)
     written, failed = 0, {}
     for frame in tqdm(frames, desc="lidar-depth", unit="frame"):
         target = out / f"{frame}.png"
@@ -82,6 +83,8 @@ def main(argv: list[str] | None = None) -> int:
         depth = lidar_depth(raw.reshape(-1, 4), calib, image.shape[:2])
         ok, data = cv2.imencode(".png", depth_to_png(depth))
         atomic_write_bytes(target, data.tobytes())
+        ok, data = cv2.imencode(".png", depth_preview(depth)[..., ::-1])
+        atomic_write_bytes(out / "preview" / f"{frame}.png", data.tobytes())
         written += 1
     atomic_write_text(out / "errors.jsonl", "".join(json.dumps({"frame": f, "error": e}) + "\n" for f, e in sorted(failed.items())))
     print(f"{written} depth maps written to {out} ({len(frames) - written - len(failed)} already there, {len(failed)} failed)")

@@ -6,6 +6,7 @@ Layout under OUT:
     training/calib/<id>.txt          KITTI calibration (P0-P3, R0_rect, Tr_velo_to_cam)
     training/label_2/<id>.txt        ground truth computed from the render
     training/depth/<id>.png          monocular depth estimate (uint16, metres x 256, 0 invalid)
+    training/depth/preview/<id>.png  the same in colour for a person (near yellow, far purple)
     training/depth_gt/<id>.png       exact depth, same encoding
     training/detections/<id>.npz     masks (N, H, W) bool, boxes (N, 4) x1 y1 x2 y2, scores (N,)
     training/detections.json         the same as a COCO results list (RLE masks, category 3)
@@ -38,6 +39,22 @@ def depth_to_png(depth: np.ndarray) -> np.ndarray:
 
 def png_to_depth(encoded: np.ndarray) -> np.ndarray:
     return encoded.astype(np.float32) / 256.0
+
+
+def depth_preview(depth: np.ndarray, near: float = 3.0, far: float = 80.0) -> np.ndarray:
+    """(H, W) metres (0 invalid) -> (H, W, 3) uint8 RGB for a person: inverse depth between
+    ``near`` and ``far`` through a perceptual colour map (near yellow, far dark purple), black
+    where there is no depth. Sparse LiDAR points are grown to 3 x 3 so they can be seen."""
+    import cv2
+
+    valid = depth > 0
+    if valid.mean() < 0.2:  # sparse: let each point cover its neighbours (nearest wins)
+        spread = cv2.erode(np.where(valid, depth, np.inf).astype(np.float32), np.ones((3, 3), np.uint8))
+        depth, valid = np.where(np.isfinite(spread), spread, 0.0), np.isfinite(spread)
+    with np.errstate(divide="ignore"):
+        closeness = (1 / np.clip(depth, near, far) - 1 / far) / (1 / near - 1 / far)
+    colour = cv2.applyColorMap(np.round(255 * np.clip(closeness, 0, 1)).astype(np.uint8), cv2.COLORMAP_VIRIDIS)[..., ::-1]
+    return np.where(valid[..., None], colour, 0).astype(np.uint8)
 
 
 def _png(image: np.ndarray) -> bytes:
@@ -146,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     folders = {name: training / name for name in ("image_2", "calib", "label_2", "depth", "depth_gt", "detections")}
     for folder in folders.values():
         folder.mkdir(parents=True, exist_ok=True)
+    (folders["depth"] / "preview").mkdir()
     (args.out / "ImageSets").mkdir(parents=True, exist_ok=True)
     ids = [f"{i:06d}" for i in range(args.frames)]
     coco: list = []
@@ -160,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         atomic_write_bytes(folders["image_2"] / f"{frame_id}.png", _png(frame.image))
         atomic_write_bytes(folders["depth_gt"] / f"{frame_id}.png", _png(depth_to_png(frame.depth_gt)))
         atomic_write_bytes(folders["depth"] / f"{frame_id}.png", _png(depth_to_png(frame.depth)))
+        atomic_write_bytes(folders["depth"] / "preview" / f"{frame_id}.png", _png(depth_preview(frame.depth)))
         atomic_write_bytes(folders["calib"] / f"{frame_id}.txt", format_calibration(CALIBRATION).encode())
         atomic_write_bytes(folders["label_2"] / f"{frame_id}.txt", format_labels(frame.labels).encode())
         atomic_write(folders["detections"] / f"{frame_id}.npz",

@@ -39,7 +39,9 @@ def test_layout_and_split(synth):
     ids = read_frame_ids(out / "ImageSets" / "val.txt")
     assert ids == ["000000", "000001", "000002"]
     for sub in ("image_2", "calib", "label_2", "depth", "depth_gt", "detections"):
-        assert len(list((out / "training" / sub).iterdir())) == 3, sub
+        assert len([p for p in (out / "training" / sub).iterdir() if p.is_file()]) == 3, sub
+    preview = cv2.imread(str(out / "training" / "depth" / "preview" / "000000.png"))
+    assert preview.shape == (375, 1242, 3) and preview.std() > 10  # a coloured picture, not a blank one
     image = cv2.imread(str(out / "training" / "image_2" / "000000.png"))
     assert image.shape == (375, 1242, 3)
     coco = json.loads((out / "training" / "detections.json").read_text())
