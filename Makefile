@@ -53,9 +53,9 @@ demo: setup
 	  nb = nbformat.read('notebooks/latent_interpolation.ipynb', as_version=4); \
 	  nbclient.NotebookClient(nb, timeout=600, resources={'metadata': {'path': '.'}}).execute(); \
 	  nbformat.write(nb, '$(OUT)/demo/latent_interpolation.ipynb')"
-	@echo; echo "demo outputs:"; \
+	@echo; echo "demo report (open in a browser): $(OUT)/demo/fit/report.html"; echo "demo outputs:"; \
 	  echo "  $(OUT)/demo/fit/data/*.txt          fitted KITTI labels (eval table above; $(OUT)/demo/eval.json)"; \
-	  echo "  $(OUT)/demo/fit/viz/*.png           renders over each frame and bird's-eye views (green truth, red fits)"; \
+	  echo "  $(OUT)/demo/fit/viz/*.png           renders and 3D boxes over each frame, bird's-eye views (green truth, red fits)"; \
 	  echo "  $(OUT)/demo/fit/viz/*.glb           each frame's fitted cars, posed in metres, as one glTF scene"; \
 	  echo "  $(OUT)/demo/notebook/*.png          latent interpolation grids from the bundled prior"; \
 	  echo "  $(OUT)/demo/latent_interpolation.ipynb  the executed notebook"; \
