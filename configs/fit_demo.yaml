@@ -27,7 +27,7 @@ yaw_init_std: 0.1             # h_sin, h_cos ~ N(0, 0.1)
 latent_init_std: 0.01         # shape and texture latents ~ N(0, 0.01), projected onto the sphere
 shape_init_norm: 1.0          # start the shape latent on the unit sphere: steady shape steps (fit/fitter.py, RESULTS.md)
 hypotheses: [h, h+15, h-15, "-h", random]   # add h+180 for the front / back ambiguity
-scorer: loss                  # loss (the fitting loss itself) or ssim
+scorer: loss                  # loss (the fitting loss itself), image (L_p + L_m + L_b only) or ssim
 hypothesis_scale: 0.5         # hypotheses are scored on the crops at this fraction of crop_size (1: full)
 shapes: optimise              # optimise, random (frozen random latents) or cuboid
 confidence: full              # full, silhouette, protrusion or none

@@ -27,7 +27,7 @@ from data_tools.config_file import load_yaml_config, strict_from_dict
 from .parameters import Priors
 
 HYPOTHESES = ("h", "h+15", "h-15", "-h", "random", "h+180")
-SCORERS = ("loss", "ssim")
+SCORERS = ("loss", "image", "ssim")
 SHAPES = ("optimise", "random", "cuboid")
 CONFIDENCES = ("full", "silhouette", "protrusion", "none")
 DEPTH_INITS = ("mean", "median")

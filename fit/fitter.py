@@ -277,8 +277,11 @@ class FrameFitter:
         losses, rendered = self._render_and_losses(unit.detach(), textures.detach(), Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles.reshape(-1)),
                                                    ry, count, crops)
         start = time.perf_counter()
-        if self.config.scorer == "ssim":
+        config = self.config
+        if config.scorer == "ssim":
             scores = ssim_scores(rendered.rgb, crops.rgb.repeat_interleave(count, 0), crops.foreground.repeat_interleave(count, 0))
+        elif config.scorer == "image":  # only the terms that compare the render with the image
+            scores = config.pixel_weight * losses.pixel + config.mask_weight * losses.mask + config.box_weight * losses.box
         else:
             scores = losses.total
         best = scores.reshape(self.num_cars, count).argmin(dim=1)

@@ -8,6 +8,9 @@ Scorers compare a hypothesis's render with the observed crop (all hypotheses of 
 one crop, so they are compared on equal box areas). Lower is better:
 - ``loss``: the fitting loss itself (weighted L_p + L_b + L_m + L_d + L_dim); free, since the
   hypothesis renders give every term.
+- ``image``: only the terms that compare the render with the image (weighted L_p + L_m + L_b):
+  the size, ground and depth terms barely differ between a car and the same car turned round,
+  and the depth map's noise in L_d drowns what the image terms tell;
 - ``ssim``: 1 - SSIM (scikit-image) between the render over black and the observed crop
   masked by the foreground.
 LPIPS needs backbone weights that cannot be downloaded here, so it is not offered.

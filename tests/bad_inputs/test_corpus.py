@@ -161,7 +161,7 @@ CASES = {
     "fit: bad device": lambda r: (fit_kitti, fit_argv(fit_inputs(r), **{"--device": "tpu"}), "--device must be cpu or cuda, got 'tpu'", [r / "fit_out"]),
     "fit: detections missing": lambda r: (fit_kitti, fit_argv(fit_inputs(r), **{"--detections": r / "none.json"}), "no such file or folder", [r / "fit_out"]),
     "fit: bad config value": lambda r: (fit_kitti, fit_argv(fit_inputs(r), **{"--config": yaml_file(r, "scorer: lpips\n")}),
-                                        "scorer must be one of loss, ssim, got 'lpips'", [r / "fit_out"]),
+                                        "scorer must be one of loss, image, ssim, got 'lpips'", [r / "fit_out"]),
     # lidar-depth
     "lidar: no velodyne": lambda r: (lidar_depth, ["--kitti-root", str(r), "--out", str(r / "d")], "no such folder", [r / "d"]),
     "lidar: no scans": lambda r: (lidar_depth, ["--kitti-root", str(velodyne_without_scans(r)), "--out", str(r / "d")], "velodyne/ holds no .bin scans", [r / "d"]),
