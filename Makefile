@@ -46,7 +46,7 @@ demo: setup
 	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/synth-kitti --out $(OUT)/demo/synth --frames 4 --seed 7 --cars $(OUT)/demo/cars --noise default
 	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/fit-kitti --kitti-root $(OUT)/demo/synth/training --split $(OUT)/demo/synth/ImageSets/val.txt \
 	  --detections $(OUT)/demo/synth/training/detections.json --depth $(OUT)/demo/synth/training/depth \
-	  --out $(OUT)/demo/fit --viz --overwrite --config configs/fit_demo.yaml
+	  --out $(OUT)/demo/fit --viz --overwrite
 	$(VENV)/bin/eval-kitti --gt $(OUT)/demo/synth/training/label_2 --pred $(OUT)/demo/fit/data --split $(OUT)/demo/synth/ImageSets/val.txt \
 	  --iou 0.7 0.5 --json $(OUT)/demo/eval.json --plot $(OUT)/demo/eval_plots
 	MONODR_WEIGHTS=bundled MONODR_OUTPUTS=$(OUT)/demo/notebook PYOPENGL_PLATFORM=osmesa $(PY) -c "import nbclient, nbformat; \

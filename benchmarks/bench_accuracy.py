@@ -136,7 +136,7 @@ def main() -> None:
     parser.add_argument("--depth-kinds", nargs="+", default=["metric"], choices=["metric", "inverse-relative"],
                         help="depth inputs under default noise: metric (the preset run) and/or inverse-relative (see above)")
     parser.add_argument("--weights", type=Path)
-    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "fit_demo.yaml", help="base fit config (default: paper + median depth init + road calibration)")
+    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "fit.yaml", help="base fit config (default: paper + median depth init + road calibration)")
     parser.add_argument("--shard", default="0/1")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--make-sets-only", action="store_true", help="only make the synth-kitti sets (run this once before starting shards)")

@@ -156,7 +156,7 @@ def latent_fit(decoder: Decoder, views, index: int, extent: torch.Tensor, fit_vi
     """Shape latent alone (texture unused) fitted to silhouettes at ``fit_views``; IoU at ``test_views``.
 
     The latent starts from an N(0, 0.01) draw (the paper's), rescaled to ``init_norm`` when that
-    is > 0 (fit-kitti's ``shape_init_norm``; 1 in ``configs/fit_demo.yaml``).
+    is > 0 (fit-kitti's ``shape_init_norm``; 1 in ``configs/fit.yaml``).
     """
     def cameras(cols):
         cols = torch.tensor(cols)

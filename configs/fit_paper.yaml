@@ -27,6 +27,7 @@ road_plane: level             # level: camera_height straight down; fitted: the 
 yaw_init_std: 0.1             # h_sin, h_cos ~ N(0, 0.1)
 latent_init_std: 0.01         # shape and texture latents ~ N(0, 0.01), projected onto the sphere
 shape_init_norm: 0.0          # 0: keep the draw (the paper); > 0: the shape latent starts at this norm (fit/fitter.py)
+texture_init_norm: 0.0        # the same for the texture latent (0: the draw as it is; 1 measured no better, RESULTS.md)
 hypotheses: [h, h+15, h-15, "-h", random]   # add h+180 for the front / back ambiguity
 scorer: loss                  # loss (the fitting loss itself), image (L_p + L_m + L_b only) or ssim
 hypothesis_scale: 0.5         # hypotheses are scored on the crops at this fraction of crop_size (1: full)

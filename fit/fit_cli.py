@@ -66,7 +66,7 @@ from data_tools.command_line import CommandParser, CommandError, check_output_fo
 
 from .run_folder import frame_done, write_frame  # noqa: F401  (benchmarks import them from here)
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "fit_paper.yaml"
+DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "fit.yaml"
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -83,7 +83,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--depth-scale", type=float, help="multiply stored depth values by this (metres per unit; e.g. 0.001 for mm)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--weights", type=Path, help="decoder weights (.safetensors with its .json; default: the bundled prior)")
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="YAML fit config (default: configs/fit_paper.yaml)")
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="YAML fit config (default: configs/fit.yaml, the best measured; configs/fit_paper.yaml: the paper's)")
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     parser.add_argument("--shard", default=None, help="I/N: fit only every N-th frame starting at I (0 <= I < N)")
     parser.add_argument("--max-frames", type=int, help="fit at most this many frames of this shard now (a rerun fits the rest)")

@@ -122,7 +122,7 @@ def test_sample_crops_matches_integer_crops():
 def test_fit_config_strict(tmp_path):
     assert load_fit_config(ROOT / "configs" / "fit_paper.yaml") == FitConfig()
     bad = tmp_path / "bad.yaml"
-    for text, message in (("stpes: 3\n", "unknown key 'stpes'"), ("scorer: lpips\n", "scorer must be one of loss, ssim"),
+    for text, message in (("stpes: 3\n", "unknown key 'stpes'"), ("scorer: lpips\n", "scorer must be one of loss, image, ssim"),
                           ("hypotheses: [random]\n", "hypotheses must start with 'h'"), ("steps: many\n", "steps must be an int >= 0")):
         bad.write_text(text)
         with pytest.raises(ValueError, match=message):

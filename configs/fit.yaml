@@ -1,4 +1,7 @@
-# make demo: the paper's settings, starting depth from the depth map (measured better; see RESULTS.md).
+# fit-kitti's default: the configuration the accuracy benchmark measures best on data it was
+# not tuned on (benchmarks/RESULTS.md). Beyond the paper: the start from the depth map
+# (depth_init: median), the road calibration of the depth map, the ground term, and the shape
+# latent started on the unit sphere. configs/fit_paper.yaml holds the paper's own settings.
 steps: 150                    # the paper's 150 steps
 learning_rate: 0.03
 betas: [0.5, 0.9]
@@ -26,6 +29,7 @@ road_plane: level             # synth-kitti roads are level; on real KITTI prefe
 yaw_init_std: 0.1             # h_sin, h_cos ~ N(0, 0.1)
 latent_init_std: 0.01         # shape and texture latents ~ N(0, 0.01), projected onto the sphere
 shape_init_norm: 1.0          # start the shape latent on the unit sphere: steady shape steps (fit/fitter.py, RESULTS.md)
+texture_init_norm: 0.0        # the same for the texture latent (0: the draw as it is; 1 measured no better, RESULTS.md)
 hypotheses: [h, h+15, h-15, "-h", random]   # add h+180 for the front / back ambiguity
 scorer: loss                  # loss (the fitting loss itself), image (L_p + L_m + L_b only) or ssim
 hypothesis_scale: 0.5         # hypotheses are scored on the crops at this fraction of crop_size (1: full)
