@@ -129,7 +129,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=200)
     parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "accuracy")
-    parser.add_argument("--noise", nargs="+", default=["none", "default", "harsh"])
+    parser.add_argument("--noise", nargs="+", default=["none", "default", "harsh"],
+                        help="synth-kitti noise presets, one run each; 'family' stands for the whole depth-robustness family "
+                             "(data_tools.noise.DEPTH_FAMILY: other depth error structures at about default's abs-rel)")
     parser.add_argument("--ablations", nargs="*", metavar="NAME",
                         help="run the paper's switches under default noise: all of them, or only those named (e.g. 'random shapes' cuboids)")
     parser.add_argument("--ablation-frames", type=int, default=50)
@@ -150,6 +152,9 @@ def main() -> None:
     for p in decoder.parameters():
         p.requires_grad_(False)
     base = load_fit_config(args.config)
+    from data_tools.noise import DEPTH_FAMILY
+
+    args.noise = [name for entry in args.noise for name in (DEPTH_FAMILY if entry == "family" else [entry])]
     runs = [(f"noise {n}", n, base, args.frames, "metric") for n in args.noise]
     runs += [(f"depth {kind} (default noise)", "default", base, args.frames, kind) for kind in args.depth_kinds if kind != "metric"]
     if args.ablations is not None:

@@ -18,6 +18,10 @@ noise:
     far_metres: 60.0
     far_dropout: 0.5         # share of pixels beyond far_metres left invalid
     pixel_sigma: 0.02
+    object_sigma: 0.0        # each object's own relative depth offset (needs the instance map)
+    scale_bias: 0.0          # a further per-frame scale, uniform in 1 +- scale_bias
+    hole_fraction: 0.0       # share of the image in 8 x 8 holes without depth
+    sparse_fraction: 1.0     # < 1: only this random share of the pixels keeps depth (LiDAR-like)
   detector:                  # an instance segmenter
     mask_px: 2               # erosion / dilation
     box_jitter: 0.03         # of the box size

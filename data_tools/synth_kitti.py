@@ -325,7 +325,7 @@ def render_frame(models: list[CarModel], kinds: list[str], rng: np.random.Genera
             boxes.append(np.array([xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5], dtype=np.float64))
             scores.append(float(rng.uniform(0.05, 0.5)))
     labels = _labels(rows)
-    depth = noisy_depth(depth_gt, noise.depth, rng)
+    depth = noisy_depth(depth_gt, noise.depth, rng, instances)
     return Frame(
         image=rgb.astype(np.uint8), depth_gt=depth_gt.astype(np.float32), depth=depth, labels=labels,
         masks=np.array(masks, dtype=bool).reshape(-1, height, width), boxes=np.array(boxes, dtype=np.float64).reshape(-1, 4),

@@ -25,6 +25,7 @@ from pathlib import Path
 
 from .command_line import CommandParser, CommandError, atomic_write, atomic_write_bytes, command, existing_file, writable_folder
 from .config_file import read_yaml
+from .noise import DEPTH_FAMILY, PRESETS
 
 import numpy as np
 from tqdm import tqdm
@@ -109,7 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cars", type=Path, help="ShapeNet-layout car folder (default: 40 procedural cars made in OUT/cars)")
     parser.add_argument("--config", type=Path, help="YAML with 'scene' and 'noise' sections overriding the defaults; "
                         "configs/synth_kitti.yaml lists every field (unknown keys are errors)")
-    parser.add_argument("--noise", default="default", choices=["none", "default", "harsh"], help="imperfection preset (default: default)")
+    parser.add_argument("--noise", default="default", choices=sorted(PRESETS), metavar="PRESET",
+                        help="imperfection preset: none, default (the default), harsh, or one of the depth-robustness family "
+                             f"({', '.join(DEPTH_FAMILY)}: other depth error structures at about default's abs-rel, default detector)")
     args = parser.parse_args(argv)
     if args.frames < 1:
         parser.error(f"--frames must be >= 1, got {args.frames}")

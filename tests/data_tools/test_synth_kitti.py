@@ -197,3 +197,52 @@ def test_rerun_into_its_own_folder_cleans_stale_frames(synth, tmp_path):
     assert synth_main(["--out", str(out), "--frames", "1", "--seed", "1", "--noise", "none", "--cars", str(cars)]) == 0
     assert sorted(p.name for p in (out / "training" / "image_2").iterdir()) == ["000000.png"]
     assert read_frame_ids(out / "ImageSets" / "val.txt") == ["000000"]
+
+
+def test_depth_family_errors_have_their_structure():
+    from dataclasses import replace
+
+    from data_tools.noise import DEPTH_FAMILY, PRESETS, DepthNoise
+
+    exact = DepthNoise(scale_sigma=0.0, field_sigma=0.0, pixel_sigma=0.0, far_dropout=0.0, bleed_px=0)
+    scene = np.full((32, 48), 30.0, np.float32)
+    instances = np.zeros(scene.shape, np.int32)
+    scene[8:20, 8:20], instances[8:20, 8:20] = 10.0, 1
+    scene[10:24, 28:44], instances[10:24, 28:44] = 15.0, 2
+    # Per-object offsets: one factor per object, the background untouched.
+    out = noisy_depth(scene, replace(exact, object_sigma=0.05), np.random.default_rng(0), instances)
+    ratio = out / scene
+    assert np.array_equal(out[instances == 0], scene[instances == 0])
+    for k in (1, 2):
+        assert np.ptp(ratio[instances == k]) < 1e-6 and abs(ratio[instances == k][0] - 1) < 0.2
+    assert ratio[instances == 1][0] != ratio[instances == 2][0]
+    with pytest.raises(ValueError, match="object_sigma needs instances"):
+        noisy_depth(scene, replace(exact, object_sigma=0.05), np.random.default_rng(0))
+    # A frame-wide scale within the bound.
+    out = noisy_depth(scene, replace(exact, scale_bias=0.1), np.random.default_rng(1))
+    assert np.ptp(out / scene) < 1e-6 and 0.9 <= (out / scene)[0, 0] <= 1.1
+    # Holes come in 8 x 8 blocks; a sparse map keeps its share of pixels, exactly.
+    holes = noisy_depth(scene, replace(exact, hole_fraction=0.3), np.random.default_rng(2)) == 0
+    blocks = holes.reshape(4, 8, 6, 8).transpose(0, 2, 1, 3).reshape(24, 64)
+    assert 0 < holes.mean() < 0.7 and ((blocks.all(axis=1)) | (~blocks.any(axis=1))).all()
+    big = np.full((200, 300), 20.0, np.float32)
+    sparse = noisy_depth(big, replace(exact, sparse_fraction=0.05), np.random.default_rng(3))
+    assert 0.04 < (sparse > 0).mean() < 0.06 and np.array_equal(sparse[sparse > 0], big[sparse > 0])
+    # The three presets draw nothing new: passing the instance map changes none of them.
+    for name in ("default", "harsh"):
+        with_map = noisy_depth(scene, PRESETS[name].depth, np.random.default_rng(4), instances)
+        assert np.array_equal(with_map, noisy_depth(scene, PRESETS[name].depth, np.random.default_rng(4)))
+    assert set(DEPTH_FAMILY) <= set(PRESETS) and all(PRESETS[n].detector == PRESETS["default"].detector for n in DEPTH_FAMILY)
+
+
+DEFAULT_SUM, DEFAULT_ZEROS = 23987.14, 60  # recorded before the depth family's fields existed
+
+
+def test_default_depth_noise_is_unchanged():
+    # A known answer recorded from the default preset on a small scene (seed 0): the depth
+    # family's new fields must leave the presets' maps as they were.
+    from data_tools.noise import PRESETS
+
+    scene = np.linspace(5.0, 70.0, 24 * 32, dtype=np.float32).reshape(24, 32)
+    out = noisy_depth(scene, PRESETS["default"].depth, np.random.default_rng(0))
+    assert round(float(out.sum()), 2) == DEFAULT_SUM and int((out == 0).sum()) == DEFAULT_ZEROS
