@@ -57,6 +57,11 @@ class EvalResult:
         per_class = {cls: {**self.ap[cls], "P41": self.curves[cls]} for cls in self.ap}
         return next(iter(per_class.values())) if len(per_class) == 1 else per_class
 
+    def small_levels(self, cls: str) -> list[str]:
+        """The difficulty levels of ``cls`` with fewer than ``MEANINGFUL_GT`` ground-truth objects,
+        where AP|R40's 40 recall points cannot all be reached."""
+        return [name for name, count in zip(DIFFICULTIES, self.gt_counts.get(cls, [])) if count < MEANINGFUL_GT]
+
     def table(self) -> str:
         lines = []
         for cls, metrics in self.ap.items():
@@ -70,7 +75,7 @@ class EvalResult:
             counts = self.gt_counts.get(cls)
             if counts:
                 lines.append(f"  ground-truth objects easy / mod / hard: {' / '.join(str(c) for c in counts)}")
-                few = [name for name, count in zip(DIFFICULTIES, counts) if count < MEANINGFUL_GT]
+                few = self.small_levels(cls)
                 if few:
                     lines.append(f"  note: {', '.join(few)} ha{'s' if len(few) == 1 else 've'} fewer than {MEANINGFUL_GT} "
                                  "ground-truth objects: AP|R40 samples recall at 40 points and is not meaningful there")

@@ -24,7 +24,6 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
 
 from data_tools.command_line import atomic_write_text
 
@@ -117,7 +116,7 @@ def _kitti_section(result, folder: Path, out: Path) -> str:
     counts = result.gt_counts.get("Car", [])
     if counts:
         parts.append(f"<p>ground-truth cars easy / moderate / hard: {' / '.join(map(str, counts))}</p>")
-        few = [name for name, count in zip(DIFFICULTIES, counts) if count < MEANINGFUL_GT]
+        few = result.small_levels("Car")
         if few:
             parts.append(f'<p class="warn">{", ".join(few)}: fewer than {MEANINGFUL_GT} ground-truth cars; AP|R40 samples recall at '
                          "40 points and is not meaningful there.</p>")

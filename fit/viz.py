@@ -112,7 +112,6 @@ def draw_legend(picture: np.ndarray, entries: list[tuple[str, tuple]]) -> None:
 def overlay_picture(inputs, fit, decoder, truth=None) -> np.ndarray:
     """(H, W, 3) uint8 RGB: the fitted renders over the image, each fitted car's 3D box (red, front
     face crossed), the ground-truth boxes when given (green; DontCare regions shaded), a legend."""
-    import cv2
 
     picture = (overlay(inputs, fit, decoder) * 255).round().astype(np.uint8)
     legend = [("fitted car: render and 3D box, X marks the front", FIT_COLOUR)]

@@ -79,3 +79,14 @@ def two_cars(decoder, seed: int = 0) -> list[dict]:
         {"location": [-2.5, 1.6, 12.0], "dims": [1.5, 1.65, 4.0], "alpha": 0.6, "shape": torch.randn(dim, generator=generator), "texture": torch.randn(dim, generator=generator)},
         {"location": [3.0, 1.6, 17.0], "dims": [1.45, 1.6, 3.7], "alpha": -2.2, "shape": torch.randn(dim, generator=generator), "texture": torch.randn(dim, generator=generator)},
     ]
+
+
+def write_frames(folder: Path, decoder, count: int, cars_in=lambda k: 2) -> list[str]:
+    """Frames 000000 .. of ``decoder``'s own cars (``cars_in(k)`` of ``two_cars`` in frame k) in
+    KITTI layout under ``folder`` (``write_frame``); returns the frame ids."""
+    ids = []
+    for k in range(count):
+        inputs, labels = make_frame(decoder, two_cars(decoder, seed=k)[: cars_in(k)], frame_id=f"{k:06d}", seed=k)
+        write_frame(folder, inputs, labels)
+        ids.append(inputs.frame_id)
+    return ids

@@ -15,7 +15,7 @@ from fit.fit_cli import main
 from prior.decoder import Decoder, DecoderConfig
 from prior.weights import save_decoder
 
-from .synthetic_frame import make_frame, two_cars, write_frame
+from .synthetic_frame import write_frames
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = DecoderConfig(texture_size=16, texture_widths=(8, 8, 4), shape_widths=(32, 64))
@@ -27,11 +27,7 @@ def dataset(tmp_path_factory):
     torch.manual_seed(0)
     decoder = Decoder(SMALL).eval()
     weights = save_decoder(decoder, root / "decoder.safetensors")
-    ids = []
-    for k in range(4):
-        inputs, labels = make_frame(decoder, two_cars(decoder, seed=k)[: 1 + k % 2], frame_id=f"{k:06d}", seed=k)
-        write_frame(root / "training", inputs, labels)
-        ids.append(inputs.frame_id)
+    ids = write_frames(root / "training", decoder, 4, lambda k: 1 + k % 2)
     (root / "val.txt").write_text("".join(f"{i}\n" for i in ids))
     (root / "fast.yaml").write_text(yaml.safe_dump({"steps": 3}))
     return root, weights

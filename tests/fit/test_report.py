@@ -3,7 +3,6 @@ import json
 import shutil
 import subprocess
 
-import numpy as np
 import pytest
 import torch
 import yaml
@@ -13,7 +12,7 @@ from fit.report_cli import main as fit_report
 from prior.decoder import Decoder, DecoderConfig
 from prior.weights import save_decoder
 
-from .synthetic_frame import make_frame, two_cars, write_frame
+from .synthetic_frame import write_frames
 
 SMALL = DecoderConfig(grid_size=4, texture_size=8, texture_widths=(4, 4), shape_widths=(8,))
 BROWSERS = ("chromium-headless-shell", "chromium")
@@ -26,9 +25,7 @@ def run(tmp_path_factory):
     torch.manual_seed(0)
     decoder = Decoder(SMALL).eval()
     weights = save_decoder(decoder, root / "w.safetensors")
-    for k in range(2):
-        inputs, labels = make_frame(decoder, two_cars(decoder, seed=k), frame_id=f"{k:06d}", seed=k)
-        write_frame(root / "kitti", inputs, labels)
+    write_frames(root / "kitti", decoder, 2)
     (root / "val.txt").write_text("000000\n000001\n")
     (root / "fast.yaml").write_text(yaml.safe_dump({"steps": 2}))
     out = root / "out"
