@@ -255,10 +255,13 @@ def main(argv: list[str] | None = None) -> int:
     from .report import build_report
 
     truth = args.kitti_root / "label_2"
-    report = build_report(out, truth if truth.is_dir() else None)
     print(f"{summary['frames']} of {summary['frames_in_split']} frames fitted in {out} (all shards), {summary['cars']} cars, "
           f"{summary['seconds_per_frame'] or 0:.1f} s a frame, {summary['failures']} failed; labels in {out / 'data'}")
-    print(f"report: {report}")
+    try:
+        print(f"report: {build_report(out, truth if truth.is_dir() else None)}")
+    except Exception as error:  # the labels are written; a report that fails must not hide them
+        print(f"fit-kitti: warning: no report ({type(error).__name__}: {error}); please report it. fit-report {out} retries",
+              file=sys.stderr)
     if failed or summary["failures"]:
         print(f"failed frames are listed in {out / 'errors.jsonl'}", file=sys.stderr)
         return 1
