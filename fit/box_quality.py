@@ -21,6 +21,11 @@ from .box_overlap import ground_overlap
 DIMENSIONS = ("height", "width", "length")
 
 
+def heading_error(fit_ry, true_ry):
+    """``|wrap(fit_ry - true_ry)|`` in radians, in [0, pi]; arrays or floats alike."""
+    return np.abs(np.remainder(np.asarray(fit_ry) - np.asarray(true_ry) + np.pi, 2 * np.pi) - np.pi)
+
+
 @dataclass(frozen=True)
 class Matches:
     """Matched cars over a set of frames, (N,) or (N, 3) float64 arrays: ``frame`` ids, ``true_ry``,
@@ -41,7 +46,7 @@ class Matches:
     @property
     def heading_error(self) -> np.ndarray:
         """(N,) radians in [0, pi]."""
-        return np.abs(np.remainder(self.fit_ry - self.true_ry + np.pi, 2 * np.pi) - np.pi)
+        return heading_error(self.fit_ry, self.true_ry)
 
 
 def match_cars(truth, fitted, min_overlap: float = 0.5, max_depth: float | None = None) -> list[tuple[int, int, float]]:
@@ -120,4 +125,4 @@ def quality_table(matches: Matches, pin_tolerance: float = 0.01) -> dict:
     return table
 
 
-__all__ = ["DIMENSIONS", "Matches", "collect_matches", "match_cars", "pinned_fraction", "quality_table"]
+__all__ = ["DIMENSIONS", "Matches", "collect_matches", "heading_error", "match_cars", "pinned_fraction", "quality_table"]

@@ -214,14 +214,15 @@ def main(argv: list[str] | None = None) -> int:
     later = f", {len(remaining) - len(todo)} left for a later run" if len(todo) < len(remaining) else ""
     print(f"{len(frame_ids)} frames in the split, {len(mine)} in this shard: {len(mine) - len(remaining)} already done, "
           f"{len(todo)} to fit now{later}")
-    redraw = [f for f in mine if f not in remaining and not viz_done(out, f)] if args.viz else []
+    to_fit = set(remaining)
+    redraw = [f for f in mine if f not in to_fit and not viz_done(out, f)] if args.viz else []
     failed = 0
     bar = tqdm(redraw + todo, desc="fit-kitti", unit="frame", disable=args.no_progress)
     started = time.perf_counter()
     for count, frame_id in enumerate(bar, start=1):
         try:
             inputs = load_frame(args.kitti_root, frame_id, detections, depth, config.camera_height)
-            if frame_id in remaining:
+            if frame_id in to_fit:
                 start = time.perf_counter()
                 fit = fit_frame(inputs, decoder, config, args.device)
                 dropped = dropped_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)

@@ -140,13 +140,13 @@ def _quality_section(quality: dict) -> str:
 
 def _frame_matches(truth, labels):
     """(missed true cars, spurious fits, flips, {fit index: (iou, heading error deg)}) of one frame."""
-    from .box_quality import match_cars
+    from .box_quality import heading_error, match_cars
 
     pairs = match_cars(truth, labels, 0.5)
     by_fit = {}
     flips = 0
     for i, j, iou in pairs:
-        error = abs((labels.rotation_y[j] - truth.rotation_y[i] + math.pi) % (2 * math.pi) - math.pi)
+        error = float(heading_error(labels.rotation_y[j], truth.rotation_y[i]))
         flips += error > math.pi / 2
         by_fit[j] = (iou, math.degrees(error))
     cars = int((truth.type == "Car").sum()) if len(truth) else 0
