@@ -132,13 +132,12 @@ def frame_done(out: Path, frame_id: str) -> bool:
 
 
 def write_frame(out: Path, fit, seconds: float, dropped: list | None = None) -> None:
-    """A fitted frame's JSON record, then its labels; a failure recorded earlier is removed."""
+    """A fitted frame's JSON record, then its labels (into the ``data/`` and ``frames/`` that
+    ``claim`` makes); a failure recorded earlier is removed."""
     from data_tools.kitti import write_labels
 
     record = {"frame": fit.frame_id, "seconds": seconds, "cars": fit.cars, "dropped": dropped or [], "timings": fit.timings}
     # The JSON goes first: a frame counts as done only once its label file exists too.
-    (out / "frames").mkdir(parents=True, exist_ok=True)
-    (out / "data").mkdir(exist_ok=True)
     atomic_write_text(out / "frames" / f"{fit.frame_id}.json", json.dumps(finite_json(record), indent=1, allow_nan=False))
     write_labels(out / "data" / f"{fit.frame_id}.txt", fit.labels)
     stale = out / "errors" / f"{fit.frame_id}.json"
@@ -151,7 +150,6 @@ def record_error(out: Path, frame_id: str, message: str, details: str | None = N
     record = {"frame": frame_id, "error": message}
     if details:
         record["traceback"] = details
-    (out / "errors").mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "errors" / f"{frame_id}.json", json.dumps(record))
 
 
