@@ -71,6 +71,8 @@ class FitConfig:
     hypotheses: tuple[str, ...] = ("h", "h+15", "h-15", "-h", "random")
     scorer: str = "loss"
     hypothesis_scale: float = 0.5
+    hypothesis_warmup: int = 0
+    hypothesis_every: int = 1
     shapes: str = "optimise"
     confidence: str = "full"
     confidence_mask: float = 0.1
@@ -84,7 +86,7 @@ class FitConfig:
             if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
                 raise ValueError(f"{name} must be a list, got {value!r}")
             object.__setattr__(self, name, tuple(value))
-        for name in ("steps", "seed"):
+        for name in ("steps", "seed", "hypothesis_warmup", "hypothesis_every"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"{name} must be an int >= 0, got {value!r}")

@@ -296,9 +296,16 @@ class FrameFitter:
         radius = self.yaw.norm(dim=1).clamp(min=1e-6)
         self.yaw.copy_(torch.stack([torch.sin(alpha), torch.cos(alpha)], dim=1) * radius[:, None])
 
-    def step(self) -> CarLosses:
+    def scores_hypotheses(self, step: int) -> bool:
+        """Whether step ``step`` (0-based) tries the rotation hypotheses: every step of the first
+        ``hypothesis_warmup``, then every ``hypothesis_every``-th (0: never)."""
+        every = self.config.hypothesis_every
+        return step < self.config.hypothesis_warmup or (every > 0 and step % every == 0)
+
+    def step(self, index: int = 0) -> CarLosses:
         unit, textures = self._decode()
-        self._choose_hypotheses(unit, textures, self.boxes())
+        if self.scores_hypotheses(index):
+            self._choose_hypotheses(unit, textures, self.boxes())
         boxes = self.boxes()
         losses, _ = self._render_and_losses(unit, textures, boxes, boxes.ry, 1)
         start = time.perf_counter()
@@ -312,8 +319,8 @@ class FrameFitter:
         started = time.perf_counter()
         if not self.num_cars:
             return FrameFit(self.inputs.frame_id, Labels(), [], {"total": time.perf_counter() - started})
-        for _ in range(self.config.steps):
-            self.step()
+        for index in range(self.config.steps):
+            self.step(index)
         with torch.no_grad():
             unit, textures = self._decode()
             boxes = self.boxes()
