@@ -36,7 +36,7 @@ $(STAMP): pyproject.toml
 	[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -e '.[test,train,notebook]'
 	$(PY) -m pip install -q --no-deps PyOpenGL==3.1.10
 	$(PY) -c "import torch, pyrender, OpenGL; print('[setup] torch', torch.__version__, '| PyOpenGL', OpenGL.__version__)"
 	touch $(STAMP)

@@ -1,40 +1,58 @@
-# fit-kitti's default: the configuration the accuracy benchmark measures best on data it was
-# not tuned on (benchmarks/RESULTS.md). Beyond the paper: the start from the depth map
-# (depth_init: median), the road calibration of the depth map, the ground term, and the shape
-# latent started on the unit sphere. configs/fit_paper.yaml holds the paper's own settings.
-steps: 150                    # the paper's 150 steps
+# fit-kitti's base config: every key at its default (fit.config.FitConfig), each documented
+# once here. Other configs list only what they change; `fit-kitti --set key=value` changes one
+# key. These are the settings the accuracy benchmark measures best on frames it was not tuned
+# on (benchmarks/RESULTS.md). docs/method.md says what each choice beyond the paper does.
+
+# --- optimiser: Adam over every car's variables, all cars of a frame together
+steps: 150                    # Adam iterations per frame
 learning_rate: 0.03
 betas: [0.5, 0.9]
-pixel_weight: 1.0             # lambda_p, L_p colour L1 (render composited over the observed crop)
-box_weight: 1.0               # lambda_b, L_b = max(1 - IoU - box_margin, 0)
-mask_weight: 1.0              # lambda_m, L_m = 1 - IoU with the union of the frame's masks
-depth_weight: 0.2             # lambda_d, L_d depth L1 on foreground x rendered pixels
+
+# --- losses: total = sum of weight * term per car (fit/losses.py); a weight of 0 turns a term off
+pixel_weight: 1.0             # lambda_p, L_p: colour L1, the render composited over the observed crop
+box_weight: 1.0               # lambda_b, L_b = max(1 - IoU(rendered box, detection box) - box_margin, 0)
+mask_weight: 1.0              # lambda_m, L_m = 1 - soft IoU with the union of the frame's masks
+depth_weight: 0.2             # lambda_d, L_d: depth L1 on foreground x rendered pixels
 dimension_weight: 0.1         # lambda_dim, weight of the size prior L_dim
-dimension_prior: l1           # l1: the paper's L1 to the mean dimensions (metres); gaussian: 0.5 sum(((d - mean) / std)^2)
 ground_weight: 5.0            # lambda_g, L_g: distance of the box bottom from the road (not in the paper)
+dimension_prior: l1           # l1: the paper's L1 to mean_dims (metres); gaussian: 0.5 sum(((d - mean) / std)^2)
 box_margin: 0.1               # t_b
+
+# --- crops and detections
 crop_size: [64, 64]           # H_c, W_c: every car is rendered straight into its own crop
 crop_margin: 0.15             # the crop is the detection box grown by this fraction per side
 min_height: 20.0              # detections shorter than this (px) are dropped
 border: 1.0                   # detections within this many px of the image border are dropped
-mean_depth: 28.01             # mu_z, KITTI train cars
+
+# --- priors of the parameterisation (KITTI train cars)
+mean_depth: 28.01             # mu_z, metres
 std_depth: 16.32              # sigma_z
 mean_dims: [1.53, 1.63, 3.88] # h, w, l metres
 std_dims: [0.14, 0.10, 0.43]
-depth_init: median            # start from the depth map (the demo shows the better default)
-depth_init_offset: 1.0        # metres from the visible surface to the box's bottom centre (median init)
-depth_calibration: road       # divide each car's depth by the map's error on the road below it (fit/road.py)
-camera_height: 1.65           # metres above the road
-road_plane: level             # synth-kitti roads are level; on real KITTI prefer fitted (RESULTS.md)
-yaw_init_std: 0.1             # h_sin, h_cos ~ N(0, 0.1)
-latent_init_std: 0.01         # shape and texture latents ~ N(0, 0.01), projected onto the sphere
-shape_init_norm: 1.0          # start the shape latent on the unit sphere: steady shape steps (fit/fitter.py, RESULTS.md)
-texture_init_norm: 0.0        # the same for the texture latent (0: the draw as it is; 1 measured no better, RESULTS.md)
-hypotheses: [h, h+15, h-15, "-h", random]   # add h+180 for the front / back ambiguity
+
+# --- start
+depth_init: median            # mean: the paper's mu_z; median: the depth map inside the mask + depth_init_offset
+depth_init_offset: 1.0        # metres from the visible surface to the box's bottom centre (median start)
+yaw_init_std: 0.1             # h_sin, h_cos ~ N(0, yaw_init_std)
+latent_init_std: 0.01         # shape and texture latents ~ N(0, latent_init_std), projected onto the sphere
+shape_init_norm: 1.0          # > 0: the shape latent starts at this norm (same direction); 0 keeps the draw
+texture_init_norm: 0.0        # the same for the texture latent
+
+# --- rotation hypotheses, tried on the steps named below; the best sets each car's angle
+hypotheses: [h, h+15, h-15, "-h", random]   # h+180 adds the front / back turn
 scorer: loss                  # loss (the fitting loss itself), image (L_p + L_m + L_b only) or ssim
 hypothesis_scale: 0.5         # hypotheses are scored on the crops at this fraction of crop_size (1: full)
-shapes: optimise              # optimise, random (frozen random latents) or cuboid
-confidence: full              # full, silhouette, protrusion or none
+hypothesis_warmup: 0          # every step below this one tries the hypotheses ...
+hypothesis_every: 1           # ... and after it every this-many-th step (0: none after the warm-up)
+
+# --- road and depth map
+depth_calibration: road       # none; road: divide each car's depth by the map's error on the road below it
+camera_height: 1.65           # metres above the road (KITTI's rig)
+road_plane: level             # level: camera_height straight down; fitted: a plane fitted to the near road
+
+# --- shapes, confidence, renderer, randomness
+shapes: optimise              # optimise; random: frozen random latents; cuboid: the undeformed box
+confidence: full              # full, silhouette, protrusion or none (fit/confidence.py)
 confidence_mask: 0.1          # alpha_m
 confidence_protrusion: 0.03   # alpha_b
 sigma: 0.5                    # silhouette softness, pixels of the crop

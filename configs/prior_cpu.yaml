@@ -1,7 +1,7 @@
-# The CPU-size prior (the bundled weights): T = 16 textures, small widths. The bundled run:
-# 6000 steps through the encoder at a constant rate, then 2500 with free latents while the
-# rate decays (prior/weights/README.md).
-# Decoder forward + backward for 6 cars ~13 ms on 2 cores (benchmarks/bench_prior.py).
+# train-prior's base config: every key at its default (prior.train.TrainConfig), the CPU-size
+# prior of the bundled weights: T = 16 textures, small widths; 6000 steps through the encoder at
+# a constant rate, then 2500 with free latents while the rate decays (prior/weights/README.md).
+# Other configs list only what they change; `train-prior --set key=value` changes one key.
 decoder:
   latent_size: 8
   grid_size: 17

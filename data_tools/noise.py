@@ -6,12 +6,12 @@ can be overridden from a YAML file that loads strictly (an unknown key is an err
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
-from .config_file import require_number
+from .config_file import check_keys, require_number
 
 
 @dataclass(frozen=True)
@@ -103,14 +103,6 @@ PRESETS = {
 }
 
 
-def _strict(cls, values: dict, where: str):
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
-    return values
-
-
 def noise_from_dict(preset: str, overrides: dict | None) -> NoiseConfig:
     """The preset with ``overrides`` ({"depth": {...}, "detector": {...}}) applied strictly."""
     if preset not in PRESETS:
@@ -118,7 +110,7 @@ def noise_from_dict(preset: str, overrides: dict | None) -> NoiseConfig:
     config = PRESETS[preset]
     if not overrides:
         return config
-    _strict(NoiseConfig, overrides, "noise")
+    check_keys(overrides, NoiseConfig, "noise")
     changes = {}
     for name, cls in (("depth", DepthNoise), ("detector", DetectorNoise)):
         if name in overrides:
@@ -127,7 +119,7 @@ def noise_from_dict(preset: str, overrides: dict | None) -> NoiseConfig:
                 changes[name] = None
                 continue
             base = getattr(config, name) or cls()
-            changes[name] = replace(base, **_strict(cls, part, f"noise.{name}"))
+            changes[name] = replace(base, **check_keys(part, cls, f"noise.{name}"))
     return replace(config, **changes)
 
 

@@ -17,12 +17,12 @@ ShapeNet-layout folder (procedural ones by default) stand in parked rows and in 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 import trimesh
 
-from .config_file import require_number
+from .config_file import check_keys, require_number
 from .kitti import Calibration, Labels
 from .noise import NoiseConfig, noisy_depth, noisy_mask
 from .offscreen import CV_TO_GL, OffscreenRenderer, intrinsics_camera, pyrender, pyrender_mesh
@@ -84,11 +84,7 @@ def _camera2_pose() -> np.ndarray:
 
 
 def scene_from_dict(values: dict | None) -> SceneConfig:
-    values = values or {}
-    known = {f.name for f in fields(SceneConfig)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"scene: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+    values = check_keys(values or {}, SceneConfig, "scene")
     if "lanes_per_side" in values:
         lanes = values["lanes_per_side"]
         if not isinstance(lanes, (list, tuple)):

@@ -1,28 +1,17 @@
-"""Every setting of the fitter: one frozen dataclass, loaded strictly from YAML.
+"""Every setting of the fitter: one frozen dataclass whose defaults are ``fit-kitti``'s.
 
-``configs/fit_paper.yaml`` holds the paper's values (and lists every key); any key can be
-overridden in another YAML file. Unknown keys and values of the wrong type are errors.
-Ablation switches (paper section "Ablation"): each loss weight (0 turns a loss off), ``shapes``
-(``optimise``, ``random``: frozen at a random latent, ``cuboid``: the undeformed box),
-``confidence`` (``full``, ``silhouette``, ``protrusion``, ``none``), ``depth_init`` (``mean``:
-the paper's mu_z, ``median``: the depth map inside the mask), ``scorer`` and ``hypotheses``.
-``depth_calibration: road`` (not in the paper) divides each car's depth by the local scale
-error of the depth map measured on the road below it (``fit.road``); ``ground_weight`` (not in
-the paper, 0 there) weights L_g, which keeps each car's bottom on that road (``fit.losses``);
-``road_plane`` (both uses): ``level`` (``camera_height`` straight down) or ``fitted`` (the
-normal fitted to the frame's near road, ``fit.road.fit_road_plane``). ``shape_init_norm`` (not in
-the paper, 0 there: the draw is kept as it is) rescales each car's initial shape latent to this
-norm; ``fit.fitter`` says why. ``dimension_prior`` (``l1``: the paper's L1 in metres;
-``gaussian``: half the squared distance in standard deviations, ``fit.losses.dimension_loss``)
-is the form of L_dim.
+``configs/fit.yaml`` lists and documents every key at its default; other configs list only
+what they change (``configs/fit_paper.yaml``: the paper's settings; ``configs/fit_kitti.yaml``:
+real KITTI frames) and ``fit-kitti --set key=value`` changes single keys. Unknown keys and
+values of the wrong type are errors. The ablation switches of the paper are the loss weights
+(0 turns a loss off), ``shapes``, ``confidence``, ``depth_init``, ``scorer`` and ``hypotheses``.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from data_tools.config_file import load_yaml_config, strict_from_dict
+from data_tools.config_file import load_yaml_config, require_number, strict_from_dict
 
 from .parameters import Priors
 
@@ -34,45 +23,64 @@ DEPTH_INITS = ("mean", "median")
 DEPTH_CALIBRATIONS = ("none", "road")
 ROAD_PLANES = ("level", "fitted")
 DIMENSION_PRIORS = ("l1", "gaussian")
+CHOICES = {"scorer": SCORERS, "shapes": SHAPES, "confidence": CONFIDENCES, "depth_init": DEPTH_INITS,
+           "depth_calibration": DEPTH_CALIBRATIONS, "road_plane": ROAD_PLANES, "dimension_prior": DIMENSION_PRIORS}
+NON_NEGATIVE = ("learning_rate", "pixel_weight", "box_weight", "mask_weight", "depth_weight", "dimension_weight", "ground_weight",
+                "box_margin", "crop_margin", "min_height", "border", "mean_depth", "std_depth", "depth_init_offset", "camera_height",
+                "yaw_init_std", "latent_init_std", "shape_init_norm", "texture_init_norm", "confidence_mask", "confidence_protrusion",
+                "sigma")
 
 
 @dataclass(frozen=True)
 class FitConfig:
-    """See ``configs/fit_paper.yaml`` for what each field means."""
+    """Every fitter setting; the defaults are ``fit-kitti``'s (``configs/fit.yaml`` documents each key).
 
+    Grouped by concern: the optimiser, the losses (``LOSS_WEIGHTS`` names the weights), the
+    crops and detections, the priors of the parameterisation, the start, the rotation
+    hypotheses, the road and the depth map, the shapes, the confidence, the renderer.
+    """
+
+    # optimiser
     steps: int = 150
     learning_rate: float = 0.03
     betas: tuple[float, float] = (0.5, 0.9)
+    # losses
     pixel_weight: float = 1.0
     box_weight: float = 1.0
     mask_weight: float = 1.0
     depth_weight: float = 0.2
     dimension_weight: float = 0.1
+    ground_weight: float = 5.0
     dimension_prior: str = "l1"
-    ground_weight: float = 0.0
     box_margin: float = 0.1
+    # crops and detections
     crop_size: tuple[int, int] = (64, 64)
     crop_margin: float = 0.15
     min_height: float = 20.0
     border: float = 1.0
+    # priors of the parameterisation
     mean_depth: float = 28.01
     std_depth: float = 16.32
     mean_dims: tuple[float, float, float] = (1.53, 1.63, 3.88)
     std_dims: tuple[float, float, float] = (0.14, 0.10, 0.43)
-    depth_init: str = "mean"
+    # start
+    depth_init: str = "median"
     depth_init_offset: float = 1.0
-    depth_calibration: str = "none"
-    camera_height: float = 1.65
-    road_plane: str = "level"
     yaw_init_std: float = 0.1
     latent_init_std: float = 0.01
-    shape_init_norm: float = 0.0
+    shape_init_norm: float = 1.0
     texture_init_norm: float = 0.0
+    # rotation hypotheses
     hypotheses: tuple[str, ...] = ("h", "h+15", "h-15", "-h", "random")
     scorer: str = "loss"
     hypothesis_scale: float = 0.5
     hypothesis_warmup: int = 0
     hypothesis_every: int = 1
+    # road and depth map
+    depth_calibration: str = "road"
+    camera_height: float = 1.65
+    road_plane: str = "level"
+    # shapes, confidence, renderer, randomness
     shapes: str = "optimise"
     confidence: str = "full"
     confidence_mask: float = 0.1
@@ -87,34 +95,32 @@ class FitConfig:
                 raise ValueError(f"{name} must be a list, got {value!r}")
             object.__setattr__(self, name, tuple(value))
         for name in ("steps", "seed", "hypothesis_warmup", "hypothesis_every"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                raise ValueError(f"{name} must be an int >= 0, got {value!r}")
-        numbers = ("learning_rate", "pixel_weight", "box_weight", "mask_weight", "depth_weight", "dimension_weight", "ground_weight", "box_margin",
-                   "crop_margin", "min_height", "border", "mean_depth", "std_depth", "depth_init_offset", "camera_height", "yaw_init_std",
-                   "latent_init_std", "shape_init_norm", "texture_init_norm", "confidence_mask", "confidence_protrusion", "sigma")
-        for name in numbers:
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value < 0:
-                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        if not (len(self.crop_size) == 2 and all(isinstance(v, int) and v >= 8 for v in self.crop_size)):
-            raise ValueError(f"crop_size must be two ints >= 8, got {self.crop_size}")
-        if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
-            raise ValueError(f"betas must be two numbers in [0, 1), got {self.betas}")
+            require_number(getattr(self, name), name, 0, integer=True)
+        for name in NON_NEGATIVE:
+            require_number(getattr(self, name), name, 0)
+        for name in ("std_depth", "sigma", "learning_rate", "camera_height"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        require_number(self.hypothesis_scale, "hypothesis_scale", 0.125, 1)
+        if not (len(self.crop_size) == 2 and all(isinstance(v, int) and not isinstance(v, bool) and v >= 8 for v in self.crop_size)):
+            raise ValueError(f"crop_size must be two ints >= 8, got {list(self.crop_size)}")
+        if len(self.betas) != 2:
+            raise ValueError(f"betas must be two numbers in [0, 1), got {list(self.betas)}")
+        for index, beta in enumerate(self.betas):
+            require_number(beta, f"betas[{index}]", 0, 0.999999)
         for name in ("mean_dims", "std_dims"):
-            if len(getattr(self, name)) != 3 or not all(v > 0 for v in getattr(self, name)):
-                raise ValueError(f"{name} must be three positive numbers (h, w, l), got {getattr(self, name)}")
-        if not self.hypotheses or self.hypotheses[0] != "h" or not set(self.hypotheses) <= set(HYPOTHESES) or len(set(self.hypotheses)) != len(self.hypotheses):
-            raise ValueError(f"hypotheses must start with 'h' and use each of {', '.join(HYPOTHESES)} at most once, got {list(self.hypotheses)}")
-        for name, allowed in (("scorer", SCORERS), ("shapes", SHAPES), ("confidence", CONFIDENCES), ("depth_init", DEPTH_INITS),
-                              ("depth_calibration", DEPTH_CALIBRATIONS), ("road_plane", ROAD_PLANES),
-                              ("dimension_prior", DIMENSION_PRIORS)):
+            values = getattr(self, name)
+            if len(values) != 3:
+                raise ValueError(f"{name} must be three positive numbers (h, w, l), got {list(values)}")
+            for index, value in enumerate(values):
+                require_number(value, f"{name}[{index}]", 1e-6)
+        if not self.hypotheses or self.hypotheses[0] != "h" or not set(self.hypotheses) <= set(HYPOTHESES) \
+                or len(set(self.hypotheses)) != len(self.hypotheses):
+            raise ValueError(f"hypotheses must start with 'h' and use each of {', '.join(HYPOTHESES)} at most once, "
+                             f"got {list(self.hypotheses)}")
+        for name, allowed in CHOICES.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
-        if not isinstance(self.hypothesis_scale, (int, float)) or isinstance(self.hypothesis_scale, bool) or not 0.125 <= self.hypothesis_scale <= 1:
-            raise ValueError(f"hypothesis_scale must be in [0.125, 1], got {self.hypothesis_scale!r}")
-        if self.std_depth <= 0 or self.sigma <= 0 or self.learning_rate <= 0 or self.camera_height <= 0:
-            raise ValueError("std_depth, sigma, learning_rate and camera_height must be positive")
 
     @property
     def priors(self) -> Priors:
@@ -128,6 +134,14 @@ class FitConfig:
         return strict_from_dict(cls, values, "fit config")
 
 
-def load_fit_config(path: str | Path) -> FitConfig:
-    """A YAML fit config, strictly (one-line ``ValueError`` naming the file)."""
-    return load_yaml_config(FitConfig, path)
+def load_fit_config(path: str | Path | None = None, overrides: dict | None = None) -> FitConfig:
+    """``FitConfig``'s defaults, then the YAML file (only the keys it changes), then ``overrides``
+    (``data_tools.config_file.parse_overrides``); strict, one-line ``ValueError`` naming the file.
+
+    Example:
+        >>> from configs import config_path
+        >>> paper = load_fit_config(config_path("fit_paper.yaml"), {"steps": 20})
+        >>> paper.steps, paper.depth_init, FitConfig().depth_init
+        (20, 'mean', 'median')
+    """
+    return load_yaml_config(FitConfig, path, overrides)

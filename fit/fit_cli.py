@@ -66,8 +66,6 @@ from data_tools.command_line import CommandParser, CommandError, check_output_fo
 
 from .run_folder import frame_done, write_frame  # noqa: F401  (benchmarks import them from here)
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "fit.yaml"
-
 
 def _parser() -> argparse.ArgumentParser:
     parser = CommandParser(prog="fit-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -83,7 +81,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--depth-scale", type=float, help="multiply stored depth values by this (metres per unit; e.g. 0.001 for mm)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--weights", type=Path, help="decoder weights (.safetensors with its .json; default: the bundled prior)")
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="YAML fit config (default: configs/fit.yaml, the best measured; configs/fit_paper.yaml: the paper's)")
+    parser.add_argument("--config", type=Path, help="YAML of the keys to change from the defaults (configs/fit.yaml, the best measured): "
+                        "e.g. configs/fit_paper.yaml (the paper's settings) or configs/fit_kitti.yaml (real KITTI frames)")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", dest="overrides",
+                        help="change single config keys after --config, e.g. --set steps=100 scorer=image")
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     parser.add_argument("--shard", default=None, help="I/N: fit only every N-th frame starting at I (0 <= I < N)")
     parser.add_argument("--max-frames", type=int, help="fit at most this many frames of this shard now (a rerun fits the rest)")
@@ -164,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.images:
         existing_file(args.images, "--images")
     existing_folder(args.depth, "--depth")
-    existing_file(args.config, "--config")
+    if args.config is not None:
+        existing_file(args.config, "--config")
     if args.max_frames is not None and args.max_frames < 1:
         raise CommandError(f"--max-frames must be >= 1, got {args.max_frames}")
     if args.depth_scale is not None and not args.depth_scale > 0:
@@ -178,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     from prior import keep_freed_memory
     from prior.weights import BUNDLED, WeightsError, load_decoder
 
+    from data_tools.config_file import parse_overrides
+
     from .config import load_fit_config
     from .fitter import fit_frame
     from .inputs import DepthSource, FrameError, dropped_detections, load_frame, open_detections
@@ -188,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise CommandError("--device cuda: no CUDA device is available to this torch")
     try:
-        config = load_fit_config(args.config)
+        config = load_fit_config(args.config, parse_overrides(args.overrides))
         frame_ids = read_frame_ids(args.split)
         if not frame_ids:
             raise CommandError(f"--split {args.split}: lists no frames")

@@ -36,7 +36,7 @@ import torch
 from torch import nn
 
 from data_tools.command_line import atomic_write
-from data_tools.config_file import load_yaml_config, strict_from_dict
+from data_tools.config_file import load_yaml_config, merge, strict_from_dict
 
 from .render.allocator import keep_freed_memory
 from .decoder import Decoded, Decoder, DecoderConfig
@@ -58,15 +58,17 @@ class TrainingError(RuntimeError):
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Everything a training run depends on (``configs/prior_cpu.yaml`` lists every field)."""
+    """Everything a training run depends on; the defaults are the bundled CPU-size prior's run
+    (``configs/prior_cpu.yaml`` documents every field; ``configs/prior_paper.yaml`` lists what
+    the paper-size prior changes)."""
 
-    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    decoder: DecoderConfig = field(default_factory=lambda: DecoderConfig(texture_size=16, texture_widths=(32, 16, 8)))
     image_size: int = 64
     batch_models: int = 16
     views_per_model: int = 3
     learning_rate: float = 3e-4
-    max_steps: int = 8000
-    decay_steps: int = 0
+    max_steps: int = 8500
+    decay_steps: int = 2500
     final_learning_rate: float = 1e-5
     silhouette_weight: float = 1.0
     silhouette_scales: tuple[int, ...] = (1, 4)
@@ -83,7 +85,7 @@ class TrainConfig:
     eval_models: int = 48
     checkpoint_every: int = 200
     sigma: float = 0.5
-    free_latent_steps: int = 0
+    free_latent_steps: int = 2500
     latent_learning_rate: float = 0.01
     latent_match_weight: float = 1.0
 
@@ -118,6 +120,9 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, values: dict) -> "TrainConfig":
+        """Strict; a partial ``decoder`` mapping changes only its keys of the default decoder."""
+        if isinstance(values, dict) and isinstance(values.get("decoder"), dict):
+            values = {**values, "decoder": merge(cls().decoder.to_dict(), values["decoder"])}
         return strict_from_dict(cls, values, "training config")
 
 
@@ -131,7 +136,7 @@ def learning_rate_at(step: int, config: TrainConfig) -> float:
     """The learning rate of step ``step`` (0-based): ``learning_rate`` until the last
     ``decay_steps`` steps of ``max_steps``, then a half cosine down to ``final_learning_rate``.
 
-    >>> config = TrainConfig(max_steps=100, decay_steps=40, learning_rate=1e-3, final_learning_rate=0.0)
+    >>> config = TrainConfig(max_steps=100, decay_steps=40, learning_rate=1e-3, final_learning_rate=0.0, free_latent_steps=0)
     >>> [round(learning_rate_at(s, config), 6) for s in (0, 60, 80, 100)]
     [0.001, 0.001, 0.0005, 0.0]
     """
@@ -154,9 +159,10 @@ def resume_changes(saved: dict, config: TrainConfig) -> list[str]:
     return [f"{k} {saved[k]} -> {current[k]}" for k in _EXTENDABLE if saved.get(k) != current[k]]
 
 
-def load_config(path: str | Path) -> TrainConfig:
-    """A YAML training config, strictly: unknown keys and wrong types are errors."""
-    return load_yaml_config(TrainConfig, path)
+def load_config(path: str | Path | None = None, overrides: dict | None = None) -> TrainConfig:
+    """``TrainConfig``'s defaults, then the YAML file's keys, then ``overrides``; strictly:
+    unknown keys and wrong types are errors."""
+    return load_yaml_config(TrainConfig, path, overrides)
 
 
 class PriorModel(nn.Module):

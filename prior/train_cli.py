@@ -21,12 +21,13 @@ from pathlib import Path
 
 from data_tools.command_line import CommandParser, CommandError, check_output_folder, command, existing_file
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "prior_cpu.yaml"
-
 
 def _parser() -> argparse.ArgumentParser:
     parser = CommandParser(prog="train-prior", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="YAML training config (default: configs/prior_cpu.yaml)")
+    parser.add_argument("--config", type=Path, help="YAML of the keys to change from the defaults (configs/prior_cpu.yaml, the bundled "
+                        "prior's run), e.g. configs/prior_paper.yaml (the paper-size prior, for a GPU)")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", dest="overrides",
+                        help="change single config keys after --config, e.g. --set max_steps=2000 decoder.texture_size=32")
     parser.add_argument("--data", type=Path, nargs="+", required=True, help="one or more render-views output folders")
     parser.add_argument("--out", type=Path, required=True, help="output folder (checkpoints, released decoder, logs)")
     parser.add_argument("--resume", action="store_true",
@@ -44,10 +45,13 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     import torch
 
+    from data_tools.config_file import parse_overrides
+
     from .train import TrainingError, load_config, train
     from .views import ViewsError
 
-    existing_file(args.config, "--config")
+    if args.config is not None:
+        existing_file(args.config, "--config")
     if args.max_steps is not None and args.max_steps < 1:
         raise CommandError(f"--max-steps must be >= 1, got {args.max_steps}")
     if args.device not in ("cpu", "cuda") and not args.device.startswith("cuda:"):
@@ -56,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         raise CommandError("--device cuda: no CUDA device is available to this torch")
     check_output_folder(args.out, "--out")
     try:
-        config = load_config(args.config)
+        config = load_config(args.config, parse_overrides(args.overrides))
         result = train(config, list(args.data), args.out, resume=args.resume, device=args.device,
                        max_steps=args.max_steps, progress=not args.no_progress, log=None)
     except (ValueError, ViewsError, TrainingError) as error:

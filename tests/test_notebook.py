@@ -2,8 +2,10 @@
 import os
 from pathlib import Path
 
-import nbformat
-from nbclient import NotebookClient
+import pytest
+
+nbformat = pytest.importorskip("nbformat", reason="the [notebook] extra is not installed")
+NotebookClient = pytest.importorskip("nbclient", reason="the [notebook] extra is not installed").NotebookClient
 
 ROOT = Path(__file__).resolve().parents[1]
 

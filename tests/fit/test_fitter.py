@@ -6,6 +6,7 @@ import torch
 
 from data_tools.kitti import parse_labels, format_labels
 from fit.config import FitConfig, load_fit_config
+from configs import config_path
 from fit.fitter import FrameFitter, fit_frame, sample_crops
 from fit.inputs import Detections, FrameInputs
 from prior.decoder import Decoder, DecoderConfig
@@ -13,6 +14,12 @@ from prior.decoder import Decoder, DecoderConfig
 from .synthetic_frame import make_frame, two_cars
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
+PAPER = load_fit_config(config_path("fit_paper.yaml"))
+
+
+def paper(**changes) -> FitConfig:
+    """The paper's settings with ``changes``: these tests' known answers are the paper's method."""
+    return FitConfig.from_dict({**PAPER.to_dict(), **changes})
 SMALL = DecoderConfig(texture_size=16, texture_widths=(8, 8, 4), shape_widths=(32, 64))
 
 
@@ -33,7 +40,7 @@ def angle_difference(a, b, period=2 * math.pi):
 
 def test_known_answer_from_the_paper_initialisation(decoder, frame):
     inputs, truth = frame
-    fit = fit_frame(inputs, decoder, FitConfig(depth_init="mean"))
+    fit = fit_frame(inputs, decoder, paper(depth_init="mean"))
     assert len(fit.labels) == 2
     assert np.abs(fit.labels.location - truth.location).max() < 0.5
     assert np.abs(fit.labels.dimensions / truth.dimensions - 1).max() < 0.10
@@ -44,12 +51,12 @@ def test_known_answer_from_the_paper_initialisation(decoder, frame):
 
 def test_labels_parse_and_agree_with_the_projected_mesh(decoder, frame):
     inputs, _ = frame
-    fit = fit_frame(inputs, decoder, FitConfig(steps=5))
+    fit = fit_frame(inputs, decoder, paper(steps=5))
     parsed = parse_labels(format_labels(fit.labels))
     assert len(parsed) == 2 and (parsed.score > 0).all() and (parsed.score <= 0.9).all()
     alpha = parsed.rotation_y - np.arctan2(parsed.location[:, 0], parsed.location[:, 2])
     assert angle_difference(alpha, parsed.alpha).max() < 0.011
-    fitter = FrameFitter(inputs, decoder, FitConfig(steps=0))
+    fitter = FrameFitter(inputs, decoder, paper(steps=0))
     result = fitter.run()
     # The 2D box is the box of the projected mesh (clipped to the image).
     from fit.parameters import normalise_extent, place_mesh, project_points
@@ -64,51 +71,51 @@ def test_labels_parse_and_agree_with_the_projected_mesh(decoder, frame):
 
 def test_seeded_per_frame_and_deterministic(decoder, frame):
     inputs, _ = frame
-    a = fit_frame(inputs, decoder, FitConfig(steps=4))
-    b = fit_frame(inputs, decoder, FitConfig(steps=4))
+    a = fit_frame(inputs, decoder, paper(steps=4))
+    b = fit_frame(inputs, decoder, paper(steps=4))
     assert np.array_equal(a.labels.location, b.labels.location)
     other = FrameInputs("000008", inputs.image, inputs.calib, inputs.detections, inputs.depth)
-    c = fit_frame(other, decoder, FitConfig(steps=4))
+    c = fit_frame(other, decoder, paper(steps=4))
     assert not np.array_equal(a.labels.rotation_y, c.labels.rotation_y)
 
 
 def test_ablation_switches_do_what_they_say(decoder, frame):
     inputs, _ = frame
-    depth_only = FrameFitter(inputs, decoder, FitConfig(steps=3, pixel_weight=0, box_weight=0, mask_weight=0, dimension_weight=0))
+    depth_only = FrameFitter(inputs, decoder, paper(steps=3, pixel_weight=0, box_weight=0, mask_weight=0, dimension_weight=0))
     start = depth_only.texture.detach().clone()
     depth_only.run()
     assert torch.equal(depth_only.texture.detach(), start)  # depth alone never touches the texture
-    frozen = FrameFitter(inputs, decoder, FitConfig(steps=3, shapes="random"))
+    frozen = FrameFitter(inputs, decoder, paper(steps=3, shapes="random"))
     shape = frozen.shape.detach().clone()
     frozen.run()
     assert torch.equal(frozen.shape.detach(), shape) and shape.norm(dim=1).min() > 0.5
-    cuboid = FrameFitter(inputs, decoder, FitConfig(steps=2, shapes="cuboid"))
+    cuboid = FrameFitter(inputs, decoder, paper(steps=2, shapes="cuboid"))
     assert cuboid.run().labels.dimensions.shape == (2, 3)
-    full = fit_frame(inputs, decoder, FitConfig(steps=2))
-    none = fit_frame(inputs, decoder, FitConfig(steps=2, confidence="none"))
+    full = fit_frame(inputs, decoder, paper(steps=2))
+    none = fit_frame(inputs, decoder, paper(steps=2, confidence="none"))
     assert np.allclose(none.labels.score, 0.9) and (full.labels.score < 0.9).all()
-    median = FrameFitter(inputs, decoder, FitConfig(steps=0, depth_init="median"))
+    median = FrameFitter(inputs, decoder, paper(steps=0, depth_init="median"))
     assert 8 < float(median.boxes().location[0, 2].detach()) < 16  # from the depth map, not mu_z = 28 m
-    single = FrameFitter(inputs, decoder, FitConfig(steps=2, hypotheses=["h"], scorer="ssim"))
+    single = FrameFitter(inputs, decoder, paper(steps=2, hypotheses=["h"], scorer="ssim"))
     single.run()
 
 
 def test_shape_init_norm_keeps_the_draw_direction(decoder, frame):
     inputs, _ = frame
-    paper = FrameFitter(inputs, decoder, FitConfig(steps=0))
-    unit = FrameFitter(inputs, decoder, FitConfig(steps=0, shape_init_norm=1.0))
-    assert paper.shape.norm(dim=1).max() < 0.1  # N(0, 0.01) in 8 dimensions: |h| ~ 0.03
+    drawn = FrameFitter(inputs, decoder, paper(steps=0))
+    unit = FrameFitter(inputs, decoder, paper(steps=0, shape_init_norm=1.0))
+    assert drawn.shape.norm(dim=1).max() < 0.1  # N(0, 0.01) in 8 dimensions: |h| ~ 0.03
     assert torch.allclose(unit.shape.norm(dim=1), torch.ones(2))
-    assert torch.allclose(unit.shape, paper.shape / paper.shape.norm(dim=1, keepdim=True))
-    assert torch.equal(unit.texture, paper.texture)  # the texture keeps the paper's draw
-    with pytest.raises(ValueError, match="shape_init_norm must be a finite number >= 0"):
+    assert torch.allclose(unit.shape, drawn.shape / drawn.shape.norm(dim=1, keepdim=True))
+    assert torch.equal(unit.texture, drawn.texture)  # the texture keeps the paper's draw
+    with pytest.raises(ValueError, match="shape_init_norm must be >= 0"):
         FitConfig(shape_init_norm=-1.0)
 
 
 def test_filtering_and_frames_without_cars(decoder, frame):
     inputs, _ = frame
     small = Detections(inputs.detections.masks, inputs.detections.boxes * np.array([1, 1, 1, 0]) + np.array([0, 0, 0, 90.0]), inputs.detections.scores)
-    fit = fit_frame(FrameInputs("000009", inputs.image, inputs.calib, small, inputs.depth), decoder, FitConfig(steps=2))
+    fit = fit_frame(FrameInputs("000009", inputs.image, inputs.calib, small, inputs.depth), decoder, paper(steps=2))
     assert len(fit.labels) == 0 and fit.cars == []
 
 
@@ -120,10 +127,13 @@ def test_sample_crops_matches_integer_crops():
 
 
 def test_fit_config_strict(tmp_path):
-    assert load_fit_config(ROOT / "configs" / "fit_paper.yaml") == FitConfig()
+    assert load_fit_config(ROOT / "configs" / "fit.yaml") == FitConfig() == load_fit_config()  # the base documents the defaults
+    assert PAPER.ground_weight == 0 and PAPER.depth_init == "mean" and PAPER.steps == FitConfig().steps
+    assert load_fit_config(config_path("fit_kitti.yaml")).road_plane == "fitted"
+    assert load_fit_config(None, {"steps": 7}).steps == 7
     bad = tmp_path / "bad.yaml"
     for text, message in (("stpes: 3\n", "unknown key 'stpes'"), ("scorer: lpips\n", "scorer must be one of loss, image, ssim"),
-                          ("hypotheses: [random]\n", "hypotheses must start with 'h'"), ("steps: many\n", "steps must be an int >= 0")):
+                          ("hypotheses: [random]\n", "hypotheses must start with 'h'"), ("steps: many\n", "steps must be an integer")):
         bad.write_text(text)
         with pytest.raises(ValueError, match=message):
             load_fit_config(bad)
@@ -133,8 +143,8 @@ def test_ground_weight_holds_cars_on_the_road(decoder, frame):
     inputs, truth = frame
     # A road 1 m below the camera, where the cars stand about 1.6 m below it: the ground term
     # alone pulls them up towards it, and its loss is what it says.
-    free = FrameFitter(inputs, decoder, FitConfig(steps=15, depth_init="median", camera_height=1.0))
-    held = FrameFitter(inputs, decoder, FitConfig(steps=15, depth_init="median", camera_height=1.0, ground_weight=20.0))
+    free = FrameFitter(inputs, decoder, paper(steps=15, depth_init="median", camera_height=1.0))
+    held = FrameFitter(inputs, decoder, paper(steps=15, depth_init="median", camera_height=1.0, ground_weight=20.0))
     free.run(), held.run()
     free_y, held_y = free.boxes().location[:, 1].detach(), held.boxes().location[:, 1].detach()
     assert ((held_y - 1.0).abs() < (free_y - 1.0).abs() - 0.1).all()

@@ -20,7 +20,8 @@ from .fake_views import write_fake_views
 ROOT = Path(__file__).resolve().parents[2]
 TINY = {"decoder": {"grid_size": 5, "texture_size": 8, "texture_widths": [4, 4], "shape_widths": [16]},
         "image_size": 16, "batch_models": 4, "views_per_model": 2, "max_steps": 8, "silhouette_scales": [1, 2],
-        "held_out_fraction": 0.3, "log_every": 2, "eval_every": 4, "eval_models": 4, "checkpoint_every": 2, "sphere_samples": 8}
+        "held_out_fraction": 0.3, "log_every": 2, "eval_every": 4, "eval_models": 4, "checkpoint_every": 2, "sphere_samples": 8,
+        "decay_steps": 0, "free_latent_steps": 0}
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +37,10 @@ def write_config(path: Path, **overrides) -> Path:
 def test_bundled_configs_load_strictly(tmp_path):
     cpu = load_config(ROOT / "configs" / "prior_cpu.yaml")
     paper = load_config(ROOT / "configs" / "prior_paper.yaml")
+    assert cpu == TrainConfig() == load_config()  # the base config documents the defaults
     assert cpu.decoder.texture_size == 16 and paper.decoder.texture_size == 128
+    assert paper.decoder.latent_size == cpu.decoder.latent_size  # a partial decoder block keeps the other keys
+    assert load_config(None, {"decoder": {"texture_size": 32, "texture_widths": [32, 32, 16, 8]}}).decoder.texture_size == 32
     bad = tmp_path / "bad.yaml"
     bad.write_text("image_size: 64\nimage_sise: 32\n")
     with pytest.raises(ValueError, match="bad.yaml: unknown key 'image_sise'"):
@@ -188,12 +192,12 @@ def test_two_process_ddp_ends_with_identical_weights(views_dir, tmp_path):
 
 
 def test_learning_rate_holds_then_decays_along_a_half_cosine():
-    config = TrainConfig(max_steps=100, decay_steps=40, learning_rate=1e-3, final_learning_rate=1e-4)
+    config = TrainConfig(max_steps=100, decay_steps=40, learning_rate=1e-3, final_learning_rate=1e-4, free_latent_steps=0)
     rates = [learning_rate_at(s, config) for s in range(101)]
     assert rates[0] == rates[60] == 1e-3
     assert rates[80] == pytest.approx(5.5e-4) and rates[100] == pytest.approx(1e-4)
     assert all(a >= b for a, b in zip(rates, rates[1:]))
-    assert learning_rate_at(50, TrainConfig(max_steps=100, learning_rate=2e-4)) == 2e-4
+    assert learning_rate_at(50, TrainConfig(max_steps=100, decay_steps=0, free_latent_steps=0, learning_rate=2e-4)) == 2e-4
     with pytest.raises(ValueError, match=r"decay_steps must be an int in \[0, max_steps = 100\], got 101"):
         TrainConfig(max_steps=100, decay_steps=101)
 

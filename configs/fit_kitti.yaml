@@ -1,0 +1,5 @@
+# Real KITTI frames: only what differs from configs/fit.yaml. Real roads tilt and the rig
+# pitches, so the road under the cars is fitted to each frame's near road instead of assumed
+# level camera_height below (benchmarks/bench_road_plane.py, docs/method.md). Use it with real
+# images and a depth network's or LiDAR's maps; synth-kitti roads are level, so fit.yaml.
+road_plane: fitted
