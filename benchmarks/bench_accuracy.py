@@ -8,9 +8,9 @@ bundled prior's training cars do not use), fits it with ``fit-kitti`` semantics 
 (resumable: frames already in OUT/<run>/data are kept), evaluates, and prints the paper's
 tables: AP|R40, then AP|R11, at IoU 0.7 and 0.5, 3D and BEV, easy / moderate / hard. With
 ``--ablations`` the paper's switches run side by side under ``default`` on the first
-``--ablation-frames`` frames (all of them, or only those named). Sharding splits the frames of every run, so two processes
-(``--shard 0/2``, ``--shard 1/2``) use both cores, after one ``--make-sets-only`` run makes the
-frames; run once more without --shard to print.
+``--ablation-frames`` frames (all of them, or only those named). Sharding splits the frames of
+every run, so two processes (``--shard 0/2``, ``--shard 1/2``) use both cores, after one
+``--make-sets-only`` run makes the frames; run once more without --shard to print.
 
 ``--depth-kinds metric inverse-relative`` adds, under ``default`` noise, a run whose depth maps
 are the same noisy metres turned into affine-invariant inverse depth, ``r = a / w + b`` with
@@ -20,6 +20,7 @@ a random a in [0.1, 100] (log-uniform) and b in [-0.02, 0.2] a per frame (writte
 sky) get r = b, as if infinitely far. A frame that path refuses (too little road) keeps no
 labels and counts as missed.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -46,7 +47,13 @@ from prior.weights import load_decoder  # noqa: E402
 ABLATIONS = {
     "full": {},
     "without depth loss": {"depth_weight": 0.0},
-    "depth loss only": {"pixel_weight": 0.0, "box_weight": 0.0, "mask_weight": 0.0, "dimension_weight": 0.0, "ground_weight": 0.0},
+    "depth loss only": {
+        "pixel_weight": 0.0,
+        "box_weight": 0.0,
+        "mask_weight": 0.0,
+        "dimension_weight": 0.0,
+        "ground_weight": 0.0,
+    },
     "ground loss off (paper)": {"ground_weight": 0.0},
     "random shapes": {"shapes": "random"},
     "cuboids": {"shapes": "cuboid"},
@@ -61,13 +68,48 @@ ABLATIONS = {
 
 def make_set(out: Path, noise: str, frames: int) -> Path:
     synth = out / f"synth_{noise}"
-    if (synth / "ImageSets" / "val.txt").is_file() and len((synth / "ImageSets" / "val.txt").read_text().split()) >= frames:
+    if (synth / "ImageSets" / "val.txt").is_file() and len(
+        (synth / "ImageSets" / "val.txt").read_text().split()
+    ) >= frames:
         return synth
     cars = out / "cars"
     if not (cars / "02958343").is_dir():
-        subprocess.run([sys.executable, "-m", "data_tools.make_cars_cli", "--out", str(cars), "--count", "60", "--seed", "424242", "--sheet", "24"], check=True, cwd=ROOT)
-    subprocess.run([sys.executable, "-m", "data_tools.synth_kitti_cli", "--out", str(synth), "--frames", str(frames), "--seed", "11",
-                    "--cars", str(cars), "--noise", noise], check=True, cwd=ROOT)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "data_tools.make_cars_cli",
+                "--out",
+                str(cars),
+                "--count",
+                "60",
+                "--seed",
+                "424242",
+                "--sheet",
+                "24",
+            ],
+            check=True,
+            cwd=ROOT,
+        )
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "data_tools.synth_kitti_cli",
+            "--out",
+            str(synth),
+            "--frames",
+            str(frames),
+            "--seed",
+            "11",
+            "--cars",
+            str(cars),
+            "--noise",
+            noise,
+        ],
+        check=True,
+        cwd=ROOT,
+    )
     return synth
 
 
@@ -91,7 +133,15 @@ def inverse_depth_set(synth: Path, frame_ids: list[str]) -> Path:
     return folder
 
 
-def run(decoder, synth: Path, out: Path, config: FitConfig, frame_ids: list[str], shard: tuple[int, int], depth_kind: str = "metric") -> None:
+def run(
+    decoder,
+    synth: Path,
+    out: Path,
+    config: FitConfig,
+    frame_ids: list[str],
+    shard: tuple[int, int],
+    depth_kind: str = "metric",
+) -> None:
     from data_tools.kitti import Labels
 
     from fit.fitter import FrameFit
@@ -99,8 +149,12 @@ def run(decoder, synth: Path, out: Path, config: FitConfig, frame_ids: list[str]
     training = synth / "training"
     (out / "data").mkdir(parents=True, exist_ok=True)
     (out / "frames").mkdir(exist_ok=True)
-    depth = DepthSource(training / "depth") if depth_kind == "metric" else DepthSource(inverse_depth_set(synth, frame_ids), depth_kind)
-    for frame_id in frame_ids[shard[0]::shard[1]]:
+    depth = (
+        DepthSource(training / "depth")
+        if depth_kind == "metric"
+        else DepthSource(inverse_depth_set(synth, frame_ids), depth_kind)
+    )
+    for frame_id in frame_ids[shard[0] :: shard[1]]:
         if frame_done(out, frame_id):
             continue
         try:
@@ -129,19 +183,42 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=200)
     parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "accuracy")
-    parser.add_argument("--noise", nargs="+", default=["none", "default", "harsh"],
-                        help="synth-kitti noise presets, one run each; 'family' stands for the whole depth-robustness family "
-                             "(data_tools.noise.DEPTH_FAMILY: other depth error structures at about default's abs-rel)")
-    parser.add_argument("--ablations", nargs="*", metavar="NAME",
-                        help="run the paper's switches under default noise: all of them, or only those named (e.g. 'random shapes' cuboids)")
+    parser.add_argument(
+        "--noise",
+        nargs="+",
+        default=["none", "default", "harsh"],
+        help="synth-kitti noise presets, one run each; 'family' stands for the whole depth-robustness family "
+        "(data_tools.noise.DEPTH_FAMILY: other depth error structures at about default's abs-rel)",
+    )
+    parser.add_argument(
+        "--ablations",
+        nargs="*",
+        metavar="NAME",
+        help="run the paper's switches under default noise: all of them, or only those named "
+        "(e.g. 'random shapes' cuboids)",
+    )
     parser.add_argument("--ablation-frames", type=int, default=50)
-    parser.add_argument("--depth-kinds", nargs="+", default=["metric"], choices=["metric", "inverse-relative"],
-                        help="depth inputs under default noise: metric (the preset run) and/or inverse-relative (see above)")
+    parser.add_argument(
+        "--depth-kinds",
+        nargs="+",
+        default=["metric"],
+        choices=["metric", "inverse-relative"],
+        help="depth inputs under default noise: metric (the preset run) and/or inverse-relative (see above)",
+    )
     parser.add_argument("--weights", type=Path)
-    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "fit.yaml", help="base fit config (default: paper + median depth init + road calibration)")
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=ROOT / "configs" / "fit.yaml",
+        help="base fit config (default: paper + median depth init + road calibration)",
+    )
     parser.add_argument("--shard", default="0/1")
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--make-sets-only", action="store_true", help="only make the synth-kitti sets (run this once before starting shards)")
+    parser.add_argument(
+        "--make-sets-only",
+        action="store_true",
+        help="only make the synth-kitti sets (run this once before starting shards)",
+    )
     args = parser.parse_args()
     from fit.config import load_fit_config
 
@@ -156,13 +233,22 @@ def main() -> None:
 
     args.noise = [name for entry in args.noise for name in (DEPTH_FAMILY if entry == "family" else [entry])]
     runs = [(f"noise {n}", n, base, args.frames, "metric") for n in args.noise]
-    runs += [(f"depth {kind} (default noise)", "default", base, args.frames, kind) for kind in args.depth_kinds if kind != "metric"]
+    runs += [
+        (f"depth {kind} (default noise)", "default", base, args.frames, kind)
+        for kind in args.depth_kinds
+        if kind != "metric"
+    ]
     if args.ablations is not None:
         unknown = sorted(set(args.ablations) - set(ABLATIONS))
         if unknown:
-            parser.error(f"--ablations: unknown {', '.join(map(repr, unknown))}; known: {', '.join(map(repr, ABLATIONS))}")
-        runs += [(f"ablation: {name}", "default", replace(base, **changes), args.ablation_frames, "metric") for name, changes in ABLATIONS.items()
-                 if not args.ablations or name in args.ablations]
+            parser.error(
+                f"--ablations: unknown {', '.join(map(repr, unknown))}; known: {', '.join(map(repr, ABLATIONS))}"
+            )
+        runs += [
+            (f"ablation: {name}", "default", replace(base, **changes), args.ablation_frames, "metric")
+            for name, changes in ABLATIONS.items()
+            if not args.ablations or name in args.ablations
+        ]
     if args.make_sets_only:
         for noise in sorted({r[1] for r in runs}):
             make_set(args.out, noise, args.frames)
@@ -174,11 +260,22 @@ def main() -> None:
         synth = make_set(args.out, noise, args.frames)
         frame_ids = [f"{i:06d}" for i in range(frames)]
         folder = args.out / name.replace(":", "").replace(" ", "_").replace("+", "plus")
-        if config == base and noise == "default" and depth_kind == "metric" and "default" in args.noise and frames <= args.frames:
+        if (
+            config == base
+            and noise == "default"
+            and depth_kind == "metric"
+            and "default" in args.noise
+            and frames <= args.frames
+        ):
             folder = args.out / "noise_default"  # the full method under default noise: the preset run's first frames
         run(decoder, synth, folder, config, frame_ids, shard, depth_kind)
         results[name] = table(synth, folder, frame_ids)
-        refused = [f for f in frame_ids if frame_done(folder, f) and "refused" in json.loads((folder / "frames" / f"{f}.json").read_text())["timings"]]
+        refused = [
+            f
+            for f in frame_ids
+            if frame_done(folder, f)
+            and "refused" in json.loads((folder / "frames" / f"{f}.json").read_text())["timings"]
+        ]
         if refused:
             print(f"{name}: {len(refused)} of {len(frame_ids)} frames refused (e.g. {refused[0]})")
     for metric in ("R40", "R11"):
@@ -190,8 +287,11 @@ def main() -> None:
                 continue
             cells = [ap[box][metric][iou] for box in ("3d", "bev") for iou in ("0.70", "0.50")]
             print(f"{name:34s} " + " ".join(f"{' / '.join(f'{v:5.1f}' for v in cell):>22s}" for cell in cells))
-    print(f"\n{'run (cars < 40 m, BEV IoU >= 0.5)':34s} {'matched':>7s} {'AOS@0.7 m':>9s} {'flipped':>7s} {'yaw med':>7s} "
-          + " ".join(f"{d + ' err/r/pin':>22s}" for d in ("h", "w", "l")))
+    print(
+        f"\n{'run (cars < 40 m, BEV IoU >= 0.5)':34s} {'matched':>7s} {'AOS@0.7 m':>9s} {'flipped':>7s} "
+        f"{'yaw med':>7s} "
+        + " ".join(f"{d + ' err/r/pin':>22s}" for d in ("h", "w", "l"))
+    )
     for name, ap in results.items():
         if ap is None:
             continue
@@ -199,10 +299,15 @@ def main() -> None:
         if not quality["matched"]:
             print(f"{name:34s} {0:7d}")
             continue
-        cells = [f"{100 * quality[d]['median_rel_error']:4.1f}% / {quality[d]['pearson']:5.2f} / {100 * quality[d]['pinned']:3.0f}%"
-                 for d in ("height", "width", "length")]
-        print(f"{name:34s} {quality['matched']:7d} {ap['aos']['R40']['0.70'][1]:9.1f} {100 * quality['flip_rate']:6.1f}% "
-              f"{quality['median_heading_deg']:6.1f}d " + " ".join(f"{c:>22s}" for c in cells))
+        cells = [
+            f"{100 * quality[d]['median_rel_error']:4.1f}% / {quality[d]['pearson']:5.2f} / "
+            f"{100 * quality[d]['pinned']:3.0f}%"
+            for d in ("height", "width", "length")
+        ]
+        print(
+            f"{name:34s} {quality['matched']:7d} {ap['aos']['R40']['0.70'][1]:9.1f} {100 * quality['flip_rate']:6.1f}% "
+            f"{quality['median_heading_deg']:6.1f}d " + " ".join(f"{c:>22s}" for c in cells)
+        )
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
 
 

@@ -14,6 +14,7 @@ where both cover in white.
         [--real ../shared/meshes/gazebo_cars/{hatchback,pickup,prius_hybrid,suv}] \
         [--count 200] [--seed 0] [--figure outputs/car_family.png]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -85,8 +86,9 @@ def coverage(verts: torch.Tensor, faces: torch.Tensor, poses: torch.Tensor, K: t
     """verts (B, V, 3) object frame, poses (P, 4, 4) -> (B, P, H, W) bool hard coverage."""
     batch, views = verts.shape[0], poses.shape[0]
     camera = object_to_camera(verts.repeat_interleave(views, 0), poses.repeat(batch, 1, 1), torch.ones(batch * views))
-    fragments = rasterize(camera, faces, K.expand(batch * views, 3, 3).contiguous(), (SIZE, SIZE),
-                          RasterSettings(double_sided=True))
+    fragments = rasterize(
+        camera, faces, K.expand(batch * views, 3, 3).contiguous(), (SIZE, SIZE), RasterSettings(double_sided=True)
+    )
     return fragments.covered.reshape(batch, views, SIZE, SIZE)
 
 
@@ -100,7 +102,7 @@ def best_matches(family: np.ndarray, faces: np.ndarray, real: tuple, rng: np.ran
         faces_t = torch.tensor(faces)
         ious, masks = [], []
         for start in range(0, len(scaled), chunk):
-            cover = coverage(scaled[start:start + chunk], faces_t, poses, K)
+            cover = coverage(scaled[start : start + chunk], faces_t, poses, K)
             inter = (cover & target).flatten(2).sum(-1).float()
             union = (cover | target).flatten(2).sum(-1).float().clamp_min(1)
             ious.append((inter / union).mean(1))
@@ -154,8 +156,10 @@ def main() -> None:
         ious, target, match = best_matches(family, faces, real_car(folder), rng)
         index = int(ious.argmax())
         per_type = [max((i for i, t in zip(ious, types) if t == k), default=math.nan) for k in kinds]
-        print(f"{folder.name:<14} {ious[index]:8.3f}  {types[index] + ' #' + str(index):<16} "
-              + " ".join(f"{v:7.3f}" for v in per_type))
+        print(
+            f"{folder.name:<14} {ious[index]:8.3f}  {types[index] + ' #' + str(index):<16} "
+            + " ".join(f"{v:7.3f}" for v in per_type)
+        )
         rows.append((folder.name, float(ious[index]), target, match))
         best.append(float(ious[index]))
     print(f"{'mean':<14} {np.mean(best):8.3f}   ({time.perf_counter() - start:.0f} s)")

@@ -10,6 +10,7 @@ depth estimate (everything else exact) and evaluated with eval-kitti's code.
 
     .venv/bin/python benchmarks/bench_depth_calibration.py --synth SYNTH_DIR [--frames 40]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,18 +49,28 @@ def main() -> None:
         labels = read_labels(training / "label_2" / f"{frame_id}.txt")
         gt_all[frame_id] = labels
         cars = labels.select(labels.type != "DontCare")
-        ratios = road_ratios(inputs.depth, inputs.detections.masks, cars.bbox, read_calibration(training / "calib" / f"{frame_id}.txt").P2,
-                             args.camera_height)
+        ratios = road_ratios(
+            inputs.depth,
+            inputs.detections.masks,
+            cars.bbox,
+            read_calibration(training / "calib" / f"{frame_id}.txt").P2,
+            args.camera_height,
+        )
         locations = {name: cars.location.copy() for name in errors}
         for k in range(len(cars)):
             x0, y0, x1, y1 = np.round(cars.bbox[k]).astype(int)
             window = (slice(max(y0, 0), y1), slice(max(x0, 0), x1))
-            visible = (exact[window] > 0) & (np.abs(exact[window] - cars.location[k, 2]) < 2.5) & (inputs.depth[window] > 0)
+            visible = (
+                (exact[window] > 0) & (np.abs(exact[window] - cars.location[k, 2]) < 2.5) & (inputs.depth[window] > 0)
+            )
             if visible.sum() < 5:
                 continue
             truth = float(np.median(exact[window][visible]))
             observed = float(np.median(inputs.depth[window][visible]))
-            for name, estimate in (("median in the car", observed), ("divided by the road ratio", observed / ratios[k])):
+            for name, estimate in (
+                ("median in the car", observed),
+                ("divided by the road ratio", observed / ratios[k]),
+            ):
                 locations[name][k] *= estimate / truth
                 if cars.occluded[k] == 0 and cars.truncated[k] == 0:
                     errors[name].append(estimate / truth - 1)
@@ -69,15 +80,19 @@ def main() -> None:
             moved[name][frame_id] = dataclasses.replace(cars, location=locations[name], score=np.ones(len(cars)))
     distances = np.asarray(distances)
     print(f"{len(ids)} frames, {len(distances)} unoccluded cars, median distance {np.median(distances):.1f} m")
-    print(f"{'depth at the car':28s}{'|rel| median':>13s}{'p80':>7s}{'metres':>8s}{'<0.5 m':>8s}{'<1 m':>7s}"
-          f"{'3D AP40@0.5 mod':>17s}{'@0.7':>7s}")
+    print(
+        f"{'depth at the car':28s}{'|rel| median':>13s}{'p80':>7s}{'metres':>8s}{'<0.5 m':>8s}{'<1 m':>7s}"
+        f"{'3D AP40@0.5 mod':>17s}{'@0.7':>7s}"
+    )
     for name, values in errors.items():
         relative = np.abs(np.asarray(values))
         metres = relative * distances
         result = evaluate(gt_all, moved[name], ious=(0.7, 0.5))
         ap = {iou: result.ap["Car"]["3d"]["R40"][f"{iou:.2f}"][1] for iou in (0.7, 0.5)}
-        print(f"{name:28s}{np.median(relative):13.3f}{np.percentile(relative, 80):7.3f}{np.median(metres):8.2f}"
-              f"{np.mean(metres < 0.5):8.2f}{np.mean(metres < 1):7.2f}{ap[0.5]:17.1f}{ap[0.7]:7.1f}")
+        print(
+            f"{name:28s}{np.median(relative):13.3f}{np.percentile(relative, 80):7.3f}{np.median(metres):8.2f}"
+            f"{np.mean(metres < 0.5):8.2f}{np.mean(metres < 1):7.2f}{ap[0.5]:17.1f}{ap[0.7]:7.1f}"
+        )
 
 
 if __name__ == "__main__":

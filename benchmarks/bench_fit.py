@@ -8,6 +8,7 @@ I/O) of the batched fitter, and in the same run two baselines: the batched fitte
 PyTorch selection step (the CUDA path) instead of the compiled CPU kernels, and the paper's way,
 the same frame fitted one car at a time with one hypothesis per renderer call.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -44,7 +45,13 @@ class OneHypothesisPerCall(FrameFitter):
             scores = []
             for column in range(angles.shape[1]):
                 ry = alpha_to_ry(angles[:, column], boxes.location.detach())
-                losses, _ = self._render_and_losses(unit.detach(), textures.detach(), Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles[:, column]), ry, 1)
+                losses, _ = self._render_and_losses(
+                    unit.detach(),
+                    textures.detach(),
+                    Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles[:, column]),
+                    ry,
+                    1,
+                )
                 scores.append(losses.total)
             best = torch.stack(scores, 1).argmin(1)
             self.set_alpha(angles[torch.arange(self.num_cars), best])
@@ -53,13 +60,49 @@ class OneHypothesisPerCall(FrameFitter):
 def six_car_frame(folder: Path) -> tuple[Path, str]:
     """A synth-kitti frame with at least 6 usable cars (seeds tried in order)."""
     cars = folder / "cars"
-    subprocess.run([sys.executable, "-m", "data_tools.make_cars_cli", "--out", str(cars), "--count", "12", "--seed", "777", "--sheet", "0"],
-                   check=True, capture_output=True, cwd=ROOT)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "data_tools.make_cars_cli",
+            "--out",
+            str(cars),
+            "--count",
+            "12",
+            "--seed",
+            "777",
+            "--sheet",
+            "0",
+        ],
+        check=True,
+        capture_output=True,
+        cwd=ROOT,
+    )
     config = folder / "scene.yaml"
     config.write_text("scene:\n  cars_per_frame: 9.0\n  max_distance: 35.0\n")
     synth = folder / "synth"
-    subprocess.run([sys.executable, "-m", "data_tools.synth_kitti_cli", "--out", str(synth), "--frames", "6", "--seed", "3", "--cars", str(cars),
-                    "--noise", "default", "--config", str(config)], check=True, capture_output=True, cwd=ROOT)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "data_tools.synth_kitti_cli",
+            "--out",
+            str(synth),
+            "--frames",
+            "6",
+            "--seed",
+            "3",
+            "--cars",
+            str(cars),
+            "--noise",
+            "default",
+            "--config",
+            str(config),
+        ],
+        check=True,
+        capture_output=True,
+        cwd=ROOT,
+    )
     training = synth / "training"
     for frame_id in (f"{i:06d}" for i in range(6)):
         inputs = load_frame(training, frame_id, training / "detections.json", training / "depth")
@@ -99,13 +142,17 @@ def main() -> None:
         fit = fitter.run()
         batched = time.perf_counter() - start
         peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-        print(f"frame {frame_id}: {cars} cars, {args.steps} steps, {len(config.hypotheses)} hypotheses a step, {args.threads} threads")
+        print(
+            f"frame {frame_id}: {cars} cars, {args.steps} steps, {len(config.hypotheses)} hypotheses a step, "
+            f"{args.threads} threads"
+        )
         print(f"{'':28s}{'seconds':>10s}")
         print(f"{'batched (monodr) wall':28s}{batched + io_seconds:10.2f}")
         for key in ("decoder", "render", "losses", "scoring", "optimiser"):
             print(f"  {key:26s}{fit.timings[key]:10.2f}")
         print(f"  {'I/O (load frame)':26s}{io_seconds:10.2f}")
-        print(f"  {'other (autograd, python)':26s}{batched - sum(fit.timings[k] for k in ('decoder', 'render', 'losses', 'scoring', 'optimiser')):10.2f}")
+        other = batched - sum(fit.timings[k] for k in ("decoder", "render", "losses", "scoring", "optimiser"))
+        print(f"  {'other (autograd, python)':26s}{other:10.2f}")
         print(f"peak RSS {peak_gb:.2f} GB")
         print(f"{'process start-up (once)':28s}{start_up:10.2f}  (not in the frame's time: lazy imports, kernel cache)")
         if not args.skip_baseline:
@@ -116,7 +163,10 @@ def main() -> None:
             start = time.perf_counter()
             fitter.run()
             torch_selection = time.perf_counter() - start
-            print(f"{'batched, PyTorch selection':28s}{torch_selection + io_seconds:10.2f}  ({torch_selection / batched:.2f}x the time)")
+            print(
+                f"{'batched, PyTorch selection':28s}{torch_selection + io_seconds:10.2f}  "
+                f"({torch_selection / batched:.2f}x the time)"
+            )
             start = time.perf_counter()
             for car in range(cars):
                 OneHypothesisPerCall(inputs, decoder, config, only=[car]).run()

@@ -12,6 +12,7 @@ training images per second. Quality on held-out models (never trained on):
     silhouette IoU at two other views; beside a cuboid of the right extent and the
     undeformed base shape.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,7 +30,15 @@ sys.path.insert(0, str(ROOT))
 from prior import keep_freed_memory, render_mesh  # noqa: E402
 from prior.decoder import Decoder  # noqa: E402
 from prior.render.mesh_template import cube_template  # noqa: E402
-from prior.train import PriorModel, TrainConfig, compute_losses, draw_batch, evaluate_held_out, load_config, object_to_camera  # noqa: E402
+from prior.train import (
+    PriorModel,
+    TrainConfig,
+    compute_losses,
+    draw_batch,
+    evaluate_held_out,
+    load_config,
+    object_to_camera,
+)  # noqa: E402
 from prior.losses import face_pairs, hard_iou, mesh_edges, silhouette_iou_loss  # noqa: E402
 from prior.views import list_view_files, load_views  # noqa: E402
 from fit.parameters import normalise_extent  # noqa: E402
@@ -66,14 +75,25 @@ def renderer_step(repeats: int) -> float:
     decoder = Decoder(load_config(ROOT / "configs" / "prior_cpu.yaml").decoder)
     with torch.no_grad():
         decoded = decoder(torch.randn(6, 8), torch.randn(6, 8))
-    verts = (normalise_extent(decoded.verts) * torch.tensor([3.9, 1.5, 1.6]) + torch.tensor([0.0, 0.0, 10.0])).repeat_interleave(6, 0)
+    verts = (
+        normalise_extent(decoded.verts) * torch.tensor([3.9, 1.5, 1.6]) + torch.tensor([0.0, 0.0, 10.0])
+    ).repeat_interleave(6, 0)
     K = torch.tensor([[70.0, 0, 31.5], [0, 70.0, 31.5], [0, 0, 1]]).expand(36, 3, 3).contiguous()
     textures = decoded.textures.clone().requires_grad_(True)
     verts = verts.requires_grad_(True)
     index = torch.arange(6).repeat_interleave(6)
 
     def step():
-        out = render_mesh(verts, decoder.faces, K, (64, 64), textures=textures, face_uvs=decoder.face_uvs, face_tiles=decoder.face_tiles, texture_index=index)
+        out = render_mesh(
+            verts,
+            decoder.faces,
+            K,
+            (64, 64),
+            textures=textures,
+            face_uvs=decoder.face_uvs,
+            face_tiles=decoder.face_tiles,
+            texture_index=index,
+        )
         (out.rgb.sum() + out.alpha.sum() + out.depth.sum()).backward()
 
     return median_ms(step, repeats)
@@ -97,18 +117,23 @@ def texture_layouts(repeats: int) -> list[tuple[str, float]]:
     latents = torch.randn(6, 8, generator=generator)
 
     def channels_first() -> torch.Tensor:
-        x = decoder.texture_in(torch.nn.functional.normalize(latents, dim=1)).reshape(6, decoder.config.texture_widths[0], decoder.config.texture_base, -1)
+        x = decoder.texture_in(torch.nn.functional.normalize(latents, dim=1)).reshape(
+            6, decoder.config.texture_widths[0], decoder.config.texture_base, -1
+        )
         atlas = torch.sigmoid(decoder.texture_net(torch.relu(x)))  # (6, 3, T, 6T): tiles side by side
         u = (uv[..., 0].clamp(0.5 / size, 1 - 0.5 / size) + tile) / 6
         grid = torch.stack([2 * u - 1, 2 * uv[..., 1].clamp(0.5 / size, 1 - 0.5 / size) - 1], -1)
         return torch.nn.functional.grid_sample(atlas[index], grid, mode="bilinear", align_corners=False)
 
     cases = {
-        "(B, 6, T, T, 3) channels-last, as shipped": lambda: sample_texture(decoder.decode_texture(latents), uv, tile, index),
+        "(B, 6, T, T, 3) channels-last, as shipped": lambda: sample_texture(
+            decoder.decode_texture(latents), uv, tile, index
+        ),
         "(B, 3, T, 6T) channels-first atlas": channels_first,
     }
     rows = []
     for name, lookup in cases.items():
+
         def step(lookup=lookup):
             decoder.zero_grad(set_to_none=True)
             lookup().sum().backward()
@@ -151,13 +176,22 @@ def model_extents(cars_roots: list[Path], model_ids) -> dict:
     return out
 
 
-def latent_fit(decoder: Decoder, views, index: int, extent: torch.Tensor, fit_views=(0, 1, 2, 3), test_views=(4, 5), steps: int = 200,
-               init_norm: float = 0.0) -> dict:
+def latent_fit(
+    decoder: Decoder,
+    views,
+    index: int,
+    extent: torch.Tensor,
+    fit_views=(0, 1, 2, 3),
+    test_views=(4, 5),
+    steps: int = 200,
+    init_norm: float = 0.0,
+) -> dict:
     """Shape latent alone (texture unused) fitted to silhouettes at ``fit_views``; IoU at ``test_views``.
 
     The latent starts from an N(0, 0.01) draw (the paper's), rescaled to ``init_norm`` when that
     is > 0 (fit-kitti's ``shape_init_norm``; 1 in ``configs/fit.yaml``).
     """
+
     def cameras(cols):
         cols = torch.tensor(cols)
         return views.K[index, cols], views.world_to_camera[index, cols], views.alpha[index, cols]
@@ -187,9 +221,17 @@ def latent_fit(decoder: Decoder, views, index: int, extent: torch.Tensor, fit_vi
         fitted = hard_iou(fitted_alpha, target_test).mean()
         template = cube_template(decoder.config.grid_size).verts[None]
         cuboid = hard_iou(render(normalise_extent(template), K_test, pose_test), target_test).mean()
-        base = hard_iou(render(normalise_extent(decoder.config.bound * torch.tanh(decoder.base)[None]), K_test, pose_test), target_test).mean()
-    return {"fitted": float(fitted), "cuboid": float(cuboid), "base": float(base),
-            "target_alpha": target_test.numpy(), "fitted_alpha": fitted_alpha.numpy()}
+        base = hard_iou(
+            render(normalise_extent(decoder.config.bound * torch.tanh(decoder.base)[None]), K_test, pose_test),
+            target_test,
+        ).mean()
+    return {
+        "fitted": float(fitted),
+        "cuboid": float(cuboid),
+        "base": float(base),
+        "target_alpha": target_test.numpy(),
+        "fitted_alpha": fitted_alpha.numpy(),
+    }
 
 
 def overlay_figure(rows: list[tuple[str, dict]], path: Path) -> None:
@@ -222,15 +264,24 @@ def overlay_figure(rows: list[tuple[str, dict]], path: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--run", type=Path, help="train-prior output folder (checkpoint.pt, split.json) for the quality part")
+    parser.add_argument(
+        "--run", type=Path, help="train-prior output folder (checkpoint.pt, split.json) for the quality part"
+    )
     parser.add_argument("--views", type=Path, help="render-views folder of the procedural cars the run used")
     parser.add_argument("--gazebo-views", type=Path, help="render-views folder of ../shared/meshes/gazebo_cars")
-    parser.add_argument("--cars", type=Path, nargs="*", default=[], help="model roots for the extents (procedural cars, gazebo)")
+    parser.add_argument(
+        "--cars", type=Path, nargs="*", default=[], help="model roots for the extents (procedural cars, gazebo)"
+    )
     parser.add_argument("--held-out", type=int, default=24, help="held-out procedural models to measure (default 24)")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--skip-speed", action="store_true", help="only the quality part")
-    parser.add_argument("--init-norm", type=float, default=0.0,
-                        help="rescale the latent fit's N(0, 0.01) starting draw to this norm (fit-kitti's shape_init_norm; default 0: the draw as it is, the paper's start)")
+    parser.add_argument(
+        "--init-norm",
+        type=float,
+        default=0.0,
+        help="rescale the latent fit's N(0, 0.01) starting draw to this norm (fit-kitti's shape_init_norm; "
+        "default 0: the draw as it is, the paper's start)",
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", type=Path)
     parser.add_argument("--figure", type=Path, default=ROOT / "outputs" / "bench" / "prior_latent_fits.png")
@@ -242,9 +293,13 @@ def main() -> None:
     speed = not args.skip_speed
     print(f"{'config':14s}{'cars':>6s}{'fwd ms':>10s}{'fwd+bwd ms':>12s}{'per car':>10s}")
     for config in ("prior_cpu", "prior_paper") if speed else ():
-        for name, count, forward, both in decoder_speed(ROOT / "configs" / f"{config}.yaml", 3 if config == "prior_paper" else repeats):
+        for name, count, forward, both in decoder_speed(
+            ROOT / "configs" / f"{config}.yaml", 3 if config == "prior_paper" else repeats
+        ):
             print(f"{name:14s}{count:6d}{forward:10.2f}{both:12.2f}{both / count:10.2f}")
-            results["decoder"].append({"config": name, "cars": count, "forward_ms": forward, "forward_backward_ms": both})
+            results["decoder"].append(
+                {"config": name, "cars": count, "forward_ms": forward, "forward_backward_ms": both}
+            )
     if speed:
         render_ms = renderer_step(repeats)
         results["renderer_step_ms"] = render_ms
@@ -274,20 +329,37 @@ def main() -> None:
             sets["procedural (held out)"] = load_views([files[m] for m in held], 64)
         if args.gazebo_views:
             files = {f.stem: f for f in list_view_files([args.gazebo_views])}
-            sets["gazebo"] = load_views([files[m] for m in ("hatchback", "pickup", "prius_hybrid", "suv") if m in files], 64)
+            sets["gazebo"] = load_views(
+                [files[m] for m in ("hatchback", "pickup", "prius_hybrid", "suv") if m in files], 64
+            )
         extents = model_extents(args.cars, [m for v in sets.values() for m in v.model_ids])
-        print(f"\nquality at step {state['step']}   (a) encoder+decoder novel-view IoU   (b) latent fit IoU [cuboid / base shape]")
+        print(
+            f"\nquality at step {state['step']}   (a) encoder+decoder novel-view IoU   (b) latent fit IoU [cuboid / "
+            "base shape]"
+        )
         results["quality"] = {"step": int(state["step"])}
         figure_rows = []
         for name, views in sets.items():
             encoded = evaluate_held_out(model, views, config, "cpu", novel_views=4)
-            fits = [latent_fit(model.decoder, views, i, extents[m], init_norm=args.init_norm) for i, m in enumerate(views.model_ids) if m in extents]
+            fits = [
+                latent_fit(model.decoder, views, i, extents[m], init_norm=args.init_norm)
+                for i, m in enumerate(views.model_ids)
+                if m in extents
+            ]
             mean = {k: float(np.mean([f[k] for f in fits])) for k in ("fitted", "cuboid", "base")} if fits else {}
             figure_rows += [(f"{m}", f) for m, f in zip(views.model_ids, fits)][:6]
-            results["quality"][name] = {"encoder_decoder_iou": encoded["iou"], "colour_l1": encoded["colour_l1"], "latent_fit": mean,
-                                        "models": len(views.model_ids), "per_model_latent_fit": {m: f["fitted"] for m, f in zip(views.model_ids, fits)}}
-            print(f"  {name:24s} (a) {encoded['iou']:.3f}   (b) {mean.get('fitted', float('nan')):.3f} "
-                  f"[{mean.get('cuboid', float('nan')):.3f} / {mean.get('base', float('nan')):.3f}]   {len(views.model_ids)} models")
+            results["quality"][name] = {
+                "encoder_decoder_iou": encoded["iou"],
+                "colour_l1": encoded["colour_l1"],
+                "latent_fit": mean,
+                "models": len(views.model_ids),
+                "per_model_latent_fit": {m: f["fitted"] for m, f in zip(views.model_ids, fits)},
+            }
+            print(
+                f"  {name:24s} (a) {encoded['iou']:.3f}   (b) {mean.get('fitted', float('nan')):.3f} "
+                f"[{mean.get('cuboid', float('nan')):.3f} / {mean.get('base', float('nan')):.3f}]   "
+                f"{len(views.model_ids)} models"
+            )
         if figure_rows:
             args.figure.parent.mkdir(parents=True, exist_ok=True)
             overlay_figure(figure_rows, args.figure)

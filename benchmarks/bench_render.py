@@ -7,6 +7,7 @@ is its own. Prints a table, writes ``results.json`` and pictures to ``--out``.
 
     python benchmarks/bench_render.py [--quick] [--threads 2] [--out outputs/bench]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -96,8 +97,12 @@ def _timed(step, config: dict, count: int, before_mb: float) -> dict:
             step()
         rounds.append((time.perf_counter() - start) / config["repeats"])
     rounds.sort()
-    return {"ms_per_crop": rounds[len(rounds) // 2] * 1000 / count, "best_ms_per_crop": rounds[0] * 1000 / count,
-            "peak_mb": max(0.0, _peak_mb() - before_mb), "crops": count}
+    return {
+        "ms_per_crop": rounds[len(rounds) // 2] * 1000 / count,
+        "best_ms_per_crop": rounds[0] * 1000 / count,
+        "peak_mb": max(0.0, _peak_mb() - before_mb),
+        "crops": count,
+    }
 
 
 def pyrender_worker(config: dict, crops) -> dict:
@@ -119,8 +124,12 @@ def pyrender_worker(config: dict, crops) -> dict:
     nodes = []
     for i in range(count):
         verts = crops.verts[i].numpy()[faces.reshape(-1)]
-        atlas = (crops.textures[int(crops.texture_index[i])].numpy().reshape(-1, template.texture_size, 3) * 255).astype(np.uint8)
-        visual = trimesh.visual.TextureVisuals(uv=atlas_uv, image=__import__("PIL.Image", fromlist=["Image"]).fromarray(atlas))
+        atlas = (
+            crops.textures[int(crops.texture_index[i])].numpy().reshape(-1, template.texture_size, 3) * 255
+        ).astype(np.uint8)
+        visual = trimesh.visual.TextureVisuals(
+            uv=atlas_uv, image=__import__("PIL.Image", fromlist=["Image"]).fromarray(atlas)
+        )
         mesh = trimesh.Trimesh(verts, np.arange(len(verts)).reshape(-1, 3), visual=visual, process=False)
         mesh.apply_transform(CV_TO_GL)
         node = scene.add(pyrender.Mesh.from_trimesh(mesh, smooth=False))
@@ -145,7 +154,9 @@ def pyrender_worker(config: dict, crops) -> dict:
 
 def run_config(config: dict) -> dict:
     env = dict(os.environ, PYOPENGL_PLATFORM=os.environ.get("PYOPENGL_PLATFORM", "osmesa"))
-    out = subprocess.run([sys.executable, __file__, "--worker", json.dumps(config)], capture_output=True, text=True, env=env)
+    out = subprocess.run(
+        [sys.executable, __file__, "--worker", json.dumps(config)], capture_output=True, text=True, env=env
+    )
     if out.returncode != 0:
         raise RuntimeError(f"benchmark worker failed for {config}:\n{out.stderr[-2000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -167,17 +178,26 @@ def save_pictures(out_dir: Path, device: str) -> list[Path]:
     out = crops.render(render_mesh, crops.verts.to(device), crops.textures.to(device), 128)
     rgb, alpha, depth = (x.detach().cpu().numpy() for x in (out.rgb, out.alpha, out.depth))
     with OffscreenRenderer((128, 128)) as renderer:
-        reference = [renderer.render_mesh(crops.verts[j].numpy(), t.faces.numpy(), crops.K[j].numpy(), depth_only=True, double_sided=False).depth for j in range(0, NUM_CARS * HYPOTHESES, HYPOTHESES)]
+        reference = [
+            renderer.render_mesh(
+                crops.verts[j].numpy(), t.faces.numpy(), crops.K[j].numpy(), depth_only=True, double_sided=False
+            ).depth
+            for j in range(0, NUM_CARS * HYPOTHESES, HYPOTHESES)
+        ]
     fig, axes = plt.subplots(4, NUM_CARS, figsize=(2.2 * NUM_CARS, 9))
     for i in range(NUM_CARS):
         j = i * HYPOTHESES
         ours_mask = depth[j] > 0
         theirs = reference[i]
         iou = (ours_mask & (theirs > 0)).sum() / max(1, (ours_mask | (theirs > 0)).sum())
-        axes[0, i].imshow(rgb[j]); axes[0, i].set_title(f"car {i}: RGB")
-        axes[1, i].imshow(alpha[j], cmap="gray", vmin=0, vmax=1); axes[1, i].set_title("soft silhouette")
-        axes[2, i].imshow(np.where(ours_mask, depth[j], np.nan), cmap="viridis"); axes[2, i].set_title("depth (ours)")
-        axes[3, i].imshow(np.where(theirs > 0, theirs, np.nan), cmap="viridis"); axes[3, i].set_title(f"pyrender, IoU {iou:.3f}")
+        axes[0, i].imshow(rgb[j])
+        axes[0, i].set_title(f"car {i}: RGB")
+        axes[1, i].imshow(alpha[j], cmap="gray", vmin=0, vmax=1)
+        axes[1, i].set_title("soft silhouette")
+        axes[2, i].imshow(np.where(ours_mask, depth[j], np.nan), cmap="viridis")
+        axes[2, i].set_title("depth (ours)")
+        axes[3, i].imshow(np.where(theirs > 0, theirs, np.nan), cmap="viridis")
+        axes[3, i].set_title(f"pyrender, IoU {iou:.3f}")
     for ax in axes.ravel():
         ax.axis("off")
     fig.tight_layout()
@@ -189,10 +209,14 @@ def save_pictures(out_dir: Path, device: str) -> list[Path]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="fewer repeats, no 128 x 128 dense baseline (about a minute)")
+    parser.add_argument(
+        "--quick", action="store_true", help="fewer repeats, no 128 x 128 dense baseline (about a minute)"
+    )
     parser.add_argument("--threads", type=int, default=2, help="torch threads (the targets assume 2)")
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="device for monodr's renderer")
-    parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "bench", help="folder for results.json and pictures")
+    parser.add_argument(
+        "--out", type=Path, default=ROOT / "outputs" / "bench", help="folder for results.json and pictures"
+    )
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -209,24 +233,50 @@ def main() -> None:
     for size in (64, 128):
         for glibc_defaults in (False, True):
             for backward in (False, True):
-                config = dict(method="monodr", size=size, backward=backward, threads=args.threads, device=args.device, repeats=repeats,
-                              glibc_defaults=glibc_defaults)
+                config = dict(
+                    method="monodr",
+                    size=size,
+                    backward=backward,
+                    threads=args.threads,
+                    device=args.device,
+                    repeats=repeats,
+                    glibc_defaults=glibc_defaults,
+                )
                 rows.append({**config, **run_config(config)})
         for backward in (False, True):
             if args.quick and size == 128:
                 continue
-            config = dict(method="dense", size=size, backward=backward, threads=args.threads, device="cpu", repeats=1, rounds=1, crops=1)
+            config = dict(
+                method="dense",
+                size=size,
+                backward=backward,
+                threads=args.threads,
+                device="cpu",
+                repeats=1,
+                rounds=1,
+                crops=1,
+            )
             rows.append({**config, **run_config(config)})
-        config = dict(method="pyrender-osmesa", size=size, backward=False, threads=args.threads, device="cpu", repeats=repeats)
+        config = dict(
+            method="pyrender-osmesa", size=size, backward=False, threads=args.threads, device="cpu", repeats=repeats
+        )
         rows.append({**config, **run_config(config)})
-    print(f"\nRenderer benchmark: {NUM_CARS * HYPOTHESES} crops, RGB + silhouette + depth, torch threads {args.threads}; "
-          "ms/crop is the median of 7 rounds (dense: one render). monodr runs as the rendering commands do, with\n"
-          "prior.keep_freed_memory(); 'monodr, glibc' is the same code with glibc's default allocator thresholds")
+    print(
+        f"\nRenderer benchmark: {NUM_CARS * HYPOTHESES} crops, RGB + silhouette + depth, torch threads {args.threads}; "
+        "ms/crop is the median of 7 rounds (dense: one render). monodr runs as the rendering commands do, with\n"
+        "prior.keep_freed_memory(); 'monodr, glibc' is the same code with glibc's default allocator thresholds"
+    )
     print(f"{'method':<18}{'size':>6}{'pass':>10}{'ms/crop':>12}{'peak MB':>10}{'vs monodr':>12}  target")
     targets = {(64, True): 1.5, (128, True): 5.0}
     for row in rows:
-        ours = next(r for r in rows if r["method"] == "monodr" and r["size"] == row["size"] and r["backward"] == row["backward"]
-                    and not r["glibc_defaults"])
+        ours = next(
+            r
+            for r in rows
+            if r["method"] == "monodr"
+            and r["size"] == row["size"]
+            and r["backward"] == row["backward"]
+            and not r["glibc_defaults"]
+        )
         ratio = row["ms_per_crop"] / ours["ms_per_crop"]
         pass_name = "fwd+bwd" if row["backward"] else "fwd"
         note = ""
@@ -239,7 +289,10 @@ def main() -> None:
             else:
                 osmesa = next(r for r in rows if r["method"] == "pyrender-osmesa" and r["size"] == row["size"])
                 note = f"faster than pyrender: {'met' if row['ms_per_crop'] < osmesa['ms_per_crop'] else 'MISSED'}"
-        print(f"{row['method']:<18}{row['size']:>6}{pass_name:>10}{row['ms_per_crop']:>12.2f}{row['peak_mb']:>10.0f}{ratio:>11.1f}x  {note}")
+        print(
+            f"{row['method']:<18}{row['size']:>6}{pass_name:>10}{row['ms_per_crop']:>12.2f}{row['peak_mb']:>10.0f}"
+            f"{ratio:>11.1f}x  {note}"
+        )
     (args.out / "results.json").write_text(json.dumps(rows, indent=2))
     pictures = save_pictures(args.out, args.device)
     print(f"\nresults: {args.out / 'results.json'}")

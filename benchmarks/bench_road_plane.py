@@ -13,6 +13,7 @@ measures, at every labelled car, how far the label's bottom centre lies from eac
 
     .venv/bin/python benchmarks/bench_road_plane.py [--kitti DIR] [--synth SYNTH_DIR] [--frames 40]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,20 +35,24 @@ from fit.road import LEVEL, fit_road_plane  # noqa: E402
 
 def distances(location: np.ndarray, normal, camera_height: float) -> np.ndarray:
     """(N,) metres from the plane: the fitter's own L_g."""
-    return ground_loss(torch.from_numpy(location.reshape(-1, 3)), camera_height, torch.tensor(normal, dtype=torch.float64)).numpy()
+    return ground_loss(
+        torch.from_numpy(location.reshape(-1, 3)), camera_height, torch.tensor(normal, dtype=torch.float64)
+    ).numpy()
 
 
 def box_masks(boxes: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     masks = np.zeros((len(boxes), *size), bool)
     for index, (x0, y0, x1, y1) in enumerate(np.round(boxes).astype(int)):
-        masks[index, max(y0, 0):y1 + 1, max(x0, 0):x1 + 1] = True
+        masks[index, max(y0, 0) : y1 + 1, max(x0, 0) : x1 + 1] = True
     return masks
 
 
 def summary(name: str, level: list, fitted: list, tilts: list) -> None:
     level, fitted = np.concatenate(level), np.concatenate(fitted)
-    print(f"{name:34s}{len(level):6d}{np.median(level):14.2f}{np.percentile(level, 80):7.2f}{np.median(fitted):15.2f}"
-          f"{np.percentile(fitted, 80):7.2f}{np.median(tilts):9.2f}")
+    print(
+        f"{name:34s}{len(level):6d}{np.median(level):14.2f}{np.percentile(level, 80):7.2f}{np.median(fitted):15.2f}"
+        f"{np.percentile(fitted, 80):7.2f}{np.median(tilts):9.2f}"
+    )
 
 
 def main() -> None:
@@ -58,7 +63,9 @@ def main() -> None:
     parser.add_argument("--camera-height", type=float, default=1.65)
     args = parser.parse_args()
     h = args.camera_height
-    print(f"{'frames':34s}{'cars':>6s}{'level median':>14s}{'p80':>7s}{'fitted median':>15s}{'p80':>7s}{'tilt deg':>9s}")
+    print(
+        f"{'frames':34s}{'cars':>6s}{'level median':>14s}{'p80':>7s}{'fitted median':>15s}{'p80':>7s}{'tilt deg':>9s}"
+    )
     if (args.kitti / "velodyne").is_dir():
         for scale in (1.0, 0.9, 1.1):
             level, fitted, tilts = [], [], []

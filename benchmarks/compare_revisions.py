@@ -7,6 +7,7 @@ renders of the benchmark scene between them, so that both see the same machine.
 
     python benchmarks/compare_revisions.py --base HEAD~3 [--size 64] [--steps 30]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,7 +27,9 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 def load_prior_at(revision: str, into: Path, name: str):
     """Import the ``prior`` package of ``revision`` as the top-level package ``name``."""
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", revision, "prior"], capture_output=True, check=True).stdout
+    archive = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", revision, "prior"], capture_output=True, check=True
+    ).stdout
     with tarfile.open(fileobj=BytesIO(archive)) as tar:
         tar.extractall(into, filter="data")
     (into / "prior").rename(into / name)
@@ -71,7 +74,10 @@ def main() -> None:
             for label in order:
                 times[label].append(step(versions[label]))
     medians = {label: sorted(values)[len(values) // 2] for label, values in times.items()}
-    print(f"fwd+bwd at {args.size} x {args.size}, 36 crops, median of {args.steps} interleaved steps, torch threads {args.threads}")
+    print(
+        f"fwd+bwd at {args.size} x {args.size}, 36 crops, median of {args.steps} interleaved steps, torch threads "
+        f"{args.threads}"
+    )
     for label, value in medians.items():
         print(f"  {label:<16} {value:.3f} ms/crop")
     print(f"  ratio working tree / {args.base}: {medians['working tree'] / medians[args.base]:.3f}")

@@ -1,7 +1,8 @@
 """Draw synthetic KITTI frames with their 2D labels above their depth estimate, as one PNG.
 
-    python benchmarks/synth_preview.py SYNTH_DIR OUT.png [--frames 4]
+python benchmarks/synth_preview.py SYNTH_DIR OUT.png [--frames 4]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,7 +32,9 @@ def main() -> None:
             colour = {"Car": (0, 220, 0), "Van": (255, 160, 0)}.get(kind, (0, 0, 255))
             cv2.rectangle(image, (int(box[0]), int(box[1])), (int(box[2]), int(box[3])), colour, 1)
             if kind != "DontCare":
-                cv2.putText(image, f"{kind} occ{occ}", (int(box[0]), int(box[1]) - 2), cv2.FONT_HERSHEY_SIMPLEX, 0.35, colour, 1)
+                cv2.putText(
+                    image, f"{kind} occ{occ}", (int(box[0]), int(box[1]) - 2), cv2.FONT_HERSHEY_SIMPLEX, 0.35, colour, 1
+                )
         shown = cv2.applyColorMap((np.clip(depth / 60.0, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
         shown[depth <= 0] = 0
         rows += [image, shown]

@@ -8,6 +8,7 @@ Example:
     >>> "fit_paper.yaml" in names()
     True
 """
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -7,6 +7,7 @@ value out of range, a folder that cannot be written. Commands raise ``CommandErr
 
 This module imports nothing heavy, so the data tools stay quick to start.
 """
+
 from __future__ import annotations
 
 import argparse

@@ -6,6 +6,7 @@ A YAML file, and ``key=value`` overrides from a command line, list only what the
 module merges them onto the defaults strictly (``check_keys``) with one-line errors that name
 the file (and the line, for YAML syntax errors).
 """
+
 from __future__ import annotations
 
 from dataclasses import fields
@@ -151,7 +152,9 @@ def load_yaml_config(cls: type[T], path: str | Path | None = None, overrides: di
         raise ValueError(f"{where}: {error}") from None
 
 
-def require_number(value: Any, name: str, low: float | None = None, high: float | None = None, integer: bool = False) -> None:
+def require_number(
+    value: Any, name: str, low: float | None = None, high: float | None = None, integer: bool = False
+) -> None:
     """``ValueError`` unless ``value`` is a finite number (an int if ``integer``) in [low, high]."""
     import math
 

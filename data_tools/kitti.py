@@ -9,6 +9,7 @@ Calibration: ``P0..P3`` (3 x 4), ``R0_rect`` (3 x 3), ``Tr_velo_to_cam`` and
 ``Tr_imu_to_velo`` (3 x 4). Project onto image_2 with the full ``P2``, whose last column is a
 real translation (about 6 cm of baseline) that must not be dropped.
 """
+
 from __future__ import annotations
 
 import math
@@ -24,8 +25,18 @@ class KittiFormatError(ValueError):
     """A malformed line; the message names the file and the line number."""
 
 
-_CALIB_SHAPES = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rect": (3, 3), "R_rect": (3, 3),
-                 "Tr_velo_to_cam": (3, 4), "Tr_velo_cam": (3, 4), "Tr_imu_to_velo": (3, 4), "Tr_imu_velo": (3, 4)}
+_CALIB_SHAPES = {
+    "P0": (3, 4),
+    "P1": (3, 4),
+    "P2": (3, 4),
+    "P3": (3, 4),
+    "R0_rect": (3, 3),
+    "R_rect": (3, 3),
+    "Tr_velo_to_cam": (3, 4),
+    "Tr_velo_cam": (3, 4),
+    "Tr_imu_to_velo": (3, 4),
+    "Tr_imu_velo": (3, 4),
+}
 
 
 @dataclass(frozen=True)
@@ -58,7 +69,9 @@ class Labels:
     def concatenate(parts: Sequence["Labels"]) -> "Labels":
         if not parts:
             return Labels()
-        return Labels(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in Labels.__dataclass_fields__})
+        return Labels(
+            **{name: np.concatenate([getattr(p, name) for p in parts]) for name in Labels.__dataclass_fields__}
+        )
 
 
 def _number(token: str, path: str, line_number: int, column: str) -> float:
@@ -71,7 +84,23 @@ def _number(token: str, path: str, line_number: int, column: str) -> float:
     return value
 
 
-_COLUMNS = ("truncated", "occluded", "alpha", "x1", "y1", "x2", "y2", "h", "w", "l", "x", "y", "z", "rotation_y", "score")
+_COLUMNS = (
+    "truncated",
+    "occluded",
+    "alpha",
+    "x1",
+    "y1",
+    "x2",
+    "y2",
+    "h",
+    "w",
+    "l",
+    "x",
+    "y",
+    "z",
+    "rotation_y",
+    "score",
+)
 
 
 def parse_label_line(line: str, path: str = "<string>", line_number: int = 1) -> list:
@@ -219,8 +248,14 @@ def read_calibration(path: str | Path) -> Calibration:
 
 
 def format_calibration(calib: Calibration) -> str:
-    rows = [("P0", calib.P0), ("P1", calib.P1), ("P2", calib.P2), ("P3", calib.P3), ("R0_rect", calib.R0_rect),
-            ("Tr_velo_to_cam", calib.Tr_velo_to_cam)]
+    rows = [
+        ("P0", calib.P0),
+        ("P1", calib.P1),
+        ("P2", calib.P2),
+        ("P3", calib.P3),
+        ("R0_rect", calib.R0_rect),
+        ("Tr_velo_to_cam", calib.Tr_velo_to_cam),
+    ]
     if calib.Tr_imu_to_velo is not None:
         rows.append(("Tr_imu_to_velo", calib.Tr_imu_to_velo))
     return "".join(f"{k}: " + " ".join(f"{v:.12e}" for v in m.reshape(-1)) + "\n" for k, m in rows)
@@ -231,8 +266,8 @@ def box_corners(dimensions: np.ndarray, location: np.ndarray, rotation_y: np.nda
 
     Corners 0-3 are the bottom face (y = location y), 4-7 the top (y - h).
     """
-    h, w, l = dimensions[:, 0:1], dimensions[:, 1:2], dimensions[:, 2:3]
-    x = np.concatenate([l, l, -l, -l, l, l, -l, -l], axis=1) / 2
+    h, w, length = dimensions[:, 0:1], dimensions[:, 1:2], dimensions[:, 2:3]
+    x = np.concatenate([length, length, -length, -length, length, length, -length, -length], axis=1) / 2
     z = np.concatenate([w, -w, -w, w, w, -w, -w, w], axis=1) / 2
     y = np.concatenate([np.zeros_like(h)] * 4 + [-h] * 4, axis=1)
     c, s = np.cos(rotation_y)[:, None], np.sin(rotation_y)[:, None]
@@ -262,7 +297,9 @@ def read_frame_ids(path: str | Path) -> list[str]:
             raise KittiFormatError(f"{path}:{number}: frame id must be digits, got {token!r}")
         frame_id = token.zfill(6)
         if frame_id in first_line:
-            raise KittiFormatError(f"{path}:{number}: frame id {frame_id} is listed twice (first at line {first_line[frame_id]})")
+            raise KittiFormatError(
+                f"{path}:{number}: frame id {frame_id} is listed twice (first at line {first_line[frame_id]})"
+            )
         first_line[frame_id] = number
         ids.append(frame_id)
     return ids

@@ -15,6 +15,7 @@ writes anything.
 Example:
   lidar-depth --kitti-root KITTI/object/training --out KITTI/object/training/depth_lidar
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,7 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .command_line import CommandParser, CommandError, atomic_write_bytes, atomic_write_text, check_output_folder, command, existing_folder
+from .command_line import (
+    CommandParser,
+    CommandError,
+    atomic_write_bytes,
+    atomic_write_text,
+    check_output_folder,
+    command,
+    existing_folder,
+)
 
 
 def lidar_depth(points: np.ndarray, calib, image_size: tuple[int, int]) -> np.ndarray:
@@ -44,7 +53,9 @@ def lidar_depth(points: np.ndarray, calib, image_size: tuple[int, int]) -> np.nd
 
 @command("lidar-depth")
 def main(argv: list[str] | None = None) -> int:
-    parser = CommandParser(prog="lidar-depth", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = CommandParser(
+        prog="lidar-depth", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--kitti-root", type=Path, required=True, help="folder with velodyne/, calib/ and image_2/")
     parser.add_argument("--out", type=Path, required=True, help="output folder of <id>.png depth maps")
     args = parser.parse_args(argv)
@@ -78,7 +89,11 @@ def main(argv: list[str] | None = None) -> int:
         try:
             calib = read_calibration(args.kitti_root / "calib" / f"{frame}.txt")
         except (KittiFormatError, OSError) as error:
-            failed[frame] = str(error).splitlines()[0] if isinstance(error, KittiFormatError) else f"{error.filename}: {error.strerror}"
+            failed[frame] = (
+                str(error).splitlines()[0]
+                if isinstance(error, KittiFormatError)
+                else f"{error.filename}: {error.strerror}"
+            )
             continue
         depth = lidar_depth(raw.reshape(-1, 4), calib, image.shape[:2])
         ok, data = cv2.imencode(".png", depth_to_png(depth))
@@ -86,12 +101,18 @@ def main(argv: list[str] | None = None) -> int:
         ok, data = cv2.imencode(".png", depth_preview(depth)[..., ::-1])
         atomic_write_bytes(out / "preview" / f"{frame}.png", data.tobytes())
         written += 1
-    atomic_write_text(out / "errors.jsonl", "".join(json.dumps({"frame": f, "error": e}) + "\n" for f, e in sorted(failed.items())))
-    print(f"{written} depth maps written to {out} ({len(frames) - written - len(failed)} already there, {len(failed)} failed)")
+    atomic_write_text(
+        out / "errors.jsonl", "".join(json.dumps({"frame": f, "error": e}) + "\n" for f, e in sorted(failed.items()))
+    )
+    print(
+        f"{written} depth maps written to {out} ({len(frames) - written - len(failed)} already there, {len(failed)} "
+        "failed)"
+    )
     if failed:
         print(f"lidar-depth: {len(failed)} frames skipped, reasons in {out / 'errors.jsonl'}", file=sys.stderr)
         return 1
     return 0
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,4 +1,5 @@
 """Write procedural cars in ShapeNetCore v2 layout, and a contact sheet of them."""
+
 from __future__ import annotations
 
 import json
@@ -39,7 +40,9 @@ def write_car(out: Path, seed: int, index: int) -> Path:
     # fast setting under the name the MTL gives it.
     texture = np.asarray(mesh.visual.material.image.convert("RGB"))
     mesh.visual.material.image = Image.new("RGB", (1, 1))
-    text, files = trimesh.exchange.obj.export_obj(mesh, include_texture=True, mtl_name="model_normalized.mtl", return_texture=True)
+    text, files = trimesh.exchange.obj.export_obj(
+        mesh, include_texture=True, mtl_name="model_normalized.mtl", return_texture=True
+    )
     for name, data in files.items():
         if name.lower().endswith(".png"):
             _, encoded = cv2.imencode(".png", texture[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 1])
@@ -75,7 +78,9 @@ def sheet_order(model_dirs: list[Path]) -> list[Path]:
     return leading + [folder for folder in model_dirs if folder not in leading]
 
 
-def contact_sheet(model_dirs: list[Path], path: Path, size: int = 160, columns: int = 8, skipped: list | None = None) -> Path:
+def contact_sheet(
+    model_dirs: list[Path], path: Path, size: int = 160, columns: int = 8, skipped: list | None = None
+) -> Path:
     """One three-quarter view of each model in a labelled grid PNG. A model that cannot be
     read gets a grey tile labelled "unreadable" and its reason goes to ``skipped``."""
     import cv2
@@ -84,8 +89,14 @@ def contact_sheet(model_dirs: list[Path], path: Path, size: int = 160, columns: 
     from .shapenet import load_model
     from .views import ViewSettings, render_views
 
-    settings = ViewSettings(size=size, azimuth=(140.0, 140.0), elevation=(18.0, 18.0), distance=(7.0, 7.0),
-                            light_intensity=(6.0, 6.0), ambient=(0.9, 0.9))
+    settings = ViewSettings(
+        size=size,
+        azimuth=(140.0, 140.0),
+        elevation=(18.0, 18.0),
+        distance=(7.0, 7.0),
+        light_intensity=(6.0, 6.0),
+        ambient=(0.9, 0.9),
+    )
     tiles = []
     with OffscreenRenderer((size, size)) as renderer:
         for folder in model_dirs:
@@ -97,7 +108,12 @@ def contact_sheet(model_dirs: list[Path], path: Path, size: int = 160, columns: 
                 label = json.loads(info_path.read_text()).get("type", "") if info_path.is_file() else model.model_id
             except Exception as error:  # one broken model must not cost the whole sheet
                 if skipped is not None:
-                    skipped.append((Path(folder).name, f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"))
+                    skipped.append(
+                        (
+                            Path(folder).name,
+                            f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}",
+                        )
+                    )
                 tile, label = np.full((size, size, 3), 200, np.uint8), "unreadable"
             cv2.putText(tile, label, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (40, 40, 40), 1, cv2.LINE_AA)
             tiles.append(tile)
@@ -105,6 +121,6 @@ def contact_sheet(model_dirs: list[Path], path: Path, size: int = 160, columns: 
     sheet = np.full((rows * size, min(columns, len(tiles)) * size, 3), 255, np.uint8)
     for i, tile in enumerate(tiles):
         r, c = divmod(i, columns)
-        sheet[r * size:(r + 1) * size, c * size:(c + 1) * size] = tile
+        sheet[r * size : (r + 1) * size, c * size : (c + 1) * size] = tile
     cv2.imwrite(str(path), sheet[..., ::-1])
     return path

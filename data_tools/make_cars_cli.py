@@ -1,4 +1,5 @@
 """``make-cars``: procedural cars in ShapeNetCore v2 layout, with a contact sheet."""
+
 from __future__ import annotations
 
 import sys
@@ -21,8 +22,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True, type=Path, help="output folder (ShapeNet root)")
     parser.add_argument("--count", type=int, default=50, help="number of cars (default 50)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    parser.add_argument("--sheet", type=int, default=48, help="cars on the contact sheet OUT/contact_sheet.png, one of "
-                        "each body type first (0: none)")
+    parser.add_argument(
+        "--sheet",
+        type=int,
+        default=48,
+        help="cars on the contact sheet OUT/contact_sheet.png, one of each body type first (0: none)",
+    )
     args = parser.parse_args(argv)
     if args.count < 1:
         parser.error(f"--count must be >= 1, got {args.count}")

@@ -4,6 +4,7 @@ Presets (``--noise``): ``none`` (exact masks, boxes and depth), ``default`` (a g
 self-supervised depth network and a strong instance segmenter) and ``harsh``. Every field
 can be overridden from a YAML file that loads strictly (an unknown key is an error).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -96,7 +97,9 @@ PRESETS = {
     "none": NoiseConfig(depth=None, detector=None),
     "default": NoiseConfig(),
     "harsh": NoiseConfig(
-        depth=DepthNoise(scale_sigma=0.1, field_sigma=0.15, bleed_px=6, far_metres=40.0, far_dropout=0.8, pixel_sigma=0.05),
+        depth=DepthNoise(
+            scale_sigma=0.1, field_sigma=0.15, bleed_px=6, far_metres=40.0, far_dropout=0.8, pixel_sigma=0.05
+        ),
         detector=DetectorNoise(mask_px=4, box_jitter=0.08, miss_occluded=0.7, false_positives=2.0, score_noise=0.15),
     ),
     **{name: NoiseConfig(depth=depth) for name, depth in DEPTH_FAMILY.items()},
@@ -123,8 +126,9 @@ def noise_from_dict(preset: str, overrides: dict | None) -> NoiseConfig:
     return replace(config, **changes)
 
 
-def noisy_depth(depth: np.ndarray, config: DepthNoise | None, rng: np.random.Generator,
-                instances: np.ndarray | None = None) -> np.ndarray:
+def noisy_depth(
+    depth: np.ndarray, config: DepthNoise | None, rng: np.random.Generator, instances: np.ndarray | None = None
+) -> np.ndarray:
     """(H, W) float32 metres, 0 invalid -> a plausible monocular estimate (0 still invalid).
 
     instances: (H, W) int, 0 for the background and k > 0 on object k, for ``object_sigma``.
@@ -169,7 +173,10 @@ def noisy_depth(depth: np.ndarray, config: DepthNoise | None, rng: np.random.Gen
     out[far | ~valid] = 0
     if config.object_sigma > 0:
         if instances is None or instances.shape != depth.shape:
-            raise ValueError(f"object_sigma needs instances of shape {depth.shape}, got {None if instances is None else instances.shape}")
+            raise ValueError(
+                f"object_sigma needs instances of shape {depth.shape}, got "
+                f"{None if instances is None else instances.shape}"
+            )
         ids = np.unique(instances[instances > 0])
         offsets = np.ones(int(instances.max()) + 1 if ids.size else 1, np.float32)
         offsets[ids] = 1 + rng.normal(0, config.object_sigma, ids.size)

@@ -9,6 +9,7 @@ Conventions: camera frame x right, y down, z forward (metres); pixel centres at 
 (u, v) like ``prior.render.camera``. pyrender's OpenGL camera looks down -z with y up and puts pixel
 centres at half-integers, so the pose flips y and z and the principal point moves by +0.5.
 """
+
 from __future__ import annotations
 
 import os
@@ -75,7 +76,6 @@ def pyrender_mesh(mesh: trimesh.Trimesh, double_sided: bool = True) -> pyrender.
     return converted
 
 
-
 class OffscreenRenderer:
     """A reusable OSMesa context of one image size (creating contexts is the slow part)."""
 
@@ -111,7 +111,9 @@ class OffscreenRenderer:
 
         double_sided=False culls back faces, as monodr's differentiable renderer does for the
         closed template (the reference its agreement tests compare with)."""
-        mesh = trimesh.Trimesh(np.asarray(verts, np.float64), np.asarray(faces), vertex_colors=vertex_colors, process=False)
+        mesh = trimesh.Trimesh(
+            np.asarray(verts, np.float64), np.asarray(faces), vertex_colors=vertex_colors, process=False
+        )
         mesh.apply_transform(CV_TO_GL)
         scene = pyrender.Scene(ambient_light=np.ones(3), bg_color=np.zeros(4))
         scene.add(pyrender_mesh(mesh, double_sided))

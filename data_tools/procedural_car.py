@@ -21,6 +21,7 @@ is a closed mesh, and every car has the same topology (same vertex and face coun
 Sizes are metres. The build frame is ShapeNetCore v2's (up +Y, front -Z, left -X), so that
 ``make-cars`` can write ShapeNet-layout files that go through the same loader as real ones.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,7 +31,20 @@ import cv2
 import numpy as np
 import trimesh
 
-CAR_TYPES = ("city", "hatchback", "liftback", "sedan", "long_sedan", "estate", "coupe", "crossover", "suv", "mpv", "van", "pickup")
+CAR_TYPES = (
+    "city",
+    "hatchback",
+    "liftback",
+    "sedan",
+    "long_sedan",
+    "estate",
+    "coupe",
+    "crossover",
+    "suv",
+    "mpv",
+    "van",
+    "pickup",
+)
 
 
 @dataclass(frozen=True)
@@ -57,27 +71,64 @@ class _TypeMeans:
 
 _TYPES = {
     "city": _TypeMeans((3.25, 1.56, 1.5), 0.16, 0.22, 0.42, 0.14, 0.55, 0.42, 0.55, 0.6, 0.14, 0.15, 0.12, (2.8, 5.0)),
-    "hatchback": _TypeMeans((3.6, 1.6, 1.46), 0.2, 0.25, 0.35, 0.14, 0.56, 0.4, 0.52, 0.6, 0.14, 0.18, 0.15, (2.8, 5.0)),
-    "liftback": _TypeMeans((4.1, 1.64, 1.45), 0.18, 0.27, 0.2, 0.27, 0.57, 0.42, 0.72, 0.72, 0.14, 0.19, 0.2, (2.8, 5.0)),
+    "hatchback": _TypeMeans(
+        (3.6, 1.6, 1.46), 0.2, 0.25, 0.35, 0.14, 0.56, 0.4, 0.52, 0.6, 0.14, 0.18, 0.15, (2.8, 5.0)
+    ),
+    "liftback": _TypeMeans(
+        (4.1, 1.64, 1.45), 0.18, 0.27, 0.2, 0.27, 0.57, 0.42, 0.72, 0.72, 0.14, 0.19, 0.2, (2.8, 5.0)
+    ),
     "sedan": _TypeMeans((3.95, 1.63, 1.44), 0.24, 0.2, 0.27, 0.15, 0.56, 0.4, 0.6, 0.64, 0.14, 0.19, 0.22),
     "long_sedan": _TypeMeans((4.45, 1.7, 1.46), 0.25, 0.19, 0.3, 0.14, 0.57, 0.42, 0.62, 0.65, 0.14, 0.19, 0.23),
     "estate": _TypeMeans((4.2, 1.64, 1.48), 0.24, 0.2, 0.45, 0.06, 0.56, 0.42, 0.66, 0.66, 0.14, 0.19, 0.21),
     "coupe": _TypeMeans((3.95, 1.65, 1.32), 0.27, 0.22, 0.2, 0.22, 0.58, 0.4, 0.62, 0.65, 0.12, 0.2, 0.21, (2.8, 5.0)),
-    "crossover": _TypeMeans((3.95, 1.66, 1.58), 0.21, 0.23, 0.34, 0.14, 0.6, 0.46, 0.62, 0.66, 0.2, 0.19, 0.18, (3.0, 6.0)),
-    "suv": _TypeMeans((4.2, 1.72, 1.72), 0.22, 0.16, 0.52, 0.05, 0.6, 0.52, 0.9, 0.9, 0.3, 0.17, 0.17, (5.0, 9.0), (0.04, 0.2)),
-    "mpv": _TypeMeans((4.1, 1.68, 1.66), 0.16, 0.28, 0.45, 0.06, 0.54, 0.42, 0.82, 0.82, 0.15, 0.18, 0.16, (4.0, 8.0), (0.12, 0.24)),
-    "van": _TypeMeans((4.4, 1.72, 1.9), 0.1, 0.16, 0.7, 0.02, 0.52, 0.45, 0.95, 0.95, 0.16, 0.14, 0.14, (6.0, 10.0), (0.05, 0.14)),
-    "pickup": _TypeMeans((4.8, 1.76, 1.74), 0.24, 0.14, 0.18, 0.02, 0.6, 0.52, 0.74, 0.74, 0.28, 0.17, 0.22, (4.0, 8.0), (0.1, 0.2)),
+    "crossover": _TypeMeans(
+        (3.95, 1.66, 1.58), 0.21, 0.23, 0.34, 0.14, 0.6, 0.46, 0.62, 0.66, 0.2, 0.19, 0.18, (3.0, 6.0)
+    ),
+    "suv": _TypeMeans(
+        (4.2, 1.72, 1.72), 0.22, 0.16, 0.52, 0.05, 0.6, 0.52, 0.9, 0.9, 0.3, 0.17, 0.17, (5.0, 9.0), (0.04, 0.2)
+    ),
+    "mpv": _TypeMeans(
+        (4.1, 1.68, 1.66), 0.16, 0.28, 0.45, 0.06, 0.54, 0.42, 0.82, 0.82, 0.15, 0.18, 0.16, (4.0, 8.0), (0.12, 0.24)
+    ),
+    "van": _TypeMeans(
+        (4.4, 1.72, 1.9), 0.1, 0.16, 0.7, 0.02, 0.52, 0.45, 0.95, 0.95, 0.16, 0.14, 0.14, (6.0, 10.0), (0.05, 0.14)
+    ),
+    "pickup": _TypeMeans(
+        (4.8, 1.76, 1.74), 0.24, 0.14, 0.18, 0.02, 0.6, 0.52, 0.74, 0.74, 0.28, 0.17, 0.22, (4.0, 8.0), (0.1, 0.2)
+    ),
 }
 # How often each type is drawn: the mix has KITTI's mean car size (h, w, l ~ 1.53, 1.63, 3.88 m).
-TYPE_WEIGHTS = {"city": 0.1, "hatchback": 0.17, "liftback": 0.05, "sedan": 0.15, "long_sedan": 0.04, "estate": 0.1, "coupe": 0.04,
-                "crossover": 0.1, "suv": 0.1, "mpv": 0.06, "van": 0.04, "pickup": 0.05}
+TYPE_WEIGHTS = {
+    "city": 0.1,
+    "hatchback": 0.17,
+    "liftback": 0.05,
+    "sedan": 0.15,
+    "long_sedan": 0.04,
+    "estate": 0.1,
+    "coupe": 0.04,
+    "crossover": 0.1,
+    "suv": 0.1,
+    "mpv": 0.06,
+    "van": 0.04,
+    "pickup": 0.05,
+}
 
 # Body colours with roughly the shares of cars in KITTI's streets: white, silver and grey, black
 # and dark colours most, bright colours a few.
-_COLOURS = np.array([[0.88, 0.88, 0.88], [0.68, 0.69, 0.71], [0.42, 0.43, 0.45], [0.07, 0.07, 0.08],
-                     [0.1, 0.17, 0.38], [0.55, 0.07, 0.07], [0.16, 0.26, 0.18], [0.55, 0.5, 0.42], [0.3, 0.18, 0.12],
-                     [0.8, 0.62, 0.15]])
+_COLOURS = np.array(
+    [
+        [0.88, 0.88, 0.88],
+        [0.68, 0.69, 0.71],
+        [0.42, 0.43, 0.45],
+        [0.07, 0.07, 0.08],
+        [0.1, 0.17, 0.38],
+        [0.55, 0.07, 0.07],
+        [0.16, 0.26, 0.18],
+        [0.55, 0.5, 0.42],
+        [0.3, 0.18, 0.12],
+        [0.8, 0.62, 0.15],
+    ]
+)
 _COLOUR_SHARES = np.array([0.24, 0.2, 0.16, 0.16, 0.07, 0.06, 0.03, 0.04, 0.02, 0.02])
 GLASS = np.array([0.06, 0.07, 0.09])
 
@@ -133,7 +184,9 @@ def sample_parameters(rng: np.random.Generator, car_type: str | None = None) -> 
         raise ValueError(f"car_type must be one of {', '.join(CAR_TYPES)}, got {car_type!r}")
     mean = _TYPES[car_type]
     # The type table's sizes times a common factor that brings the drawn mix to KITTI's means.
-    length, width, height = (m * k * (1 + s * rng.standard_normal()) for m, k, s in zip(mean.dims, (0.98, 0.99, 1.0), (0.06, 0.04, 0.05)))
+    length, width, height = (
+        m * k * (1 + s * rng.standard_normal()) for m, k, s in zip(mean.dims, (0.98, 0.99, 1.0), (0.06, 0.04, 0.05))
+    )
 
     def jitter(value, spread=0.2):
         return float(value * (1 + spread * rng.uniform(-1, 1)))
@@ -144,18 +197,34 @@ def sample_parameters(rng: np.random.Generator, car_type: str | None = None) -> 
     colour = _COLOURS[rng.choice(len(_COLOURS), p=_COLOUR_SHARES)] * rng.uniform(0.9, 1.08) + rng.normal(0, 0.015, 3)
     belt = near(mean.belt, 0.04)
     return CarParameters(
-        car_type=car_type, length=float(length), width=float(width), height=float(height),
-        hood=jitter(mean.hood, 0.25), windscreen=jitter(mean.screen, 0.25), roof=jitter(mean.roof, 0.25), rear_window=jitter(mean.rear, 0.35),
-        beltline=belt, nose=min(near(mean.nose, 0.08), belt - 0.04), nose_run=float(rng.uniform(0.05, 0.1)),
-        cowl=float(rng.uniform(0.02, 0.11)), hood_drop=float(rng.uniform(0.0, 0.1)), tail=min(near(mean.tail, 0.1), 0.97),
+        car_type=car_type,
+        length=float(length),
+        width=float(width),
+        height=float(height),
+        hood=jitter(mean.hood, 0.25),
+        windscreen=jitter(mean.screen, 0.25),
+        roof=jitter(mean.roof, 0.25),
+        rear_window=jitter(mean.rear, 0.35),
+        beltline=belt,
+        nose=min(near(mean.nose, 0.08), belt - 0.04),
+        nose_run=float(rng.uniform(0.05, 0.1)),
+        cowl=float(rng.uniform(0.02, 0.11)),
+        hood_drop=float(rng.uniform(0.0, 0.1)),
+        tail=min(near(mean.tail, 0.1), 0.97),
         deck=min(near(mean.deck, 0.05), 0.97),
-        lower_roundness=float(rng.uniform(2.5, 6.0)), roundness=float(rng.uniform(*mean.roundness)),
+        lower_roundness=float(rng.uniform(2.5, 6.0)),
+        roundness=float(rng.uniform(*mean.roundness)),
         tumblehome=float(rng.uniform(*mean.tumblehome)),
-        nose_plan=float(rng.uniform(0.15, 0.55)), tail_plan=float(rng.uniform(0.1, 0.45)),
-        clearance=jitter(mean.clearance, 0.3), front_lift=float(rng.uniform(0.0, 0.25)), rear_lift=float(rng.uniform(0.0, 0.25)),
-        front_overhang=jitter(mean.front_overhang, 0.15), rear_overhang=jitter(mean.rear_overhang, 0.15),
+        nose_plan=float(rng.uniform(0.15, 0.55)),
+        tail_plan=float(rng.uniform(0.1, 0.45)),
+        clearance=jitter(mean.clearance, 0.3),
+        front_lift=float(rng.uniform(0.0, 0.25)),
+        rear_lift=float(rng.uniform(0.0, 0.25)),
+        front_overhang=jitter(mean.front_overhang, 0.15),
+        rear_overhang=jitter(mean.rear_overhang, 0.15),
         wheel_radius=float(rng.uniform(0.29, 0.35)) * (1.12 if car_type in ("suv", "pickup", "van") else 1.0),
-        mirror_reach=float(rng.uniform(0.07, 0.15)), mirror_height=float(rng.uniform(0.11, 0.2)),
+        mirror_reach=float(rng.uniform(0.07, 0.15)),
+        mirror_height=float(rng.uniform(0.11, 0.2)),
         colour=tuple(float(c) for c in np.clip(colour, 0, 1)),
     )
 
@@ -208,7 +277,9 @@ def _bottom_line(p: CarParameters, x: np.ndarray, top: np.ndarray) -> np.ndarray
     arch = p.wheel_radius + 0.04
     for axle in (rear_axle, front_axle):
         dx = np.clip(np.abs(forward - axle), 0, arch)
-        bottom = np.maximum(bottom, np.where(np.abs(forward - axle) < arch, p.wheel_radius + np.sqrt(arch**2 - dx**2), 0.0))
+        bottom = np.maximum(
+            bottom, np.where(np.abs(forward - axle) < arch, p.wheel_radius + np.sqrt(arch**2 - dx**2), 0.0)
+        )
     return np.minimum(bottom, top - 0.12)
 
 
@@ -217,7 +288,9 @@ def _plan_width(p: CarParameters, x: np.ndarray) -> np.ndarray:
     run = 0.09
     front = np.clip((1 - x) / run, 0, 1)
     rear = np.clip(x / run, 0, 1)
-    factor = (1 - p.nose_plan * (1 - np.sqrt(1 - (1 - front) ** 2))) * (1 - p.tail_plan * (1 - np.sqrt(1 - (1 - rear) ** 2)))
+    factor = (1 - p.nose_plan * (1 - np.sqrt(1 - (1 - front) ** 2))) * (
+        1 - p.tail_plan * (1 - np.sqrt(1 - (1 - rear) ** 2))
+    )
     return 0.5 * p.body_width * factor
 
 
@@ -231,8 +304,9 @@ def _outline(p: CarParameters, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return top, _bottom_line(p, x, top)
 
 
-def _section(p: CarParameters, x: np.ndarray, angle: np.ndarray, top: np.ndarray, bottom: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _section(
+    p: CarParameters, x: np.ndarray, angle: np.ndarray, top: np.ndarray, bottom: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Body surface points at stations ``x`` in [0, 1] (with their ``_outline``) and section
     angles (0 = right side, pi / 2 = top), broadcast together: (lateral in metres, height in
     metres, vertical in [-1, 1])."""
@@ -285,7 +359,7 @@ def _body(p: CarParameters, stations: int, ring: int):
     # of being smeared across a fan of body UVs.
     for first, front in ((0, False), ((stations - 1) * points, True)):
         base = len(verts)
-        ring_verts = verts[first:first + ring]
+        ring_verts = verts[first : first + ring]
         centre_vert = ring_verts.mean(0, keepdims=True)
         verts = np.concatenate([verts, ring_verts, centre_vert])
         uv_parts.append(_cap_uv(p, np.concatenate([ring_verts, centre_vert]), front))
@@ -359,11 +433,11 @@ def _paint(p: CarParameters, rng: np.random.Generator, size: int = 256) -> np.nd
     image = np.zeros((size, size, 3))
     image[:body_rows] = colour
     band = size // 4
-    image[body_rows:body_rows + band, : size // 2] = [0.04, 0.04, 0.04]  # tyres
-    image[body_rows:body_rows + band, size // 2: 3 * size // 4] = [0.6, 0.6, 0.62]  # hubs
-    image[body_rows:body_rows + band, 3 * size // 4:] = np.array(p.colour) * 0.85  # mirrors
-    image[body_rows + band:, : size // 2] = _paint_cap(p, size - body_rows - band, size // 2, False, glass)
-    image[body_rows + band:, size // 2:] = _paint_cap(p, size - body_rows - band, size // 2, True, glass)
+    image[body_rows : body_rows + band, : size // 2] = [0.04, 0.04, 0.04]  # tyres
+    image[body_rows : body_rows + band, size // 2 : 3 * size // 4] = [0.6, 0.6, 0.62]  # hubs
+    image[body_rows : body_rows + band, 3 * size // 4 :] = np.array(p.colour) * 0.85  # mirrors
+    image[body_rows + band :, : size // 2] = _paint_cap(p, size - body_rows - band, size // 2, False, glass)
+    image[body_rows + band :, size // 2 :] = _paint_cap(p, size - body_rows - band, size // 2, True, glass)
     # Paint is never perfectly even; a smooth variation (not per-pixel noise, which would make
     # the PNG incompressible and slow to write) breaks up the flat colours.
     image += cv2.resize(rng.normal(0, 0.02, (size // 8, size // 8, 3)), (size, size), interpolation=cv2.INTER_LINEAR)
@@ -397,7 +471,10 @@ def build_car(p: CarParameters, rng: np.random.Generator, stations: int = 56, ri
     tyre_width = 0.2 + 0.03 * p.body_width
     for axle in _wheel_centres(p):
         for z_sign in (-1, 1):
-            for radius, width, u_coord in ((p.wheel_radius, tyre_width, 0.25), (0.62 * p.wheel_radius, tyre_width + 0.02, 0.625)):
+            for radius, width, u_coord in (
+                (p.wheel_radius, tyre_width, 0.25),
+                (0.62 * p.wheel_radius, tyre_width + 0.02, 0.625),
+            ):
                 cyl = trimesh.creation.cylinder(radius=radius, height=width, sections=20)  # axis along z: lateral
                 cyl.apply_translation([axle, p.wheel_radius, z_sign * (p.body_width / 2 - tyre_width / 2 + 0.02)])
                 parts_v.append(cyl.vertices)

@@ -13,6 +13,7 @@ On-disk format (``FORMAT_VERSION`` 1), one file per model, ``OUT/<model_id>.npz`
 Files are written atomically, so a model whose file exists is finished and is skipped on a
 rerun; ``OUT/index.json`` lists the models and the skipped ones with the reason.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -55,13 +56,29 @@ def main(argv: list[str] | None = None) -> int:
     parser = CommandParser(
         prog="render-views", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--models", required=True, type=Path, help="ShapeNet root (v1 or v2 layout), a synset folder, or a folder of Gazebo models")
+    parser.add_argument(
+        "--models",
+        required=True,
+        type=Path,
+        help="ShapeNet root (v1 or v2 layout), a synset folder, or a folder of Gazebo models",
+    )
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     parser.add_argument("--views", type=int, default=24, help="views per model (default 24)")
     parser.add_argument("--size", type=int, default=128, help="image size in pixels (default 128)")
-    parser.add_argument("--azimuth", type=float, nargs=2, default=(0.0, 360.0), metavar=("LOW", "HIGH"), help="degrees (default 0 360)")
-    parser.add_argument("--elevation", type=float, nargs=2, default=(0.0, 30.0), metavar=("LOW", "HIGH"), help="degrees (default 0 30)")
-    parser.add_argument("--distance", type=float, nargs=2, default=(6.0, 9.0), metavar=("LOW", "HIGH"), help="metres for a 3.88 m car, scaled with its length (default 6 9)")
+    parser.add_argument(
+        "--azimuth", type=float, nargs=2, default=(0.0, 360.0), metavar=("LOW", "HIGH"), help="degrees (default 0 360)"
+    )
+    parser.add_argument(
+        "--elevation", type=float, nargs=2, default=(0.0, 30.0), metavar=("LOW", "HIGH"), help="degrees (default 0 30)"
+    )
+    parser.add_argument(
+        "--distance",
+        type=float,
+        nargs=2,
+        default=(6.0, 9.0),
+        metavar=("LOW", "HIGH"),
+        help="metres for a 3.88 m car, scaled with its length (default 6 9)",
+    )
     parser.add_argument("--synset", default="02958343", help="ShapeNet synset to read (default: cars)")
     parser.add_argument("--ids", type=Path, help="text file of model ids to render (default: all)")
     parser.add_argument("--workers", type=int, default=min(4, os.cpu_count() or 1), help="processes (default: up to 4)")
@@ -73,7 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.views < 1:
         parser.error(f"--views must be >= 1, got {args.views}")
     try:
-        settings = ViewSettings(size=args.size, azimuth=tuple(args.azimuth), elevation=tuple(args.elevation), distance=tuple(args.distance))
+        settings = ViewSettings(
+            size=args.size, azimuth=tuple(args.azimuth), elevation=tuple(args.elevation), distance=tuple(args.distance)
+        )
     except ValueError as error:
         parser.error(str(error))
     if not args.models.is_dir():
@@ -99,12 +118,19 @@ def main(argv: list[str] | None = None) -> int:
     if results and len(skipped) == len(results) and not any(args.out.glob("*.npz")):
         if created:
             args.out.rmdir()
-        raise CommandError(f"--models {args.models}: none of the {len(results)} models rendered; the first: {skipped[0][1]}")
+        raise CommandError(
+            f"--models {args.models}: none of the {len(results)} models rendered; the first: {skipped[0][1]}"
+        )
     index_path = args.out / "index.json"
     previous = json.loads(index_path.read_text()) if index_path.is_file() else {}
     done = sorted(p.stem for p in args.out.glob("*.npz") if not p.name.startswith("."))
-    index = {"format_version": FORMAT_VERSION, "views": args.views, "settings": settings_dict, "models": done,
-             "skipped": {**previous.get("skipped", {}), **dict(skipped)}}
+    index = {
+        "format_version": FORMAT_VERSION,
+        "views": args.views,
+        "settings": settings_dict,
+        "models": done,
+        "skipped": {**previous.get("skipped", {}), **dict(skipped)},
+    }
     for model_id in done:
         index["skipped"].pop(model_id, None)
     index_path.write_text(json.dumps(index, indent=1))

@@ -25,6 +25,7 @@ non-finite vertices) raises ``ModelError`` naming the model; ``iter_models`` rep
 goes on. A texture that a material names but that is absent is tolerated: that material
 shows its flat colour (Gazebo models often point at other models' wheel textures).
 """
+
 from __future__ import annotations
 
 import io
@@ -82,7 +83,7 @@ class _SearchResolver(trimesh.resolvers.Resolver):
         name = name.strip()
         candidates = []
         if name.startswith("model://") and self.models_root is not None:
-            candidates.append(self.models_root / name[len("model://"):])
+            candidates.append(self.models_root / name[len("model://") :])
         candidates += [folder / name for folder in self.folders] + [folder / Path(name).name for folder in self.folders]
         for candidate in candidates:
             if candidate.is_file():
@@ -121,7 +122,9 @@ def _check_textures(obj_path: Path, model_id: str, resolver: _SearchResolver) ->
                 raise ModelError(f"{model_id}: unreadable texture {image_name} ({error})") from None
 
 
-def _load_meshes(path: Path, model_id: str, search: Sequence[Path] = (), models_root: Path | None = None) -> list[trimesh.Trimesh]:
+def _load_meshes(
+    path: Path, model_id: str, search: Sequence[Path] = (), models_root: Path | None = None
+) -> list[trimesh.Trimesh]:
     if not path.is_file():
         raise ModelError(f"{model_id}: missing mesh file {path}")
     resolver = _SearchResolver([path.parent, *search], models_root)
@@ -151,7 +154,9 @@ def _load_meshes(path: Path, model_id: str, search: Sequence[Path] = (), models_
             except Exception as error:
                 raise ModelError(f"{model_id}: unreadable texture ({error})") from None
         uv = getattr(mesh.visual, "uv", None)
-        if isinstance(mesh.visual, trimesh.visual.TextureVisuals) and (image is None or uv is None or len(uv) != len(mesh.vertices)):
+        if isinstance(mesh.visual, trimesh.visual.TextureVisuals) and (
+            image is None or uv is None or len(uv) != len(mesh.vertices)
+        ):
             # A textured material without usable UVs (or without its image): its flat colour.
             colour = getattr(material, "main_color", None)
             colour = np.array([160, 160, 160, 255], np.uint8) if colour is None else np.asarray(colour, np.uint8)
@@ -249,7 +254,9 @@ def load_gazebo_model(model_dir: str | Path) -> CarModel:
     return CarModel(model_id, "gazebo", tuple(meshes), _hwl(meshes, extent))
 
 
-def list_models(root: str | Path, synset: str | None = CAR_SYNSET, model_ids: Sequence[str] | None = None) -> list[Path]:
+def list_models(
+    root: str | Path, synset: str | None = CAR_SYNSET, model_ids: Sequence[str] | None = None
+) -> list[Path]:
     """Model folders under ``root``: ``root/<synset>/<id>`` (ShapeNet), or ``root/<id>`` when
     ``root`` is itself a synset folder or a folder of Gazebo models. ``model_ids`` filters."""
     root = Path(root)

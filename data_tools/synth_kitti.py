@@ -14,6 +14,7 @@ ShapeNet-layout folder (procedural ones by default) stand in parked rows and in 
   ``alpha = ry - atan2(x, z)``; procedural vans are labelled ``Van``;
 - cars beyond 60 m, and cars with fewer than 25 visible pixels, become DontCare regions.
 """
+
 from __future__ import annotations
 
 import math
@@ -40,9 +41,20 @@ CALIBRATION = Calibration(
     P1=np.concatenate([_K, np.array([[-387.5744], [0.0], [0.0]])], 1),
     P2=np.concatenate([_K, np.array([[44.85728], [0.2163791], [0.002745884]])], 1),
     P3=np.concatenate([_K, np.array([[-337.2877], [2.369057], [0.004915215]])], 1),
-    R0_rect=np.array([[0.9999239, 0.00983776, -0.007445048], [-0.009869795, 0.9999421, -0.004278459], [0.007402527, 0.004351614, 0.9999631]]),
-    Tr_velo_to_cam=np.array([[0.007533745, -0.9999714, -0.000616602, -0.004069766], [0.01480249, 0.0007280733, -0.9998902, -0.07631618],
-                             [0.9998621, 0.00752379, 0.01480755, -0.2717806]]),
+    R0_rect=np.array(
+        [
+            [0.9999239, 0.00983776, -0.007445048],
+            [-0.009869795, 0.9999421, -0.004278459],
+            [0.007402527, 0.004351614, 0.9999631],
+        ]
+    ),
+    Tr_velo_to_cam=np.array(
+        [
+            [0.007533745, -0.9999714, -0.000616602, -0.004069766],
+            [0.01480249, 0.0007280733, -0.9998902, -0.07631618],
+            [0.9998621, 0.00752379, 0.01480755, -0.2717806],
+        ]
+    ),
 )
 
 
@@ -64,12 +76,18 @@ class SceneConfig:
         require_number(self.min_distance, "scene.min_distance", 1)
         require_number(self.max_distance, "scene.max_distance", 1)
         if self.min_distance >= self.max_distance:
-            raise ValueError(f"scene.min_distance ({self.min_distance}) must be below scene.max_distance ({self.max_distance})")
+            raise ValueError(
+                f"scene.min_distance ({self.min_distance}) must be below scene.max_distance ({self.max_distance})"
+            )
         require_number(self.parked_fraction, "scene.parked_fraction", 0, 1)
         require_number(self.random_yaw_fraction, "scene.random_yaw_fraction", 0, 1)
         require_number(self.far_cars, "scene.far_cars", 0, 100)
         lanes = self.lanes_per_side
-        if len(lanes) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in lanes) or lanes[0] > lanes[1]:
+        if (
+            len(lanes) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in lanes)
+            or lanes[0] > lanes[1]
+        ):
             raise ValueError(f"scene.lanes_per_side must be [low, high] ints >= 1, got {list(lanes)}")
         if not isinstance(self.buildings, bool):
             raise ValueError(f"scene.buildings must be true or false, got {self.buildings!r}")
@@ -127,7 +145,9 @@ def _asphalt(rng: np.random.Generator) -> np.ndarray:
 def _box(extents, centre, colour) -> trimesh.Trimesh:
     mesh = trimesh.creation.box(extents=extents)
     mesh.apply_translation(centre)
-    mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=np.tile(np.append(colour, 255).astype(np.uint8), (len(mesh.faces), 1)))
+    mesh.visual = trimesh.visual.ColorVisuals(
+        mesh, face_colors=np.tile(np.append(colour, 255).astype(np.uint8), (len(mesh.faces), 1))
+    )
     return mesh
 
 
@@ -135,8 +155,13 @@ def _static_scene(rng: np.random.Generator, config: SceneConfig, road_half: floa
     """Road, marks, sidewalks, buildings; camera frame (x right, y down, z forward), metres."""
     y = CAMERA_HEIGHT
     far = 150.0
-    parts = [_textured_quad(np.array([[-road_half, y, 0.5], [road_half, y, 0.5], [road_half, y, far], [-road_half, y, far]]),
-                            _asphalt(rng), (road_half / 2, far / 2))]
+    parts = [
+        _textured_quad(
+            np.array([[-road_half, y, 0.5], [road_half, y, 0.5], [road_half, y, far], [-road_half, y, far]]),
+            _asphalt(rng),
+            (road_half / 2, far / 2),
+        )
+    ]
     for z in np.arange(2.0, far, 9.0):  # dashed centre line, lying 1 cm above the asphalt
         parts.append(_box((0.15, 0.01, 3.0), (0.0, y - 0.006, z + 1.5), [225, 225, 215]))
     kerb = 0.15
@@ -147,8 +172,13 @@ def _static_scene(rng: np.random.Generator, config: SceneConfig, road_half: floa
         # Ground beyond the sidewalk, under and between the buildings, out to 60 m: without
         # it, the strip between the pavement and the building bases showed the background.
         verge = 60.0
-        parts.append(_box((verge, kerb, far), (side * (road_half + walk_width + verge / 2), y - kerb / 2, far / 2 + 0.5),
-                          rng.uniform(80, 120, 3) * np.array([0.9, 1.0, 0.8])))
+        parts.append(
+            _box(
+                (verge, kerb, far),
+                (side * (road_half + walk_width + verge / 2), y - kerb / 2, far / 2 + 0.5),
+                rng.uniform(80, 120, 3) * np.array([0.9, 1.0, 0.8]),
+            )
+        )
         if config.buildings:
             z = rng.uniform(0, 8)
             while z < far:
@@ -185,7 +215,14 @@ def _metric_dims(model: CarModel, rng: np.random.Generator) -> np.ndarray:
     return np.array([size[1], size[2], size[0]]) * length / size[0]
 
 
-def _place_cars(rng: np.random.Generator, models: list[CarModel], kinds: list[str], config: SceneConfig, road_half: float, lanes: int):
+def _place_cars(
+    rng: np.random.Generator,
+    models: list[CarModel],
+    kinds: list[str],
+    config: SceneConfig,
+    road_half: float,
+    lanes: int,
+):
     placed: list[_Placed] = []
     count = int(rng.poisson(config.cars_per_frame))
     far_count = int(rng.poisson(config.far_cars))
@@ -195,7 +232,11 @@ def _place_cars(rng: np.random.Generator, models: list[CarModel], kinds: list[st
         index = int(rng.integers(len(models)))
         dims = _metric_dims(models[index], rng)
         far = len(placed) >= count
-        z = rng.uniform(config.max_distance + 5, config.max_distance + 25) if far else rng.uniform(config.min_distance, config.max_distance)
+        z = (
+            rng.uniform(config.max_distance + 5, config.max_distance + 25)
+            if far
+            else rng.uniform(config.min_distance, config.max_distance)
+        )
         lane_width = road_half / lanes
         if rng.uniform() < config.parked_fraction:
             x = rng.choice([-1, 1]) * (road_half - 0.5 * dims[1] - rng.uniform(0.1, 0.4))
@@ -231,8 +272,15 @@ def _object_to_camera(car: _Placed) -> np.ndarray:
     return place @ turn @ lift @ scale @ centre
 
 
-def render_frame(models: list[CarModel], kinds: list[str], rng: np.random.Generator, config: SceneConfig, noise: NoiseConfig,
-                 renderer: OffscreenRenderer, solo: OffscreenRenderer) -> Frame:
+def render_frame(
+    models: list[CarModel],
+    kinds: list[str],
+    rng: np.random.Generator,
+    config: SceneConfig,
+    noise: NoiseConfig,
+    renderer: OffscreenRenderer,
+    solo: OffscreenRenderer,
+) -> Frame:
     height, width = IMAGE_SIZE
     lanes = int(rng.integers(config.lanes_per_side[0], config.lanes_per_side[1] + 1))
     road_half = lanes * rng.uniform(3.2, 3.7) + rng.uniform(1.5, 2.5)
@@ -241,7 +289,9 @@ def render_frame(models: list[CarModel], kinds: list[str], rng: np.random.Genera
         scene.add(pyrender_mesh(part), pose=CV_TO_GL)
     scene.add(intrinsics_camera(_K, znear=0.3, zfar=400.0), pose=_camera2_pose())
     # The sun: pyrender lights shine along their -z; tilt it down and sideways at random.
-    light = trimesh.transformations.rotation_matrix(rng.uniform(-1.2, -0.4), [1, 0, 0]) @ trimesh.transformations.rotation_matrix(rng.uniform(-1, 1), [0, 1, 0])
+    light = trimesh.transformations.rotation_matrix(
+        rng.uniform(-1.2, -0.4), [1, 0, 0]
+    ) @ trimesh.transformations.rotation_matrix(rng.uniform(-1, 1), [0, 1, 0])
     scene.add(pyrender.DirectionalLight(color=np.ones(3), intensity=rng.uniform(2.5, 4.5)), pose=light)
     cars = _place_cars(rng, models, kinds, config, road_half, lanes)
     nodes, poses = [], []
@@ -256,15 +306,24 @@ def render_frame(models: list[CarModel], kinds: list[str], rng: np.random.Genera
     rgb = np.where(sky[..., None], _sky(rng, IMAGE_SIZE), image.rgb)
     # Instance ids: all mesh nodes of car i share the id i + 1.
     flat_nodes = [n for group in nodes for n in group]
-    owner = np.concatenate([[i] * len(g) for i, g in enumerate(nodes)]).astype(np.int32) if flat_nodes else np.zeros(0, np.int32)
+    owner = (
+        np.concatenate([[i] * len(g) for i, g in enumerate(nodes)]).astype(np.int32)
+        if flat_nodes
+        else np.zeros(0, np.int32)
+    )
     raw = renderer.render_instances(scene, flat_nodes) if flat_nodes else np.zeros(IMAGE_SIZE, np.int32)
     instances = np.where(raw > 0, owner[np.maximum(raw - 1, 0)] + 1 if len(owner) else 0, 0).astype(np.int32)
 
     rows = []
     masks, boxes, scores = [], [], []
     scale = solo.width / (2 * width)  # the solo canvas covers twice the image each way, at half size
-    K_solo = np.array([[_K[0, 0] * scale, 0, (_K[0, 2] + width / 2) * scale + 0.5 * scale - 0.5],
-                       [0, _K[1, 1] * scale, (_K[1, 2] + height / 2) * scale + 0.5 * scale - 0.5], [0, 0, 1]])
+    K_solo = np.array(
+        [
+            [_K[0, 0] * scale, 0, (_K[0, 2] + width / 2) * scale + 0.5 * scale - 0.5],
+            [0, _K[1, 1] * scale, (_K[1, 2] + height / 2) * scale + 0.5 * scale - 0.5],
+            [0, 0, 1],
+        ]
+    )
     solo_scene = pyrender.Scene(bg_color=np.zeros(4))
     solo_scene.add(intrinsics_camera(K_solo, znear=0.3, zfar=400.0), pose=_camera2_pose())
     for i, car in enumerate(cars):
@@ -275,7 +334,7 @@ def render_frame(models: list[CarModel], kinds: list[str], rng: np.random.Genera
         for node in added:
             solo_scene.remove_node(node)
         top, left = int(round(height / 2 * scale)), int(round(width / 2 * scale))
-        inside = full[top:top + int(round(height * scale)), left:left + int(round(width * scale))]
+        inside = full[top : top + int(round(height * scale)), left : left + int(round(width * scale))]
         full_area, inside_area = max(int(full.sum()), 1), int(inside.sum())
         truncation = float(np.clip(1 - inside_area / full_area, 0, 1))
         unoccluded = max(inside_area / scale**2, 1.0)
@@ -302,7 +361,9 @@ def render_frame(models: list[CarModel], kinds: list[str], rng: np.random.Genera
         det_box = np.array([xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5], dtype=np.float64)
         score = 0.5 + 0.5 * min(fraction, 1.0) * (1 - truncation)
         if det is not None:
-            det_box = det_box + rng.normal(0, det.box_jitter, 4) * np.repeat([det_box[2] - det_box[0], det_box[3] - det_box[1]], 2)
+            det_box = det_box + rng.normal(0, det.box_jitter, 4) * np.repeat(
+                [det_box[2] - det_box[0], det_box[3] - det_box[1]], 2
+            )
             det_box = np.clip(det_box, -0.5, [width - 0.5, height - 0.5, width - 0.5, height - 0.5])
             score = float(np.clip(score + rng.normal(0, det.score_noise), 0.05, 1.0))
         masks.append(mask)
@@ -323,9 +384,14 @@ def render_frame(models: list[CarModel], kinds: list[str], rng: np.random.Genera
     labels = _labels(rows)
     depth = noisy_depth(depth_gt, noise.depth, rng, instances)
     return Frame(
-        image=rgb.astype(np.uint8), depth_gt=depth_gt.astype(np.float32), depth=depth, labels=labels,
-        masks=np.array(masks, dtype=bool).reshape(-1, height, width), boxes=np.array(boxes, dtype=np.float64).reshape(-1, 4),
-        scores=np.array(scores, dtype=np.float64), instances=instances,
+        image=rgb.astype(np.uint8),
+        depth_gt=depth_gt.astype(np.float32),
+        depth=depth,
+        labels=labels,
+        masks=np.array(masks, dtype=bool).reshape(-1, height, width),
+        boxes=np.array(boxes, dtype=np.float64).reshape(-1, 4),
+        scores=np.array(scores, dtype=np.float64),
+        instances=instances,
     )
 
 

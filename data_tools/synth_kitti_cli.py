@@ -16,6 +16,7 @@ Layout under OUT:
 Pass ``--kitti-root OUT/training --detections OUT/training/detections.json --depth
 OUT/training/depth`` to ``fit-kitti``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,7 +24,15 @@ import json
 import sys
 from pathlib import Path
 
-from .command_line import CommandParser, CommandError, atomic_write, atomic_write_bytes, command, existing_file, writable_folder
+from .command_line import (
+    CommandParser,
+    CommandError,
+    atomic_write,
+    atomic_write_bytes,
+    command,
+    existing_file,
+    writable_folder,
+)
 from .config_file import read_yaml
 from .noise import DEPTH_FAMILY, PRESETS
 
@@ -54,7 +63,9 @@ def depth_preview(depth: np.ndarray, near: float = 3.0, far: float = 80.0) -> np
         depth, valid = np.where(np.isfinite(spread), spread, 0.0), np.isfinite(spread)
     with np.errstate(divide="ignore"):
         closeness = (1 / np.clip(depth, near, far) - 1 / far) / (1 / near - 1 / far)
-    colour = cv2.applyColorMap(np.round(255 * np.clip(closeness, 0, 1)).astype(np.uint8), cv2.COLORMAP_VIRIDIS)[..., ::-1]
+    colour = cv2.applyColorMap(np.round(255 * np.clip(closeness, 0, 1)).astype(np.uint8), cv2.COLORMAP_VIRIDIS)[
+        ..., ::-1
+    ]
     return np.where(valid[..., None], colour, 0).astype(np.uint8)
 
 
@@ -73,9 +84,15 @@ def coco_results(frame_id: str, masks: np.ndarray, boxes: np.ndarray, scores: np
     out = []
     for mask, box, score in zip(masks, boxes, scores):
         rle = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
-        out.append({"image_id": int(frame_id), "category_id": 3, "score": float(score),
-                    "bbox": [float(box[0]), float(box[1]), float(box[2] - box[0]), float(box[3] - box[1])],
-                    "segmentation": {"size": [int(s) for s in rle["size"]], "counts": rle["counts"].decode("ascii")}})
+        out.append(
+            {
+                "image_id": int(frame_id),
+                "category_id": 3,
+                "score": float(score),
+                "bbox": [float(box[0]), float(box[1]), float(box[2] - box[0]), float(box[3] - box[1])],
+                "segmentation": {"size": [int(s) for s in rle["size"]], "counts": rle["counts"].decode("ascii")},
+            }
+        )
     return out
 
 
@@ -92,7 +109,9 @@ def claim_output(out: Path) -> None:
     writable_folder(out, "--out")
     if any(out.iterdir()):
         if not (out / MARKER).is_file():
-            raise CommandError(f"--out {out}: folder is not empty and was not written by synth-kitti; choose an empty or new folder")
+            raise CommandError(
+                f"--out {out}: folder is not empty and was not written by synth-kitti; choose an empty or new folder"
+            )
         for name in ("training", "ImageSets"):
             if (out / name).exists():
                 shutil.rmtree(out / name)
@@ -103,16 +122,29 @@ def claim_output(out: Path) -> None:
 
 @command("synth-kitti")
 def main(argv: list[str] | None = None) -> int:
-    parser = CommandParser(prog="synth-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = CommandParser(
+        prog="synth-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     parser.add_argument("--frames", type=int, default=20, help="number of frames (default 20)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    parser.add_argument("--cars", type=Path, help="ShapeNet-layout car folder (default: 40 procedural cars made in OUT/cars)")
-    parser.add_argument("--config", type=Path, help="YAML with 'scene' and 'noise' sections overriding the defaults; "
-                        "configs/synth_kitti.yaml lists every field (unknown keys are errors)")
-    parser.add_argument("--noise", default="default", choices=sorted(PRESETS), metavar="PRESET",
-                        help="imperfection preset: none, default (the default), harsh, or one of the depth-robustness family "
-                             f"({', '.join(DEPTH_FAMILY)}: other depth error structures at about default's abs-rel, default detector)")
+    parser.add_argument(
+        "--cars", type=Path, help="ShapeNet-layout car folder (default: 40 procedural cars made in OUT/cars)"
+    )
+    parser.add_argument(
+        "--config",
+        type=Path,
+        help="YAML with 'scene' and 'noise' sections overriding the defaults; "
+        "configs/synth_kitti.yaml lists every field (unknown keys are errors)",
+    )
+    parser.add_argument(
+        "--noise",
+        default="default",
+        choices=sorted(PRESETS),
+        metavar="PRESET",
+        help="imperfection preset: none, default (the default), harsh, or one of the depth-robustness family "
+        f"({', '.join(DEPTH_FAMILY)}: other depth error structures at about default's abs-rel, default detector)",
+    )
     args = parser.parse_args(argv)
     if args.frames < 1:
         parser.error(f"--frames must be >= 1, got {args.frames}")
@@ -137,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         noise = noise_from_dict(args.noise, overrides.get("noise"))
     except (TypeError, ValueError) as error:
         raise CommandError(f"--config {args.config}: {error}") from None
+
     def usable_models(root: Path) -> list:
         errors: list = []
         found = list(iter_models(list_models(root), errors))
@@ -153,7 +186,9 @@ def main(argv: list[str] | None = None) -> int:
     if cars_root is None:
         cars_root = args.out / "cars"
         for index in range(40):
-            if not (cars_root / CAR_SYNSET / f"monodr{args.seed:04d}x{index:05d}" / "models" / "model_normalized.obj").is_file():
+            if not (
+                cars_root / CAR_SYNSET / f"monodr{args.seed:04d}x{index:05d}" / "models" / "model_normalized.obj"
+            ).is_file():
                 write_car(cars_root, args.seed, index)
         models = usable_models(cars_root)
     kinds = []
@@ -184,17 +219,29 @@ def main(argv: list[str] | None = None) -> int:
         atomic_write_bytes(folders["depth"] / "preview" / f"{frame_id}.png", _png(depth_preview(frame.depth)))
         atomic_write_bytes(folders["calib"] / f"{frame_id}.txt", format_calibration(CALIBRATION).encode())
         atomic_write_bytes(folders["label_2"] / f"{frame_id}.txt", format_labels(frame.labels).encode())
-        atomic_write(folders["detections"] / f"{frame_id}.npz",
-                     lambda handle: np.savez_compressed(handle, masks=frame.masks, boxes=frame.boxes, scores=frame.scores))
+        atomic_write(
+            folders["detections"] / f"{frame_id}.npz",
+            lambda handle: np.savez_compressed(handle, masks=frame.masks, boxes=frame.boxes, scores=frame.scores),
+        )
         coco += coco_results(frame_id, frame.masks, frame.boxes, frame.scores)
         errors_rel.append(abs_rel(frame.depth, frame.depth_gt))
     atomic_write_bytes(training / "detections.json", json.dumps(coco).encode())
     atomic_write_bytes(args.out / "ImageSets" / "val.txt", "".join(f"{i}\n" for i in ids).encode())
-    summary = {"frames": args.frames, "seed": args.seed, "noise": args.noise, "depth_abs_rel": float(np.mean(errors_rel)),
-               "cars": str(cars_root), "car_models": len(models)}
+    summary = {
+        "frames": args.frames,
+        "seed": args.seed,
+        "noise": args.noise,
+        "depth_abs_rel": float(np.mean(errors_rel)),
+        "cars": str(cars_root),
+        "car_models": len(models),
+    }
     atomic_write_bytes(args.out / SUMMARY, json.dumps(summary, indent=1).encode())
-    print(f"{args.frames} frames in {training}; depth abs-rel of the estimate vs depth_gt: {summary['depth_abs_rel']:.3f}")
-    print(f"fitter inputs: --kitti-root {training} --detections {training / 'detections.json'} --depth {folders['depth']}")
+    print(
+        f"{args.frames} frames in {training}; depth abs-rel of the estimate vs depth_gt: {summary['depth_abs_rel']:.3f}"
+    )
+    print(
+        f"fitter inputs: --kitti-root {training} --detections {training / 'detections.json'} --depth {folders['depth']}"
+    )
     return 0
 
 

@@ -5,6 +5,7 @@ camera in front of the car (on its +x axis), 90 degrees on its left (+z); elevat
 the horizon. ``world_to_camera`` maps canonical object coordinates (x forward, y down, z left)
 to monodr's camera frame (x right, y down, z forward).
 """
+
 from __future__ import annotations
 
 import math
@@ -82,8 +83,13 @@ def build_scene(model: CarModel, scale: float) -> pyrender.Scene:
     return scene
 
 
-def render_views(model: CarModel, settings: ViewSettings, count: int, rng: np.random.Generator,
-                 renderer: OffscreenRenderer | None = None) -> dict:
+def render_views(
+    model: CarModel,
+    settings: ViewSettings,
+    count: int,
+    rng: np.random.Generator,
+    renderer: OffscreenRenderer | None = None,
+) -> dict:
     """``count`` random views of ``model``, metric (see ``model_scale``).
 
     Returns arrays: rgb (N, S, S, 3) uint8; alpha (N, S, S) uint8 (255 inside); depth

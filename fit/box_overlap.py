@@ -6,6 +6,7 @@ BEV intersection times the overlap of the vertical extents [y - h, y]; criterion
 the union, criterion 0 by the first box's own area or volume (used for DontCare regions).
 Rotated intersections are exact (Sutherland-Hodgman clipping of one rectangle by the other).
 """
+
 from __future__ import annotations
 
 import numba

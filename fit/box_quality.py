@@ -10,6 +10,7 @@ module reports
   fitted with true values over the matches, and how pinned the fitted values are: the largest
   fraction of matches whose fitted value lies within ``pin_tolerance`` (1 cm) of one value.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -57,8 +58,14 @@ def match_cars(truth, fitted, min_overlap: float = 0.5, max_depth: float | None 
         cars = cars[truth.location[cars, 2] < max_depth]
     if not len(cars) or not len(fitted):
         return []
-    overlap = ground_overlap(truth.location[cars], truth.dimensions[cars], truth.rotation_y[cars],
-                             fitted.location, fitted.dimensions, fitted.rotation_y)
+    overlap = ground_overlap(
+        truth.location[cars],
+        truth.dimensions[cars],
+        truth.rotation_y[cars],
+        fitted.location,
+        fitted.dimensions,
+        fitted.rotation_y,
+    )
     pairs = []
     used_true, used_fit = set(), set()
     for flat in np.argsort(-overlap, axis=None):
@@ -73,7 +80,9 @@ def match_cars(truth, fitted, min_overlap: float = 0.5, max_depth: float | None 
     return pairs
 
 
-def collect_matches(truth: dict, fitted: dict, frame_ids, min_overlap: float = 0.5, max_depth: float | None = None) -> Matches:
+def collect_matches(
+    truth: dict, fitted: dict, frame_ids, min_overlap: float = 0.5, max_depth: float | None = None
+) -> Matches:
     """``Matches`` over ``frame_ids`` of ``{frame: Labels}`` ground truth and fits (a frame missing
     from ``fitted`` has no fits)."""
     rows = []
@@ -82,13 +91,30 @@ def collect_matches(truth: dict, fitted: dict, frame_ids, min_overlap: float = 0
         if fit is None:
             continue
         for i, j, iou in match_cars(gt, fit, min_overlap, max_depth):
-            rows.append((frame, gt.rotation_y[i], fit.rotation_y[j], gt.dimensions[i], fit.dimensions[j], gt.location[i, 2], iou))
+            rows.append(
+                (
+                    frame,
+                    gt.rotation_y[i],
+                    fit.rotation_y[j],
+                    gt.dimensions[i],
+                    fit.dimensions[j],
+                    gt.location[i, 2],
+                    iou,
+                )
+            )
     if not rows:
         empty = np.zeros(0)
         return Matches(np.zeros(0, dtype=object), empty, empty, np.zeros((0, 3)), np.zeros((0, 3)), empty, empty)
     frame, true_ry, fit_ry, true_dims, fit_dims, depth, iou = zip(*rows)
-    return Matches(np.array(frame, dtype=object), np.array(true_ry), np.array(fit_ry), np.array(true_dims), np.array(fit_dims),
-                   np.array(depth), np.array(iou))
+    return Matches(
+        np.array(frame, dtype=object),
+        np.array(true_ry),
+        np.array(fit_ry),
+        np.array(true_dims),
+        np.array(fit_dims),
+        np.array(depth),
+        np.array(iou),
+    )
 
 
 def pinned_fraction(values: np.ndarray, tolerance: float = 0.01) -> float:
@@ -119,10 +145,22 @@ def quality_table(matches: Matches, pin_tolerance: float = 0.01) -> dict:
     for k, name in enumerate(DIMENSIONS):
         fit, true = matches.fit_dims[:, k], matches.true_dims[:, k]
         spread = fit.std() * true.std()
-        table[name] = {"median_rel_error": float(np.median(np.abs(fit - true) / true)),
-                       "pearson": float(np.mean((fit - fit.mean()) * (true - true.mean())) / spread) if spread > 0 else float("nan"),
-                       "pinned": pinned_fraction(fit, pin_tolerance)}
+        table[name] = {
+            "median_rel_error": float(np.median(np.abs(fit - true) / true)),
+            "pearson": float(np.mean((fit - fit.mean()) * (true - true.mean())) / spread)
+            if spread > 0
+            else float("nan"),
+            "pinned": pinned_fraction(fit, pin_tolerance),
+        }
     return table
 
 
-__all__ = ["DIMENSIONS", "Matches", "collect_matches", "heading_error", "match_cars", "pinned_fraction", "quality_table"]
+__all__ = [
+    "DIMENSIONS",
+    "Matches",
+    "collect_matches",
+    "heading_error",
+    "match_cars",
+    "pinned_fraction",
+    "quality_table",
+]

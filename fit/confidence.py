@@ -1,4 +1,5 @@
 """The 3D confidence of a fitted car (paper: c3d = c2d * exp(-alpha_m L_m) * exp(-alpha_b b))."""
+
 from __future__ import annotations
 
 import torch
@@ -16,12 +17,20 @@ def protrusion(rendered_boxes: torch.Tensor, detected_boxes: torch.Tensor) -> to
     """
     sizes = check_tensor(rendered_boxes, "rendered_boxes", ("B", 4), floating=True)
     check_tensor(detected_boxes, "detected_boxes", ("B", 4), sizes, floating=True)
-    area = ((rendered_boxes[:, 2] - rendered_boxes[:, 0]) * (rendered_boxes[:, 3] - rendered_boxes[:, 1])).clamp(min=1e-6)
+    area = ((rendered_boxes[:, 2] - rendered_boxes[:, 0]) * (rendered_boxes[:, 3] - rendered_boxes[:, 1])).clamp(
+        min=1e-6
+    )
     return 1 - box_intersection(rendered_boxes, detected_boxes) / area
 
 
-def confidence(score_2d: torch.Tensor, mask_loss: torch.Tensor, protruding: torch.Tensor, mode: str = "full",
-               alpha_m: float = 0.1, alpha_b: float = 0.03) -> torch.Tensor:
+def confidence(
+    score_2d: torch.Tensor,
+    mask_loss: torch.Tensor,
+    protruding: torch.Tensor,
+    mode: str = "full",
+    alpha_m: float = 0.1,
+    alpha_b: float = 0.03,
+) -> torch.Tensor:
     """(B,) c3d from the 2D score, the final L_m and the protrusion, each (B,).
 
     mode: ``full`` (both terms), ``silhouette`` (L_m term only), ``protrusion`` (b term only),
@@ -38,4 +47,3 @@ def confidence(score_2d: torch.Tensor, mask_loss: torch.Tensor, protruding: torc
     if mode in ("full", "protrusion"):
         factor = factor * torch.exp(-alpha_b * protruding)
     return score_2d * factor
-

@@ -6,6 +6,7 @@ real KITTI frames) and ``fit-kitti --set key=value`` changes single keys. Unknow
 values of the wrong type are errors. The ablation switches of the paper are the loss weights
 (0 turns a loss off), ``shapes``, ``confidence``, ``depth_init``, ``scorer`` and ``hypotheses``.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -23,12 +24,39 @@ DEPTH_INITS = ("mean", "median")
 DEPTH_CALIBRATIONS = ("none", "road")
 ROAD_PLANES = ("level", "fitted")
 DIMENSION_PRIORS = ("l1", "gaussian")
-CHOICES = {"scorer": SCORERS, "shapes": SHAPES, "confidence": CONFIDENCES, "depth_init": DEPTH_INITS,
-           "depth_calibration": DEPTH_CALIBRATIONS, "road_plane": ROAD_PLANES, "dimension_prior": DIMENSION_PRIORS}
-NON_NEGATIVE = ("learning_rate", "pixel_weight", "box_weight", "mask_weight", "depth_weight", "dimension_weight", "ground_weight",
-                "box_margin", "crop_margin", "min_height", "border", "mean_depth", "std_depth", "depth_init_offset", "camera_height",
-                "yaw_init_std", "latent_init_std", "shape_init_norm", "texture_init_norm", "confidence_mask", "confidence_protrusion",
-                "sigma")
+CHOICES = {
+    "scorer": SCORERS,
+    "shapes": SHAPES,
+    "confidence": CONFIDENCES,
+    "depth_init": DEPTH_INITS,
+    "depth_calibration": DEPTH_CALIBRATIONS,
+    "road_plane": ROAD_PLANES,
+    "dimension_prior": DIMENSION_PRIORS,
+}
+NON_NEGATIVE = (
+    "learning_rate",
+    "pixel_weight",
+    "box_weight",
+    "mask_weight",
+    "depth_weight",
+    "dimension_weight",
+    "ground_weight",
+    "box_margin",
+    "crop_margin",
+    "min_height",
+    "border",
+    "mean_depth",
+    "std_depth",
+    "depth_init_offset",
+    "camera_height",
+    "yaw_init_std",
+    "latent_init_std",
+    "shape_init_norm",
+    "texture_init_norm",
+    "confidence_mask",
+    "confidence_protrusion",
+    "sigma",
+)
 
 
 @dataclass(frozen=True)
@@ -102,7 +130,10 @@ class FitConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         require_number(self.hypothesis_scale, "hypothesis_scale", 0.125, 1)
-        if not (len(self.crop_size) == 2 and all(isinstance(v, int) and not isinstance(v, bool) and v >= 8 for v in self.crop_size)):
+        if not (
+            len(self.crop_size) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and v >= 8 for v in self.crop_size)
+        ):
             raise ValueError(f"crop_size must be two ints >= 8, got {list(self.crop_size)}")
         if len(self.betas) != 2:
             raise ValueError(f"betas must be two numbers in [0, 1), got {list(self.betas)}")
@@ -114,10 +145,16 @@ class FitConfig:
                 raise ValueError(f"{name} must be three positive numbers (h, w, l), got {list(values)}")
             for index, value in enumerate(values):
                 require_number(value, f"{name}[{index}]", 1e-6)
-        if not self.hypotheses or self.hypotheses[0] != "h" or not set(self.hypotheses) <= set(HYPOTHESES) \
-                or len(set(self.hypotheses)) != len(self.hypotheses):
-            raise ValueError(f"hypotheses must start with 'h' and use each of {', '.join(HYPOTHESES)} at most once, "
-                             f"got {list(self.hypotheses)}")
+        if (
+            not self.hypotheses
+            or self.hypotheses[0] != "h"
+            or not set(self.hypotheses) <= set(HYPOTHESES)
+            or len(set(self.hypotheses)) != len(self.hypotheses)
+        ):
+            raise ValueError(
+                f"hypotheses must start with 'h' and use each of {', '.join(HYPOTHESES)} at most once, "
+                f"got {list(self.hypotheses)}"
+            )
         for name, allowed in CHOICES.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")

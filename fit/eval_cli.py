@@ -1,4 +1,5 @@
 """``eval-kitti``: KITTI object evaluation with the official devkit's semantics."""
+
 from __future__ import annotations
 
 import argparse
@@ -7,7 +8,14 @@ import sys
 import time
 from pathlib import Path
 
-from data_tools.command_line import CommandParser, CommandError, command, existing_file, existing_folder, writable_folder
+from data_tools.command_line import (
+    CommandParser,
+    CommandError,
+    command,
+    existing_file,
+    existing_folder,
+    writable_folder,
+)
 from data_tools.kitti import KittiFormatError, label_files, read_frame_ids, read_labels
 
 from .kitti_eval import DIFFICULTIES, evaluate
@@ -22,14 +30,31 @@ def _parser() -> argparse.ArgumentParser:
         "in percent (curves in [0, 1]); with several --classes, one such object per class.",
     )
     parser.add_argument("--gt", required=True, type=Path, help="folder of ground-truth label_2 files (<id>.txt)")
-    parser.add_argument("--pred", required=True, type=Path, help="folder of prediction files named like the ground truth (<id>.txt): label_2 format plus a score column; "
-                        "a missing file means no detections in that frame, but at least one must match")
-    parser.add_argument("--split", type=Path, help="text file of frame ids to evaluate (default: every ground-truth file)")
-    parser.add_argument("--classes", nargs="+", default=["Car"], choices=["Car", "Pedestrian", "Cyclist"], help="classes (default: Car)")
-    parser.add_argument("--iou", nargs="+", type=float, default=[0.7, 0.5, 0.3], help="overlap thresholds, each applied to bbox, BEV and 3D (default: 0.7 0.5 0.3)")
+    parser.add_argument(
+        "--pred",
+        required=True,
+        type=Path,
+        help="folder of prediction files named like the ground truth (<id>.txt): label_2 format plus a score column; "
+        "a missing file means no detections in that frame, but at least one must match",
+    )
+    parser.add_argument(
+        "--split", type=Path, help="text file of frame ids to evaluate (default: every ground-truth file)"
+    )
+    parser.add_argument(
+        "--classes", nargs="+", default=["Car"], choices=["Car", "Pedestrian", "Cyclist"], help="classes (default: Car)"
+    )
+    parser.add_argument(
+        "--iou",
+        nargs="+",
+        type=float,
+        default=[0.7, 0.5, 0.3],
+        help="overlap thresholds, each applied to bbox, BEV and 3D (default: 0.7 0.5 0.3)",
+    )
     parser.add_argument("--json", type=Path, help="write the results as JSON here")
     parser.add_argument("--plot", type=Path, help="write precision-recall curves as PNG into this folder")
-    parser.add_argument("--lenient", action="store_true", help="skip malformed label lines with a warning instead of stopping")
+    parser.add_argument(
+        "--lenient", action="store_true", help="skip malformed label lines with a warning instead of stopping"
+    )
     return parser
 
 
@@ -85,19 +110,26 @@ def main(argv: list[str] | None = None) -> int:
         frame_ids = read_frame_ids(args.split) if args.split else sorted(gt_files)
         missing = [f for f in frame_ids if f not in gt_files]
         if missing:
-            raise CommandError(f"--gt {args.gt}: no label file for {len(missing)} frames of the split, e.g. {missing[0]}.txt")
+            raise CommandError(
+                f"--gt {args.gt}: no label file for {len(missing)} frames of the split, e.g. {missing[0]}.txt"
+            )
         if not frame_ids:
             raise CommandError(f"--gt {args.gt}: no frames to evaluate")
         pred_files = label_files(args.pred)
         wanted = set(frame_ids)
         if not wanted & set(pred_files):
             found = f"it holds {min(pred_files)}.txt" if pred_files else "it holds no .txt files"
-            raise CommandError(f"--pred {args.pred}: no prediction file matches a frame to evaluate ({found}; expected names like "
-                               f"{frame_ids[0]}.txt)")
+            raise CommandError(
+                f"--pred {args.pred}: no prediction file matches a frame to evaluate ({found}; expected names like "
+                f"{frame_ids[0]}.txt)"
+            )
         extra = [f for f in pred_files if f not in wanted]
         if extra:
-            print(f"eval-kitti: note: ignoring {len(extra)} prediction files not among the frames evaluated (e.g. {extra[0]}.txt)",
-                  file=sys.stderr)
+            print(
+                f"eval-kitti: note: ignoring {len(extra)} prediction files not among the frames evaluated (e.g. "
+                f"{extra[0]}.txt)",
+                file=sys.stderr,
+            )
         start = time.perf_counter()
         ground_truth = {f: read_labels(gt_files[f], lenient=args.lenient) for f in frame_ids}
         predictions = {f: read_labels(pred_files[f], lenient=args.lenient) for f in frame_ids if f in pred_files}
@@ -108,7 +140,9 @@ def main(argv: list[str] | None = None) -> int:
         elapsed = time.perf_counter() - start
     except (KittiFormatError, ValueError) as error:
         raise CommandError(str(error)) from None
-    print(f"{len(frame_ids)} frames, {sum(len(p) for p in predictions.values())} detections, evaluated in {elapsed:.1f} s")
+    print(
+        f"{len(frame_ids)} frames, {sum(len(p) for p in predictions.values())} detections, evaluated in {elapsed:.1f} s"
+    )
     print(result.table())
     if args.json:
         args.json.write_text(json.dumps(result.to_json(), indent=1))

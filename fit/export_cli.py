@@ -15,6 +15,7 @@ Examples:
   export-mesh fits/frames/000012.json --car 2 --out car2.obj
   export-mesh latents.json --out car.glb --scale 3.9
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,19 +27,29 @@ from data_tools.command_line import CommandParser, CommandError, check_output_fo
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = CommandParser(prog="export-mesh", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = CommandParser(
+        prog="export-mesh", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("input", type=Path, help="a fit-kitti frames/<id>.json record, or a latents JSON")
     parser.add_argument("--out", type=Path, required=True, help="output file, .glb or .obj")
-    parser.add_argument("--car", type=int, help="export only this car (its position in the record's cars, or in a latents list)")
+    parser.add_argument(
+        "--car", type=int, help="export only this car (its position in the record's cars, or in a latents list)"
+    )
     parser.add_argument("--scale", type=float, default=1.0, help="latents only: metres per canonical unit (default 1)")
-    parser.add_argument("--weights", type=Path, help="decoder weights (default: the bundled prior; a frame record needs the weights it was fitted with)")
+    parser.add_argument(
+        "--weights",
+        type=Path,
+        help="decoder weights (default: the bundled prior; a frame record needs the weights it was fitted with)",
+    )
     return parser
 
 
 def _latents(document, path: Path, car: int | None) -> tuple[list, list]:
     items = document if isinstance(document, list) else [document]
     if not items or not all(isinstance(i, dict) and {"shape", "texture"} <= set(i) for i in items):
-        raise CommandError(f"{path}: expected a fit-kitti frame record (with 'cars') or latents {{'shape': [...], 'texture': [...]}}")
+        raise CommandError(
+            f"{path}: expected a fit-kitti frame record (with 'cars') or latents {{'shape': [...], 'texture': [...]}}"
+        )
     if car is None and len(items) > 1:
         raise CommandError(f"{path}: holds {len(items)} latent pairs; pick one with --car")
     index = car or 0
@@ -82,18 +93,34 @@ def main(argv: list[str] | None = None) -> int:
         try:
             meshes = posed_meshes(cars, decoder, prefix=f"{stem}_car")
         except (KeyError, TypeError, ValueError, RuntimeError) as error:
-            raise CommandError(f"{args.input}: not a fit-kitti frame record this decoder can read ({type(error).__name__}: {error})") from None
+            raise CommandError(
+                f"{args.input}: not a fit-kitti frame record this decoder can read ({type(error).__name__}: {error})"
+            ) from None
         if not meshes:
-            raise CommandError(f"{args.input}: no fitted car to export" + (f" (car {args.car} did not fit)" if args.car is not None else ""))
+            raise CommandError(
+                f"{args.input}: no fitted car to export"
+                + (f" (car {args.car} did not fit)" if args.car is not None else "")
+            )
     else:
         shape, texture = _latents(document, args.input, args.car)
         for name, values in (("shape", shape), ("texture", texture)):
-            if not (isinstance(values, list) and len(values) == size and all(isinstance(v, (int, float)) for v in values)):
+            if not (
+                isinstance(values, list) and len(values) == size and all(isinstance(v, (int, float)) for v in values)
+            ):
                 raise CommandError(f"{args.input}: '{name}' must be {size} numbers, got {values!r}"[:300])
         with torch.no_grad():
             decoded = decoder(torch.tensor([shape], dtype=torch.float32), torch.tensor([texture], dtype=torch.float32))
-        meshes = [textured_trimesh(decoded.verts[0], decoder.faces, decoder.face_uvs, decoder.face_tiles, decoded.textures[0],
-                                   args.scale, name=f"{stem}_car{args.car or 0}")]
+        meshes = [
+            textured_trimesh(
+                decoded.verts[0],
+                decoder.faces,
+                decoder.face_uvs,
+                decoder.face_tiles,
+                decoded.textures[0],
+                args.scale,
+                name=f"{stem}_car{args.car or 0}",
+            )
+        ]
     path = export_scene(meshes, args.out)
     print(f"{len(meshes)} car{'s' if len(meshes) != 1 else ''} written to {path}")
     return 0

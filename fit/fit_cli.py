@@ -52,6 +52,7 @@ and WORLD_SIZE set) each process takes its share by rank, e.g. on two machines w
       --kitti-root ... --split ... --detections ... --depth ... --out OUT
 (OUT must be one shared folder.)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -62,34 +63,82 @@ import time
 import traceback
 from pathlib import Path
 
-from data_tools.command_line import CommandParser, CommandError, check_output_folder, command, existing_file, existing_folder
+from data_tools.command_line import (
+    CommandParser,
+    CommandError,
+    check_output_folder,
+    command,
+    existing_file,
+    existing_folder,
+)
 
 from .run_folder import frame_done, write_frame  # noqa: F401  (benchmarks import them from here)
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = CommandParser(prog="fit-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--kitti-root", type=Path, required=True, help="folder with image_2/ and calib/ (e.g. KITTI's training/)")
+    parser.add_argument(
+        "--kitti-root", type=Path, required=True, help="folder with image_2/ and calib/ (e.g. KITTI's training/)"
+    )
     parser.add_argument("--split", type=Path, required=True, help="text file of frame ids (one six-digit id a line)")
-    parser.add_argument("--detections", type=Path, required=True, help="COCO results JSON (RLE masks) or a folder of <id>.npz")
-    parser.add_argument("--images", type=Path, help="COCO dataset JSON whose 'images' table maps the detections' image_id to file names")
-    parser.add_argument("--categories", nargs="+", default=["car"], metavar="NAME_OR_ID",
-                        help="detection categories that are cars: COCO names or ids (default: car, id 3), e.g. --categories car truck")
-    parser.add_argument("--depth", type=Path, required=True, help="folder of depth maps <id>.png (KITTI uint16), .npy or .npz")
-    parser.add_argument("--depth-kind", choices=["metric", "inverse-relative"], default="metric",
-                        help="metric (default): metres; inverse-relative: affine-invariant inverse depth, fitted to the road per frame")
-    parser.add_argument("--depth-scale", type=float, help="multiply stored depth values by this (metres per unit; e.g. 0.001 for mm)")
+    parser.add_argument(
+        "--detections", type=Path, required=True, help="COCO results JSON (RLE masks) or a folder of <id>.npz"
+    )
+    parser.add_argument(
+        "--images", type=Path, help="COCO dataset JSON whose 'images' table maps the detections' image_id to file names"
+    )
+    parser.add_argument(
+        "--categories",
+        nargs="+",
+        default=["car"],
+        metavar="NAME_OR_ID",
+        help="detection categories that are cars: COCO names or ids (default: car, id 3), e.g. --categories car truck",
+    )
+    parser.add_argument(
+        "--depth", type=Path, required=True, help="folder of depth maps <id>.png (KITTI uint16), .npy or .npz"
+    )
+    parser.add_argument(
+        "--depth-kind",
+        choices=["metric", "inverse-relative"],
+        default="metric",
+        help="metric (default): metres; inverse-relative: affine-invariant inverse depth, fitted to the road per frame",
+    )
+    parser.add_argument(
+        "--depth-scale", type=float, help="multiply stored depth values by this (metres per unit; e.g. 0.001 for mm)"
+    )
     parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--weights", type=Path, help="decoder weights (.safetensors with its .json; default: the bundled prior)")
-    parser.add_argument("--config", type=Path, help="YAML of the keys to change from the defaults (configs/fit.yaml, the best measured): "
-                        "e.g. configs/fit_paper.yaml (the paper's settings) or configs/fit_kitti.yaml (real KITTI frames)")
-    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", dest="overrides",
-                        help="change single config keys after --config, e.g. --set steps=100 scorer=image")
+    parser.add_argument(
+        "--weights", type=Path, help="decoder weights (.safetensors with its .json; default: the bundled prior)"
+    )
+    parser.add_argument(
+        "--config",
+        type=Path,
+        help="YAML of the keys to change from the defaults (configs/fit.yaml, the best measured): "
+        "e.g. configs/fit_paper.yaml (the paper's settings) or configs/fit_kitti.yaml (real KITTI frames)",
+    )
+    parser.add_argument(
+        "--set",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="overrides",
+        help="change single config keys after --config, e.g. --set steps=100 scorer=image",
+    )
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     parser.add_argument("--shard", default=None, help="I/N: fit only every N-th frame starting at I (0 <= I < N)")
-    parser.add_argument("--max-frames", type=int, help="fit at most this many frames of this shard now (a rerun fits the rest)")
-    parser.add_argument("--viz", action="store_true", help="also write overlays, bird's-eye views and a GLB scene per frame under OUT/viz")
-    parser.add_argument("--overwrite", action="store_true", help="replace results in OUT made from other inputs (default: stop and say what differs)")
+    parser.add_argument(
+        "--max-frames", type=int, help="fit at most this many frames of this shard now (a rerun fits the rest)"
+    )
+    parser.add_argument(
+        "--viz",
+        action="store_true",
+        help="also write overlays, bird's-eye views and a GLB scene per frame under OUT/viz",
+    )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace results in OUT made from other inputs (default: stop and say what differs)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -112,21 +161,33 @@ def _check_matches(source, frame_ids: list[str]) -> None:
     if set(frame_ids) & source.frames:
         return
     if source.kind == "npz":
-        raise CommandError(f"--detections {source.path}: no <id>.npz for any frame of the split (e.g. {frame_ids[0]}.npz)")
+        raise CommandError(
+            f"--detections {source.path}: no <id>.npz for any frame of the split (e.g. {frame_ids[0]}.npz)"
+        )
     if source.frames or not source.seen or source.unmatched == sum(source.seen.values()):
-        hint = f"its detections name frames such as {min(source.frames)}" if source.frames else \
-            f"no image_id names a KITTI frame (e.g. {source.unmatched_example}; pass --images with the dataset's images table)"
+        hint = (
+            f"its detections name frames such as {min(source.frames)}"
+            if source.frames
+            else f"no image_id names a KITTI frame (e.g. {source.unmatched_example}; "
+            "pass --images with the dataset's images table)"
+        )
         raise CommandError(f"--detections {source.path}: no detection matches a frame of the split ({hint})")
     found = ", ".join(f"{k} ({v} detections)" for k, v in source.seen.items())
-    raise CommandError(f"--detections {source.path}: no detection of --categories {list(source.categories)} in the split's frames; "
-                       f"the file has categories {found}")
+    raise CommandError(
+        f"--detections {source.path}: no detection of --categories {list(source.categories)} in the split's frames; "
+        f"the file has categories {found}"
+    )
 
 
 def _stamps(args) -> dict:
     from .run_folder import input_stamp
 
-    stamps = {"--kitti-root": input_stamp(args.kitti_root, ("image_2/*", "calib/*")), "--split": input_stamp(args.split),
-              "--detections": input_stamp(args.detections, ("*.npz",)), "--depth": input_stamp(args.depth)}
+    stamps = {
+        "--kitti-root": input_stamp(args.kitti_root, ("image_2/*", "calib/*")),
+        "--split": input_stamp(args.split),
+        "--detections": input_stamp(args.detections, ("*.npz",)),
+        "--depth": input_stamp(args.depth),
+    }
     if args.images:
         stamps["--images"] = input_stamp(args.images)
     return stamps
@@ -203,9 +264,16 @@ def main(argv: list[str] | None = None) -> int:
         raise CommandError(str(error)) from None
     _check_matches(detections, frame_ids)
     if detections.unmatched:
-        print(f"note: {detections.unmatched} detections name no KITTI frame (e.g. image_id {detections.unmatched_example}) and are ignored")
-    manifest = make_manifest(config.to_dict(), args.weights or BUNDLED, _stamps(args),
-                             {"categories": list(detections.categories), "depth_kind": depth.kind, "depth_scale": depth.scale})
+        print(
+            f"note: {detections.unmatched} detections name no KITTI frame (e.g. image_id "
+            f"{detections.unmatched_example}) and are ignored"
+        )
+    manifest = make_manifest(
+        config.to_dict(),
+        args.weights or BUNDLED,
+        _stamps(args),
+        {"categories": list(detections.categories), "depth_kind": depth.kind, "depth_scale": depth.scale},
+    )
     out = args.out
     try:
         claim(out, manifest, args.overwrite)
@@ -216,8 +284,10 @@ def main(argv: list[str] | None = None) -> int:
     remaining = [f for f in mine if not frame_done(out, f)]
     todo = remaining if args.max_frames is None else remaining[: args.max_frames]
     later = f", {len(remaining) - len(todo)} left for a later run" if len(todo) < len(remaining) else ""
-    print(f"{len(frame_ids)} frames in the split, {len(mine)} in this shard: {len(mine) - len(remaining)} already done, "
-          f"{len(todo)} to fit now{later}")
+    print(
+        f"{len(frame_ids)} frames in the split, {len(mine)} in this shard: {len(mine) - len(remaining)} already done, "
+        f"{len(todo)} to fit now{later}"
+    )
     to_fit = set(remaining)
     redraw = [f for f in mine if f not in to_fit and not viz_done(out, f)] if args.viz else []
     failed = 0
@@ -229,7 +299,9 @@ def main(argv: list[str] | None = None) -> int:
             if frame_id in to_fit:
                 start = time.perf_counter()
                 fit = fit_frame(inputs, decoder, config, args.device)
-                dropped = dropped_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
+                dropped = dropped_detections(
+                    inputs.detections, inputs.image.shape[:2], config.min_height, config.border
+                )
                 write_frame(out, fit, time.perf_counter() - start, dropped)
             else:
                 fit = _redraw(out, frame_id)
@@ -244,7 +316,8 @@ def main(argv: list[str] | None = None) -> int:
             raise
         except Exception as error:  # a bug met by one frame must not cost the other 3768
             failed += 1
-            reason = f"internal error, please report it: {type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
+            first_line = str(error).splitlines()[0] if str(error) else ""
+            reason = f"internal error, please report it: {type(error).__name__}: {first_line}"
             record_error(out, frame_id, reason, traceback.format_exc())
         bar.set_postfix(frames_per_min=f"{60 * count / max(time.perf_counter() - started, 1e-9):.1f}", failed=failed)
     bar.close()
@@ -260,13 +333,19 @@ def main(argv: list[str] | None = None) -> int:
     from .report import build_report
 
     truth = args.kitti_root / "label_2"
-    print(f"{summary['frames']} of {summary['frames_in_split']} frames fitted in {out} (all shards), {summary['cars']} cars, "
-          f"{summary['seconds_per_frame'] or 0:.1f} s a frame, {summary['failures']} failed; labels in {out / 'data'}")
+    print(
+        f"{summary['frames']} of {summary['frames_in_split']} frames fitted in {out} (all shards), {summary['cars']} "
+        "cars, "
+        f"{summary['seconds_per_frame'] or 0:.1f} s a frame, {summary['failures']} failed; labels in {out / 'data'}"
+    )
     try:
         print(f"report: {build_report(out, truth if truth.is_dir() else None)}")
     except Exception as error:  # the labels are written; a report that fails must not hide them
-        print(f"fit-kitti: warning: no report ({type(error).__name__}: {error}); please report it. fit-report {out} retries",
-              file=sys.stderr)
+        print(
+            f"fit-kitti: warning: no report ({type(error).__name__}: {error}); please report it. fit-report {out} "
+            "retries",
+            file=sys.stderr,
+        )
     if failed or summary["failures"]:
         print(f"failed frames are listed in {out / 'errors.jsonl'}", file=sys.stderr)
         return 1

@@ -30,6 +30,7 @@ Beyond the paper, off in its configuration: ``ground_weight`` adds L_g (``losses
 which holds each car's bottom on the road plane that ``depth_calibration: road`` also uses
 (level, or fitted to the frame's near road with ``road_plane: fitted``).
 """
+
 from __future__ import annotations
 
 import time
@@ -49,7 +50,15 @@ from .config import FitConfig
 from .hypotheses import hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
 from .losses import box_loss, depth_loss, dimension_loss, ground_loss, mask_loss, pixel_loss
-from .parameters import Boxes3D, alpha_to_ry, boxes_from_variables, normalise_extent, place_mesh, project_points, translation_shift
+from .parameters import (
+    Boxes3D,
+    alpha_to_ry,
+    boxes_from_variables,
+    normalise_extent,
+    place_mesh,
+    project_points,
+    translation_shift,
+)
 from .road import RoadPlane, fit_road_plane, road_ratios
 
 
@@ -104,7 +113,9 @@ def sample_crops(image: torch.Tensor, boxes: torch.Tensor, size: tuple[int, int]
     return out.permute(0, 2, 3, 1)
 
 
-def make_crops(inputs: FrameInputs, keep: np.ndarray, config: FitConfig, device: torch.device, scale: float = 1.0) -> Crops:
+def make_crops(
+    inputs: FrameInputs, keep: np.ndarray, config: FitConfig, device: torch.device, scale: float = 1.0
+) -> Crops:
     """The cars' observed crops at ``crop_size`` times ``scale`` (the same boxes at any scale)."""
     detections = inputs.detections
     boxes = torch.tensor(detections.boxes[keep], dtype=torch.float32, device=device)
@@ -139,8 +150,14 @@ class CarLosses:
 class FrameFitter:
     """Holds one frame's crops and variables; ``run`` does the optimisation (see the module docstring)."""
 
-    def __init__(self, inputs: FrameInputs, decoder: Decoder, config: FitConfig, device: torch.device | str = "cpu",
-                 only: list[int] | None = None):
+    def __init__(
+        self,
+        inputs: FrameInputs,
+        decoder: Decoder,
+        config: FitConfig,
+        device: torch.device | str = "cpu",
+        only: list[int] | None = None,
+    ):
         """only: fit just these usable detections (by position among them), e.g. one car at a time."""
         self.inputs, self.decoder, self.config = inputs, decoder, config
         self.device = torch.device(device)
@@ -148,7 +165,9 @@ class FrameFitter:
         if only is not None:
             self.keep = self.keep[list(only)]
         self.num_cars = len(self.keep)
-        self.generator = torch.Generator().manual_seed(config.seed * 1_000_003 + int(inputs.frame_id) if inputs.frame_id.isdigit() else config.seed)
+        self.generator = torch.Generator().manual_seed(
+            config.seed * 1_000_003 + int(inputs.frame_id) if inputs.frame_id.isdigit() else config.seed
+        )
         self.P = torch.tensor(inputs.calib.P2, dtype=torch.float32, device=self.device)
         self.shift = translation_shift(self.P)
         self.settings = RasterSettings(sigma=config.sigma)
@@ -162,16 +181,29 @@ class FrameFitter:
         self.road_normal = torch.tensor(self.road.normal, dtype=torch.float32, device=self.device)
         self.depth_ratio = np.ones(self.num_cars)
         if config.depth_calibration == "road":
-            self.depth_ratio = road_ratios(inputs.depth, inputs.detections.masks, inputs.detections.boxes[self.keep], inputs.calib.P2,
-                                           config.camera_height, normal=self.road.normal)
+            self.depth_ratio = road_ratios(
+                inputs.depth,
+                inputs.detections.masks,
+                inputs.detections.boxes[self.keep],
+                inputs.calib.P2,
+                config.camera_height,
+                normal=self.road.normal,
+            )
         self.crops = self._calibrated(make_crops(inputs, self.keep, config, self.device))
         # Hypotheses are scored on the same crops at a lower resolution (hypothesis_scale): a
         # 15-degree choice needs no full-resolution render, and it is most of a step's rendering.
-        self.hypothesis_crops = self.crops if config.hypothesis_scale == 1 else self._calibrated(
-            make_crops(inputs, self.keep, config, self.device, config.hypothesis_scale))
+        self.hypothesis_crops = (
+            self.crops
+            if config.hypothesis_scale == 1
+            else self._calibrated(make_crops(inputs, self.keep, config, self.device, config.hypothesis_scale))
+        )
         self.score_2d = torch.tensor(inputs.detections.scores[self.keep], dtype=torch.float32, device=self.device)
         self.mean_dims = torch.tensor(config.mean_dims, dtype=torch.float32, device=self.device)
-        self.std_dims = torch.tensor(config.std_dims, dtype=torch.float32, device=self.device) if config.dimension_prior == "gaussian" else None
+        self.std_dims = (
+            torch.tensor(config.std_dims, dtype=torch.float32, device=self.device)
+            if config.dimension_prior == "gaussian"
+            else None
+        )
         self._init_variables()
 
     def _calibrated(self, crops: Crops) -> Crops:
@@ -221,7 +253,9 @@ class FrameFitter:
             self.cuboid = normalise_extent(template.expand(count, -1, -1))
 
     def boxes(self) -> Boxes3D:
-        return boxes_from_variables(self.offset, self.depth, self.dims, self.yaw, self.crops.boxes, self.P, self.config.priors)
+        return boxes_from_variables(
+            self.offset, self.depth, self.dims, self.yaw, self.crops.boxes, self.P, self.config.priors
+        )
 
     def _decode(self) -> tuple[torch.Tensor, torch.Tensor]:
         start = time.perf_counter()
@@ -233,8 +267,15 @@ class FrameFitter:
         self.timings["decoder"] += time.perf_counter() - start
         return unit, textures
 
-    def _render_and_losses(self, unit: torch.Tensor, textures: torch.Tensor, boxes: Boxes3D, ry: torch.Tensor, per_car: int,
-                           crops: Crops | None = None) -> tuple[CarLosses, object]:
+    def _render_and_losses(
+        self,
+        unit: torch.Tensor,
+        textures: torch.Tensor,
+        boxes: Boxes3D,
+        ry: torch.Tensor,
+        per_car: int,
+        crops: Crops | None = None,
+    ) -> tuple[CarLosses, object]:
         """Render ``per_car`` poses of each car (rows car-major) into ``crops`` (default: the
         full-resolution ones) and compute every loss term."""
         crops = self.crops if crops is None else crops
@@ -242,9 +283,17 @@ class FrameFitter:
         expand = (lambda t: t.repeat_interleave(per_car, dim=0)) if per_car > 1 else (lambda t: t)
         verts = place_mesh(expand(unit), expand(boxes.location), expand(boxes.dims), ry)
         texture_index = torch.arange(self.num_cars, device=self.device).repeat_interleave(per_car)
-        rendered = render_mesh(verts + self.shift, self.decoder.faces, expand(crops.K), crops.size, textures=textures,
-                               face_uvs=self.decoder.face_uvs, face_tiles=self.decoder.face_tiles, texture_index=texture_index,
-                               settings=self.settings)
+        rendered = render_mesh(
+            verts + self.shift,
+            self.decoder.faces,
+            expand(crops.K),
+            crops.size,
+            textures=textures,
+            face_uvs=self.decoder.face_uvs,
+            face_tiles=self.decoder.face_tiles,
+            texture_index=texture_index,
+            settings=self.settings,
+        )
         middle = time.perf_counter()
         self.timings["render"] += middle - start
         projected = project_points(verts, self.P)
@@ -254,13 +303,20 @@ class FrameFitter:
             "pixel": pixel_loss(rendered.rgb, rendered.alpha, expand(crops.rgb)),
             "box": box_loss(rendered_boxes, expand(crops.boxes), config.box_margin),
             "mask": mask_loss(rendered.alpha, foreground),
-            "depth": depth_loss(rendered.depth, expand(crops.depth), foreground, (rendered.depth > 0).to(rendered.depth.dtype)),
+            "depth": depth_loss(
+                rendered.depth, expand(crops.depth), foreground, (rendered.depth > 0).to(rendered.depth.dtype)
+            ),
             "dimension": dimension_loss(expand(boxes.dims), self.mean_dims, self.std_dims),
             "ground": ground_loss(expand(boxes.location), config.camera_height, self.road_normal),
         }
-        total = (config.pixel_weight * terms["pixel"] + config.box_weight * terms["box"] + config.mask_weight * terms["mask"]
-                 + config.depth_weight * terms["depth"] + config.dimension_weight * terms["dimension"]
-                 + config.ground_weight * terms["ground"])
+        total = (
+            config.pixel_weight * terms["pixel"]
+            + config.box_weight * terms["box"]
+            + config.mask_weight * terms["mask"]
+            + config.depth_weight * terms["depth"]
+            + config.dimension_weight * terms["dimension"]
+            + config.ground_weight * terms["ground"]
+        )
         self.timings["losses"] += time.perf_counter() - middle
         return CarLosses(**terms, total=total, rendered_boxes=rendered_boxes), rendered
 
@@ -274,14 +330,24 @@ class FrameFitter:
         location = boxes.location.detach().repeat_interleave(count, dim=0)
         ry = alpha_to_ry(angles.reshape(-1), location)
         crops = self.hypothesis_crops
-        losses, rendered = self._render_and_losses(unit.detach(), textures.detach(), Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles.reshape(-1)),
-                                                   ry, count, crops)
+        losses, rendered = self._render_and_losses(
+            unit.detach(),
+            textures.detach(),
+            Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles.reshape(-1)),
+            ry,
+            count,
+            crops,
+        )
         start = time.perf_counter()
         config = self.config
         if config.scorer == "ssim":
-            scores = ssim_scores(rendered.rgb, crops.rgb.repeat_interleave(count, 0), crops.foreground.repeat_interleave(count, 0))
+            scores = ssim_scores(
+                rendered.rgb, crops.rgb.repeat_interleave(count, 0), crops.foreground.repeat_interleave(count, 0)
+            )
         elif config.scorer == "image":  # only the terms that compare the render with the image
-            scores = config.pixel_weight * losses.pixel + config.mask_weight * losses.mask + config.box_weight * losses.box
+            scores = (
+                config.pixel_weight * losses.pixel + config.mask_weight * losses.mask + config.box_weight * losses.box
+            )
         else:
             scores = losses.total
         best = scores.reshape(self.num_cars, count).argmin(dim=1)
@@ -330,7 +396,14 @@ class FrameFitter:
     def _result(self, boxes: Boxes3D, final: CarLosses, seconds: float) -> FrameFit:
         config = self.config
         protruding = protrusion(final.rendered_boxes, self.crops.boxes)
-        score = confidence(self.score_2d, final.mask, protruding, config.confidence, config.confidence_mask, config.confidence_protrusion)
+        score = confidence(
+            self.score_2d,
+            final.mask,
+            protruding,
+            config.confidence,
+            config.confidence_mask,
+            config.confidence_protrusion,
+        )
         height, width = self.inputs.image.shape[:2]
         box_2d = final.rendered_boxes.clone()
         box_2d[:, 0::2] = box_2d[:, 0::2].clamp(0, width - 1)
@@ -340,27 +413,54 @@ class FrameFitter:
         keep = finite.cpu().numpy()
         as_np = lambda t: t.detach().cpu().double().numpy()
         count = int(keep.sum())
-        labels = Labels(type=np.array(["Car"] * count, dtype=object), truncated=np.full(count, -1.0), occluded=np.full(count, -1, dtype=np.int64),
-                        alpha=as_np(boxes.alpha)[keep], bbox=as_np(box_2d)[keep], dimensions=as_np(boxes.dims)[keep],
-                        location=as_np(boxes.location)[keep], rotation_y=as_np(boxes.ry)[keep], score=as_np(score)[keep])
+        labels = Labels(
+            type=np.array(["Car"] * count, dtype=object),
+            truncated=np.full(count, -1.0),
+            occluded=np.full(count, -1, dtype=np.int64),
+            alpha=as_np(boxes.alpha)[keep],
+            bbox=as_np(box_2d)[keep],
+            dimensions=as_np(boxes.dims)[keep],
+            location=as_np(boxes.location)[keep],
+            rotation_y=as_np(boxes.ry)[keep],
+            score=as_np(score)[keep],
+        )
         cars = []
         for car in range(self.num_cars):
-            cars.append({
-                "detection": int(self.keep[car]), "finite": bool(keep[car]), "score_2d": float(self.score_2d[car]), "score_3d": float(score[car]),
-                "location": as_np(boxes.location[car]).tolist(), "dimensions": as_np(boxes.dims[car]).tolist(),
-                "rotation_y": float(boxes.ry[car]), "alpha": float(boxes.alpha[car]), "bbox": as_np(box_2d[car]).tolist(),
-                "variables": {"offset": as_np(self.offset[car]).tolist(), "depth": float(self.depth[car].detach()), "dims": as_np(self.dims[car]).tolist(),
-                              "yaw": as_np(self.yaw[car]).tolist(), "shape": as_np(self.shape[car]).tolist(), "texture": as_np(self.texture[car]).tolist()},
-                "losses": {k: float(getattr(final, k)[car]) for k in ("pixel", "box", "mask", "depth", "dimension", "ground", "total")},
-                "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.mask[car])},
-                "depth_ratio": float(self.depth_ratio[car]),
-                "hypothesis": config.hypotheses[int(self.chosen[car])] if self.chosen is not None else "h",
-                "road_normal": list(self.road.normal),
-            })
+            cars.append(
+                {
+                    "detection": int(self.keep[car]),
+                    "finite": bool(keep[car]),
+                    "score_2d": float(self.score_2d[car]),
+                    "score_3d": float(score[car]),
+                    "location": as_np(boxes.location[car]).tolist(),
+                    "dimensions": as_np(boxes.dims[car]).tolist(),
+                    "rotation_y": float(boxes.ry[car]),
+                    "alpha": float(boxes.alpha[car]),
+                    "bbox": as_np(box_2d[car]).tolist(),
+                    "variables": {
+                        "offset": as_np(self.offset[car]).tolist(),
+                        "depth": float(self.depth[car].detach()),
+                        "dims": as_np(self.dims[car]).tolist(),
+                        "yaw": as_np(self.yaw[car]).tolist(),
+                        "shape": as_np(self.shape[car]).tolist(),
+                        "texture": as_np(self.texture[car]).tolist(),
+                    },
+                    "losses": {
+                        k: float(getattr(final, k)[car])
+                        for k in ("pixel", "box", "mask", "depth", "dimension", "ground", "total")
+                    },
+                    "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.mask[car])},
+                    "depth_ratio": float(self.depth_ratio[car]),
+                    "hypothesis": config.hypotheses[int(self.chosen[car])] if self.chosen is not None else "h",
+                    "road_normal": list(self.road.normal),
+                }
+            )
         return FrameFit(self.inputs.frame_id, labels, cars, {**self.timings, "total": seconds})
 
 
-def fit_frame(inputs: FrameInputs, decoder: Decoder, config: FitConfig = FitConfig(), device: torch.device | str = "cpu") -> FrameFit:
+def fit_frame(
+    inputs: FrameInputs, decoder: Decoder, config: FitConfig = FitConfig(), device: torch.device | str = "cpu"
+) -> FrameFit:
     """Fit every usable detection of a frame; see the module docstring."""
     decoder.eval()
     for parameter in decoder.parameters():

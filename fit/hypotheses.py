@@ -15,6 +15,7 @@ one crop, so they are compared on equal box areas). Lower is better:
   masked by the foreground.
 LPIPS needs backbone weights that cannot be downloaded here, so it is not offered.
 """
+
 from __future__ import annotations
 
 import math
@@ -40,7 +41,9 @@ def hypothesis_angles(alpha: torch.Tensor, names: Sequence[str], generator: torc
         elif name == "-h":
             columns.append(-alpha)
         elif name == "random":
-            columns.append((torch.rand(alpha.shape, generator=generator, dtype=alpha.dtype) * 2 - 1).to(alpha.device) * math.pi)
+            columns.append(
+                (torch.rand(alpha.shape, generator=generator, dtype=alpha.dtype) * 2 - 1).to(alpha.device) * math.pi
+            )
         else:
             raise ValueError(f"unknown hypothesis {name!r}")
     return wrap_angle(torch.stack(columns, dim=1))
@@ -55,5 +58,7 @@ def ssim_scores(rendered_rgb: torch.Tensor, observed_rgb: torch.Tensor, foregrou
     masked = (observed_rgb * foreground[..., None]).detach().cpu().numpy().astype(np.float64)
     rendered = rendered_rgb.detach().cpu().numpy().astype(np.float64)
     window = min(7, sizes["H"] - (1 - sizes["H"] % 2), sizes["W"] - (1 - sizes["W"] % 2))
-    values = [structural_similarity(r, m, channel_axis=2, data_range=1.0, win_size=window) for r, m in zip(rendered, masked)]
+    values = [
+        structural_similarity(r, m, channel_axis=2, data_range=1.0, win_size=window) for r, m in zip(rendered, masked)
+    ]
     return 1 - torch.tensor(values, dtype=rendered_rgb.dtype, device=rendered_rgb.device)

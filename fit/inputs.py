@@ -33,6 +33,7 @@ pixels of the image edge (truncated cars, whose box does not bound the car).
 Run-level problems (a file that is no COCO results JSON at all, unknown categories) raise
 ``InputError``; per-frame problems raise ``FrameError``. Both messages are one line naming the file.
 """
+
 from __future__ import annotations
 
 import json
@@ -164,8 +165,10 @@ def read_depth(folder: Path | DepthSource, frame_id: str) -> np.ndarray:
             if not (np.issubdtype(raw.dtype, np.floating) or np.issubdtype(raw.dtype, np.integer)):
                 raise FrameError(f"{path}: depth must be a number array, got {raw.dtype}")
             if np.issubdtype(raw.dtype, np.integer) and source.scale is None:
-                raise FrameError(f"{path}: depth holds integers ({raw.dtype}), whose unit is unknown; "
-                                 "pass --depth-scale (e.g. 0.001 for millimetres)")
+                raise FrameError(
+                    f"{path}: depth holds integers ({raw.dtype}), whose unit is unknown; "
+                    "pass --depth-scale (e.g. 0.001 for millimetres)"
+                )
             depth = raw.astype(np.float32) * (source.scale if source.scale is not None else 1.0)
     except (OSError, ValueError, EOFError) as error:
         if isinstance(error, FrameError):
@@ -203,7 +206,9 @@ def resolve_categories(names: list[str] | tuple[str, ...], table: dict[str, int]
         elif text.lower() in lookup:
             ids.append(lookup[text.lower()])
         else:
-            raise InputError(f"--categories: unknown category {text!r}; give an id or one of {', '.join(sorted(lookup))}")
+            raise InputError(
+                f"--categories: unknown category {text!r}; give an id or one of {', '.join(sorted(lookup))}"
+            )
     return tuple(dict.fromkeys(ids))
 
 
@@ -246,12 +251,15 @@ def open_detections(path: Path, categories=("car",), images_table: Path | None =
     names = None
     if isinstance(document, dict):
         if "annotations" not in document:
-            raise InputError(f"{path}: a JSON object of detections needs 'annotations' (and 'images'); "
-                             "a COCO results file is a list")
+            raise InputError(
+                f"{path}: a JSON object of detections needs 'annotations' (and 'images'); a COCO results file is a list"
+            )
         if "images" in document:
             images = _images_table(document["images"], path)
         if isinstance(document.get("categories"), list):
-            names = {c["name"]: c["id"] for c in document["categories"] if isinstance(c, dict) and {"name", "id"} <= set(c)}
+            names = {
+                c["name"]: c["id"] for c in document["categories"] if isinstance(c, dict) and {"name", "id"} <= set(c)
+            }
         entries = document["annotations"]
     else:
         entries = document
@@ -280,7 +288,9 @@ def open_detections(path: Path, categories=("car",), images_table: Path | None =
             continue
         if category in wanted:
             by_frame.setdefault(frame, []).append(entry)
-    return DetectionSource(path, "coco", wanted, frozenset(by_frame), dict(sorted(seen.items())), unmatched, example, by_frame)
+    return DetectionSource(
+        path, "coco", wanted, frozenset(by_frame), dict(sorted(seen.items())), unmatched, example, by_frame
+    )
 
 
 def _check_detections(where: str, boxes: np.ndarray, scores: np.ndarray, image_size: tuple[int, int]) -> None:
@@ -292,7 +302,9 @@ def _check_detections(where: str, boxes: np.ndarray, scores: np.ndarray, image_s
         if not (box[2] > box[0] and box[3] > box[1]):
             raise FrameError(f"{where}: detection {index}: box {box.tolist()} has no positive width and height")
         if box[0] < -1 or box[1] < -1 or box[2] > width + 1 or box[3] > height + 1:
-            raise FrameError(f"{where}: detection {index}: box {box.tolist()} lies outside the {width} x {height} image")
+            raise FrameError(
+                f"{where}: detection {index}: box {box.tolist()} lies outside the {width} x {height} image"
+            )
         if not (np.isfinite(score) and 0 <= score <= 1):
             raise FrameError(f"{where}: detection {index}: score {float(score)!r} is not a probability in [0, 1]")
 
@@ -310,12 +322,21 @@ def read_coco_detections(source: DetectionSource, frame_id: str, image_size: tup
     for index, entry in enumerate(entries):
         segmentation = entry["segmentation"]
         try:
-            rle = {"size": segmentation["size"], "counts": segmentation["counts"].encode("ascii") if isinstance(segmentation["counts"], str) else segmentation["counts"]}
+            rle = {
+                "size": segmentation["size"],
+                "counts": segmentation["counts"].encode("ascii")
+                if isinstance(segmentation["counts"], str)
+                else segmentation["counts"],
+            }
             masks.append(mask_utils.decode(rle).astype(bool))
         except (KeyError, TypeError, ValueError, AttributeError) as error:
             raise FrameError(f"{where}: detection {index}: segmentation is not a COCO RLE ({error})") from None
         bbox = entry["bbox"]
-        if not isinstance(bbox, (list, tuple)) or len(bbox) != 4 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in bbox):
+        if (
+            not isinstance(bbox, (list, tuple))
+            or len(bbox) != 4
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in bbox)
+        ):
             raise FrameError(f"{where}: detection {index}: bbox must be 4 numbers [x, y, w, h], got {bbox!r}")
         x, y, w, h = (float(v) for v in bbox)
         boxes.append([x, y, x + w, y + h])
@@ -340,13 +361,19 @@ def read_npz_detections(folder: Path, frame_id: str, image_size: tuple[int, int]
             missing = [k for k in ("masks", "boxes", "scores") if k not in data]
             if missing:
                 raise FrameError(f"{path}: missing arrays {', '.join(missing)}")
-            masks, boxes, scores = data["masks"].astype(bool), data["boxes"].astype(np.float64), data["scores"].astype(np.float64)
+            masks, boxes, scores = (
+                data["masks"].astype(bool),
+                data["boxes"].astype(np.float64),
+                data["scores"].astype(np.float64),
+            )
     except FrameError:
         raise
     except Exception as error:  # OSError, ValueError, zipfile.BadZipFile: not an npz we can read
         raise FrameError(f"{path}: not a readable npz ({type(error).__name__}: {error})") from None
     if masks.ndim != 3 or boxes.shape != (masks.shape[0], 4) or scores.shape != (masks.shape[0],):
-        raise FrameError(f"{path}: need masks (N, H, W), boxes (N, 4), scores (N,), got {masks.shape}, {boxes.shape}, {scores.shape}")
+        raise FrameError(
+            f"{path}: need masks (N, H, W), boxes (N, 4), scores (N,), got {masks.shape}, {boxes.shape}, {scores.shape}"
+        )
     if len(masks) and masks.shape[1:] != tuple(image_size):
         raise FrameError(f"{path}: masks are {masks.shape[1:]} but the image is {tuple(image_size)}")
     _check_detections(str(path), boxes, scores, image_size)
@@ -360,8 +387,13 @@ def _opened(path: str, mtime: float) -> DetectionSource:
     return open_detections(Path(path))
 
 
-def load_frame(kitti_root: Path, frame_id: str, detections: Path | DetectionSource, depth: Path | DepthSource,
-               camera_height: float = 1.65) -> FrameInputs:
+def load_frame(
+    kitti_root: Path,
+    frame_id: str,
+    detections: Path | DetectionSource,
+    depth: Path | DepthSource,
+    camera_height: float = 1.65,
+) -> FrameInputs:
     """Read and cross-check one frame (``FrameError`` naming the file on any problem).
 
     detections / depth: sources from ``open_detections`` / ``DepthSource``, or plain paths (COCO
@@ -379,7 +411,11 @@ def load_frame(kitti_root: Path, frame_id: str, detections: Path | DetectionSour
     if not isinstance(detections, DetectionSource):
         detections = Path(detections)
         try:
-            detections = _opened(str(detections), detections.stat().st_mtime) if detections.is_file() else open_detections(detections)
+            detections = (
+                _opened(str(detections), detections.stat().st_mtime)
+                if detections.is_file()
+                else open_detections(detections)
+            )
         except InputError as error:
             raise FrameError(str(error)) from None
     size = image.shape[:2]
@@ -401,20 +437,30 @@ def load_frame(kitti_root: Path, frame_id: str, detections: Path | DetectionSour
     return FrameInputs(frame_id, image, calib, found, values)
 
 
-def usable_detections(detections: Detections, image_size: tuple[int, int], min_height: float, border: float) -> np.ndarray:
+def usable_detections(
+    detections: Detections, image_size: tuple[int, int], min_height: float, border: float
+) -> np.ndarray:
     """Indices of detections at least ``min_height`` px tall and not within ``border`` px of the image edge."""
     height, width = image_size
     boxes = detections.boxes
     tall = (boxes[:, 3] - boxes[:, 1]) >= min_height
-    inside = (boxes[:, 0] > border) & (boxes[:, 1] > border) & (boxes[:, 2] < width - 1 - border) & (boxes[:, 3] < height - 1 - border)
+    inside = (
+        (boxes[:, 0] > border)
+        & (boxes[:, 1] > border)
+        & (boxes[:, 2] < width - 1 - border)
+        & (boxes[:, 3] < height - 1 - border)
+    )
     return np.flatnonzero(tall & inside)
 
 
-def dropped_detections(detections: Detections, image_size: tuple[int, int], min_height: float, border: float) -> list[dict]:
+def dropped_detections(
+    detections: Detections, image_size: tuple[int, int], min_height: float, border: float
+) -> list[dict]:
     """``[{"detection": i, "reason": ...}]`` for each detection ``usable_detections`` leaves out.
 
     Example:
-        >>> found = Detections(np.zeros((2, 100, 200), bool), np.array([[10.0, 10, 50, 20], [0.0, 30, 40, 90]]), np.array([0.9, 0.8]))
+        >>> boxes = np.array([[10.0, 10, 50, 20], [0.0, 30, 40, 90]])
+        >>> found = Detections(np.zeros((2, 100, 200), bool), boxes, np.array([0.9, 0.8]))
         >>> [d["reason"] for d in dropped_detections(found, (100, 200), 20.0, 1.0)]
         ['box 10.0 px tall, under min_height 20.0', 'box within 1.0 px of the image edge (a truncated car)']
     """
@@ -424,7 +470,10 @@ def dropped_detections(detections: Detections, image_size: tuple[int, int], min_
         if index in keep:
             continue
         tall = box[3] - box[1]
-        reason = f"box {tall:.1f} px tall, under min_height {min_height}" if tall < min_height else \
-            f"box within {border} px of the image edge (a truncated car)"
+        reason = (
+            f"box {tall:.1f} px tall, under min_height {min_height}"
+            if tall < min_height
+            else f"box within {border} px of the image edge (a truncated car)"
+        )
         out.append({"detection": index, "reason": reason})
     return out

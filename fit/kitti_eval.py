@@ -21,6 +21,7 @@ Ground-truth matching in the precision pass takes, for each ground truth in file
 unassigned non-ignored detection with the largest overlap (the first on ties), else the first
 too-short detection; that is the devkit's loop, compiled with numba.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -66,7 +67,9 @@ class EvalResult:
         lines = []
         for cls, metrics in self.ap.items():
             lines.append(f"{cls}")
-            lines.append(f"  {'metric':<6}{'IoU':>6}  {'AP|R40 easy / mod / hard':>27}  {'AP|R11 easy / mod / hard':>27}")
+            lines.append(
+                f"  {'metric':<6}{'IoU':>6}  {'AP|R40 easy / mod / hard':>27}  {'AP|R11 easy / mod / hard':>27}"
+            )
             for metric in ("3d", "bev", "bbox", "aos"):
                 for iou in metrics[metric]["R40"]:
                     r40 = " / ".join(f"{v:6.2f}" for v in metrics[metric]["R40"][iou])
@@ -77,8 +80,10 @@ class EvalResult:
                 lines.append(f"  ground-truth objects easy / mod / hard: {' / '.join(str(c) for c in counts)}")
                 few = self.small_levels(cls)
                 if few:
-                    lines.append(f"  note: {', '.join(few)} ha{'s' if len(few) == 1 else 've'} fewer than {MEANINGFUL_GT} "
-                                 "ground-truth objects: AP|R40 samples recall at 40 points and is not meaningful there")
+                    lines.append(
+                        f"  note: {', '.join(few)} ha{'s' if len(few) == 1 else 've'} fewer than {MEANINGFUL_GT} "
+                        "ground-truth objects: AP|R40 samples recall at 40 points and is not meaningful there"
+                    )
         return "\n".join(lines)
 
 
@@ -151,7 +156,17 @@ def _evaluate(overlaps, dc_overlaps, ignored_gt, ignored_det, scores, gt_alpha, 
         ng, nd = counts[f, 0], counts[f, 1]
         assigned = np.zeros(nd, dtype=np.bool_)
         matched = np.empty(ng, dtype=np.int64)
-        _assign(overlaps[f, :ng, :nd], ignored_gt[f, :ng], ignored_det[f, :nd], scores[f, :nd], 0.0, min_overlap, False, assigned, matched)
+        _assign(
+            overlaps[f, :ng, :nd],
+            ignored_gt[f, :ng],
+            ignored_det[f, :nd],
+            scores[f, :nd],
+            0.0,
+            min_overlap,
+            False,
+            assigned,
+            matched,
+        )
         for i in range(ng):
             if matched[i] >= 0:
                 tp_scores.append(scores[f, matched[i]])
@@ -171,8 +186,17 @@ def _evaluate(overlaps, dc_overlaps, ignored_gt, ignored_det, scores, gt_alpha, 
         matched = np.empty(ng, dtype=np.int64)
         for t in range(nt):
             assigned[:] = False
-            t_tp, t_fn = _assign(overlaps[f, :ng, :nd], ignored_gt[f, :ng], ignored_det[f, :nd], scores[f, :nd],
-                                 thresholds[t], min_overlap, True, assigned, matched)
+            t_tp, t_fn = _assign(
+                overlaps[f, :ng, :nd],
+                ignored_gt[f, :ng],
+                ignored_det[f, :nd],
+                scores[f, :nd],
+                thresholds[t],
+                min_overlap,
+                True,
+                assigned,
+                matched,
+            )
             t_fp = 0
             for j in range(nd):
                 if not (assigned[j] or ignored_det[f, j] != 0 or scores[f, j] < thresholds[t]):
@@ -256,12 +280,20 @@ def evaluate(
     for f, (g, d, c) in enumerate(zip(gts, dets, dcs)):
         if len(g) and len(d):
             overlaps["bbox"][f, : len(g), : len(d)] = image_overlap(d.bbox[None], g.bbox[:, None])
-            overlaps["bev"][f, : len(g), : len(d)] = ground_overlap(g.location, g.dimensions, g.rotation_y, d.location, d.dimensions, d.rotation_y)
-            overlaps["3d"][f, : len(g), : len(d)] = box3d_overlap(g.location, g.dimensions, g.rotation_y, d.location, d.dimensions, d.rotation_y)
+            overlaps["bev"][f, : len(g), : len(d)] = ground_overlap(
+                g.location, g.dimensions, g.rotation_y, d.location, d.dimensions, d.rotation_y
+            )
+            overlaps["3d"][f, : len(g), : len(d)] = box3d_overlap(
+                g.location, g.dimensions, g.rotation_y, d.location, d.dimensions, d.rotation_y
+            )
         if len(c) and len(d):
             dc_overlaps["bbox"][f, : len(c), : len(d)] = image_overlap(d.bbox[None], c.bbox[:, None], criterion=0)
-            dc_overlaps["bev"][f, : len(c), : len(d)] = ground_overlap(d.location, d.dimensions, d.rotation_y, c.location, c.dimensions, c.rotation_y, 0).T
-            dc_overlaps["3d"][f, : len(c), : len(d)] = box3d_overlap(d.location, d.dimensions, d.rotation_y, c.location, c.dimensions, c.rotation_y, 0).T
+            dc_overlaps["bev"][f, : len(c), : len(d)] = ground_overlap(
+                d.location, d.dimensions, d.rotation_y, c.location, c.dimensions, c.rotation_y, 0
+            ).T
+            dc_overlaps["3d"][f, : len(c), : len(d)] = box3d_overlap(
+                d.location, d.dimensions, d.rotation_y, c.location, c.dimensions, c.rotation_y, 0
+            ).T
 
     scores = _pad(dets, lambda d: d.score, max_det, -np.inf)
     gt_alpha = _pad(gts, lambda g: g.alpha, max_gt, 0.0)
@@ -286,22 +318,44 @@ def evaluate(
         ap[cls] = {m: {"R11": {}, "R40": {}} for m in (*METRICS, "aos")}
         curves[cls] = {m: {} for m in (*METRICS, "aos")}
         for level in range(3):
-            ignore = (occlusion > MAX_OCCLUSION[level]) | (truncation > MAX_TRUNCATION[level]) | (gt_height <= MIN_HEIGHT[level])
-            ignored_gt = np.where(is_class & ~ignore, 0, np.where(is_neighbour | (is_class & ignore), 1, -1)).astype(np.int64)
+            ignore = (
+                (occlusion > MAX_OCCLUSION[level])
+                | (truncation > MAX_TRUNCATION[level])
+                | (gt_height <= MIN_HEIGHT[level])
+            )
+            ignored_gt = np.where(is_class & ~ignore, 0, np.where(is_neighbour | (is_class & ignore), 1, -1)).astype(
+                np.int64
+            )
             ignored_det = np.where(det_height < MIN_HEIGHT[level], 1, np.where(det_is_class, 0, -1)).astype(np.int64)
             ignored_det[scores == -np.inf] = -1  # padding
             for i, (g, d, c) in enumerate(zip(gts, dets, dcs)):
-                ignored_gt[i, len(g):] = -1
+                ignored_gt[i, len(g) :] = -1
             num_gt = int((ignored_gt == 0).sum())
             gt_counts.setdefault(cls, [0, 0, 0])[level] = num_gt
             for iou in ious:
                 key = f"{iou:.2f}"
                 for metric in METRICS:
-                    precision, aos = _evaluate(overlaps[metric], dc_overlaps[metric], ignored_gt, ignored_det, scores,
-                                               gt_alpha, det_alpha, counts, float(iou), num_gt)
+                    precision, aos = _evaluate(
+                        overlaps[metric],
+                        dc_overlaps[metric],
+                        ignored_gt,
+                        ignored_det,
+                        scores,
+                        gt_alpha,
+                        det_alpha,
+                        counts,
+                        float(iou),
+                        num_gt,
+                    )
                     outputs = [(metric, precision)] + ([("aos", aos)] if metric == "bbox" else [])
                     for name_out, curve in outputs:
-                        curves[cls][name_out].setdefault(key, [None, None, None])[level] = [round(float(v), 6) for v in curve]
-                        ap[cls][name_out]["R40"].setdefault(key, [0.0, 0.0, 0.0])[level] = float(curve[1:].sum() / 40 * 100)
-                        ap[cls][name_out]["R11"].setdefault(key, [0.0, 0.0, 0.0])[level] = float(curve[::4].sum() / 11 * 100)
+                        curves[cls][name_out].setdefault(key, [None, None, None])[level] = [
+                            round(float(v), 6) for v in curve
+                        ]
+                        ap[cls][name_out]["R40"].setdefault(key, [0.0, 0.0, 0.0])[level] = float(
+                            curve[1:].sum() / 40 * 100
+                        )
+                        ap[cls][name_out]["R11"].setdefault(key, [0.0, 0.0, 0.0])[level] = float(
+                            curve[::4].sum() / 11 * 100
+                        )
     return EvalResult(ap=ap, curves=curves, gt_counts=gt_counts)

@@ -3,6 +3,7 @@
 Each returns a (B,) float tensor, one value per car, so that hypotheses can be scored and cars
 weighted independently. Buffers are channels-last crops of one size (H, W).
 """
+
 from __future__ import annotations
 
 import torch
@@ -47,8 +48,9 @@ def box_loss(rendered_boxes: torch.Tensor, detected_boxes: torch.Tensor, margin:
     return (1 - box_iou(rendered_boxes, detected_boxes) - margin).clamp(min=0)
 
 
-def depth_loss(rendered_depth: torch.Tensor, observed_depth: torch.Tensor, foreground: torch.Tensor,
-               coverage: torch.Tensor) -> torch.Tensor:
+def depth_loss(
+    rendered_depth: torch.Tensor, observed_depth: torch.Tensor, foreground: torch.Tensor, coverage: torch.Tensor
+) -> torch.Tensor:
     """L_d: mean |rendered - observed| depth (metres) over pixels that are foreground, covered by
     the render and valid in the depth map (observed > 0). The mask carries no gradient; a car
     with no such pixel contributes 0.
@@ -87,7 +89,8 @@ def dimension_loss(dims: torch.Tensor, mean_dims: torch.Tensor, std_dims: torch.
     pull fades at the mean, so weak evidence still moves the size.
 
     >>> mean, std = torch.tensor([1.5, 1.6, 3.9]), torch.tensor([0.1, 0.1, 0.4])
-    >>> dimension_loss(torch.tensor([[1.5, 1.6, 4.3]]), mean), dimension_loss(torch.tensor([[1.5, 1.6, 4.3]]), mean, std)
+    >>> dims = torch.tensor([[1.5, 1.6, 4.3]])
+    >>> dimension_loss(dims, mean), dimension_loss(dims, mean, std)
     (tensor([0.4000]), tensor([0.5000]))
     """
     check_tensor(dims, "dims", ("B", 3), floating=True)

@@ -18,6 +18,7 @@ axis-aligned extent (each axis to [-0.5, 0.5]), scaled to (l, h, w) along its (x
 so its bottom (+y) is at the origin, turned by ry about camera y, and moved to the bottom
 centre. The written 3D box is then exactly the box of the rendered mesh.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ from dataclasses import dataclass
 import torch
 
 from prior.render.checks import check_tensor
+from prior.render.camera import apply_matrix
 
 
 @dataclass(frozen=True)
@@ -54,7 +56,9 @@ def reference_pixel(offset: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
     check_tensor(boxes, "boxes", ("B", 4), sizes, floating=True)
     centre = 0.5 * (boxes[:, :2] + boxes[:, 2:])
     half = 0.5 * (boxes[:, 2:] - boxes[:, :2])
-    return torch.stack([centre[:, 0] + offset[:, 0] * half[:, 0], centre[:, 1] + 0.5 * half[:, 1] + offset[:, 1] * half[:, 1]], dim=1)
+    return torch.stack(
+        [centre[:, 0] + offset[:, 0] * half[:, 0], centre[:, 1] + 0.5 * half[:, 1] + offset[:, 1] * half[:, 1]], dim=1
+    )
 
 
 def back_project(pixel: torch.Tensor, depth: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
@@ -90,8 +94,15 @@ def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
     return torch.remainder(angle + torch.pi, 2 * torch.pi) - torch.pi
 
 
-def boxes_from_variables(offset: torch.Tensor, depth: torch.Tensor, dims: torch.Tensor, yaw: torch.Tensor,
-                         det_boxes: torch.Tensor, P: torch.Tensor, priors: Priors) -> Boxes3D:
+def boxes_from_variables(
+    offset: torch.Tensor,
+    depth: torch.Tensor,
+    dims: torch.Tensor,
+    yaw: torch.Tensor,
+    det_boxes: torch.Tensor,
+    P: torch.Tensor,
+    priors: Priors,
+) -> Boxes3D:
     """The camera-frame boxes the variables describe (see the module docstring); differentiable."""
     sizes = check_tensor(offset, "offset", ("B", 2), floating=True)
     check_tensor(depth, "depth", ("B",), sizes, floating=True)
@@ -115,7 +126,9 @@ def rotation_y(ry: torch.Tensor) -> torch.Tensor:
     """(B,) -> (B, 3, 3) rotation about camera y taking the object's x (length) to (cos ry, 0, -sin ry)."""
     c, s = torch.cos(ry), torch.sin(ry)
     zero, one = torch.zeros_like(ry), torch.ones_like(ry)
-    return torch.stack([torch.stack([c, zero, s], -1), torch.stack([zero, one, zero], -1), torch.stack([-s, zero, c], -1)], dim=1)
+    return torch.stack(
+        [torch.stack([c, zero, s], -1), torch.stack([zero, one, zero], -1), torch.stack([-s, zero, c], -1)], dim=1
+    )
 
 
 def place_mesh(unit_verts: torch.Tensor, location: torch.Tensor, dims: torch.Tensor, ry: torch.Tensor) -> torch.Tensor:
@@ -129,19 +142,33 @@ def place_mesh(unit_verts: torch.Tensor, location: torch.Tensor, dims: torch.Ten
     check_tensor(ry, "ry", ("B",), sizes, floating=True)
     scale = torch.stack([dims[:, 2], dims[:, 0], dims[:, 1]], dim=1)  # x: length, y: height, z: width
     local = unit_verts * scale[:, None, :]
-    local = local - torch.stack([torch.zeros_like(dims[:, 0]), 0.5 * dims[:, 0], torch.zeros_like(dims[:, 0])], dim=1)[:, None]
-    return local @ rotation_y(ry).transpose(1, 2) + location[:, None, :]
+    local = (
+        local
+        - torch.stack([torch.zeros_like(dims[:, 0]), 0.5 * dims[:, 0], torch.zeros_like(dims[:, 0])], dim=1)[:, None]
+    )
+    return apply_matrix(local, rotation_y(ry)) + location[:, None, :]
 
 
 def box_corners(location: torch.Tensor, dims: torch.Tensor, ry: torch.Tensor) -> torch.Tensor:
     """(B, 8, 3) corners of the boxes, camera frame, in ``data_tools.kitti.box_corners`` order."""
-    unit = torch.tensor([[0.5, 0.5, 0.5], [0.5, 0.5, -0.5], [-0.5, 0.5, -0.5], [-0.5, 0.5, 0.5],
-                         [0.5, -0.5, 0.5], [0.5, -0.5, -0.5], [-0.5, -0.5, -0.5], [-0.5, -0.5, 0.5]],
-                        dtype=location.dtype, device=location.device)
+    unit = torch.tensor(
+        [
+            [0.5, 0.5, 0.5],
+            [0.5, 0.5, -0.5],
+            [-0.5, 0.5, -0.5],
+            [-0.5, 0.5, 0.5],
+            [0.5, -0.5, 0.5],
+            [0.5, -0.5, -0.5],
+            [-0.5, -0.5, -0.5],
+            [-0.5, -0.5, 0.5],
+        ],
+        dtype=location.dtype,
+        device=location.device,
+    )
     return place_mesh(unit.expand(location.shape[0], 8, 3), location, dims, ry)
 
 
 def project_points(points: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
     """(B, N, 3) camera-frame points through P (3, 4) -> (B, N, 2) pixels."""
-    homogeneous = points @ P[:, :3].T + P[:, 3]
+    homogeneous = apply_matrix(points, P[:, :3]) + P[:, 3]
     return homogeneous[..., :2] / homogeneous[..., 2:3].clamp(min=1e-6)

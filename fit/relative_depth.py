@@ -16,6 +16,7 @@ A frame is refused (``RelativeDepthError``) when fewer than ``min_pixels`` candi
 inliers, when they are under ``min_fraction`` of the candidates, or when the fit says the map
 does not grow towards the camera (a <= 0).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -51,8 +52,16 @@ def _line(x: np.ndarray, y: np.ndarray, weight: np.ndarray) -> tuple[float, floa
     return float(a), float(b)
 
 
-def metric_from_inverse(inverse: np.ndarray, masks: np.ndarray, P2: np.ndarray, camera_height: float = 1.65, tolerance: float = 0.1,
-                        min_pixels: int = 500, min_fraction: float = 0.25, iterations: int = 300) -> RelativeDepthFit:
+def metric_from_inverse(
+    inverse: np.ndarray,
+    masks: np.ndarray,
+    P2: np.ndarray,
+    camera_height: float = 1.65,
+    tolerance: float = 0.1,
+    min_pixels: int = 500,
+    min_fraction: float = 0.25,
+    iterations: int = 300,
+) -> RelativeDepthFit:
     """Metric depth from an inverse-relative map ``inverse (H, W)`` float (NaN invalid), given the
     frame's detection ``masks (M, H, W)`` bool (never road) and ``P2 (3, 4)``.
 
@@ -80,7 +89,9 @@ def metric_from_inverse(inverse: np.ndarray, masks: np.ndarray, P2: np.ndarray, 
     rows, columns = rows[::stride], columns[::stride]
     count = len(rows)
     if count < min_pixels:
-        raise RelativeDepthError(f"too little road in view to fix the map's scale and shift ({count} candidate pixels, need {min_pixels})")
+        raise RelativeDepthError(
+            f"too little road in view to fix the map's scale and shift ({count} candidate pixels, need {min_pixels})"
+        )
     x, y = 1.0 / truth[rows, columns], inverse[rows, columns]
     rng = np.random.default_rng(0)
     best, best_count = None, -1
@@ -97,8 +108,10 @@ def metric_from_inverse(inverse: np.ndarray, masks: np.ndarray, P2: np.ndarray, 
         if found > best_count:
             best, best_count = inlier, found
     if best is None or best_count < min_pixels or best_count < min_fraction * count:
-        raise RelativeDepthError(f"too little road in view to fix the map's scale and shift ({max(best_count, 0)} of {count} "
-                                 f"candidate pixels fit one road, need {min_pixels} and {min_fraction:.0%})")
+        raise RelativeDepthError(
+            f"too little road in view to fix the map's scale and shift ({max(best_count, 0)} of {count} "
+            f"candidate pixels fit one road, need {min_pixels} and {min_fraction:.0%})"
+        )
     inlier = best
     for _ in range(3):  # least squares in relative depth error: weight 1 / (a x) per pixel
         a, b = _line(x[inlier], y[inlier], 1.0 / x[inlier])
@@ -106,7 +119,10 @@ def metric_from_inverse(inverse: np.ndarray, masks: np.ndarray, P2: np.ndarray, 
             raise RelativeDepthError("the map does not grow towards the camera on the road (fitted scale <= 0)")
         inlier = np.abs(y - a * x - b) <= tolerance * a * x
         if inlier.sum() < min_pixels:
-            raise RelativeDepthError(f"too little road in view to fix the map's scale and shift ({int(inlier.sum())} road pixels, need {min_pixels})")
+            raise RelativeDepthError(
+                f"too little road in view to fix the map's scale and shift ({int(inlier.sum())} road pixels, need "
+                f"{min_pixels})"
+            )
     with np.errstate(divide="ignore", invalid="ignore"):
         depth = a / (inverse - b)
     depth = np.where(np.isfinite(depth) & (depth > 0) & (depth < MAX_DEPTH), depth, 0.0).astype(np.float32)

@@ -17,6 +17,7 @@
 The page needs no network: its style and script are inline, its pictures are files under OUT
 (``viz/`` and ``report_files/``) referenced by relative paths.
 """
+
 from __future__ import annotations
 
 import html
@@ -34,9 +35,11 @@ LOSSES = ("pixel", "box", "mask", "depth", "dimension", "ground", "total")
 STYLE = """
 body { font: 14px/1.4 system-ui, sans-serif; margin: 24px; color: #222; }
 h1 { font-size: 22px; } h2 { font-size: 18px; margin-top: 28px; border-bottom: 1px solid #ccc; }
-table { border-collapse: collapse; margin: 8px 0; } td, th { border: 1px solid #ddd; padding: 3px 7px; text-align: right; }
+table { border-collapse: collapse; margin: 8px 0; }
+td, th { border: 1px solid #ddd; padding: 3px 7px; text-align: right; }
 th { background: #f3f3f3; cursor: pointer; } td.text, th.text { text-align: left; }
-.warn { color: #a40; } .bad { background: #fde2e2; } .frame { margin: 18px 0; padding-top: 6px; border-top: 1px solid #eee; }
+.warn { color: #a40; } .bad { background: #fde2e2; }
+.frame { margin: 18px 0; padding-top: 6px; border-top: 1px solid #eee; }
 .thumbs img { height: 150px; margin-right: 8px; border: 1px solid #ccc; } .kv td { text-align: left; }
 """
 
@@ -56,7 +59,8 @@ function sortTable(table, column) {
   table.dataset.sorted = ascending ? String(column) : "";
 }
 document.querySelectorAll("table.sortable").forEach(table => {
-  Array.from(table.tHead.rows[0].cells).forEach((cell, column) => cell.addEventListener("click", () => sortTable(table, column)));
+  Array.from(table.tHead.rows[0].cells).forEach(
+    (cell, column) => cell.addEventListener("click", () => sortTable(table, column)));
 });
 const filter = document.getElementById("filter");
 if (filter) {
@@ -92,13 +96,19 @@ def _number(value, digits: int = 2) -> str:
     return f"{value:.{digits}f}"
 
 
-def _table(head: list[str], rows: list[list], css: str = "", text_columns: int = 1, row_classes: list[str] | None = None) -> str:
+def _table(
+    head: list[str], rows: list[list], css: str = "", text_columns: int = 1, row_classes: list[str] | None = None
+) -> str:
     """An HTML table; the first ``text_columns`` columns are left-aligned text."""
     cells = "".join(f'<th class="{"text" if k < text_columns else ""}">{_e(h)}</th>' for k, h in enumerate(head))
     body = []
     for index, row in enumerate(rows):
         css_row = f' class="{row_classes[index]}"' if row_classes and row_classes[index] else ""
-        body.append(f"<tr{css_row}>" + "".join(f'<td class="{"text" if k < text_columns else ""}">{v}</td>' for k, v in enumerate(row)) + "</tr>")
+        body.append(
+            f"<tr{css_row}>"
+            + "".join(f'<td class="{"text" if k < text_columns else ""}">{v}</td>' for k, v in enumerate(row))
+            + "</tr>"
+        )
     return f'<table class="{css}"><thead><tr>{cells}</tr></thead><tbody>{"".join(body)}</tbody></table>'
 
 
@@ -110,32 +120,71 @@ def _kitti_section(result, folder: Path, out: Path) -> str:
     rows = []
     for metric in ("3d", "bev", "bbox", "aos"):
         for iou in metrics[metric]["R40"]:
-            rows.append([metric, iou, *(_number(v) for v in metrics[metric]["R40"][iou]), *(_number(v) for v in metrics[metric]["R11"][iou])])
-    parts = ["<h2>KITTI evaluation (Car)</h2>",
-             _table(["metric", "IoU", *(f"AP|R40 {d}" for d in DIFFICULTIES), *(f"AP|R11 {d}" for d in DIFFICULTIES)], rows, text_columns=2)]
+            rows.append(
+                [
+                    metric,
+                    iou,
+                    *(_number(v) for v in metrics[metric]["R40"][iou]),
+                    *(_number(v) for v in metrics[metric]["R11"][iou]),
+                ]
+            )
+    parts = [
+        "<h2>KITTI evaluation (Car)</h2>",
+        _table(
+            ["metric", "IoU", *(f"AP|R40 {d}" for d in DIFFICULTIES), *(f"AP|R11 {d}" for d in DIFFICULTIES)],
+            rows,
+            text_columns=2,
+        ),
+    ]
     counts = result.gt_counts.get("Car", [])
     if counts:
         parts.append(f"<p>ground-truth cars easy / moderate / hard: {' / '.join(map(str, counts))}</p>")
         few = result.small_levels("Car")
         if few:
-            parts.append(f'<p class="warn">{", ".join(few)}: fewer than {MEANINGFUL_GT} ground-truth cars; AP|R40 samples recall at '
-                         "40 points and is not meaningful there.</p>")
+            parts.append(
+                f'<p class="warn">{", ".join(few)}: fewer than {MEANINGFUL_GT} ground-truth cars; AP|R40 samples '
+                'recall at '
+                "40 points and is not meaningful there.</p>"
+            )
     plots = plot_curves(result, folder)
-    parts.append('<div class="thumbs">' + "".join(f'<a href="{_e(p.relative_to(out))}"><img src="{_e(p.relative_to(out))}" '
-                                                 f'alt="{_e(p.stem)}"></a>' for p in plots) + "</div>")
+    parts.append(
+        '<div class="thumbs">'
+        + "".join(
+            f'<a href="{_e(p.relative_to(out))}"><img src="{_e(p.relative_to(out))}" alt="{_e(p.stem)}"></a>'
+            for p in plots
+        )
+        + "</div>"
+    )
     return "".join(parts)
 
 
 def _quality_section(quality: dict) -> str:
     if not quality.get("matched"):
         return "<h2>Heading and size</h2><p>No fitted car matches a ground-truth car (BEV IoU 0.5, under 40 m).</p>"
-    rows = [[name, _number(100 * quality[name]["median_rel_error"], 1) + " %", _number(quality[name]["pearson"]),
-             _number(100 * quality[name]["pinned"], 0) + " %"] for name in ("height", "width", "length")]
-    return ("<h2>Heading and size (what AP cannot see)</h2>"
-            f"<p>{quality['matched']} fitted cars matched to ground-truth cars under 40 m (BEV IoU &ge; 0.5). "
-            f"<b>Flipped front to back: {100 * quality['flip_rate']:.1f} %</b>; median heading error "
-            f"{quality['median_heading_deg']:.1f} degrees.</p>"
-            + _table(["dimension", "median |error| / true", "Pearson r, fitted vs true", "pinned (share within 1 cm of one value)"], rows))
+    rows = [
+        [
+            name,
+            _number(100 * quality[name]["median_rel_error"], 1) + " %",
+            _number(quality[name]["pearson"]),
+            _number(100 * quality[name]["pinned"], 0) + " %",
+        ]
+        for name in ("height", "width", "length")
+    ]
+    return (
+        "<h2>Heading and size (what AP cannot see)</h2>"
+        f"<p>{quality['matched']} fitted cars matched to ground-truth cars under 40 m (BEV IoU &ge; 0.5). "
+        f"<b>Flipped front to back: {100 * quality['flip_rate']:.1f} %</b>; median heading error "
+        f"{quality['median_heading_deg']:.1f} degrees.</p>"
+        + _table(
+            [
+                "dimension",
+                "median |error| / true",
+                "Pearson r, fitted vs true",
+                "pinned (share within 1 cm of one value)",
+            ],
+            rows,
+        )
+    )
 
 
 def _frame_matches(truth, labels):
@@ -160,32 +209,50 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
     out = Path(out)
     summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
     manifest = json.loads((out / "manifest.json").read_text()) if (out / "manifest.json").is_file() else {}
-    errors = [json.loads(line) for line in (out / "errors.jsonl").read_text().splitlines() if line.strip()] \
-        if (out / "errors.jsonl").is_file() else []
+    errors = (
+        [json.loads(line) for line in (out / "errors.jsonl").read_text().splitlines() if line.strip()]
+        if (out / "errors.jsonl").is_file()
+        else []
+    )
     frame_ids = sorted(p.stem for p in (out / "frames").glob("*.json") if (out / "data" / f"{p.stem}.txt").is_file())
     records = {f: json.loads((out / "frames" / f"{f}.json").read_text()) for f in frame_ids}
     labels = {f: read_labels(out / "data" / f"{f}.txt") for f in frame_ids}
     truth = {}
     if truth_dir is not None:
-        truth = {f: read_labels(Path(truth_dir) / f"{f}.txt", lenient=True) for f in frame_ids if (Path(truth_dir) / f"{f}.txt").is_file()}
+        truth = {
+            f: read_labels(Path(truth_dir) / f"{f}.txt", lenient=True)
+            for f in frame_ids
+            if (Path(truth_dir) / f"{f}.txt").is_file()
+        }
     folder = out / FILES
     folder.mkdir(exist_ok=True)
 
     parts = [f"<h1>monodr fit report: {_e(out.name)}</h1>"]
-    run_rows = [["frames fitted", f"{summary.get('frames', len(frame_ids))} of {summary.get('frames_in_split', '?')} in the split"],
-                ["cars fitted", summary.get("cars", sum(len(r["cars"]) for r in records.values()))],
-                ["detections dropped", summary.get("dropped_detections", "-")],
-                ["failed frames", len(errors)],
-                ["seconds a frame", _number(summary.get("seconds_per_frame"), 1)],
-                ["device", _e(summary.get("device", "-"))], ["monodr version", _e(summary.get("version", "-"))],
-                ["weights", _e(manifest.get("weights", {}).get("path", "-"))],
-                ["weights SHA-256", _e(manifest.get("weights", {}).get("sha256", "-"))]]
+    run_rows = [
+        [
+            "frames fitted",
+            f"{summary.get('frames', len(frame_ids))} of {summary.get('frames_in_split', '?')} in the split",
+        ],
+        ["cars fitted", summary.get("cars", sum(len(r["cars"]) for r in records.values()))],
+        ["detections dropped", summary.get("dropped_detections", "-")],
+        ["failed frames", len(errors)],
+        ["seconds a frame", _number(summary.get("seconds_per_frame"), 1)],
+        ["device", _e(summary.get("device", "-"))],
+        ["monodr version", _e(summary.get("version", "-"))],
+        ["weights", _e(manifest.get("weights", {}).get("path", "-"))],
+        ["weights SHA-256", _e(manifest.get("weights", {}).get("sha256", "-"))],
+    ]
     parts.append("<h2>Run</h2>" + _table(["item", "value"], [[_e(k), v] for k, v in run_rows], "kv", 2))
     if manifest.get("config"):
         config_rows = [[_e(k), _e(v)] for k, v in manifest["config"].items()]
-        parts.append("<details><summary>fit config</summary>" + _table(["key", "value"], config_rows, "kv", 2) + "</details>")
+        parts.append(
+            "<details><summary>fit config</summary>" + _table(["key", "value"], config_rows, "kv", 2) + "</details>"
+        )
     if errors:
-        parts.append("<h2>Failed frames</h2>" + _table(["frame", "reason"], [[_e(e["frame"]), _e(e["error"])] for e in errors], text_columns=2))
+        parts.append(
+            "<h2>Failed frames</h2>"
+            + _table(["frame", "reason"], [[_e(e["frame"]), _e(e["error"])] for e in errors], text_columns=2)
+        )
 
     scores = {}
     fit_matches = {}
@@ -213,9 +280,17 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         finite = [c for c in records[f]["cars"] if c.get("finite", True)]
         for k, car in enumerate(finite):
             dims = car["dimensions"]
-            row = [_e(f), k, _number(car["score_3d"], 3), _number(car["score_2d"], 3), *(_number(v) for v in dims),
-                   _number(car["location"][2], 1), _number(math.degrees(car["rotation_y"]), 0), _e(car.get("hypothesis", "-")),
-                   *(_number(car["losses"].get(name), 3) for name in LOSSES)]
+            row = [
+                _e(f),
+                k,
+                _number(car["score_3d"], 3),
+                _number(car["score_2d"], 3),
+                *(_number(v) for v in dims),
+                _number(car["location"][2], 1),
+                _number(math.degrees(car["rotation_y"]), 0),
+                _e(car.get("hypothesis", "-")),
+                *(_number(car["losses"].get(name), 3) for name in LOSSES),
+            ]
             flipped = False
             if truth and f in fit_matches:
                 match = fit_matches[f].get(k)
@@ -226,18 +301,28 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         all_rows += rows
         all_classes += classes
         pictures = [p for p in (f"viz/{f}.png", f"viz/{f}_bev.png") if (out / p).is_file()]
-        thumbs = "".join(f'<a href="{p}"><img src="{p}" alt="{p}"></a>' for p in pictures) or "<p>(no pictures: run with --viz)</p>"
+        thumbs = (
+            "".join(f'<a href="{p}"><img src="{p}" alt="{p}"></a>' for p in pictures)
+            or "<p>(no pictures: run with --viz)</p>"
+        )
         note = f" &middot; {scores[f]} missed, spurious or flipped" if f in scores else ""
         dropped = records[f].get("dropped", [])
         note += f" &middot; {len(dropped)} detections dropped" if dropped else ""
-        frame_parts.append(f'<div class="frame" id="frame-{_e(f)}"><h3>frame {_e(f)}: {len(finite)} cars{note}</h3>'
-                           f'<div class="thumbs">{thumbs}</div>' + (_table(head, rows, "", 1, classes) if rows else "") + "</div>")
-    parts.append('<h2>Every car</h2><p>Click a column head to sort; type to filter. '
-                 + ("Rows in red are flipped front to back. " if truth else "") + '<input id="filter" placeholder="filter, e.g. 000012"></p>')
+        frame_parts.append(
+            f'<div class="frame" id="frame-{_e(f)}"><h3>frame {_e(f)}: {len(finite)} cars{note}</h3>'
+            f'<div class="thumbs">{thumbs}</div>' + (_table(head, rows, "", 1, classes) if rows else "") + "</div>"
+        )
+    parts.append(
+        '<h2>Every car</h2><p>Click a column head to sort; type to filter. '
+        + ("Rows in red are flipped front to back. " if truth else "")
+        + '<input id="filter" placeholder="filter, e.g. 000012"></p>'
+    )
     parts.append(_table(head, all_rows, "sortable", 1, all_classes).replace("<table", '<table id="cars"', 1))
     parts += frame_parts
-    page = (f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>monodr report: {_e(out.name)}</title>'
-            f"<style>{STYLE}</style></head><body>{''.join(parts)}<script>{SCRIPT}</script></body></html>")
+    page = (
+        f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>monodr report: {_e(out.name)}</title>'
+        f"<style>{STYLE}</style></head><body>{''.join(parts)}<script>{SCRIPT}</script></body></html>"
+    )
     path = out / REPORT
     atomic_write_text(path, page)
     return path

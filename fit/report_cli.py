@@ -7,6 +7,7 @@ The page (see ``fit.report``) needs no network; open it in any browser. With --g
 KITTI table, precision-recall curves, flip rate and dimension errors, and lists the worst
 frames first.
 """
+
 from __future__ import annotations
 
 import argparse

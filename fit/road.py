@@ -23,6 +23,7 @@ pixels, robust to kerbs and walls). A normal needs no scale, so the map's scale 
 enter it; the plane's distance stays ``camera_height``. Every function here takes that
 ``normal`` (default: level, (0, 1, 0)).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -72,14 +73,19 @@ def road_depth(P2: np.ndarray, image_size: tuple[int, int], camera_height: float
     offset = translation_shift(torch.from_numpy(P2)).numpy()
     # n . K^-1 (u, v, 1) is affine in (u, v): its coefficients are n . K^-1's columns.
     rays = normal @ np.linalg.inv(K)
-    across = rays[0] * np.arange(width, dtype=np.float64)[None, :] + rays[1] * np.arange(height, dtype=np.float64)[:, None] + rays[2]
+    across = (
+        rays[0] * np.arange(width, dtype=np.float64)[None, :]
+        + rays[1] * np.arange(height, dtype=np.float64)[:, None]
+        + rays[2]
+    )
     below = across * K[1, 1] > 2  # more than 2 px below the horizon, as for a level road
     depth = np.where(below, (camera_height + normal @ offset) / np.where(below, across, 1.0), 0.0)
     return depth.astype(np.float32)
 
 
-def _road_pixels(depth: np.ndarray, masks: np.ndarray, P2: np.ndarray, camera_height: float, max_ratio: float,
-                 normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _road_pixels(
+    depth: np.ndarray, masks: np.ndarray, P2: np.ndarray, camera_height: float, max_ratio: float, normal
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Checked ``depth`` (H, W), its ratio to the plane's depth (0 off the plane's image), and the
     candidate road pixels: valid, below the horizon, outside every mask, ratio within ``max_ratio``."""
     depth = np.asarray(depth)
@@ -97,8 +103,14 @@ def _road_pixels(depth: np.ndarray, masks: np.ndarray, P2: np.ndarray, camera_he
     return depth, ratio, road
 
 
-def fit_road_plane(depth: np.ndarray, masks: np.ndarray, P2: np.ndarray, camera_height: float = 1.65, max_ratio: float = 1.6,
-                   max_tilt: float = 8.0) -> RoadPlane:
+def fit_road_plane(
+    depth: np.ndarray,
+    masks: np.ndarray,
+    P2: np.ndarray,
+    camera_height: float = 1.65,
+    max_ratio: float = 1.6,
+    max_tilt: float = 8.0,
+) -> RoadPlane:
     """The road's plane from the near road of a depth map: its normal fitted, its distance
     ``camera_height`` (a normal is free of the map's unknown scale; a distance is not).
 
@@ -144,8 +156,16 @@ def fit_road_plane(depth: np.ndarray, masks: np.ndarray, P2: np.ndarray, camera_
     return RoadPlane(tuple(float(v) for v in normal), float(camera_height), int(keep.sum()))
 
 
-def road_ratios(depth: np.ndarray, masks: np.ndarray, boxes: np.ndarray, P2: np.ndarray, camera_height: float = 1.65,
-                band: float = 0.33, max_ratio: float = 1.6, normal=LEVEL) -> np.ndarray:
+def road_ratios(
+    depth: np.ndarray,
+    masks: np.ndarray,
+    boxes: np.ndarray,
+    P2: np.ndarray,
+    camera_height: float = 1.65,
+    band: float = 0.33,
+    max_ratio: float = 1.6,
+    normal=LEVEL,
+) -> np.ndarray:
     """(N,) float64 ratio of observed to true depth near each car, from the road below it.
 
     depth: (H, W) float32 metres, 0 where invalid; masks: (M, H, W) bool, every detection of the

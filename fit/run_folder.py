@@ -17,6 +17,7 @@ OUT holds
 Every file is written atomically (a temporary sibling renamed over it), so a killed run
 leaves only whole files.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -62,21 +63,32 @@ def input_stamp(path: Path, patterns: tuple[str, ...] = ("*",)) -> dict:
     path = Path(path).resolve()
     files = [path] if path.is_file() else sorted({p for pattern in patterns for p in path.glob(pattern) if p.is_file()})
     stats = [p.stat() for p in files]
-    return {"path": str(path), "files": len(files), "bytes": sum(s.st_size for s in stats),
-            "mtime": max((s.st_mtime_ns for s in stats), default=0)}
+    return {
+        "path": str(path),
+        "files": len(files),
+        "bytes": sum(s.st_size for s in stats),
+        "mtime": max((s.st_mtime_ns for s in stats), default=0),
+    }
 
 
 def make_manifest(config: dict, weights: Path, inputs: dict, options: dict) -> dict:
     """The manifest of a run: ``inputs`` maps a flag to its ``input_stamp``."""
-    return {"version": MANIFEST_VERSION, "config": config, "weights": {"path": str(Path(weights).resolve()), "sha256": file_digest(weights)},
-            "inputs": inputs, "options": options}
+    return {
+        "version": MANIFEST_VERSION,
+        "config": config,
+        "weights": {"path": str(Path(weights).resolve()), "sha256": file_digest(weights)},
+        "inputs": inputs,
+        "options": options,
+    }
 
 
 def manifest_difference(old: dict, new: dict) -> str | None:
     """One line naming the first difference between two manifests, or None when they agree."""
     if old.get("version") != new.get("version"):
         return f"manifest version {old.get('version')!r}, this fit-kitti writes {new.get('version')!r}"
-    changed = [k for k in sorted(set(old["config"]) | set(new["config"])) if old["config"].get(k) != new["config"].get(k)]
+    changed = [
+        k for k in sorted(set(old["config"]) | set(new["config"])) if old["config"].get(k) != new["config"].get(k)
+    ]
     if changed:
         k = changed[0]
         more = f" and {len(changed) - 1} more keys" if len(changed) > 1 else ""
@@ -93,7 +105,9 @@ def manifest_difference(old: dict, new: dict) -> str | None:
         return f"{flag} {now['path']} changed since (its {what} differ)"
     for key in sorted(set(old["options"]) | set(new["options"])):
         if old["options"].get(key) != new["options"].get(key):
-            return f"--{key.replace('_', '-')} differs: {old['options'].get(key)!r} there, {new['options'].get(key)!r} now"
+            return (
+                f"--{key.replace('_', '-')} differs: {old['options'].get(key)!r} there, {new['options'].get(key)!r} now"
+            )
     return None
 
 
@@ -112,8 +126,10 @@ def claim(out: Path, manifest: dict, overwrite: bool) -> None:
             except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
                 difference = f"an unreadable {MANIFEST}"
         if difference is not None and not overwrite:
-            raise ManifestMismatch(f"--out {out}: holds results made from other inputs ({difference}); pass --overwrite to replace "
-                                   "them, or choose another --out")
+            raise ManifestMismatch(
+                f"--out {out}: holds results made from other inputs ({difference}); pass --overwrite to replace "
+                "them, or choose another --out"
+            )
         if difference is not None:
             for name in RESULTS:
                 target = out / name
@@ -136,9 +152,17 @@ def write_frame(out: Path, fit, seconds: float, dropped: list | None = None) -> 
     ``claim`` makes); a failure recorded earlier is removed."""
     from data_tools.kitti import write_labels
 
-    record = {"frame": fit.frame_id, "seconds": seconds, "cars": fit.cars, "dropped": dropped or [], "timings": fit.timings}
+    record = {
+        "frame": fit.frame_id,
+        "seconds": seconds,
+        "cars": fit.cars,
+        "dropped": dropped or [],
+        "timings": fit.timings,
+    }
     # The JSON goes first: a frame counts as done only once its label file exists too.
-    atomic_write_text(out / "frames" / f"{fit.frame_id}.json", json.dumps(finite_json(record), indent=1, allow_nan=False))
+    atomic_write_text(
+        out / "frames" / f"{fit.frame_id}.json", json.dumps(finite_json(record), indent=1, allow_nan=False)
+    )
     write_labels(out / "data" / f"{fit.frame_id}.txt", fit.labels)
     stale = out / "errors" / f"{fit.frame_id}.json"
     if stale.exists():
@@ -179,10 +203,17 @@ def write_summary(out: Path, split: list[str], run: dict | None = None) -> dict:
     records = [json.loads((out / "frames" / f"{f}.json").read_text()) for f in done]
     seconds = [r["seconds"] for r in records if r.get("seconds") is not None]
     in_split = set(split)
-    summary = {"frames": len(done), "frames_in_split": len(split), "frames_not_in_split": len(set(done) - in_split),
-               "to_fit": len([f for f in split if f not in set(done) and f not in failed]),
-               "cars": sum(len(r["cars"]) for r in records), "dropped_detections": sum(len(r.get("dropped", [])) for r in records),
-               "seconds_per_frame": sum(seconds) / len(seconds) if seconds else None,
-               "failures": len(failed), "failed_frames": {f: failed[f]["error"] for f in sorted(failed)}, **(run or {})}
+    summary = {
+        "frames": len(done),
+        "frames_in_split": len(split),
+        "frames_not_in_split": len(set(done) - in_split),
+        "to_fit": len([f for f in split if f not in set(done) and f not in failed]),
+        "cars": sum(len(r["cars"]) for r in records),
+        "dropped_detections": sum(len(r.get("dropped", [])) for r in records),
+        "seconds_per_frame": sum(seconds) / len(seconds) if seconds else None,
+        "failures": len(failed),
+        "failed_frames": {f: failed[f]["error"] for f in sorted(failed)},
+        **(run or {}),
+    }
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     return summary

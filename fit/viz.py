@@ -5,6 +5,7 @@ it and its projected 3D box, front face crossed, ground truth beside it, a legen
 ``<id>_bev.png`` (the frame from above, every box with an arrow to its front) and ``<id>.glb``
 (every fitted car, metric-sized and posed, in one scene: ``posed_meshes``).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -31,12 +32,22 @@ def overlay(inputs, fit, decoder) -> np.ndarray:
     texture = torch.tensor([c["variables"]["texture"] for c in finite], dtype=torch.float32)
     with torch.no_grad():
         decoded = decoder(shape, texture)
-        verts = place_mesh(normalise_extent(decoded.verts), torch.tensor([c["location"] for c in finite], dtype=torch.float32),
-                           torch.tensor([c["dimensions"] for c in finite], dtype=torch.float32),
-                           torch.tensor([c["rotation_y"] for c in finite], dtype=torch.float32))
+        verts = place_mesh(
+            normalise_extent(decoded.verts),
+            torch.tensor([c["location"] for c in finite], dtype=torch.float32),
+            torch.tensor([c["dimensions"] for c in finite], dtype=torch.float32),
+            torch.tensor([c["rotation_y"] for c in finite], dtype=torch.float32),
+        )
         height, width = image.shape[:2]
-        out = render_mesh(verts + shift, decoder.faces, P[:, :3].expand(len(finite), 3, 3).contiguous(), (height, width),
-                          textures=decoded.textures, face_uvs=decoder.face_uvs, face_tiles=decoder.face_tiles)
+        out = render_mesh(
+            verts + shift,
+            decoder.faces,
+            P[:, :3].expand(len(finite), 3, 3).contiguous(),
+            (height, width),
+            textures=decoded.textures,
+            face_uvs=decoder.face_uvs,
+            face_tiles=decoder.face_tiles,
+        )
     depth = torch.where(out.depth > 0, out.depth, torch.inf)
     front = depth.argmin(dim=0)
     alpha = out.alpha.gather(0, front[None])[0].numpy()
@@ -59,11 +70,19 @@ def posed_meshes(cars: list[dict], decoder, prefix: str = "car") -> list:
         return []
     as_tensor = lambda key: torch.tensor([c[key] for _, c in chosen], dtype=torch.float32)
     with torch.no_grad():
-        decoded = decoder(torch.tensor([c["variables"]["shape"] for _, c in chosen], dtype=torch.float32),
-                          torch.tensor([c["variables"]["texture"] for _, c in chosen], dtype=torch.float32))
-        verts = place_mesh(normalise_extent(decoded.verts), as_tensor("location"), as_tensor("dimensions"), as_tensor("rotation_y"))
-    return [textured_trimesh(verts[i], decoder.faces, decoder.face_uvs, decoder.face_tiles, decoded.textures[i], name=f"{prefix}{k}")
-            for i, (k, _) in enumerate(chosen)]
+        decoded = decoder(
+            torch.tensor([c["variables"]["shape"] for _, c in chosen], dtype=torch.float32),
+            torch.tensor([c["variables"]["texture"] for _, c in chosen], dtype=torch.float32),
+        )
+        verts = place_mesh(
+            normalise_extent(decoded.verts), as_tensor("location"), as_tensor("dimensions"), as_tensor("rotation_y")
+        )
+    return [
+        textured_trimesh(
+            verts[i], decoder.faces, decoder.face_uvs, decoder.face_tiles, decoded.textures[i], name=f"{prefix}{k}"
+        )
+        for i, (k, _) in enumerate(chosen)
+    ]
 
 
 # Box edges in ``data_tools.kitti.box_corners`` order: bottom ring, top ring, pillars. Corners
@@ -101,7 +120,7 @@ def draw_legend(picture: np.ndarray, entries: list[tuple[str, tuple]]) -> None:
 
     height = 16 * len(entries) + 8
     width = 8 + max(cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.42, 1)[0][0] for text, _ in entries) + 24
-    region = picture[4:4 + height, 4:4 + width]
+    region = picture[4 : 4 + height, 4 : 4 + width]
     region[:] = (0.35 * region + 0.65 * 255).astype(np.uint8)
     for k, (text, colour) in enumerate(entries):
         y = 4 + 16 * (k + 1)
@@ -118,7 +137,7 @@ def overlay_picture(inputs, fit, decoder, truth=None) -> np.ndarray:
     if truth is not None and len(truth):
         for box in truth.bbox[truth.type == "DontCare"]:
             x1, y1, x2, y2 = (int(round(v)) for v in box)
-            region = picture[max(y1, 0):y2, max(x1, 0):x2]
+            region = picture[max(y1, 0) : y2, max(x1, 0) : x2]
             region[:] = (0.6 * region + 0.4 * 128).astype(np.uint8)
         draw_box_wireframes(picture, truth.select(truth.type != "DontCare"), inputs.calib.P2, TRUTH_COLOUR)
         legend.append(("ground truth 3D box (grey: DontCare region)", TRUTH_COLOUR))
@@ -136,8 +155,12 @@ def _bev(ax, labels, colour, style, name, shaded=False):
         ring = np.vstack([box, box[:1]])
         ax.plot(ring[:, 0], ring[:, 2], color=colour, lw=1.2, ls=style, label=name if k == 0 else None)
         centre, front = box.mean(axis=0), box[:2].mean(axis=0)
-        ax.annotate("", xy=(front[0], front[2]), xytext=(centre[0], centre[2]),
-                    arrowprops={"arrowstyle": "->", "color": colour, "lw": 1.0, "ls": style})
+        ax.annotate(
+            "",
+            xy=(front[0], front[2]),
+            xytext=(centre[0], centre[2]),
+            arrowprops={"arrowstyle": "->", "color": colour, "lw": 1.0, "ls": style},
+        )
 
 
 def bev_figure(inputs, fit, truth=None):
@@ -161,9 +184,19 @@ def bev_figure(inputs, fit, truth=None):
     if truth is not None and len(truth):
         for k, box in enumerate(truth.bbox[truth.type == "DontCare"]):
             rays = (box[[0, 2]] - K[0, 2]) / K[0, 0]
-            ax.fill([0, 80 * rays[0], 80 * rays[1]], [0, 80, 80], color="0.5", alpha=0.15, lw=0, label="DontCare" if k == 0 else None)
-        for kinds, style, name in ((("Car",), "-", "truth: Car"), (("Van", "Truck"), "--", "truth: Van / Truck"),
-                                   (("Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc"), ":", "truth: other")):
+            ax.fill(
+                [0, 80 * rays[0], 80 * rays[1]],
+                [0, 80, 80],
+                color="0.5",
+                alpha=0.15,
+                lw=0,
+                label="DontCare" if k == 0 else None,
+            )
+        for kinds, style, name in (
+            (("Car",), "-", "truth: Car"),
+            (("Van", "Truck"), "--", "truth: Van / Truck"),
+            (("Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc"), ":", "truth: other"),
+        ):
             chosen = truth.select(np.isin(truth.type, kinds))
             if len(chosen):
                 _bev(ax, chosen, "green", style, name)
@@ -206,5 +239,7 @@ def write_visuals(folder: Path, inputs, fit, decoder, config, kitti_root: Path |
     fig.savefig(path, dpi=90)
     plt.close(fig)
     written.append(path)
-    written.append(export_scene(posed_meshes(fit.cars, decoder, prefix=f"{fit.frame_id}_car"), folder / f"{fit.frame_id}.glb"))
+    written.append(
+        export_scene(posed_meshes(fit.cars, decoder, prefix=f"{fit.frame_id}_car"), folder / f"{fit.frame_id}.glb")
+    )
     return written

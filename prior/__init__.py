@@ -1,4 +1,5 @@
 """monodr.prior: the mesh template, the differentiable renderer and the shape / texture prior."""
+
 from .render.allocator import keep_freed_memory
 from .render.camera import crop_intrinsics, project
 from .render.mesh_template import MeshTemplate, cube_template

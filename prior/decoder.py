@@ -20,6 +20,7 @@ to vertex ``mirror[i]`` with z negated); the texture by averaging each tile with
 (tiles -z and +z swap; the x and y tiles run v along z, so they mirror onto themselves with
 their rows reversed). Both are exact, differentiable projections onto symmetric outputs.
 """
+
 from __future__ import annotations
 
 import math
@@ -65,10 +66,14 @@ class DecoderConfig:
             raise ValueError(f"latent_size must be >= 2, got {self.latent_size}")
         stages = math.log2(self.texture_size / self.texture_base) if self.texture_size >= self.texture_base else -1
         if stages < 0 or stages != int(stages):
-            raise ValueError(f"texture_size must be texture_base ({self.texture_base}) times a power of two, got {self.texture_size}")
+            raise ValueError(
+                f"texture_size must be texture_base ({self.texture_base}) times a power of two, got {self.texture_size}"
+            )
         if len(self.texture_widths) != int(stages) + 1:
-            raise ValueError(f"texture_widths must have {int(stages) + 1} entries for texture_size {self.texture_size}, "
-                             f"got {len(self.texture_widths)}")
+            raise ValueError(
+                f"texture_widths must have {int(stages) + 1} entries for texture_size {self.texture_size}, "
+                f"got {len(self.texture_widths)}"
+            )
         if any(w < 1 for w in (*self.shape_widths, *self.texture_widths)):
             raise ValueError("shape_widths and texture_widths must be positive")
         if not 0 < self.bound:
@@ -145,7 +150,11 @@ class Decoder(nn.Module):
         self.texture_in = nn.Linear(config.latent_size, config.texture_widths[0] * base * base * 6)
         stages: list[nn.Module] = []
         for cin, cout in zip(config.texture_widths[:-1], config.texture_widths[1:]):
-            stages += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(cin, cout, 5, padding=2), nn.ReLU(inplace=True)]
+            stages += [
+                nn.Upsample(scale_factor=2, mode="nearest"),
+                nn.Conv2d(cin, cout, 5, padding=2),
+                nn.ReLU(inplace=True),
+            ]
         stages.append(nn.Conv2d(config.texture_widths[-1], 3, 5, padding=2))
         self.texture_net = nn.Sequential(*stages)
 
@@ -180,5 +189,7 @@ class Decoder(nn.Module):
     def forward(self, shape: torch.Tensor, texture: torch.Tensor) -> Decoded:
         """shape, texture: (B, D) float latents (any norm > 0: projected onto the sphere here)."""
         if shape.shape[0] != texture.shape[0]:
-            raise ValueError(f"shape and texture must have the same batch size, got {tuple(shape.shape)} and {tuple(texture.shape)}")
+            raise ValueError(
+                f"shape and texture must have the same batch size, got {tuple(shape.shape)} and {tuple(texture.shape)}"
+            )
         return Decoded(verts=self.decode_shape(shape), textures=self.decode_texture(texture))

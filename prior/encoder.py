@@ -8,6 +8,7 @@ the 512-d pooled features before it).
 Input: (B, H, W, 3) float RGB in [0, 1], channels-last like every image buffer in monodr; it
 is normalised with ImageNet's mean and standard deviation (what torchvision's weights expect).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -55,7 +56,9 @@ class ResNet18(nn.Module):
         cin = 64
         for index, width in enumerate(widths):
             stride = 1 if index == 0 else 2
-            setattr(self, f"layer{index + 1}", nn.Sequential(BasicBlock(cin, width, stride), BasicBlock(width, width, 1)))
+            setattr(
+                self, f"layer{index + 1}", nn.Sequential(BasicBlock(cin, width, stride), BasicBlock(width, width, 1))
+            )
             cin = width
         self.avgpool = nn.AdaptiveAvgPool2d(1)
         self.fc = nn.Linear(512, num_classes)

@@ -12,6 +12,7 @@ street's fitted cars where the camera saw them.
 Each mesh's material, and so the texture file an OBJ export writes beside it, is named after
 the mesh (``<name>.png``), so several exports into one folder keep their own textures.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -29,12 +30,19 @@ def atlas_image(textures: torch.Tensor) -> np.ndarray:
     atlas = torch.zeros(2 * size, 3 * size, 3, dtype=textures.dtype)
     for tile in range(6):
         row, col = divmod(tile, 3)
-        atlas[row * size:(row + 1) * size, col * size:(col + 1) * size] = textures[tile].detach().cpu()
+        atlas[row * size : (row + 1) * size, col * size : (col + 1) * size] = textures[tile].detach().cpu()
     return (atlas.clamp(0, 1) * 255).round().to(torch.uint8).numpy()
 
 
-def textured_trimesh(verts: torch.Tensor, faces: torch.Tensor, face_uvs: torch.Tensor, face_tiles: torch.Tensor,
-                     textures: torch.Tensor, scale: float = 1.0, name: str = "car"):
+def textured_trimesh(
+    verts: torch.Tensor,
+    faces: torch.Tensor,
+    face_uvs: torch.Tensor,
+    face_tiles: torch.Tensor,
+    textures: torch.Tensor,
+    scale: float = 1.0,
+    name: str = "car",
+):
     """A ``trimesh.Trimesh`` with a texture atlas. verts: (V, 3) canonical or camera frame;
     faces: (F, 3); face_uvs: (F, 3, 2) in-tile (u, v); face_tiles: (F,); textures: (6, T, T, 3);
     name: the material's (and an OBJ texture file's) name."""
@@ -108,10 +116,12 @@ def export_mesh(decoded, path: str | Path, index: int = 0, decoder=None, scale: 
     if decoder is not None:
         faces, face_uvs, face_tiles = decoder.faces, decoder.face_uvs, decoder.face_tiles
     else:
-        grid = next((g for g in range(2, 65) if g ** 3 - (g - 2) ** 3 == num_verts), None)
+        grid = next((g for g in range(2, 65) if g**3 - (g - 2) ** 3 == num_verts), None)
         if grid is None:
             raise ValueError(f"decoded.verts has {num_verts} vertices, not a cube-grid template's count")
         template = cube_template(grid)
         faces, face_uvs, face_tiles = template.faces, template.face_uvs, template.face_tiles
-    mesh = textured_trimesh(decoded.verts[index], faces, face_uvs, face_tiles, decoded.textures[index], scale, name=path.stem)
+    mesh = textured_trimesh(
+        decoded.verts[index], faces, face_uvs, face_tiles, decoded.textures[index], scale, name=path.stem
+    )
     return _write(mesh, path)

@@ -2,6 +2,7 @@
 
 All are pure functions of channels-last buffers; each returns a scalar mean over the batch.
 """
+
 from __future__ import annotations
 
 from typing import Sequence
@@ -63,7 +64,9 @@ def masked_l1(rgb: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> to
     check_tensor(target, "target", ("B", "H", "W", sizes["C"]), sizes, floating=True)
     check_tensor(mask, "mask", ("B", "H", "W"), sizes, floating=True)
     weight = mask.detach()[..., None]
-    per_image = ((rgb - target).abs() * weight).sum(dim=(1, 2, 3)) / (weight.sum(dim=(1, 2, 3)) * sizes["C"]).clamp(min=1e-6)
+    per_image = ((rgb - target).abs() * weight).sum(dim=(1, 2, 3)) / (weight.sum(dim=(1, 2, 3)) * sizes["C"]).clamp(
+        min=1e-6
+    )
     return per_image.mean()
 
 
@@ -85,7 +88,8 @@ def laplacian_loss(verts: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
     num_verts = sizes["V"]
     both = torch.cat([edges, edges.flip(1)])  # (2E, 2): each edge seen from both ends
     degree = torch.zeros(num_verts, dtype=verts.dtype, device=verts.device).index_add_(
-        0, both[:, 0], torch.ones(both.shape[0], dtype=verts.dtype, device=verts.device))
+        0, both[:, 0], torch.ones(both.shape[0], dtype=verts.dtype, device=verts.device)
+    )
     neighbour_sum = torch.zeros_like(verts).index_add_(1, both[:, 0], verts[:, both[:, 1]])
     laplacian = verts - neighbour_sum / degree.clamp(min=1)[None, :, None]
     return laplacian.pow(2).sum(dim=2).mean()

@@ -2,6 +2,7 @@
 
 Latents are (B, D) float, D = 8 by default; every function here works for any D >= 2.
 """
+
 from __future__ import annotations
 
 import torch
@@ -23,8 +24,13 @@ def normalize(latents: torch.Tensor) -> torch.Tensor:
     return latents / latents.norm(dim=1, keepdim=True).clamp(min=_EPS)
 
 
-def sample_sphere(count: int, dim: int, generator: torch.Generator | None = None,
-                  dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu") -> torch.Tensor:
+def sample_sphere(
+    count: int,
+    dim: int,
+    generator: torch.Generator | None = None,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str = "cpu",
+) -> torch.Tensor:
     """``count`` points drawn uniformly on the unit sphere in R^dim: (count, dim).
 
     Normalised Gaussians are uniform on the sphere (the Gaussian is rotation invariant).
@@ -78,6 +84,8 @@ def sphere_regularizer(latents: torch.Tensor, samples: torch.Tensor) -> torch.Te
     sizes = check_tensor(latents, "latents", ("B", "D"), floating=True)
     check_tensor(samples, "samples", ("N", "D"), sizes, floating=True)
     if sizes["B"] == 0 or samples.shape[0] == 0:
-        raise ValueError(f"latents and samples must be non-empty, got {tuple(latents.shape)} and {tuple(samples.shape)}")
+        raise ValueError(
+            f"latents and samples must be non-empty, got {tuple(latents.shape)} and {tuple(samples.shape)}"
+        )
     distances = torch.cdist(samples, latents, p=1)  # (N, B)
     return distances.min(dim=1).values.mean()

@@ -13,6 +13,7 @@ Several processes on one or more machines:
 (gloo on the CPU, nccl on CUDA; every rank reads the data, takes its share of each batch, and
 rank 0 writes.)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,19 +24,37 @@ from data_tools.command_line import CommandParser, CommandError, check_output_fo
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = CommandParser(prog="train-prior", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", type=Path, help="YAML of the keys to change from the defaults (configs/prior_cpu.yaml, the bundled "
-                        "prior's run), e.g. configs/prior_paper.yaml (the paper-size prior, for a GPU)")
-    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", dest="overrides",
-                        help="change single config keys after --config, e.g. --set max_steps=2000 decoder.texture_size=32")
+    parser = CommandParser(
+        prog="train-prior", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--config",
+        type=Path,
+        help="YAML of the keys to change from the defaults (configs/prior_cpu.yaml, the bundled "
+        "prior's run), e.g. configs/prior_paper.yaml (the paper-size prior, for a GPU)",
+    )
+    parser.add_argument(
+        "--set",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="overrides",
+        help="change single config keys after --config, e.g. --set max_steps=2000 decoder.texture_size=32",
+    )
     parser.add_argument("--data", type=Path, nargs="+", required=True, help="one or more render-views output folders")
     parser.add_argument("--out", type=Path, required=True, help="output folder (checkpoints, released decoder, logs)")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue from OUT/checkpoint.pt exactly where it stopped; the config may differ only in max_steps, "
-                             "decay_steps, final_learning_rate, the free-latent phase (free_latent_steps, latent_learning_rate, latent_match_weight) "
-                             "and the log / eval / checkpoint intervals (to train longer)")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from OUT/checkpoint.pt exactly where it stopped; the config may differ only in max_steps, "
+        "decay_steps, final_learning_rate, the free-latent phase (free_latent_steps, latent_learning_rate, "
+        "latent_match_weight) "
+        "and the log / eval / checkpoint intervals (to train longer)",
+    )
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
-    parser.add_argument("--max-steps", type=int, help="stop after this many steps in all (default: the config's max_steps)")
+    parser.add_argument(
+        "--max-steps", type=int, help="stop after this many steps in all (default: the config's max_steps)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (the log file is still written)")
     return parser
 
@@ -61,15 +80,26 @@ def main(argv: list[str] | None = None) -> int:
     check_output_folder(args.out, "--out")
     try:
         config = load_config(args.config, parse_overrides(args.overrides))
-        result = train(config, list(args.data), args.out, resume=args.resume, device=args.device,
-                       max_steps=args.max_steps, progress=not args.no_progress, log=None)
+        result = train(
+            config,
+            list(args.data),
+            args.out,
+            resume=args.resume,
+            device=args.device,
+            max_steps=args.max_steps,
+            progress=not args.no_progress,
+            log=None,
+        )
     except (ValueError, ViewsError, TrainingError) as error:
         raise CommandError(str(error)) from None
     summary = f"step {result['step']}"
     if "iou" in result:
         summary += f": held-out novel-view silhouette IoU {result['iou']:.3f}, colour L1 {result['colour_l1']:.3f}"
     print(summary)
-    print(f"decoder: {args.out / 'decoder.safetensors'}  log: {args.out / 'train.log'}  tensorboard: {args.out / 'tensorboard'}")
+    print(
+        f"decoder: {args.out / 'decoder.safetensors'}  log: {args.out / 'train.log'}  tensorboard: "
+        f"{args.out / 'tensorboard'}"
+    )
     return 0
 
 

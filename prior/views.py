@@ -12,6 +12,7 @@ listed models of one or more such folders into memory at the training size:
 
 Depth is not read: the prior is trained from silhouettes and colour.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -56,8 +57,14 @@ class ViewSet:
 
     def subset(self, indices: Sequence[int]) -> "ViewSet":
         index = torch.as_tensor(list(indices), dtype=torch.long)
-        return ViewSet(tuple(self.model_ids[i] for i in index.tolist()), self.rgb[index], self.alpha[index],
-                       self.K[index], self.world_to_camera[index], self.scale[index])
+        return ViewSet(
+            tuple(self.model_ids[i] for i in index.tolist()),
+            self.rgb[index],
+            self.alpha[index],
+            self.K[index],
+            self.world_to_camera[index],
+            self.scale[index],
+        )
 
 
 def list_view_files(folders: Sequence[str | Path]) -> list[Path]:
@@ -75,7 +82,9 @@ def list_view_files(folders: Sequence[str | Path]) -> list[Path]:
             raise ViewsError(f"--data {folder}: index.json is not valid JSON ({error})") from None
         version = index.get("format_version") if isinstance(index, dict) else None
         if version != VIEWS_FORMAT_VERSION:
-            raise ViewsError(f"--data {folder}: render-views format version {version!r}, expected {VIEWS_FORMAT_VERSION}")
+            raise ViewsError(
+                f"--data {folder}: render-views format version {version!r}, expected {VIEWS_FORMAT_VERSION}"
+            )
         found = [folder / f"{m}.npz" for m in index.get("models", []) if (folder / f"{m}.npz").is_file()]
         if not found:
             raise ViewsError(f"--data {folder}: holds no rendered models")
@@ -138,7 +147,10 @@ def load_views(files: Sequence[Path], size: int, progress: bool = False) -> View
         if num_views is None:
             num_views = model_rgb.shape[0]
         if model_rgb.shape[0] != num_views or model_rgb.shape[1] != model_rgb.shape[2]:
-            raise ViewsError(f"{path}: {model_rgb.shape[0]} views of {model_rgb.shape[1:3]}, expected {num_views} square views like the others")
+            raise ViewsError(
+                f"{path}: {model_rgb.shape[0]} views of {model_rgb.shape[1:3]}, expected {num_views} square views "
+                "like the others"
+            )
         old = model_rgb.shape[1]
         rgb.append(_resize(model_rgb, size))
         alpha.append(_resize(model_alpha, size))
@@ -148,5 +160,11 @@ def load_views(files: Sequence[Path], size: int, progress: bool = False) -> View
         ids.append(path.stem)
     if not ids:
         raise ViewsError("no model files to load")
-    return ViewSet(tuple(ids), torch.from_numpy(np.stack(rgb)), torch.from_numpy(np.stack(alpha)),
-                   torch.from_numpy(np.stack(K)), torch.from_numpy(np.stack(w2c)), torch.tensor(scale, dtype=torch.float32))
+    return ViewSet(
+        tuple(ids),
+        torch.from_numpy(np.stack(rgb)),
+        torch.from_numpy(np.stack(alpha)),
+        torch.from_numpy(np.stack(K)),
+        torch.from_numpy(np.stack(w2c)),
+        torch.tensor(scale, dtype=torch.float32),
+    )

@@ -6,6 +6,7 @@ suffix ``.json``: ``{"format": "monodr-decoder", "format_version": 1, "config": 
 on. ``load_decoder(path=None)`` rebuilds the decoder from those two files alone (no encoder,
 no training code) and defaults to the bundled CPU-size prior in ``prior/weights/``.
 """
+
 from __future__ import annotations
 
 import json
@@ -49,15 +50,22 @@ def read_config(path: str | Path) -> dict:
     """The JSON beside a weights file, checked; ``WeightsError`` if missing or malformed."""
     meta_path = config_path(Path(path))
     if not meta_path.is_file():
-        raise WeightsError(f"{path}: its config {meta_path.name} is missing (weights need the JSON written beside them)")
+        raise WeightsError(
+            f"{path}: its config {meta_path.name} is missing (weights need the JSON written beside them)"
+        )
     try:
         meta = json.loads(meta_path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
         raise WeightsError(f"{meta_path}: not valid JSON ({error})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise WeightsError(f"{meta_path}: not a monodr decoder config (format {meta.get('format') if isinstance(meta, dict) else None!r})")
+        raise WeightsError(
+            f"{meta_path}: not a monodr decoder config (format "
+            f"{meta.get('format') if isinstance(meta, dict) else None!r})"
+        )
     if meta.get("format_version") != FORMAT_VERSION:
-        raise WeightsError(f"{meta_path}: format version {meta.get('format_version')!r}, this monodr reads {FORMAT_VERSION}")
+        raise WeightsError(
+            f"{meta_path}: format version {meta.get('format_version')!r}, this monodr reads {FORMAT_VERSION}"
+        )
     return meta
 
 
@@ -80,7 +88,10 @@ def load_decoder(path: str | Path | None = None, device: str | torch.device = "c
     # only without that is a leading 0x80 (pickle's protocol mark) or "PK" (torch.save's zip)
     # a sign of a foreign file: a header 896 bytes long also starts with 0x80.
     if head[8:9] != b"{" and (head[:1] == b"\x80" or head[:2] == b"PK"):
-        raise WeightsError(f"{path}: is a pickle / torch.save file, not safetensors; monodr loads released weights only from safetensors")
+        raise WeightsError(
+            f"{path}: is a pickle / torch.save file, not safetensors; monodr loads released weights only from "
+            "safetensors"
+        )
     meta = read_config(path)
     try:
         config = DecoderConfig.from_dict(meta["config"])
@@ -95,11 +106,16 @@ def load_decoder(path: str | Path | None = None, device: str | torch.device = "c
     missing = sorted(set(expected) - set(tensors))
     unexpected = sorted(set(tensors) - set(expected))
     if missing or unexpected:
-        raise WeightsError(f"{path}: tensors do not match the decoder architecture "
-                           f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
+        raise WeightsError(
+            f"{path}: tensors do not match the decoder architecture "
+            f"(missing {missing[:3]}, unexpected {unexpected[:3]})"
+        )
     for name, value in tensors.items():
         if value.shape != expected[name].shape:
-            raise WeightsError(f"{path}: tensor {name} is {tuple(value.shape)}, the config's architecture needs {tuple(expected[name].shape)}")
+            raise WeightsError(
+                f"{path}: tensor {name} is {tuple(value.shape)}, the config's architecture needs "
+                f"{tuple(expected[name].shape)}"
+            )
     decoder.load_state_dict(tensors)
     decoder.info = meta.get("info", {})  # type: ignore[attr-defined]
     return decoder.to(device).eval()

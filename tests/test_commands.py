@@ -1,4 +1,5 @@
 """Every console command answers --help and rejects a bad argument with a one-line error."""
+
 import pytest
 
 from data_tools.make_cars_cli import main as make_cars
@@ -10,9 +11,18 @@ from fit.fit_cli import main as fit_kitti
 from prior.train_cli import main as train_prior
 
 
-@pytest.mark.parametrize("command, usage", [(eval_kitti, "eval-kitti"), (make_cars, "make-cars"),
-                                            (render_views, "render-views"), (synth_kitti, "synth-kitti"),
-                                            (fit_kitti, "fit-kitti"), (train_prior, "train-prior"), (lidar_depth, "lidar-depth")])
+@pytest.mark.parametrize(
+    "command, usage",
+    [
+        (eval_kitti, "eval-kitti"),
+        (make_cars, "make-cars"),
+        (render_views, "render-views"),
+        (synth_kitti, "synth-kitti"),
+        (fit_kitti, "fit-kitti"),
+        (train_prior, "train-prior"),
+        (lidar_depth, "lidar-depth"),
+    ],
+)
 def test_help_and_bad_arguments(command, usage, capsys):
     with pytest.raises(SystemExit) as done:
         command(["--help"])
@@ -20,14 +30,18 @@ def test_help_and_bad_arguments(command, usage, capsys):
     assert f"usage: {usage}" in capsys.readouterr().out
     assert command(["--no-such-option"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"{usage}: error: unrecognized arguments: --no-such-option (see {usage} --help)"] or \
-        (len(err) == 1 and err[0].startswith(f"{usage}: error: the following arguments are required"))
+    assert err == [f"{usage}: error: unrecognized arguments: --no-such-option (see {usage} --help)"] or (
+        len(err) == 1 and err[0].startswith(f"{usage}: error: the following arguments are required")
+    )
 
 
-@pytest.mark.parametrize("command, argv", [
-    (make_cars, ["--count", "1", "--sheet", "0"]),
-    (eval_kitti, ["--gt", ".", "--pred", ".", "--json"]),
-])
+@pytest.mark.parametrize(
+    "command, argv",
+    [
+        (make_cars, ["--count", "1", "--sheet", "0"]),
+        (eval_kitti, ["--gt", ".", "--pred", ".", "--json"]),
+    ],
+)
 def test_unwritable_output_is_one_line(command, argv, tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("x")

@@ -1,4 +1,5 @@
 """Every docstring example in the packages runs and gives what it shows."""
+
 import doctest
 import importlib
 import pkgutil
@@ -9,8 +10,11 @@ import data_tools
 import fit
 import prior
 
-MODULES = sorted(info.name for package in (prior, fit, data_tools)
-                 for info in pkgutil.walk_packages(package.__path__, package.__name__ + "."))
+MODULES = sorted(
+    info.name
+    for package in (prior, fit, data_tools)
+    for info in pkgutil.walk_packages(package.__path__, package.__name__ + ".")
+)
 
 
 @pytest.mark.parametrize("name", MODULES)

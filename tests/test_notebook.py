@@ -1,4 +1,5 @@
 """The latent interpolation notebook runs headless against a randomly initialised decoder."""
+
 import os
 from pathlib import Path
 
@@ -18,4 +19,8 @@ def test_latent_notebook_executes_and_saves_its_figures(tmp_path, monkeypatch):
     NotebookClient(notebook, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
     for name in ("shape_slerp.png", "texture_slerp.png", "random_samples.png"):
         assert (tmp_path / name).stat().st_size > 1000
-    assert any("decoder: random" in "".join(o.get("text", "") for o in c.get("outputs", [])) for c in notebook.cells if c.cell_type == "code")
+    assert any(
+        "decoder: random" in "".join(o.get("text", "") for o in c.get("outputs", []))
+        for c in notebook.cells
+        if c.cell_type == "code"
+    )

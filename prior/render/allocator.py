@@ -13,6 +13,7 @@ do it: blocks up to 32 MiB come from the heap, and the heap is trimmed only beyo
 This changes the whole process, so the library never calls it on import: the commands that
 render (the benchmark, and the fitter and trainer) call it at start-up, and so can scripts.
 """
+
 from __future__ import annotations
 
 import ctypes

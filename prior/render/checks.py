@@ -4,6 +4,7 @@ Shapes are written with the project's fixed letters (B batch, V vertices, F face
 letter binds to the first size it meets, so ``verts (B, V, 3)`` and ``K (B, 3, 3)`` must agree
 on B.
 """
+
 from __future__ import annotations
 
 from typing import Dict, Sequence, Union
@@ -47,9 +48,7 @@ def check_tensor(
             if want != have:
                 raise ValueError(f"{name} must be {expected}, got {_format(got)}")
         elif want in sizes and sizes[want] != have:
-            raise ValueError(
-                f"{name} must be {expected} with {want}={sizes[want]}, got {_format(got)}"
-            )
+            raise ValueError(f"{name} must be {expected} with {want}={sizes[want]}, got {_format(got)}")
         else:
             sizes[want] = have
     if floating is True and not value.is_floating_point():

@@ -11,6 +11,7 @@ run along the two remaining axes in increasing order (for the x tiles: u along y
 for y tiles: u along x, v along z; for z tiles: u along x, v along y), in [0, 1]. Because a
 shared vertex has a different (u, v) in each tile, UVs are given per face corner.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -60,9 +61,7 @@ def cube_template(grid_size: int = 17, texture_size: int = 128, half_size: float
     grid = int(grid_size)
     idx = torch.arange(grid)
     i, j, k = torch.meshgrid(idx, idx, idx, indexing="ij")
-    on_surface = (
-        (i == 0) | (i == grid - 1) | (j == 0) | (j == grid - 1) | (k == 0) | (k == grid - 1)
-    )
+    on_surface = (i == 0) | (i == grid - 1) | (j == 0) | (j == grid - 1) | (k == 0) | (k == grid - 1)
     vertex_id = torch.full((grid, grid, grid), -1, dtype=torch.long)
     vertex_id[on_surface] = torch.arange(int(on_surface.sum()))
     coords = torch.stack([i, j, k], dim=-1)[on_surface].to(torch.float32)
@@ -85,9 +84,7 @@ def cube_template(grid_size: int = 17, texture_size: int = 128, half_size: float
 
             corners = [(a, b), (a + 1, b), (a + 1, b + 1), (a, b + 1)]
             quad = torch.stack([vid(u, v) for u, v in corners], dim=1)
-            quad_uv = torch.stack(
-                [torch.stack([u, v], dim=-1).float() / (grid - 1) for u, v in corners], dim=1
-            )
+            quad_uv = torch.stack([torch.stack([u, v], dim=-1).float() / (grid - 1) for u, v in corners], dim=1)
             tri = torch.cat([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]])
             tri_uv = torch.cat([quad_uv[:, [0, 1, 2]], quad_uv[:, [0, 2, 3]]])
             # (u, v) then the fixed axis is right-handed for some tiles and left-handed for the

@@ -1,4 +1,5 @@
 """One call that renders a batch of textured meshes to RGB, soft silhouette and depth."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -58,7 +59,9 @@ def render_mesh(
     if faces.shape[0] == 0:  # nothing to draw: the background, an empty silhouette, empty depth
         alpha = silhouette(fragments, settings.sigma)
         colors = verts.new_zeros(*alpha.shape, 3)
-        return Rendered(rgb=composite(colors, alpha, background), alpha=alpha, depth=fragments.depth, fragments=fragments)
+        return Rendered(
+            rgb=composite(colors, alpha, background), alpha=alpha, depth=fragments.depth, fragments=fragments
+        )
     if has_texture:
         if face_uvs is None or face_tiles is None:
             raise ValueError("textures need face_uvs (F, 3, 2) and face_tiles (F,)")
@@ -66,7 +69,11 @@ def render_mesh(
         check_tensor(face_tiles, "face_tiles", ("F",), sizes, floating=False)
         check_tensor(textures, "textures", ("N", "tiles", "T", "T", 3), floating=True)
         uv = interpolate(face_uvs.to(verts.dtype), fragments)
-        tile = face_tiles.to(verts.device).index_select(0, fragments.face_index.reshape(-1).clamp(min=0)).reshape(fragments.face_index.shape)
+        tile = (
+            face_tiles.to(verts.device)
+            .index_select(0, fragments.face_index.reshape(-1).clamp(min=0))
+            .reshape(fragments.face_index.shape)
+        )
         colors = sample_texture(textures, uv, tile, texture_index)
     else:
         check_tensor(vertex_colors, "vertex_colors", (batch, verts.shape[1], 3), floating=True)

@@ -38,6 +38,7 @@ Conventions and choices:
   uncovered pixel within the blur radius, the nearest point of the nearest silhouette edge.
   ``face_index`` and ``bary`` describe that point, so colours can be blended at the border.
 """
+
 from __future__ import annotations
 
 import math
@@ -47,7 +48,7 @@ from typing import Sequence
 import torch
 
 from . import selection_kernels
-from .camera import check_intrinsics
+from .camera import apply_matrix, check_intrinsics
 from .checks import check_image_size, check_tensor
 from .selection_kernels import _LOW_BITS, _NO_KEY  # one key format for both selection paths
 
@@ -153,9 +154,7 @@ def check_mesh(verts: torch.Tensor, faces: torch.Tensor) -> dict:
     if faces.numel():
         low, high = int(faces.min()), int(faces.max())
         if low < 0 or high >= sizes["V"]:
-            raise ValueError(
-                f"faces must index vertices in [0, {sizes['V'] - 1}], got values in [{low}, {high}]"
-            )
+            raise ValueError(f"faces must index vertices in [0, {sizes['V'] - 1}], got values in [{low}, {high}]")
     return sizes
 
 
@@ -217,7 +216,7 @@ def _face_neighbours(faces: torch.Tensor) -> torch.Tensor:
 
 def _project(verts: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """(B, V, 3) -> (B, V, 3) of (u, v, z): pixel position and camera depth."""
-    homogeneous = verts @ K.transpose(1, 2)
+    homogeneous = apply_matrix(verts, K)
     uv = homogeneous[..., :2] / homogeneous[..., 2:3]
     return torch.cat([uv, verts[..., 2:3]], dim=-1)
 
@@ -235,7 +234,9 @@ def _pixel_pairs(
     items = torch.nonzero(count).squeeze(1)
     count = count.index_select(0, items)
     total = int(count.sum())
-    item_of_pair = torch.repeat_interleave(torch.arange(items.shape[0], device=u_min.device, dtype=torch.int32), count, output_size=total)
+    item_of_pair = torch.repeat_interleave(
+        torch.arange(items.shape[0], device=u_min.device, dtype=torch.int32), count, output_size=total
+    )
     starts = torch.cumsum(count, 0, dtype=torch.int32) - count
     offset = torch.arange(total, device=u_min.device, dtype=torch.int32) - starts.index_select(0, item_of_pair)
     cols = num_cols.index_select(0, items).index_select(0, item_of_pair)
@@ -274,7 +275,12 @@ def _global_faces(faces: torch.Tensor, batch: int, num_verts: int) -> torch.Tens
 
 @torch.no_grad()
 def _candidates(
-    proj_t: torch.Tensor, global_faces: torch.Tensor, orientation: torch.Tensor, num_faces: int, height: int, width: int,
+    proj_t: torch.Tensor,
+    global_faces: torch.Tensor,
+    orientation: torch.Tensor,
+    num_faces: int,
+    height: int,
+    width: int,
     settings: RasterSettings,
 ) -> _Candidates:
     """proj_t: (3, B*V) projected vertices (u, v, z), any float dtype; this runs in float32."""
@@ -331,25 +337,75 @@ def _use_kernels(settings: RasterSettings, device: torch.device) -> bool:
 
 @torch.no_grad()
 def _select(
-    candidates: _Candidates, weights: torch.Tensor, faces: torch.Tensor, batch: int, height: int, width: int,
+    candidates: _Candidates,
+    weights: torch.Tensor,
+    faces: torch.Tensor,
+    batch: int,
+    height: int,
+    width: int,
     settings: RasterSettings,
 ) -> _Selection:
     """weights: (3, 3, Nf) planes from ``_weight_planes``, detached."""
     device = weights.device
     if _use_kernels(settings, device):
         covered_image, covered_pixel, covered_row = selection_kernels.coverage(
-            weights.to(torch.float32), _tolerance(candidates), candidates.box, candidates.face_ids // faces.shape[0], batch, height, width)
-        edges = selection_kernels.nearest_edges(candidates.u, candidates.v, candidates.front, candidates.facing, face_neighbours(faces),
-                                                covered_image, batch, height, width, settings.radius)
+            weights.to(torch.float32),
+            _tolerance(candidates),
+            candidates.box,
+            candidates.face_ids // faces.shape[0],
+            batch,
+            height,
+            width,
+        )
+        edges = selection_kernels.nearest_edges(
+            candidates.u,
+            candidates.v,
+            candidates.front,
+            candidates.facing,
+            face_neighbours(faces),
+            covered_image,
+            batch,
+            height,
+            width,
+            settings.radius,
+        )
     else:
-        covered_image, covered_pixel, covered_row = _coverage(candidates, weights.to(torch.float32), batch, height, width, faces.shape[0])
-        edges = _nearest_edges(candidates.u, candidates.v, candidates.front, candidates.facing, faces, covered_image, batch, height, width,
-                               settings.radius)
+        covered_image, covered_pixel, covered_row = _coverage(
+            candidates, weights.to(torch.float32), batch, height, width, faces.shape[0]
+        )
+        edges = _nearest_edges(
+            candidates.u,
+            candidates.v,
+            candidates.front,
+            candidates.facing,
+            faces,
+            covered_image,
+            batch,
+            height,
+            width,
+            settings.radius,
+        )
     if edges is None:
         empty = torch.zeros(0, dtype=torch.long, device=device)
-        return _Selection(covered_pixel, covered_row, empty, empty, empty, torch.zeros(0, dtype=torch.bool, device=device), covered_image)
+        return _Selection(
+            covered_pixel,
+            covered_row,
+            empty,
+            empty,
+            empty,
+            torch.zeros(0, dtype=torch.bool, device=device),
+            covered_image,
+        )
     edge_pixel, edge_face, edge_slot = edges
-    return _Selection(covered_pixel, covered_row, edge_pixel, edge_face, edge_slot, covered_image.index_select(0, edge_pixel), covered_image)
+    return _Selection(
+        covered_pixel,
+        covered_row,
+        edge_pixel,
+        edge_face,
+        edge_slot,
+        covered_image.index_select(0, edge_pixel),
+        covered_image,
+    )
 
 
 def _tolerance(candidates: _Candidates) -> torch.Tensor:
@@ -415,16 +471,29 @@ def _coverage(candidates: _Candidates, weights: torch.Tensor, batch: int, height
     if large:
         position = torch.cat(large)  # in group order
         large_ids = order.index_select(0, position)
-        item, col, row = _pixel_pairs(col0.index_select(0, large_ids), col1.index_select(0, large_ids),
-                                      row0.index_select(0, large_ids), row1.index_select(0, large_ids), height, width)
+        item, col, row = _pixel_pairs(
+            col0.index_select(0, large_ids),
+            col1.index_select(0, large_ids),
+            row0.index_select(0, large_ids),
+            row1.index_select(0, large_ids),
+            height,
+            width,
+        )
         item = item.long()
         face_row = large_ids.index_select(0, item)
         plane = planes.index_select(1, position.index_select(0, item))  # (4, n, 3)
-        values = plane[..., 0] + plane[..., 1] * (col - col0.index_select(0, face_row)) + plane[..., 2] * (row - row0.index_select(0, face_row))
+        values = (
+            plane[..., 0]
+            + plane[..., 1] * (col - col0.index_select(0, face_row))
+            + plane[..., 2] * (row - row0.index_select(0, face_row))
+        )
         inside = torch.nonzero((values[:3] >= 0).all(0)).squeeze(1)
         front_row = face_row.index_select(0, inside)
-        pixels.append(((face_ids.index_select(0, front_row) // num_faces) * padded_height + row.index_select(0, inside)) * padded_width
-                      + col.index_select(0, inside))
+        pixels.append(
+            ((face_ids.index_select(0, front_row) // num_faces) * padded_height + row.index_select(0, inside))
+            * padded_width
+            + col.index_select(0, inside)
+        )
         keys.append(_float_key(values[3].index_select(0, inside), front_row))
     # Inverse depth is the high half of the key, so the largest key is the front-most face.
     zbuffer = torch.zeros(batch * padded_height * padded_width, dtype=torch.int64, device=device)
@@ -469,12 +538,21 @@ def _nearest_edges(u, v, front, facing, faces, covered_image, batch: int, height
     flip = torch.where(side < 0, -1.0, 1.0)
     out_u, out_v = out_u * flip, out_v * flip
     # Structure of arrays, one row per quantity, so each candidate gathers contiguous rows.
-    edge_table = torch.stack([start_u, start_v, along_u, along_v, 1.0 / length_sq, 0.75 * out_u, 0.75 * out_v])  # (7, E)
+    edge_table = torch.stack(
+        [start_u, start_v, along_u, along_v, 1.0 / length_sq, 0.75 * out_u, 0.75 * out_v]
+    )  # (7, E)
     image_start = (edge_face_ids // num_faces) * (height * width)
-    item, col, row = _pixel_pairs(torch.minimum(start_u, start_u + along_u) - radius, torch.maximum(start_u, start_u + along_u) + radius,
-                                  torch.minimum(start_v, start_v + along_v) - radius, torch.maximum(start_v, start_v + along_v) + radius,
-                                  height, width)
-    start_u, start_v, along_u, along_v, inv_length_sq, beyond_u, beyond_v = edge_table.gather(1, item[None].expand(7, -1))
+    item, col, row = _pixel_pairs(
+        torch.minimum(start_u, start_u + along_u) - radius,
+        torch.maximum(start_u, start_u + along_u) + radius,
+        torch.minimum(start_v, start_v + along_v) - radius,
+        torch.maximum(start_v, start_v + along_v) + radius,
+        height,
+        width,
+    )
+    start_u, start_v, along_u, along_v, inv_length_sq, beyond_u, beyond_v = edge_table.gather(
+        1, item[None].expand(7, -1)
+    )
     du = col.to(torch.float32) - start_u
     dv = row.to(torch.float32) - start_v
     t = ((du * along_u + dv * along_v) * inv_length_sq).clamp(0, 1)
@@ -563,7 +641,9 @@ def rasterize(
     # Pixels near the silhouette: signed distance to the edge; surface point for uncovered ones.
     faces_total = batch * num_faces
     slot_next = (selection.edge_slot + 1) % 3
-    ends = torch.cat([selection.edge_slot * faces_total + selection.edge_face, slot_next * faces_total + selection.edge_face])
+    ends = torch.cat(
+        [selection.edge_slot * faces_total + selection.edge_face, slot_next * faces_total + selection.edge_face]
+    )
     end_ids = global_faces.reshape(-1).index_select(0, ends)
     # u, v, z of the edge's first and second corner, each (Ne,); unbind: one stack in backward.
     su, eu, sv, ev, sz, ez = proj_t.gather(1, end_ids[None].expand(3, -1)).reshape(6, -1).unbind(0)

@@ -14,6 +14,7 @@ Keys, as in the PyTorch path: a z-buffer entry is ``bits(inverse depth) << 32 | 
 and the largest wins (0: empty); an edge entry is ``bits(squared distance) << 32 | edge number``
 and the smallest wins. Non-negative float32 values order like their bit patterns.
 """
+
 from __future__ import annotations
 
 import numba
@@ -123,8 +124,15 @@ def _edge_keys(u, v, front, facing, neighbour, covered, batch, num_faces, height
     return keys, edge_face[:count], edge_slot[:count]
 
 
-def coverage(weights: torch.Tensor, tolerance: torch.Tensor, box: torch.Tensor, image_of: torch.Tensor,
-             batch: int, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def coverage(
+    weights: torch.Tensor,
+    tolerance: torch.Tensor,
+    box: torch.Tensor,
+    image_of: torch.Tensor,
+    batch: int,
+    height: int,
+    width: int,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Front-most covering candidate per pixel centre (the ``_coverage`` contract).
 
     weights: (3, 3, Nf) float32 planes; tolerance: (3, Nf) float32; box: (4, Nf) float32 pixel
@@ -132,15 +140,34 @@ def coverage(weights: torch.Tensor, tolerance: torch.Tensor, box: torch.Tensor, 
     Returns covered image (B*H*W,) bool, covered pixels (Nc,) int64 ascending and their
     candidate rows (Nc,) int64.
     """
-    keys = torch.from_numpy(_coverage_keys(weights.contiguous().numpy(), tolerance.contiguous().numpy(),
-                                           box.contiguous().numpy(), image_of.contiguous().numpy(), batch, height, width))
+    keys = torch.from_numpy(
+        _coverage_keys(
+            weights.contiguous().numpy(),
+            tolerance.contiguous().numpy(),
+            box.contiguous().numpy(),
+            image_of.contiguous().numpy(),
+            batch,
+            height,
+            width,
+        )
+    )
     covered_image = keys > 0
     covered_pixel = torch.nonzero(covered_image).squeeze(1)
     return covered_image, covered_pixel, keys.index_select(0, covered_pixel) & _LOW_BITS
 
 
-def nearest_edges(u: torch.Tensor, v: torch.Tensor, front: torch.Tensor, facing: torch.Tensor, neighbour: torch.Tensor,
-                  covered_image: torch.Tensor, batch: int, height: int, width: int, radius: float):
+def nearest_edges(
+    u: torch.Tensor,
+    v: torch.Tensor,
+    front: torch.Tensor,
+    facing: torch.Tensor,
+    neighbour: torch.Tensor,
+    covered_image: torch.Tensor,
+    batch: int,
+    height: int,
+    width: int,
+    radius: float,
+):
     """Nearest visible silhouette edge within ``radius`` of each pixel centre (the
     ``_nearest_edges`` contract): (pixels (Ne,), flat faces (Ne,), slots (Ne,)) int64, or None.
 
@@ -150,12 +177,26 @@ def nearest_edges(u: torch.Tensor, v: torch.Tensor, front: torch.Tensor, facing:
     if radius <= 0:
         return None
     keys, edge_face, edge_slot = _edge_keys(
-        u.contiguous().numpy(), v.contiguous().numpy(), front.contiguous().numpy(), facing.contiguous().numpy(),
-        neighbour.contiguous().numpy(), covered_image.contiguous().numpy(), batch, neighbour.shape[0], height, width,
-        np.float32(radius), np.float32(radius * radius))
+        u.contiguous().numpy(),
+        v.contiguous().numpy(),
+        front.contiguous().numpy(),
+        facing.contiguous().numpy(),
+        neighbour.contiguous().numpy(),
+        covered_image.contiguous().numpy(),
+        batch,
+        neighbour.shape[0],
+        height,
+        width,
+        np.float32(radius),
+        np.float32(radius * radius),
+    )
     if edge_face.shape[0] == 0:
         return None
     keys = torch.from_numpy(keys)
     edge_pixel = torch.nonzero(keys != _NO_KEY).squeeze(1)
     edge = keys.index_select(0, edge_pixel) & _LOW_BITS
-    return edge_pixel, torch.from_numpy(edge_face).index_select(0, edge), torch.from_numpy(edge_slot).index_select(0, edge)
+    return (
+        edge_pixel,
+        torch.from_numpy(edge_face).index_select(0, edge),
+        torch.from_numpy(edge_slot).index_select(0, edge),
+    )

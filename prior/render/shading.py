@@ -2,6 +2,7 @@
 
 These are the remaining three verbs after ``rasterize``; all are pure, differentiable functions.
 """
+
 from __future__ import annotations
 
 import torch
@@ -20,9 +21,7 @@ def interpolate(attributes: torch.Tensor, fragments: Fragments) -> torch.Tensor:
     """
     batch, height, width = fragments.face_index.shape
     shared = attributes.dim() == 3
-    sizes = check_tensor(
-        attributes, "attributes", ("F", 3, "C") if shared else (batch, "F", 3, "C"), floating=True
-    )
+    sizes = check_tensor(attributes, "attributes", ("F", 3, "C") if shared else (batch, "F", 3, "C"), floating=True)
     num_faces, channels = sizes["F"], sizes["C"]
     face = fragments.face_index.reshape(-1).clamp(min=0)
     if not shared:
@@ -61,7 +60,9 @@ def sample_texture(
     batch = sizes["B"]
     if texture_index is None:
         if sizes["N"] != batch:
-            raise ValueError(f"textures must be ({batch}, tiles, T, T, C) without texture_index, got {tuple(textures.shape)}")
+            raise ValueError(
+                f"textures must be ({batch}, tiles, T, T, C) without texture_index, got {tuple(textures.shape)}"
+            )
         texture_index = torch.arange(batch, device=uv.device)
     check_tensor(texture_index, "texture_index", (batch,), floating=False)
     if texture_index.numel() and (int(texture_index.min()) < 0 or int(texture_index.max()) >= sizes["N"]):
@@ -81,9 +82,13 @@ def sample_texture(
     row = (texture_index % textures_per_group)[:, None, None] * num_tiles + tile.clamp(0, num_tiles - 1)
     # grid_sample's normalised coordinates: x = 2 u - 1 and y = 2 (v + row) / rows - 1.
     rows = textures_per_group * num_tiles
-    offset = torch.stack([torch.full_like(row, -1, dtype=textures.dtype), row.to(textures.dtype) * (2.0 / rows) - 1.0], dim=-1)
+    offset = torch.stack(
+        [torch.full_like(row, -1, dtype=textures.dtype), row.to(textures.dtype) * (2.0 / rows) - 1.0], dim=-1
+    )
     scale = torch.tensor([2.0, 2.0 / rows], dtype=textures.dtype, device=uv.device)
-    grid = torch.addcmul(offset, uv.clamp(half_texel, 1 - half_texel).to(textures.dtype), scale).reshape(groups, -1, 1, 2)
+    grid = torch.addcmul(offset, uv.clamp(half_texel, 1 - half_texel).to(textures.dtype), scale).reshape(
+        groups, -1, 1, 2
+    )
     # The clamp keeps every lookup inside the atlas, so the padding mode never matters for the
     # values; "zeros" is the cheapest.
     samples = torch.nn.functional.grid_sample(atlas, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
@@ -100,7 +105,9 @@ def _texture_groups(texture_index: torch.Tensor, num_textures: int) -> int:
         if batch % groups or num_textures % groups:
             continue
         block = texture_index // (num_textures // groups)
-        expected = torch.arange(groups, device=texture_index.device, dtype=texture_index.dtype).repeat_interleave(batch // groups)
+        expected = torch.arange(groups, device=texture_index.device, dtype=texture_index.dtype).repeat_interleave(
+            batch // groups
+        )
         if torch.equal(block, expected):
             return groups
     return 1

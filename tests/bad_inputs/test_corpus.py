@@ -1,6 +1,7 @@
 """Bad inputs across every command: each gets exactly one line on stderr, exit status 2, and
 leaves no partial output behind. Each case builds its scenario in a fresh folder and names the
 paths that must not exist afterwards."""
+
 from __future__ import annotations
 
 import json
@@ -34,8 +35,13 @@ def fit_inputs(root: Path) -> dict:
     for sub in ("image_2", "calib", "depth", "detections"):
         (root / "kitti" / sub).mkdir(parents=True)
     (root / "val.txt").write_text("000000\n")
-    return {"--kitti-root": root / "kitti", "--split": root / "val.txt", "--detections": root / "kitti" / "detections",
-            "--depth": root / "kitti" / "depth", "--out": root / "fit_out"}
+    return {
+        "--kitti-root": root / "kitti",
+        "--split": root / "val.txt",
+        "--detections": root / "kitti" / "detections",
+        "--depth": root / "kitti" / "depth",
+        "--out": root / "fit_out",
+    }
 
 
 def fit_argv(paths: dict, **changes) -> list[str]:
@@ -86,94 +92,341 @@ def real_weights(root: Path) -> Path:
     from prior.decoder import Decoder, DecoderConfig
     from prior.weights import save_decoder
 
-    return save_decoder(Decoder(DecoderConfig(grid_size=3, texture_size=8, texture_widths=(2, 2), shape_widths=(4,))), root / "w.safetensors")
+    return save_decoder(
+        Decoder(DecoderConfig(grid_size=3, texture_size=8, texture_widths=(2, 2), shape_widths=(4,))),
+        root / "w.safetensors",
+    )
 
 
 CASES = {
     # eval-kitti
-    "eval: missing split": lambda r: (eval_kitti, ["--gt", str(labels_dir(r)), "--pred", str(labels_dir(r, "pred")), "--split", str(r / "none.txt")],
-                                      f"--split {r / 'none.txt'}: no such file", []),
-    "eval: gt not a folder": lambda r: (eval_kitti, ["--gt", str(r / "gt"), "--pred", str(r)], f"--gt {r / 'gt'}: no such folder", []),
-    "eval: json under a file": lambda r: (eval_kitti, ["--gt", str(labels_dir(r)), "--pred", str(labels_dir(r, "pred")), "--json",
-                                                       str(yaml_file(r, "x", "file") / "r.json")], "exists and is not a folder", [r / "file" / "r.json"]),
-    "eval: plot into a file": lambda r: (eval_kitti, ["--gt", str(labels_dir(r)), "--pred", str(labels_dir(r, "pred")), "--plot",
-                                                      str(yaml_file(r, "x", "file"))], "exists and is not a folder", []),
-    "eval: split id not digits": lambda r: (eval_kitti, ["--gt", str(labels_dir(r)), "--pred", str(labels_dir(r, "pred")), "--split",
-                                                         str(yaml_file(r, "abc\n", "s.txt"))], "frame id must be digits, got 'abc'", []),
-    "eval: malformed label": lambda r: (eval_kitti, ["--gt", str(labels_dir(r, text="Car 0 0 x\n")), "--pred", str(labels_dir(r, "pred"))],
-                                        "000000.txt:1:", []),
-    "eval: split frame without labels": lambda r: (eval_kitti, ["--gt", str(labels_dir(r)), "--pred", str(labels_dir(r, "pred")), "--split",
-                                                                str(yaml_file(r, "000001\n", "s.txt"))], "no label file for 1 frames of the split", []),
-    "eval: predictions named 0.txt": lambda r: (eval_kitti, ["--gt", str(labels_dir(r)), "--pred", str(yaml_file((r / "p").mkdir() or r / "p", LABEL, "0.txt").parent)],
-                                                "no prediction file matches a frame to evaluate (it holds 0.txt; expected names like 000000.txt)", []),
-    "eval: empty prediction folder": lambda r: (eval_kitti, ["--gt", str(labels_dir(r)), "--pred", str((r / "p").mkdir() or r / "p"), "--json", str(r / "j" / "r.json")],
-                                                "no prediction file matches a frame to evaluate (it holds no .txt files", [r / "j" / "r.json"]),
-    "eval: predictions without scores": lambda r: (eval_kitti, ["--gt", str(labels_dir(r)), "--pred", str(labels_dir(r, "pred"))],
-                                                   "predictions need a 16th (score) column", []),
+    "eval: missing split": lambda r: (
+        eval_kitti,
+        ["--gt", str(labels_dir(r)), "--pred", str(labels_dir(r, "pred")), "--split", str(r / "none.txt")],
+        f"--split {r / 'none.txt'}: no such file",
+        [],
+    ),
+    "eval: gt not a folder": lambda r: (
+        eval_kitti,
+        ["--gt", str(r / "gt"), "--pred", str(r)],
+        f"--gt {r / 'gt'}: no such folder",
+        [],
+    ),
+    "eval: json under a file": lambda r: (
+        eval_kitti,
+        [
+            "--gt",
+            str(labels_dir(r)),
+            "--pred",
+            str(labels_dir(r, "pred")),
+            "--json",
+            str(yaml_file(r, "x", "file") / "r.json"),
+        ],
+        "exists and is not a folder",
+        [r / "file" / "r.json"],
+    ),
+    "eval: plot into a file": lambda r: (
+        eval_kitti,
+        ["--gt", str(labels_dir(r)), "--pred", str(labels_dir(r, "pred")), "--plot", str(yaml_file(r, "x", "file"))],
+        "exists and is not a folder",
+        [],
+    ),
+    "eval: split id not digits": lambda r: (
+        eval_kitti,
+        [
+            "--gt",
+            str(labels_dir(r)),
+            "--pred",
+            str(labels_dir(r, "pred")),
+            "--split",
+            str(yaml_file(r, "abc\n", "s.txt")),
+        ],
+        "frame id must be digits, got 'abc'",
+        [],
+    ),
+    "eval: malformed label": lambda r: (
+        eval_kitti,
+        ["--gt", str(labels_dir(r, text="Car 0 0 x\n")), "--pred", str(labels_dir(r, "pred"))],
+        "000000.txt:1:",
+        [],
+    ),
+    "eval: split frame without labels": lambda r: (
+        eval_kitti,
+        [
+            "--gt",
+            str(labels_dir(r)),
+            "--pred",
+            str(labels_dir(r, "pred")),
+            "--split",
+            str(yaml_file(r, "000001\n", "s.txt")),
+        ],
+        "no label file for 1 frames of the split",
+        [],
+    ),
+    "eval: predictions named 0.txt": lambda r: (
+        eval_kitti,
+        ["--gt", str(labels_dir(r)), "--pred", str(yaml_file((r / "p").mkdir() or r / "p", LABEL, "0.txt").parent)],
+        "no prediction file matches a frame to evaluate (it holds 0.txt; expected names like 000000.txt)",
+        [],
+    ),
+    "eval: empty prediction folder": lambda r: (
+        eval_kitti,
+        ["--gt", str(labels_dir(r)), "--pred", str((r / "p").mkdir() or r / "p"), "--json", str(r / "j" / "r.json")],
+        "no prediction file matches a frame to evaluate (it holds no .txt files",
+        [r / "j" / "r.json"],
+    ),
+    "eval: predictions without scores": lambda r: (
+        eval_kitti,
+        ["--gt", str(labels_dir(r)), "--pred", str(labels_dir(r, "pred"))],
+        "predictions need a 16th (score) column",
+        [],
+    ),
     # synth-kitti
-    "synth: cars folder without cars": lambda r: (synth_kitti, ["--out", str(r / "s"), "--cars", str(cars_folder_without_cars(r))],
-                                                  "no usable car models", [r / "s"]),
-    "synth: cars folder without cars, out exists": lambda r: (synth_kitti, ["--out", str((r / "s").mkdir() or r / "s"), "--cars",
-                                                                            str(cars_folder_without_cars(r))], "no usable car models",
-                                                              [r / "s" / ".synth-kitti", r / "s" / "training"]),
-    "synth: missing config": lambda r: (synth_kitti, ["--out", str(r / "s"), "--config", str(r / "none.yaml")], "--config", [r / "s"]),
-    "synth: malformed yaml": lambda r: (synth_kitti, ["--out", str(r / "s"), "--config", str(yaml_file(r, "scene: [1,\n"))], "not valid YAML at line", [r / "s"]),
-    "synth: wrong type": lambda r: (synth_kitti, ["--out", str(r / "s"), "--config", str(yaml_file(r, "scene:\n  cars_per_frame: lots\n"))],
-                                    "scene.cars_per_frame must be a number, got 'lots'", [r / "s"]),
-    "synth: impossible range": lambda r: (synth_kitti, ["--out", str(r / "s"), "--config", str(yaml_file(r, "scene:\n  min_distance: 80\n"))],
-                                          "scene.min_distance (80) must be below scene.max_distance (60.0)", [r / "s"]),
-    "synth: unknown key": lambda r: (synth_kitti, ["--out", str(r / "s"), "--config", str(yaml_file(r, "scene:\n  flying_cars: 2\n"))],
-                                     "scene: unknown key 'flying_cars'", [r / "s"]),
-    "synth: noise out of range": lambda r: (synth_kitti, ["--out", str(r / "s"), "--config", str(yaml_file(r, "noise:\n  detector:\n    miss_occluded: 2\n"))],
-                                            "detector.miss_occluded must be in [0, 1], got 2", [r / "s"]),
-    "synth: out is a file": lambda r: (synth_kitti, ["--out", str(yaml_file(r, "x", "file"))], "exists and is not a folder", []),
-    "synth: foreign non-empty out": lambda r: (synth_kitti, ["--out", str(yaml_file(r, "x", "notes.txt").parent)],
-                                               "folder is not empty and was not written by synth-kitti", [r / "training"]),
-    "synth: frames 0": lambda r: (synth_kitti, ["--out", str(r / "s"), "--frames", "0"], "--frames must be >= 1, got 0", [r / "s"]),
+    "synth: cars folder without cars": lambda r: (
+        synth_kitti,
+        ["--out", str(r / "s"), "--cars", str(cars_folder_without_cars(r))],
+        "no usable car models",
+        [r / "s"],
+    ),
+    "synth: cars folder without cars, out exists": lambda r: (
+        synth_kitti,
+        ["--out", str((r / "s").mkdir() or r / "s"), "--cars", str(cars_folder_without_cars(r))],
+        "no usable car models",
+        [r / "s" / ".synth-kitti", r / "s" / "training"],
+    ),
+    "synth: missing config": lambda r: (
+        synth_kitti,
+        ["--out", str(r / "s"), "--config", str(r / "none.yaml")],
+        "--config",
+        [r / "s"],
+    ),
+    "synth: malformed yaml": lambda r: (
+        synth_kitti,
+        ["--out", str(r / "s"), "--config", str(yaml_file(r, "scene: [1,\n"))],
+        "not valid YAML at line",
+        [r / "s"],
+    ),
+    "synth: wrong type": lambda r: (
+        synth_kitti,
+        ["--out", str(r / "s"), "--config", str(yaml_file(r, "scene:\n  cars_per_frame: lots\n"))],
+        "scene.cars_per_frame must be a number, got 'lots'",
+        [r / "s"],
+    ),
+    "synth: impossible range": lambda r: (
+        synth_kitti,
+        ["--out", str(r / "s"), "--config", str(yaml_file(r, "scene:\n  min_distance: 80\n"))],
+        "scene.min_distance (80) must be below scene.max_distance (60.0)",
+        [r / "s"],
+    ),
+    "synth: unknown key": lambda r: (
+        synth_kitti,
+        ["--out", str(r / "s"), "--config", str(yaml_file(r, "scene:\n  flying_cars: 2\n"))],
+        "scene: unknown key 'flying_cars'",
+        [r / "s"],
+    ),
+    "synth: noise out of range": lambda r: (
+        synth_kitti,
+        ["--out", str(r / "s"), "--config", str(yaml_file(r, "noise:\n  detector:\n    miss_occluded: 2\n"))],
+        "detector.miss_occluded must be in [0, 1], got 2",
+        [r / "s"],
+    ),
+    "synth: out is a file": lambda r: (
+        synth_kitti,
+        ["--out", str(yaml_file(r, "x", "file"))],
+        "exists and is not a folder",
+        [],
+    ),
+    "synth: foreign non-empty out": lambda r: (
+        synth_kitti,
+        ["--out", str(yaml_file(r, "x", "notes.txt").parent)],
+        "folder is not empty and was not written by synth-kitti",
+        [r / "training"],
+    ),
+    "synth: frames 0": lambda r: (
+        synth_kitti,
+        ["--out", str(r / "s"), "--frames", "0"],
+        "--frames must be >= 1, got 0",
+        [r / "s"],
+    ),
     # make-cars
-    "cars: count 0": lambda r: (make_cars, ["--out", str(r / "c"), "--count", "0"], "--count must be >= 1, got 0", [r / "c"]),
-    "cars: out is a file": lambda r: (make_cars, ["--out", str(yaml_file(r, "x", "file")), "--count", "1"], "exists and is not a folder", []),
-    "cars: unknown option": lambda r: (make_cars, ["--out", str(r / "c"), "--colour", "red"], "unrecognized arguments: --colour red", [r / "c"]),
+    "cars: count 0": lambda r: (
+        make_cars,
+        ["--out", str(r / "c"), "--count", "0"],
+        "--count must be >= 1, got 0",
+        [r / "c"],
+    ),
+    "cars: out is a file": lambda r: (
+        make_cars,
+        ["--out", str(yaml_file(r, "x", "file")), "--count", "1"],
+        "exists and is not a folder",
+        [],
+    ),
+    "cars: unknown option": lambda r: (
+        make_cars,
+        ["--out", str(r / "c"), "--colour", "red"],
+        "unrecognized arguments: --colour red",
+        [r / "c"],
+    ),
     # render-views
-    "views: models missing": lambda r: (render_views, ["--models", str(r / "none"), "--out", str(r / "v")], "not a folder", [r / "v"]),
-    "views: views 0": lambda r: (render_views, ["--models", str(r), "--out", str(r / "v"), "--views", "0"], "--views must be >= 1, got 0", [r / "v"]),
-    "views: no models": lambda r: (render_views, ["--models", str(r), "--out", str(r / "v")], "no model folders found", [r / "v"]),
-    "views: every model broken": lambda r: (render_views, ["--models", str(broken_models(r)), "--out", str(r / "v"), "--workers", "1"],
-                                            "none of the 1 models rendered; the first: broken: model_normalized.obj has no faces", [r / "v"]),
+    "views: models missing": lambda r: (
+        render_views,
+        ["--models", str(r / "none"), "--out", str(r / "v")],
+        "not a folder",
+        [r / "v"],
+    ),
+    "views: views 0": lambda r: (
+        render_views,
+        ["--models", str(r), "--out", str(r / "v"), "--views", "0"],
+        "--views must be >= 1, got 0",
+        [r / "v"],
+    ),
+    "views: no models": lambda r: (
+        render_views,
+        ["--models", str(r), "--out", str(r / "v")],
+        "no model folders found",
+        [r / "v"],
+    ),
+    "views: every model broken": lambda r: (
+        render_views,
+        ["--models", str(broken_models(r)), "--out", str(r / "v"), "--workers", "1"],
+        "none of the 1 models rendered; the first: broken: model_normalized.obj has no faces",
+        [r / "v"],
+    ),
     # train-prior
-    "train: empty data folder": lambda r: (train_prior, ["--data", str((r / "d").mkdir() or r / "d"), "--out", str(r / "o")], "no index.json", [r / "o"]),
-    "train: resume without a checkpoint": lambda r: (train_prior, ["--data", str(truncated_views(r)), "--out", str(r / "o"), "--resume"],
-                                                     f"--resume: {r / 'o' / 'checkpoint.pt'} does not exist", [r / "o"]),
-    "train: truncated views file": lambda r: (train_prior, ["--data", str(truncated_views(r)), "--out", str(r / "o")],
-                                              "not a readable render-views file (BadZipFile", [r / "o"]),
-    "train: wrong format version": lambda r: (train_prior, ["--data", str(yaml_file((r / "d").mkdir() or r / "d", json.dumps({"format_version": 9}), "index.json").parent),
-                                                            "--out", str(r / "o")], "render-views format version 9, expected 1", [r / "o" / "checkpoint.pt"]),
-    "train: unknown config key": lambda r: (train_prior, ["--data", str(r), "--out", str(r / "o"), "--config", str(yaml_file(r, "image_sise: 3\n"))],
-                                            "unknown key 'image_sise'", [r / "o" / "checkpoint.pt"]),
-    "train: max steps 0": lambda r: (train_prior, ["--data", str(r), "--out", str(r / "o"), "--max-steps", "0"], "--max-steps must be >= 1, got 0", [r / "o"]),
+    "train: empty data folder": lambda r: (
+        train_prior,
+        ["--data", str((r / "d").mkdir() or r / "d"), "--out", str(r / "o")],
+        "no index.json",
+        [r / "o"],
+    ),
+    "train: resume without a checkpoint": lambda r: (
+        train_prior,
+        ["--data", str(truncated_views(r)), "--out", str(r / "o"), "--resume"],
+        f"--resume: {r / 'o' / 'checkpoint.pt'} does not exist",
+        [r / "o"],
+    ),
+    "train: truncated views file": lambda r: (
+        train_prior,
+        ["--data", str(truncated_views(r)), "--out", str(r / "o")],
+        "not a readable render-views file (BadZipFile",
+        [r / "o"],
+    ),
+    "train: wrong format version": lambda r: (
+        train_prior,
+        [
+            "--data",
+            str(yaml_file((r / "d").mkdir() or r / "d", json.dumps({"format_version": 9}), "index.json").parent),
+            "--out",
+            str(r / "o"),
+        ],
+        "render-views format version 9, expected 1",
+        [r / "o" / "checkpoint.pt"],
+    ),
+    "train: unknown config key": lambda r: (
+        train_prior,
+        ["--data", str(r), "--out", str(r / "o"), "--config", str(yaml_file(r, "image_sise: 3\n"))],
+        "unknown key 'image_sise'",
+        [r / "o" / "checkpoint.pt"],
+    ),
+    "train: max steps 0": lambda r: (
+        train_prior,
+        ["--data", str(r), "--out", str(r / "o"), "--max-steps", "0"],
+        "--max-steps must be >= 1, got 0",
+        [r / "o"],
+    ),
     # fit-kitti
-    "fit: missing split": lambda r: (fit_kitti, fit_argv(fit_inputs(r), **{"--split": r / "none.txt"}), "no such file", [r / "fit_out"]),
-    "fit: pickle weights": lambda r: (fit_kitti, fit_argv(fit_inputs(r), **{"--weights": weights_pair(r, pickle.dumps({"a": 1}))}),
-                                      "is a pickle / torch.save file, not safetensors", [r / "fit_out"]),
-    "fit: truncated weights": lambda r: (fit_kitti, fit_argv(fit_inputs(r), **{"--weights": (lambda p: (p.write_bytes(p.read_bytes()[:100]), p)[1])(real_weights(r))}),
-                                         "not a readable safetensors file", [r / "fit_out"]),
-    "fit: bad shard": lambda r: (fit_kitti, fit_argv(fit_inputs(r), **{"--shard": "3/2"}), "--shard I/N needs 0 <= I < N, got '3/2'", [r / "fit_out"]),
-    "fit: bad device": lambda r: (fit_kitti, fit_argv(fit_inputs(r), **{"--device": "tpu"}), "--device must be cpu or cuda, got 'tpu'", [r / "fit_out"]),
-    "fit: detections missing": lambda r: (fit_kitti, fit_argv(fit_inputs(r), **{"--detections": r / "none.json"}), "no such file or folder", [r / "fit_out"]),
-    "fit: bad config value": lambda r: (fit_kitti, fit_argv(fit_inputs(r), **{"--config": yaml_file(r, "scorer: lpips\n")}),
-                                        "scorer must be one of loss, image, ssim, got 'lpips'", [r / "fit_out"]),
+    "fit: missing split": lambda r: (
+        fit_kitti,
+        fit_argv(fit_inputs(r), **{"--split": r / "none.txt"}),
+        "no such file",
+        [r / "fit_out"],
+    ),
+    "fit: pickle weights": lambda r: (
+        fit_kitti,
+        fit_argv(fit_inputs(r), **{"--weights": weights_pair(r, pickle.dumps({"a": 1}))}),
+        "is a pickle / torch.save file, not safetensors",
+        [r / "fit_out"],
+    ),
+    "fit: truncated weights": lambda r: (
+        fit_kitti,
+        fit_argv(
+            fit_inputs(r), **{"--weights": (lambda p: (p.write_bytes(p.read_bytes()[:100]), p)[1])(real_weights(r))}
+        ),
+        "not a readable safetensors file",
+        [r / "fit_out"],
+    ),
+    "fit: bad shard": lambda r: (
+        fit_kitti,
+        fit_argv(fit_inputs(r), **{"--shard": "3/2"}),
+        "--shard I/N needs 0 <= I < N, got '3/2'",
+        [r / "fit_out"],
+    ),
+    "fit: bad device": lambda r: (
+        fit_kitti,
+        fit_argv(fit_inputs(r), **{"--device": "tpu"}),
+        "--device must be cpu or cuda, got 'tpu'",
+        [r / "fit_out"],
+    ),
+    "fit: detections missing": lambda r: (
+        fit_kitti,
+        fit_argv(fit_inputs(r), **{"--detections": r / "none.json"}),
+        "no such file or folder",
+        [r / "fit_out"],
+    ),
+    "fit: bad config value": lambda r: (
+        fit_kitti,
+        fit_argv(fit_inputs(r), **{"--config": yaml_file(r, "scorer: lpips\n")}),
+        "scorer must be one of loss, image, ssim, got 'lpips'",
+        [r / "fit_out"],
+    ),
     # lidar-depth
-    "lidar: no velodyne": lambda r: (lidar_depth, ["--kitti-root", str(r), "--out", str(r / "d")], "no such folder", [r / "d"]),
-    "lidar: no scans": lambda r: (lidar_depth, ["--kitti-root", str(velodyne_without_scans(r)), "--out", str(r / "d")], "velodyne/ holds no .bin scans", [r / "d"]),
+    "lidar: no velodyne": lambda r: (
+        lidar_depth,
+        ["--kitti-root", str(r), "--out", str(r / "d")],
+        "no such folder",
+        [r / "d"],
+    ),
+    "lidar: no scans": lambda r: (
+        lidar_depth,
+        ["--kitti-root", str(velodyne_without_scans(r)), "--out", str(r / "d")],
+        "velodyne/ holds no .bin scans",
+        [r / "d"],
+    ),
     # export-mesh
-    "export: not json": lambda r: (export_mesh, [str(yaml_file(r, "{", "f.json")), "--out", str(r / "e" / "c.glb")], "f.json: not valid JSON", [r / "e"]),
-    "export: wrong suffix": lambda r: (export_mesh, [str(yaml_file(r, "{}", "f.json")), "--out", str(r / "e" / "c.ply")], "--out must end in .glb or .obj", [r / "e"]),
-    "export: short latent": lambda r: (export_mesh, [str(yaml_file(r, json.dumps({"shape": [1, 2], "texture": [0] * 8}), "f.json")), "--out", str(r / "e" / "c.glb")],
-                                       "'shape' must be 8 numbers, got [1, 2]", [r / "e"]),
-    "export: neither record nor latents": lambda r: (export_mesh, [str(yaml_file(r, json.dumps({"cats": []}), "f.json")), "--out", str(r / "e" / "c.glb")],
-                                                     "expected a fit-kitti frame record (with 'cars') or latents", [r / "e"]),
-    "export: car out of range": lambda r: (export_mesh, [str(yaml_file(r, json.dumps({"cars": []}), "f.json")), "--out", str(r / "e" / "c.glb"), "--car", "2"],
-                                           "--car 2: ", [r / "e"]),
+    "export: not json": lambda r: (
+        export_mesh,
+        [str(yaml_file(r, "{", "f.json")), "--out", str(r / "e" / "c.glb")],
+        "f.json: not valid JSON",
+        [r / "e"],
+    ),
+    "export: wrong suffix": lambda r: (
+        export_mesh,
+        [str(yaml_file(r, "{}", "f.json")), "--out", str(r / "e" / "c.ply")],
+        "--out must end in .glb or .obj",
+        [r / "e"],
+    ),
+    "export: short latent": lambda r: (
+        export_mesh,
+        [
+            str(yaml_file(r, json.dumps({"shape": [1, 2], "texture": [0] * 8}), "f.json")),
+            "--out",
+            str(r / "e" / "c.glb"),
+        ],
+        "'shape' must be 8 numbers, got [1, 2]",
+        [r / "e"],
+    ),
+    "export: neither record nor latents": lambda r: (
+        export_mesh,
+        [str(yaml_file(r, json.dumps({"cats": []}), "f.json")), "--out", str(r / "e" / "c.glb")],
+        "expected a fit-kitti frame record (with 'cars') or latents",
+        [r / "e"],
+    ),
+    "export: car out of range": lambda r: (
+        export_mesh,
+        [str(yaml_file(r, json.dumps({"cars": []}), "f.json")), "--out", str(r / "e" / "c.glb"), "--car", "2"],
+        "--car 2: ",
+        [r / "e"],
+    ),
 }
 
 

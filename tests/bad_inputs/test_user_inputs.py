@@ -5,6 +5,7 @@ and leave OUT as it was: absent when it was absent, its results untouched when i
 Per-frame mistakes (one frame's bad box, score or depth map) are recorded with their reason
 in errors.jsonl; the frame gets no label file, the other frames are fitted, the exit status is 1.
 """
+
 from __future__ import annotations
 
 import json
@@ -51,9 +52,15 @@ def scenario(world: Path, tmp: Path) -> dict:
     """A private copy of the world's inputs; the returned flags point into it."""
     shutil.copytree(world, tmp / "in")
     root = tmp / "in"
-    return {"--kitti-root": root / "kitti", "--split": root / "val.txt", "--detections": root / "coco.json",
-            "--depth": root / "kitti" / "depth", "--out": tmp / "out", "--weights": root / "w.safetensors",
-            "--config": root / "fast.yaml"}
+    return {
+        "--kitti-root": root / "kitti",
+        "--split": root / "val.txt",
+        "--detections": root / "coco.json",
+        "--depth": root / "kitti" / "depth",
+        "--out": tmp / "out",
+        "--weights": root / "w.safetensors",
+        "--config": root / "fast.yaml",
+    }
 
 
 def argv(flags: dict, *extra: str) -> list[str]:
@@ -75,6 +82,7 @@ def set_all(key, value):
 def first_of_frame_0(key, value):
     def change(entries):
         next(e for e in entries if e["image_id"] == 0)[key] = value
+
     return change
 
 
@@ -84,29 +92,48 @@ def put(path: Path, text: str, extra: list | None = None) -> list:
 
 
 def tree(path: Path) -> dict:
-    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()} if path.exists() else {}
+    return (
+        {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
+        if path.exists()
+        else {}
+    )
 
 
 # Each case: (prepare(flags, tmp) -> extra argv, expected message). OUT must be left as it was.
 RUN_LEVEL = {
-    "no detection matches a frame": (lambda f, t: edit_coco(f, set_all("image_id", 55)) or [],
-                                     "no detection matches a frame of the split (its detections name frames such as 000055)"),
+    "no detection matches a frame": (
+        lambda f, t: edit_coco(f, set_all("image_id", 55)) or [],
+        "no detection matches a frame of the split (its detections name frames such as 000055)",
+    ),
     "empty detection list": (lambda f, t: edit_coco(f, lambda e: []) or [], "coco.json: lists no detections"),
-    "only another category": (lambda f, t: edit_coco(f, set_all("category_id", 1)) or [],
-                              "no detection of --categories [3] in the split's frames; the file has categories 1 (4 detections)"),
+    "only another category": (
+        lambda f, t: edit_coco(f, set_all("category_id", 1)) or [],
+        "no detection of --categories [3] in the split's frames; the file has categories 1 (4 detections)",
+    ),
     "unknown category name": (lambda f, t: ["--categories", "tractor"], "--categories: unknown category 'tractor'"),
-    "image_id names no frame": (lambda f, t: edit_coco(f, set_all("image_id", "left.png")) or [],
-                                "no image_id names a KITTI frame (e.g. 'left.png'; pass --images"),
+    "image_id names no frame": (
+        lambda f, t: edit_coco(f, set_all("image_id", "left.png")) or [],
+        "no image_id names a KITTI frame (e.g. 'left.png'; pass --images",
+    ),
     "detections not a list": (lambda f, t: put(f["--detections"], '{"a": 1}'), "needs 'annotations'"),
-    "entry without segmentation": (lambda f, t: edit_coco(f, lambda e: [{k: v for k, v in x.items() if k != "segmentation"} for x in e]) or [],
-                                   "entry 0 lacks image_id / bbox / score / segmentation"),
-    "npz folder without the split's frames": (lambda f, t: (f.update({"--detections": t / "empty"}), (t / "empty").mkdir()) and [],
-                                              "no <id>.npz for any frame of the split (e.g. 000000.npz)"),
+    "entry without segmentation": (
+        lambda f, t: edit_coco(f, lambda e: [{k: v for k, v in x.items() if k != "segmentation"} for x in e]) or [],
+        "entry 0 lacks image_id / bbox / score / segmentation",
+    ),
+    "npz folder without the split's frames": (
+        lambda f, t: (f.update({"--detections": t / "empty"}), (t / "empty").mkdir()) and [],
+        "no <id>.npz for any frame of the split (e.g. 000000.npz)",
+    ),
     "duplicate yaml key": (lambda f, t: put(f["--config"], "steps: 2\nsteps: 3\n"), "duplicate key 'steps' at line 2"),
-    "duplicate split id": (lambda f, t: put(f["--split"], "000000\n000001\n0\n"), "val.txt:3: frame id 000000 is listed twice (first at line 1)"),
+    "duplicate split id": (
+        lambda f, t: put(f["--split"], "000000\n000001\n0\n"),
+        "val.txt:3: frame id 000000 is listed twice (first at line 1)",
+    ),
     "depth scale zero": (lambda f, t: ["--depth-scale", "0"], "--depth-scale must be a positive number, got 0.0"),
-    "images table not a table": (lambda f, t: put(t / "images.json", '{"images": 3}', ["--images", str(t / "images.json")]),
-                                 "'images' must be a list of {id, file_name}"),
+    "images table not a table": (
+        lambda f, t: put(t / "images.json", '{"images": 3}', ["--images", str(t / "images.json")]),
+        "'images' must be a list of {id, file_name}",
+    ),
 }
 
 
@@ -123,8 +150,14 @@ def test_run_level_mistake_is_one_line_and_leaves_no_output(name, world, tmp_pat
 
 
 RERUNS = {
-    "another config": (lambda f: f.update({"--config": f["--config"].with_name("slow.yaml")}), "(--config differs: steps 2 there, 3 now)"),
-    "other weights": (lambda f: f.update({"--weights": f["--weights"].with_name("other.safetensors")}), "(--weights differ: "),
+    "another config": (
+        lambda f: f.update({"--config": f["--config"].with_name("slow.yaml")}),
+        "(--config differs: steps 2 there, 3 now)",
+    ),
+    "other weights": (
+        lambda f: f.update({"--weights": f["--weights"].with_name("other.safetensors")}),
+        "(--weights differ: ",
+    ),
     "changed detections": (lambda f: edit_coco(f, lambda e: e[:-1]), "--detections"),
     "another depth kind": (lambda f: None, "(--depth-kind differs: 'metric' there, 'inverse-relative' now)"),
 }
@@ -173,14 +206,35 @@ def _truncated_depth(flags, tmp):
 
 # Each case: (prepare(flags, tmp) -> extra argv, the reason recorded for frame 000000).
 PER_FRAME = {
-    "NaN score": (lambda f, t: edit_coco(f, first_of_frame_0("score", float("nan"))) or [], "score nan is not a probability in [0, 1]"),
-    "score 5": (lambda f, t: edit_coco(f, first_of_frame_0("score", 5.0)) or [], "score 5.0 is not a probability in [0, 1]"),
-    "negative box size": (lambda f, t: edit_coco(f, first_of_frame_0("bbox", [100.0, 50.0, -20.0, 30.0])) or [], "has no positive width and height"),
+    "NaN score": (
+        lambda f, t: edit_coco(f, first_of_frame_0("score", float("nan"))) or [],
+        "score nan is not a probability in [0, 1]",
+    ),
+    "score 5": (
+        lambda f, t: edit_coco(f, first_of_frame_0("score", 5.0)) or [],
+        "score 5.0 is not a probability in [0, 1]",
+    ),
+    "negative box size": (
+        lambda f, t: edit_coco(f, first_of_frame_0("bbox", [100.0, 50.0, -20.0, 30.0])) or [],
+        "has no positive width and height",
+    ),
     "NaN box": (lambda f, t: edit_coco(f, _nan_box) or [], "is not finite"),
-    "box outside the image": (lambda f, t: edit_coco(f, first_of_frame_0("bbox", [-40.0, 50.0, 30.0, 30.0])) or [], "lies outside the 480 x 160 image"),
-    "bbox of 3 numbers": (lambda f, t: edit_coco(f, first_of_frame_0("bbox", [1.0, 2.0, 3.0])) or [], "bbox must be 4 numbers [x, y, w, h], got [1.0, 2.0, 3.0]"),
-    "score not a number": (lambda f, t: edit_coco(f, first_of_frame_0("score", "high")) or [], "score must be a number, got 'high'"),
-    "integer millimetres without a scale": (lambda f, t: _int_millimetres(f, t) or [], "depth holds integers (uint16), whose unit is unknown; pass --depth-scale"),
+    "box outside the image": (
+        lambda f, t: edit_coco(f, first_of_frame_0("bbox", [-40.0, 50.0, 30.0, 30.0])) or [],
+        "lies outside the 480 x 160 image",
+    ),
+    "bbox of 3 numbers": (
+        lambda f, t: edit_coco(f, first_of_frame_0("bbox", [1.0, 2.0, 3.0])) or [],
+        "bbox must be 4 numbers [x, y, w, h], got [1.0, 2.0, 3.0]",
+    ),
+    "score not a number": (
+        lambda f, t: edit_coco(f, first_of_frame_0("score", "high")) or [],
+        "score must be a number, got 'high'",
+    ),
+    "integer millimetres without a scale": (
+        lambda f, t: _int_millimetres(f, t) or [],
+        "depth holds integers (uint16), whose unit is unknown; pass --depth-scale",
+    ),
     "truncated npz depth": (lambda f, t: _truncated_depth(f, t) or [], "not a readable depth file"),
     "inverse-relative without road": (lambda f, t: ["--depth-kind", "inverse-relative"], "too little road in view"),
 }
@@ -202,4 +256,6 @@ def test_per_frame_mistake_is_recorded_never_written_into_labels(name, world, tm
     if name != "inverse-relative without road":  # that one refuses every frame of this road-less world
         assert (out / "data" / "000001.txt").is_file()
     for record in (out / "frames").glob("*.json"):
-        json.loads(record.read_text(), parse_constant=lambda token: pytest.fail(f"{record} holds {token}, which is not JSON"))
+        json.loads(
+            record.read_text(), parse_constant=lambda token: pytest.fail(f"{record} holds {token}, which is not JSON")
+        )

@@ -99,10 +99,13 @@ def _write_marker(path, up, front, left):
     mesh.export(path)
 
 
-@pytest.mark.parametrize("layout, up, front, left", [
-    ("v2", [0, 1, 0], [0, 0, -1], [-1, 0, 0]),
-    ("v1", [0, 1, 0], [1, 0, 0], [0, 0, -1]),
-])
+@pytest.mark.parametrize(
+    "layout, up, front, left",
+    [
+        ("v2", [0, 1, 0], [0, 0, -1], [-1, 0, 0]),
+        ("v1", [0, 1, 0], [1, 0, 0], [0, 0, -1]),
+    ],
+)
 def test_canonical_frame_of_shapenet_layouts(tmp_path, layout, up, front, left):
     up, front, left = (np.array(v, dtype=float) for v in (up, front, left))
     folder = tmp_path / "02958343" / "m1"
@@ -133,9 +136,9 @@ def test_genuine_shapenet_v1_and_gazebo_models(shared_dir):
     models = list(iter_models(folders, errors))
     assert len(models) == 7 and not errors
     for model in models:
-        h, w, l = model.metric_dimensions
-        assert 1.3 < h < 3.2 and 1.5 < w < 3.2 and 3.5 < l < 8.0, model.model_id
-        assert l == max(h, w, l)  # length along canonical x
+        h, w, length = model.metric_dimensions
+        assert 1.3 < h < 3.2 and 1.5 < w < 3.2 and 3.5 < length < 8.0, model.model_id
+        assert length == max(h, w, length)  # length along canonical x
 
 
 def test_broken_models_are_reported_and_skipped(tmp_path):
@@ -147,7 +150,8 @@ def test_broken_models_are_reported_and_skipped(tmp_path):
     (root / "nan" / "model.obj").write_text("v 0 0 nan\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     (root / "badtex" / "models").mkdir(parents=True)
     (root / "badtex" / "models" / "model_normalized.obj").write_text(
-        "mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl a\nf 1/1 2/2 3/3\n")
+        "mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl a\nf 1/1 2/2 3/3\n"
+    )
     (root / "badtex" / "models" / "m.mtl").write_text("newmtl a\nmap_Kd t.png\n")
     (root / "badtex" / "models" / "t.png").write_bytes(b"not a png")
     write_car(tmp_path, 0, 0)
@@ -169,7 +173,9 @@ def test_written_car_keeps_its_metric_size(tmp_path):
     assert np.allclose(model.metric_dimensions, info["metric_dimensions_hwl"])
     size = model.bounds[1] - model.bounds[0]
     assert size[0] == pytest.approx(1.0)  # length is the longest side
-    assert size[1] / size[0] == pytest.approx(info["metric_dimensions_hwl"][0] / info["metric_dimensions_hwl"][2], rel=1e-6)
+    assert size[1] / size[0] == pytest.approx(
+        info["metric_dimensions_hwl"][0] / info["metric_dimensions_hwl"][2], rel=1e-6
+    )
 
 
 def test_look_at_and_box_depth():
@@ -199,7 +205,18 @@ def test_make_cars_and_render_views_commands(tmp_path, capsys):
     assert make_cars_main(["--out", str(tmp_path / "again"), "--count", "3", "--seed", "1", "--sheet", "0"]) == 0
     assert [p.read_bytes() for p in sorted((tmp_path / "again").rglob("model_normalized.obj"))] == bytes_before
     (tmp_path / "cars" / "02958343" / "broken").mkdir()
-    args = ["--models", str(tmp_path / "cars"), "--out", str(tmp_path / "views"), "--views", "2", "--size", "32", "--workers", "1"]
+    args = [
+        "--models",
+        str(tmp_path / "cars"),
+        "--out",
+        str(tmp_path / "views"),
+        "--views",
+        "2",
+        "--size",
+        "32",
+        "--workers",
+        "1",
+    ]
     assert render_views_main(args) == 0
     out = capsys.readouterr().out
     assert "skipped 1 models" in out and "broken" in out
@@ -218,7 +235,18 @@ def test_make_cars_and_render_views_commands(tmp_path, capsys):
 def test_render_views_in_parallel_processes(tmp_path):
     for index in range(2):
         write_car(tmp_path / "cars", 3, index)
-    args = ["--models", str(tmp_path / "cars"), "--out", str(tmp_path / "views"), "--views", "1", "--size", "24", "--workers", "2"]
+    args = [
+        "--models",
+        str(tmp_path / "cars"),
+        "--out",
+        str(tmp_path / "views"),
+        "--views",
+        "1",
+        "--size",
+        "24",
+        "--workers",
+        "2",
+    ]
     assert render_views_main(args) == 0
     assert len(list((tmp_path / "views").glob("*.npz"))) == 2
 
@@ -251,8 +279,14 @@ def test_rear_view_shows_two_tail_lights_and_a_plate(tmp_path):
 
     folder = write_car(tmp_path / "cars", 11, 0)
     model = load_model(folder)
-    settings = ViewSettings(size=96, azimuth=(180.0, 180.0), elevation=(5.0, 5.0), distance=(6.0, 6.0),
-                            light_intensity=(5.0, 5.0), ambient=(1.0, 1.0))
+    settings = ViewSettings(
+        size=96,
+        azimuth=(180.0, 180.0),
+        elevation=(5.0, 5.0),
+        distance=(6.0, 6.0),
+        light_intensity=(5.0, 5.0),
+        ambient=(1.0, 1.0),
+    )
     view = render_views(model, settings, 1, np.random.default_rng(0))
     rgb = view["rgb"][0].astype(float)
     red = (rgb[..., 0] > 110) & (rgb[..., 1] < 60) & (rgb[..., 2] < 60)

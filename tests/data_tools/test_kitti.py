@@ -3,8 +3,18 @@ import math
 import numpy as np
 import pytest
 
-from data_tools.kitti import (KittiFormatError, Labels, format_labels, parse_calibration, parse_labels, projected_boxes,
-                              read_calibration, read_frame_ids, read_labels, write_labels)
+from data_tools.kitti import (
+    KittiFormatError,
+    Labels,
+    format_labels,
+    parse_calibration,
+    parse_labels,
+    projected_boxes,
+    read_calibration,
+    read_frame_ids,
+    read_labels,
+    write_labels,
+)
 from fit import image_overlap
 
 
@@ -66,22 +76,30 @@ def test_velodyne_points_fall_inside_labelled_cars(shared_dir):
             c, s = math.cos(cars.rotation_y[i]), math.sin(cars.rotation_y[i])
             along = c * local[:, 0] - s * local[:, 2]
             across = s * local[:, 0] + c * local[:, 2]
-            h, w, l = cars.dimensions[i]
-            inside = (np.abs(along) < l / 2) & (np.abs(across) < w / 2) & (local[:, 1] < 0) & (local[:, 1] > -h)
+            h, w, length = cars.dimensions[i]
+            inside = (np.abs(along) < length / 2) & (np.abs(across) < w / 2) & (local[:, 1] < 0) & (local[:, 1] > -h)
             # Lidar returns come from the car's surface: many inside the box, and a margin adds few.
             assert inside.sum() >= 20
-            grown = (np.abs(along) < l / 2 + 0.5) & (np.abs(across) < w / 2 + 0.5) & (local[:, 1] < 0.1) & (local[:, 1] > -h)
+            grown = (
+                (np.abs(along) < length / 2 + 0.5)
+                & (np.abs(across) < w / 2 + 0.5)
+                & (local[:, 1] < 0.1)
+                & (local[:, 1] > -h)
+            )
             assert grown.sum() < 1.5 * inside.sum() + 30
             checked += 1
     assert checked >= 3
 
 
-@pytest.mark.parametrize("line, match", [
-    ("Car 0 0 0 1 2 3 4 1 1 1 0 1", r"f.txt:1: expected 15 columns"),
-    ("Car 0 0 zero 1 2 3 4 1 1 1 0 1 2 0", r"f.txt:1: alpha must be a number"),
-    ("Car 0 0 0 1 2 3 4 -1 1 1 0 1 2 0", r"f.txt:1: dimensions must be non-negative"),
-    ("Car 0 0.5 0 1 2 3 4 1 1 1 0 1 2 0", r"f.txt:1: occluded must be an integer"),
-])
+@pytest.mark.parametrize(
+    "line, match",
+    [
+        ("Car 0 0 0 1 2 3 4 1 1 1 0 1", r"f.txt:1: expected 15 columns"),
+        ("Car 0 0 zero 1 2 3 4 1 1 1 0 1 2 0", r"f.txt:1: alpha must be a number"),
+        ("Car 0 0 0 1 2 3 4 -1 1 1 0 1 2 0", r"f.txt:1: dimensions must be non-negative"),
+        ("Car 0 0.5 0 1 2 3 4 1 1 1 0 1 2 0", r"f.txt:1: occluded must be an integer"),
+    ],
+)
 def test_malformed_label_lines_name_file_and_line(line, match):
     with pytest.raises(KittiFormatError, match=match):
         parse_labels(line + "\n", "f.txt")

@@ -48,7 +48,9 @@ def test_a_bad_frame_is_skipped_and_recorded_and_the_rest_written(tmp_path, caps
     points = np.array([[10.0, 0.0, 0.0, 1.0], [20.0, 1.0, 0.5, 1.0]], np.float32)
     for frame in ("000000", "000001", "000002"):
         cv2.imwrite(str(root / "image_2" / f"{frame}.png"), np.zeros((100, 200, 3), np.uint8))
-        (root / "calib" / f"{frame}.txt").write_text(format_calibration(Calibration(K, K, K, K, np.eye(3), velo_to_cam)))
+        (root / "calib" / f"{frame}.txt").write_text(
+            format_calibration(Calibration(K, K, K, K, np.eye(3), velo_to_cam))
+        )
         points.tofile(root / "velodyne" / f"{frame}.bin")
     (root / "velodyne" / "000001.bin").write_bytes(b"\0" * 10)  # not float32 x 4
     assert main(["--kitti-root", str(root), "--out", str(tmp_path / "d")]) == 1

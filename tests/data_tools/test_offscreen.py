@@ -1,4 +1,5 @@
 """Offscreen renders are double-sided: open and inside-out meshes render without holes."""
+
 import numpy as np
 import trimesh
 
@@ -34,7 +35,9 @@ def test_open_and_inside_out_meshes_render_their_full_silhouette():
 
 
 def test_a_single_quad_renders_from_both_sides():
-    quad = trimesh.Trimesh([[-0.5, -0.5, 4], [0.5, -0.5, 4], [0.5, 0.5, 4], [-0.5, 0.5, 4]], [[0, 1, 2], [0, 2, 3]], process=False)
+    quad = trimesh.Trimesh(
+        [[-0.5, -0.5, 4], [0.5, -0.5, 4], [0.5, 0.5, 4], [-0.5, 0.5, 4]], [[0, 1, 2], [0, 2, 3]], process=False
+    )
     flipped = trimesh.Trimesh(quad.vertices, quad.faces[:, ::-1], process=False)
     assert coverage(quad).sum() > 200
     assert np.array_equal(coverage(quad), coverage(flipped))

@@ -21,7 +21,10 @@ def synth(tmp_path_factory):
         write_car(cars, 0, i)
     out_none = root / "none"
     out_default = root / "default"
-    assert synth_main(["--out", str(out_none), "--frames", "3", "--seed", "4", "--noise", "none", "--cars", str(cars)]) == 0
+    assert (
+        synth_main(["--out", str(out_none), "--frames", "3", "--seed", "4", "--noise", "none", "--cars", str(cars)])
+        == 0
+    )
     assert synth_main(["--out", str(out_default), "--frames", "2", "--seed", "4", "--cars", str(cars)]) == 0
     return out_none, out_default, cars
 
@@ -57,7 +60,9 @@ def test_labels_alpha_projection_and_visible_boxes(synth):
         assert np.allclose(calib.P2, CALIBRATION.P2, atol=1e-9)
         objects = labels.select(labels.type != "DontCare")
         assert len(objects) > 0
-        wrapped = (objects.alpha - (objects.rotation_y - np.arctan2(objects.location[:, 0], objects.location[:, 2])) + math.pi) % (2 * math.pi) - math.pi
+        wrapped = (
+            objects.alpha - (objects.rotation_y - np.arctan2(objects.location[:, 0], objects.location[:, 2])) + math.pi
+        ) % (2 * math.pi) - math.pi
         assert np.abs(wrapped).max() < 0.011
         assert np.allclose(objects.location[:, 1], CAMERA_HEIGHT)  # standing on the road
         # With --noise none every car is detected with its exact visible mask, in label order.
@@ -66,7 +71,9 @@ def test_labels_alpha_projection_and_visible_boxes(synth):
         for i in range(len(objects)):
             mask = detections["masks"][i]
             ys, xs = np.nonzero(mask)
-            assert np.allclose(objects.bbox[i], [xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5], atol=0.005)
+            assert np.allclose(
+                objects.bbox[i], [xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5], atol=0.005
+            )
             assert np.allclose(detections["boxes"][i], objects.bbox[i])
             if objects.truncated[i] == 0 and objects.occluded[i] == 0:
                 # The 3D box projected through the full P2 (camera 2's offset included) bounds the
@@ -154,8 +161,10 @@ def test_depth_bleed_acts_at_discontinuities_only():
     # A road seen from 1.65 m: 4-8 % deeper each row up, no discontinuity anywhere.
     rows = np.arange(40, 0, -1, dtype=np.float32)[:, None]
     road = np.repeat(700 * 1.65 / (rows + 20), 60, axis=1).astype(np.float32)
-    assert np.array_equal(noisy_depth(road, quiet, np.random.default_rng(0)),
-                          noisy_depth(road, replace(quiet, bleed_px=0), np.random.default_rng(0)))
+    assert np.array_equal(
+        noisy_depth(road, quiet, np.random.default_rng(0)),
+        noisy_depth(road, replace(quiet, bleed_px=0), np.random.default_rng(0)),
+    )
     # A car 10 m away in front of a wall 30 m away: the wall's depth near the car is pulled
     # nearer, the car itself and the wall far from it are untouched.
     scene = np.full((40, 60), 30.0, np.float32)
@@ -184,7 +193,7 @@ def test_ground_is_closed_below_the_horizon(synth):
     for frame_id in ("000000", "000001", "000002"):
         depth = png_to_depth(cv2.imread(str(out / "training" / "depth_gt" / f"{frame_id}.png"), cv2.IMREAD_UNCHANGED))
         # Every pixel a few rows below the horizon sees road, pavement, verge, a building or a car.
-        below = depth[int(K[1, 2]) + 12:]  # nearer than about 100 m (the scene ends at 150 m)
+        below = depth[int(K[1, 2]) + 12 :]  # nearer than about 100 m (the scene ends at 150 m)
         # (A stray pixel where two ground quads meet can fall through; the old gap was a strip
         # of thousands.)
         assert (below == 0).sum() <= 5, f"frame {frame_id}: {(below == 0).sum()} empty ground pixels"
@@ -232,7 +241,9 @@ def test_depth_family_errors_have_their_structure():
     for name in ("default", "harsh"):
         with_map = noisy_depth(scene, PRESETS[name].depth, np.random.default_rng(4), instances)
         assert np.array_equal(with_map, noisy_depth(scene, PRESETS[name].depth, np.random.default_rng(4)))
-    assert set(DEPTH_FAMILY) <= set(PRESETS) and all(PRESETS[n].detector == PRESETS["default"].detector for n in DEPTH_FAMILY)
+    assert set(DEPTH_FAMILY) <= set(PRESETS) and all(
+        PRESETS[n].detector == PRESETS["default"].detector for n in DEPTH_FAMILY
+    )
 
 
 DEFAULT_SUM, DEFAULT_ZEROS = 23987.14, 60  # recorded before the depth family's fields existed

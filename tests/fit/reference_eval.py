@@ -2,6 +2,7 @@
 
 Used by the tests to check the fast evaluator on random data, and by the benchmark as baseline.
 """
+
 from __future__ import annotations
 
 import math
@@ -18,7 +19,7 @@ N_SAMPLE = 41
 
 
 def _poly(labels, i):
-    c = box_corners(labels.dimensions[i:i + 1], labels.location[i:i + 1], labels.rotation_y[i:i + 1])[0, :4]
+    c = box_corners(labels.dimensions[i : i + 1], labels.location[i : i + 1], labels.rotation_y[i : i + 1])[0, :4]
     return Polygon(c[:, [0, 2]])
 
 
@@ -159,5 +160,5 @@ def reference_ap(gts, dets, cls, metric, level, min_overlap, aos=False):
     for t in range(len(thresholds)):
         curve[t] = (sim[t] if aos else tp[t]) / (tp[t] + fp[t])
     for t in range(len(thresholds)):
-        curve[t] = curve[t:len(thresholds)].max()
+        curve[t] = curve[t : len(thresholds)].max()
     return curve[1:].sum() / 40 * 100, curve[::4].sum() / 11 * 100

@@ -1,4 +1,5 @@
 """Frames made from the decoder's own cars with our renderer: exact masks, depth and labels."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -30,11 +31,20 @@ def make_frame(decoder, cars: list[dict], frame_id: str = "000007", seed: int = 
     alpha = torch.tensor([c["alpha"] for c in cars], dtype=torch.float32)
     ry = alpha_to_ry(alpha, location)
     with torch.no_grad():
-        decoded = decoder(torch.stack([torch.as_tensor(c["shape"], dtype=torch.float32) for c in cars]),
-                          torch.stack([torch.as_tensor(c["texture"], dtype=torch.float32) for c in cars]))
+        decoded = decoder(
+            torch.stack([torch.as_tensor(c["shape"], dtype=torch.float32) for c in cars]),
+            torch.stack([torch.as_tensor(c["texture"], dtype=torch.float32) for c in cars]),
+        )
         verts = place_mesh(normalise_extent(decoded.verts), location, dims, ry)
-        out = render_mesh(verts + shift, decoder.faces, P[:, :3].expand(len(cars), 3, 3).contiguous(), (HEIGHT, WIDTH), textures=decoded.textures,
-                          face_uvs=decoder.face_uvs, face_tiles=decoder.face_tiles)
+        out = render_mesh(
+            verts + shift,
+            decoder.faces,
+            P[:, :3].expand(len(cars), 3, 3).contiguous(),
+            (HEIGHT, WIDTH),
+            textures=decoded.textures,
+            face_uvs=decoder.face_uvs,
+            face_tiles=decoder.face_tiles,
+        )
     depth = out.depth.numpy()
     depth_any = np.where(depth > 0, depth, np.inf)
     nearest = depth_any.argmin(axis=0)
@@ -51,11 +61,21 @@ def make_frame(decoder, cars: list[dict], frame_id: str = "000007", seed: int = 
         boxes.append([cols.min() - 0.5, rows.min() - 0.5, cols.max() + 0.5, rows.max() + 0.5])
     boxes = np.asarray(boxes)
     projected = project_points(verts, P)
-    labels = Labels(type=np.array(["Car"] * len(cars), dtype=object), truncated=np.zeros(len(cars)), occluded=np.zeros(len(cars), dtype=np.int64),
-                    alpha=alpha.double().numpy(), bbox=torch.cat([projected.amin(1), projected.amax(1)], 1).double().numpy(),
-                    dimensions=dims.double().numpy(), location=location.double().numpy(), rotation_y=ry.double().numpy(), score=np.full(len(cars), np.nan))
+    labels = Labels(
+        type=np.array(["Car"] * len(cars), dtype=object),
+        truncated=np.zeros(len(cars)),
+        occluded=np.zeros(len(cars), dtype=np.int64),
+        alpha=alpha.double().numpy(),
+        bbox=torch.cat([projected.amin(1), projected.amax(1)], 1).double().numpy(),
+        dimensions=dims.double().numpy(),
+        location=location.double().numpy(),
+        rotation_y=ry.double().numpy(),
+        score=np.full(len(cars), np.nan),
+    )
     detections = Detections(masks, boxes, np.full(len(cars), 0.9))
-    return FrameInputs(frame_id, np.clip(image, 0, 1).astype(np.float32), calibration(), detections, frame_depth), labels
+    return FrameInputs(
+        frame_id, np.clip(image, 0, 1).astype(np.float32), calibration(), detections, frame_depth
+    ), labels
 
 
 def write_frame(root: Path, inputs: FrameInputs, labels: Labels) -> None:
@@ -68,7 +88,12 @@ def write_frame(root: Path, inputs: FrameInputs, labels: Labels) -> None:
     cv2.imwrite(str(root / "image_2" / f"{fid}.png"), (inputs.image[..., ::-1] * 255).round().astype(np.uint8))
     (root / "calib" / f"{fid}.txt").write_text(format_calibration(inputs.calib))
     (root / "label_2" / f"{fid}.txt").write_text(format_labels(labels))
-    np.savez(root / "detections" / f"{fid}.npz", masks=inputs.detections.masks, boxes=inputs.detections.boxes, scores=inputs.detections.scores)
+    np.savez(
+        root / "detections" / f"{fid}.npz",
+        masks=inputs.detections.masks,
+        boxes=inputs.detections.boxes,
+        scores=inputs.detections.scores,
+    )
     np.save(root / "depth" / f"{fid}.npy", inputs.depth)
 
 
@@ -76,8 +101,20 @@ def two_cars(decoder, seed: int = 0) -> list[dict]:
     generator = torch.Generator().manual_seed(seed)
     dim = decoder.config.latent_size
     return [
-        {"location": [-2.5, 1.6, 12.0], "dims": [1.5, 1.65, 4.0], "alpha": 0.6, "shape": torch.randn(dim, generator=generator), "texture": torch.randn(dim, generator=generator)},
-        {"location": [3.0, 1.6, 17.0], "dims": [1.45, 1.6, 3.7], "alpha": -2.2, "shape": torch.randn(dim, generator=generator), "texture": torch.randn(dim, generator=generator)},
+        {
+            "location": [-2.5, 1.6, 12.0],
+            "dims": [1.5, 1.65, 4.0],
+            "alpha": 0.6,
+            "shape": torch.randn(dim, generator=generator),
+            "texture": torch.randn(dim, generator=generator),
+        },
+        {
+            "location": [3.0, 1.6, 17.0],
+            "dims": [1.45, 1.6, 3.7],
+            "alpha": -2.2,
+            "shape": torch.randn(dim, generator=generator),
+            "texture": torch.randn(dim, generator=generator),
+        },
     ]
 
 

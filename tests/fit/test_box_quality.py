@@ -10,10 +10,17 @@ from fit.box_quality import collect_matches, match_cars, pinned_fraction, qualit
 def labels(rows, kind="Car"):
     """rows: (x, z, ry, l) cars 1.5 m high and 1.6 m wide."""
     n = len(rows)
-    return Labels(type=np.array([kind] * n, dtype=object), truncated=np.zeros(n), occluded=np.zeros(n, dtype=np.int64),
-                  alpha=np.zeros(n), bbox=np.zeros((n, 4)), dimensions=np.array([[1.5, 1.6, r[3]] for r in rows]),
-                  location=np.array([[r[0], 1.65, r[1]] for r in rows]), rotation_y=np.array([r[2] for r in rows]),
-                  score=np.full(n, 0.9))
+    return Labels(
+        type=np.array([kind] * n, dtype=object),
+        truncated=np.zeros(n),
+        occluded=np.zeros(n, dtype=np.int64),
+        alpha=np.zeros(n),
+        bbox=np.zeros((n, 4)),
+        dimensions=np.array([[1.5, 1.6, r[3]] for r in rows]),
+        location=np.array([[r[0], 1.65, r[1]] for r in rows]),
+        rotation_y=np.array([r[2] for r in rows]),
+        score=np.full(n, 0.9),
+    )
 
 
 def test_a_flipped_car_is_matched_and_counted_as_flipped():
@@ -27,7 +34,9 @@ def test_a_flipped_car_is_matched_and_counted_as_flipped():
 
 
 def test_only_cars_and_near_cars_count():
-    truth = Labels.concatenate([labels([(0, 10, 0.0, 4.0), (3, 50, 0.0, 4.0)]), labels([(-3, 10, 0.0, 5.0)], kind="Van")])
+    truth = Labels.concatenate(
+        [labels([(0, 10, 0.0, 4.0), (3, 50, 0.0, 4.0)]), labels([(-3, 10, 0.0, 5.0)], kind="Van")]
+    )
     fitted = labels([(0, 10, 0.0, 4.0), (3, 50, 0.0, 4.0), (-3, 10, 0.0, 5.0)])
     assert [(i, j) for i, j, _ in match_cars(truth, fitted, max_depth=40)] == [(0, 0)]
 
@@ -45,4 +54,6 @@ def test_pinned_lengths_are_seen_and_correlation_is_measured():
 
 
 def test_no_match_gives_an_empty_table():
-    assert quality_table(collect_matches({"a": labels([(0, 10, 0, 4)])}, {"a": labels([(20, 40, 0, 4)])}, ["a"])) == {"matched": 0}
+    assert quality_table(collect_matches({"a": labels([(0, 10, 0, 4)])}, {"a": labels([(20, 40, 0, 4)])}, ["a"])) == {
+        "matched": 0
+    }

@@ -22,7 +22,9 @@ def test_fast_evaluator_matches_the_literal_devkit_transcription(seed):
     for metric in ("bbox", "bev", "3d", "aos"):
         for iou in (0.7, 0.5):
             for level in range(3):
-                r40, r11 = reference_ap(gts, dets, "car", "bbox" if metric == "aos" else metric, level, iou, aos=metric == "aos")
+                r40, r11 = reference_ap(
+                    gts, dets, "car", "bbox" if metric == "aos" else metric, level, iou, aos=metric == "aos"
+                )
                 key = f"{iou:.2f}"
                 assert result.ap["Car"][metric]["R40"][key][level] == pytest.approx(r40, abs=1e-9)
                 assert result.ap["Car"][metric]["R11"][key][level] == pytest.approx(r11, abs=1e-9)

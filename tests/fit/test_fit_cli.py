@@ -35,9 +35,24 @@ def dataset(tmp_path_factory):
 
 def argv(root, weights, out, *extra):
     training = root / "training"
-    return ["--kitti-root", str(training), "--split", str(root / "val.txt"), "--detections", str(training / "detections"),
-            "--depth", str(training / "depth"), "--out", str(out), "--weights", str(weights), "--config", str(root / "fast.yaml"),
-            "--no-progress", *extra]
+    return [
+        "--kitti-root",
+        str(training),
+        "--split",
+        str(root / "val.txt"),
+        "--detections",
+        str(training / "detections"),
+        "--depth",
+        str(training / "depth"),
+        "--out",
+        str(out),
+        "--weights",
+        str(weights),
+        "--config",
+        str(root / "fast.yaml"),
+        "--no-progress",
+        *extra,
+    ]
 
 
 def outputs(out: Path) -> dict:
@@ -138,13 +153,16 @@ def test_an_unexpected_error_in_one_frame_is_recorded_and_the_run_goes_on(datase
     assert sorted(outputs(tmp_path / "out")) == ["000000.txt", "000002.txt", "000003.txt"]
 
 
-@pytest.mark.parametrize("change, message", [
-    (("--split", "none.txt"), "--split {}: no such file"),
-    (("--weights", "none.safetensors"), "no such weights file"),
-    (("--shard", "2/2"), "--shard I/N needs 0 <= I < N, got '2/2'"),
-    (("--device", "tpu"), "--device must be cpu or cuda, got 'tpu'"),
-    (("--max-frames", "0"), "--max-frames must be >= 1, got 0"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (("--split", "none.txt"), "--split {}: no such file"),
+        (("--weights", "none.safetensors"), "no such weights file"),
+        (("--shard", "2/2"), "--shard I/N needs 0 <= I < N, got '2/2'"),
+        (("--device", "tpu"), "--device must be cpu or cuda, got 'tpu'"),
+        (("--max-frames", "0"), "--max-frames must be >= 1, got 0"),
+    ],
+)
 def test_command_line_errors_are_one_line(dataset, tmp_path, capsys, change, message):
     root, weights = dataset
     args = argv(root, weights, tmp_path / "out")
@@ -187,11 +205,21 @@ def test_every_image_id_form_finds_the_same_frames(dataset, tmp_path):
         "int": (_coco(root), []),
         "digits": (_coco(root, lambda f: f), []),
         "file name": (_coco(root, lambda f: f"{f}.png"), []),
-        "images table inside": ({"images": [{"id": 100 + int(f), "file_name": f"image_2/{f}.png"} for f in ("000000", "000001", "000002", "000003")],
-                                 "annotations": numbered}, []),
+        "images table inside": (
+            {
+                "images": [
+                    {"id": 100 + int(f), "file_name": f"image_2/{f}.png"}
+                    for f in ("000000", "000001", "000002", "000003")
+                ],
+                "annotations": numbered,
+            },
+            [],
+        ),
         "truck via --categories": (_coco(root, category=8), ["--categories", "truck"]),
     }
-    (tmp_path / "images.json").write_text(json.dumps({"images": [{"id": 100 + k, "file_name": f"{k:06d}.png"} for k in range(4)]}))
+    (tmp_path / "images.json").write_text(
+        json.dumps({"images": [{"id": 100 + k, "file_name": f"{k:06d}.png"} for k in range(4)]})
+    )
     forms["--images table"] = (numbered, ["--images", str(tmp_path / "images.json")])
     for name, (document, extra) in forms.items():
         path = tmp_path / f"{name}.json"
@@ -225,7 +253,10 @@ def test_reruns_count_overwrite_and_forget_fixed_failures(dataset, tmp_path, cap
     args = argv(root, weights, tmp_path / "out", "--shard", "0/2")
     args[args.index("--kitti-root") + 1] = str(bad)
     assert main(args + ["--max-frames", "1"]) == 0
-    assert "4 frames in the split, 2 in this shard: 0 already done, 1 to fit now, 1 left for a later run" in capsys.readouterr().out
+    assert (
+        "4 frames in the split, 2 in this shard: 0 already done, 1 to fit now, 1 left for a later run"
+        in capsys.readouterr().out
+    )
     assert main(args) == 1  # frame 000002 fails
     out = tmp_path / "out"
     assert [json.loads(line)["frame"] for line in (out / "errors.jsonl").read_text().splitlines()] == ["000002"]
@@ -235,7 +266,9 @@ def test_reruns_count_overwrite_and_forget_fixed_failures(dataset, tmp_path, cap
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 3 and summary["failures"] == 1 and summary["to_fit"] == 0
     (bad / "image_2" / "000002.png").write_bytes(image)
-    os.utime(bad / "image_2" / "000002.png", ns=(os.stat(root / "training" / "image_2" / "000002.png").st_mtime_ns,) * 2)
+    os.utime(
+        bad / "image_2" / "000002.png", ns=(os.stat(root / "training" / "image_2" / "000002.png").st_mtime_ns,) * 2
+    )
     capsys.readouterr()
     assert main(args) == 2  # the image changed since the manifest was written
     assert "--kitti-root" in capsys.readouterr().err
@@ -281,13 +314,18 @@ def test_export_mesh_names_textures_after_the_file(dataset, tmp_path, capsys):
     assert main(argv(root, weights, out, "--max-frames", "2")) == 0
     record = out / "frames" / "000001.json"
     assert export_mesh([str(record), "--out", str(tmp_path / "e" / "a.obj"), "--weights", str(weights)]) == 0
-    assert export_mesh([str(record), "--car", "0", "--out", str(tmp_path / "e" / "b.obj"), "--weights", str(weights)]) == 0
+    assert (
+        export_mesh([str(record), "--car", "0", "--out", str(tmp_path / "e" / "b.obj"), "--weights", str(weights)]) == 0
+    )
     names = sorted(p.name for p in (tmp_path / "e").glob("*.png"))
     cars = len(json.loads(record.read_text())["cars"])
     assert names == sorted([f"a_car{k}.png" for k in range(cars)] + ["b_car0.png"])
     latents = tmp_path / "latents.json"
     latents.write_text(json.dumps({"shape": [1.0] + [0.0] * 7, "texture": [0.0] * 8}))
-    assert export_mesh([str(latents), "--out", str(tmp_path / "e" / "c.glb"), "--weights", str(weights), "--scale", "4"]) == 0
+    assert (
+        export_mesh([str(latents), "--out", str(tmp_path / "e" / "c.glb"), "--weights", str(weights), "--scale", "4"])
+        == 0
+    )
     assert "1 car written to" in capsys.readouterr().out
 
 

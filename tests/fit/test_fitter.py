@@ -20,6 +20,8 @@ PAPER = load_fit_config(config_path("fit_paper.yaml"))
 def paper(**changes) -> FitConfig:
     """The paper's settings with ``changes``: these tests' known answers are the paper's method."""
     return FitConfig.from_dict({**PAPER.to_dict(), **changes})
+
+
 SMALL = DecoderConfig(texture_size=16, texture_widths=(8, 8, 4), shape_widths=(32, 64))
 
 
@@ -63,7 +65,9 @@ def test_labels_parse_and_agree_with_the_projected_mesh(decoder, frame):
 
     boxes = fitter.boxes()
     with torch.no_grad():
-        verts = place_mesh(normalise_extent(decoder(fitter.shape, fitter.texture).verts), boxes.location, boxes.dims, boxes.ry)
+        verts = place_mesh(
+            normalise_extent(decoder(fitter.shape, fitter.texture).verts), boxes.location, boxes.dims, boxes.ry
+        )
         uv = project_points(verts, fitter.P)
     assert np.allclose(result.labels.bbox, torch.cat([uv.amin(1), uv.amax(1)], 1).numpy(), atol=1e-3)
     assert set(result.cars[0]) >= {"location", "dimensions", "variables", "losses", "confidence"}
@@ -81,7 +85,9 @@ def test_seeded_per_frame_and_deterministic(decoder, frame):
 
 def test_ablation_switches_do_what_they_say(decoder, frame):
     inputs, _ = frame
-    depth_only = FrameFitter(inputs, decoder, paper(steps=3, pixel_weight=0, box_weight=0, mask_weight=0, dimension_weight=0))
+    depth_only = FrameFitter(
+        inputs, decoder, paper(steps=3, pixel_weight=0, box_weight=0, mask_weight=0, dimension_weight=0)
+    )
     start = depth_only.texture.detach().clone()
     depth_only.run()
     assert torch.equal(depth_only.texture.detach(), start)  # depth alone never touches the texture
@@ -114,7 +120,11 @@ def test_shape_init_norm_keeps_the_draw_direction(decoder, frame):
 
 def test_filtering_and_frames_without_cars(decoder, frame):
     inputs, _ = frame
-    small = Detections(inputs.detections.masks, inputs.detections.boxes * np.array([1, 1, 1, 0]) + np.array([0, 0, 0, 90.0]), inputs.detections.scores)
+    small = Detections(
+        inputs.detections.masks,
+        inputs.detections.boxes * np.array([1, 1, 1, 0]) + np.array([0, 0, 0, 90.0]),
+        inputs.detections.scores,
+    )
     fit = fit_frame(FrameInputs("000009", inputs.image, inputs.calib, small, inputs.depth), decoder, paper(steps=2))
     assert len(fit.labels) == 0 and fit.cars == []
 
@@ -127,13 +137,19 @@ def test_sample_crops_matches_integer_crops():
 
 
 def test_fit_config_strict(tmp_path):
-    assert load_fit_config(ROOT / "configs" / "fit.yaml") == FitConfig() == load_fit_config()  # the base documents the defaults
+    assert (
+        load_fit_config(ROOT / "configs" / "fit.yaml") == FitConfig() == load_fit_config()
+    )  # the base documents the defaults
     assert PAPER.ground_weight == 0 and PAPER.depth_init == "mean" and PAPER.steps == FitConfig().steps
     assert load_fit_config(config_path("fit_kitti.yaml")).road_plane == "fitted"
     assert load_fit_config(None, {"steps": 7}).steps == 7
     bad = tmp_path / "bad.yaml"
-    for text, message in (("stpes: 3\n", "unknown key 'stpes'"), ("scorer: lpips\n", "scorer must be one of loss, image, ssim"),
-                          ("hypotheses: [random]\n", "hypotheses must start with 'h'"), ("steps: many\n", "steps must be an integer")):
+    for text, message in (
+        ("stpes: 3\n", "unknown key 'stpes'"),
+        ("scorer: lpips\n", "scorer must be one of loss, image, ssim"),
+        ("hypotheses: [random]\n", "hypotheses must start with 'h'"),
+        ("steps: many\n", "steps must be an integer"),
+    ):
         bad.write_text(text)
         with pytest.raises(ValueError, match=message):
             load_fit_config(bad)

@@ -9,11 +9,28 @@ from fit import evaluate
 from fit.eval_cli import main as eval_main
 
 
-def car(x=0.0, z=20.0, box=(100.0, 100.0, 200.0, 160.0), score=math.nan, kind="Car", occ=0, trunc=0.0, alpha=0.0, dims=(1.5, 1.6, 3.9), ry=0.0):
+def car(
+    x=0.0,
+    z=20.0,
+    box=(100.0, 100.0, 200.0, 160.0),
+    score=math.nan,
+    kind="Car",
+    occ=0,
+    trunc=0.0,
+    alpha=0.0,
+    dims=(1.5, 1.6, 3.9),
+    ry=0.0,
+):
     return Labels(
-        type=np.array([kind], dtype=object), truncated=np.array([trunc]), occluded=np.array([occ], dtype=np.int64),
-        alpha=np.array([alpha]), bbox=np.array([box], dtype=np.float64), dimensions=np.array([dims], dtype=np.float64),
-        location=np.array([[x, 1.6, z]]), rotation_y=np.array([ry]), score=np.array([score]),
+        type=np.array([kind], dtype=object),
+        truncated=np.array([trunc]),
+        occluded=np.array([occ], dtype=np.int64),
+        alpha=np.array([alpha]),
+        bbox=np.array([box], dtype=np.float64),
+        dimensions=np.array([dims], dtype=np.float64),
+        location=np.array([[x, 1.6, z]]),
+        rotation_y=np.array([ry]),
+        score=np.array([score]),
     )
 
 
@@ -69,7 +86,13 @@ def test_dontcare_and_van_detections_are_not_false_positives():
     dontcare = car(kind="DontCare", box=(400.0, 100, 500, 160), dims=(-1, -1, -1), x=-1000, z=-1000)
 
     def pred(i):
-        return Labels.concatenate([car(score=0.5), car(x=30.0, box=(405.0, 105, 495, 155), score=0.99), car(x=-8.0, box=(600.0, 100, 700, 160), score=0.99)])
+        return Labels.concatenate(
+            [
+                car(score=0.5),
+                car(x=30.0, box=(405.0, 105, 495, 155), score=0.99),
+                car(x=-8.0, box=(600.0, 100, 700, 160), score=0.99),
+            ]
+        )
 
     gt = lambda i: Labels.concatenate([car(), dontcare, car(kind="Van", x=-8.0, box=(600.0, 100, 700, 160))])
     result = evaluate(*frames(50, gt, pred), ious=(0.7,))
@@ -79,7 +102,10 @@ def test_dontcare_and_van_detections_are_not_false_positives():
     assert ap(result, "3d")[0] == pytest.approx(100 * 50 / 100, abs=1e-6)
 
 
-@pytest.mark.parametrize("height, expected", [(40.0, [0.0, 100.0, 100.0]), (40.01, [100.0, 100.0, 100.0]), (25.0, [0.0, 0.0, 0.0]), (25.5, [0.0, 100.0, 100.0])])
+@pytest.mark.parametrize(
+    "height, expected",
+    [(40.0, [0.0, 100.0, 100.0]), (40.01, [100.0, 100.0, 100.0]), (25.0, [0.0, 0.0, 0.0]), (25.5, [0.0, 100.0, 100.0])],
+)
 def test_ground_truth_height_boundaries(height, expected):
     # Ground truth of height exactly 40.00 (25.00) is ignored for easy (moderate): height <= min.
     box = (100.0, 100.0, 200.0, 100.0 + height)
@@ -132,10 +158,22 @@ def test_shuffling_frames_and_detections_does_not_change_ap():
     def noisy(i):
         parts = []
         for k in range(3):
-            parts.append(car(x=k * 5 + rng.normal(0, 0.3), z=20 + rng.normal(0, 0.5), box=(100.0 + 150 * k, 100, 200 + 150 * k, 160), score=float(rng.uniform())))
+            parts.append(
+                car(
+                    x=k * 5 + rng.normal(0, 0.3),
+                    z=20 + rng.normal(0, 0.5),
+                    box=(100.0 + 150 * k, 100, 200 + 150 * k, 160),
+                    score=float(rng.uniform()),
+                )
+            )
         return Labels.concatenate(parts)
 
-    gt = {f"{i:06d}": Labels.concatenate([car(x=k * 5.0, box=(100.0 + 150 * k, 100, 200 + 150 * k, 160)) for k in range(3)]) for i in range(40)}
+    gt = {
+        f"{i:06d}": Labels.concatenate(
+            [car(x=k * 5.0, box=(100.0 + 150 * k, 100, 200 + 150 * k, 160)) for k in range(3)]
+        )
+        for i in range(40)
+    }
     pred = {f: noisy(i) for i, f in enumerate(gt)}
     base = evaluate(gt, pred)
     ids = list(gt)
@@ -167,8 +205,23 @@ def test_cli_end_to_end(tmp_path, capsys):
             _write(tmp_path / "pred", f"{i:06d}", car(x=i % 5, score=0.8))
     _write(tmp_path / "pred", "999999", car(score=0.8))
     (tmp_path / "split.txt").write_text("\n".join(f"{i:06d}" for i in range(45)) + "\n")
-    rc = eval_main(["--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred"), "--split", str(tmp_path / "split.txt"),
-                    "--iou", "0.7", "0.5", "--json", str(tmp_path / "out.json"), "--plot", str(tmp_path / "plots")])
+    rc = eval_main(
+        [
+            "--gt",
+            str(tmp_path / "gt"),
+            "--pred",
+            str(tmp_path / "pred"),
+            "--split",
+            str(tmp_path / "split.txt"),
+            "--iou",
+            "0.7",
+            "0.5",
+            "--json",
+            str(tmp_path / "out.json"),
+            "--plot",
+            str(tmp_path / "plots"),
+        ]
+    )
     assert rc == 0
     printed = capsys.readouterr()
     assert "note: ignoring 1 prediction files not among the frames evaluated (e.g. 999999.txt)" in printed.err
@@ -185,7 +238,9 @@ def test_cli_end_to_end(tmp_path, capsys):
 def test_cli_reports_malformed_lines_with_file_and_line(tmp_path, capsys):
     _write(tmp_path / "gt", "000000", car())
     (tmp_path / "pred").mkdir()
-    (tmp_path / "pred" / "000000.txt").write_text("Car 0 0 0 1 2 3 4 1.5 1.6 3.9 0 1 20 0 0.9\nCar 0 0 zero 1 2 3 4 1 1 1 0 1 2 0 0.9\n")
+    (tmp_path / "pred" / "000000.txt").write_text(
+        "Car 0 0 0 1 2 3 4 1.5 1.6 3.9 0 1 20 0 0.9\nCar 0 0 zero 1 2 3 4 1 1 1 0 1 2 0 0.9\n"
+    )
     assert eval_main(["--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred")]) == 2
     assert "000000.txt:2: alpha must be a number" in capsys.readouterr().err
     with pytest.warns(UserWarning, match="skipping malformed line"):
@@ -194,12 +249,21 @@ def test_cli_reports_malformed_lines_with_file_and_line(tmp_path, capsys):
 
 def test_pedestrian_ignores_person_sitting_and_car_detections():
     def gt(i):
-        return Labels.concatenate([car(kind="Pedestrian", dims=(1.7, 0.6, 0.8)), car(kind="Person_sitting", x=5.0, box=(300.0, 100, 340, 160), dims=(1.2, 0.6, 0.8))])
+        return Labels.concatenate(
+            [
+                car(kind="Pedestrian", dims=(1.7, 0.6, 0.8)),
+                car(kind="Person_sitting", x=5.0, box=(300.0, 100, 340, 160), dims=(1.2, 0.6, 0.8)),
+            ]
+        )
 
     def pred(i):
-        return Labels.concatenate([car(kind="Pedestrian", dims=(1.7, 0.6, 0.8), score=0.6),
-                                   car(kind="Pedestrian", x=5.0, box=(300.0, 100, 340, 160), dims=(1.2, 0.6, 0.8), score=0.9),
-                                   car(kind="Car", x=-6.0, box=(500.0, 100, 600, 160), score=0.99)])
+        return Labels.concatenate(
+            [
+                car(kind="Pedestrian", dims=(1.7, 0.6, 0.8), score=0.6),
+                car(kind="Pedestrian", x=5.0, box=(300.0, 100, 340, 160), dims=(1.2, 0.6, 0.8), score=0.9),
+                car(kind="Car", x=-6.0, box=(500.0, 100, 600, 160), score=0.99),
+            ]
+        )
 
     result = evaluate(*frames(50, gt, pred), classes=("Pedestrian",), ious=(0.5,))
     # The sitting person's match is ignored, the Car detection is another class: precision 1.

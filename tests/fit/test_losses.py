@@ -1,4 +1,5 @@
 """fit.losses: known answers, bad input, shapes, and gradcheck in float64."""
+
 import pytest
 import torch
 
@@ -40,7 +41,9 @@ def test_depth_loss_counts_valid_covered_foreground_only():
     # car 0: pixels (0,0) |10-12| and (1,0) |10-10|; (0,1) is invalid depth, (1,1) background.
     assert torch.allclose(loss, torch.tensor([1.0, 0.0]))  # car 1 has no valid pixel: 0
     depth = (10 + torch.rand(2, 2, 2, dtype=torch.float64)).requires_grad_(True)
-    assert torch.autograd.gradcheck(lambda d: depth_loss(d, observed.double(), foreground.double(), coverage.double()), (depth,))
+    assert torch.autograd.gradcheck(
+        lambda d: depth_loss(d, observed.double(), foreground.double(), coverage.double()), (depth,)
+    )
     with pytest.raises(ValueError, match="coverage"):
         depth_loss(rendered, observed, foreground, coverage[0])
 

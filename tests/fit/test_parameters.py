@@ -6,14 +6,26 @@ import torch
 
 from data_tools.kitti import box_corners as kitti_box_corners
 from data_tools.kitti import read_calibration, read_labels
-from fit.parameters import (Priors, alpha_to_ry, translation_shift, back_project, box_corners, boxes_from_variables, normalise_extent, place_mesh,
-                            project_points, reference_pixel)
+from fit.parameters import (
+    Priors,
+    alpha_to_ry,
+    translation_shift,
+    back_project,
+    box_corners,
+    boxes_from_variables,
+    normalise_extent,
+    place_mesh,
+    project_points,
+    reference_pixel,
+)
 
 P = torch.tensor([[721.5, 0, 609.6, 44.9], [0, 721.5, 172.9, 0.2], [0, 0, 1, 0.003]], dtype=torch.float64)
 
 
 def test_back_project_inverts_projection_with_the_translation_column(generator):
-    points = torch.rand(5, 3, generator=generator, dtype=torch.float64) * torch.tensor([20.0, 3, 40]) + torch.tensor([-10.0, 0, 5])
+    points = torch.rand(5, 3, generator=generator, dtype=torch.float64) * torch.tensor([20.0, 3, 40]) + torch.tensor(
+        [-10.0, 0, 5]
+    )
     pixels = project_points(points[None], P)[0]
     assert torch.allclose(back_project(pixels, points[:, 2], P), points, atol=1e-9)
     with pytest.raises(ValueError, match=r"depth must be \(B\) with B=5, got \(2\)"):
@@ -82,12 +94,22 @@ def test_projected_label_boxes_match_the_2d_boxes(shared_dir):
 def test_boxes_from_variables_at_the_initialisation_and_gradcheck(generator):
     priors = Priors()
     boxes = torch.tensor([[500.0, 150.0, 600.0, 200.0]], dtype=torch.float64)
-    out = boxes_from_variables(torch.zeros(1, 2, dtype=torch.float64), torch.zeros(1, dtype=torch.float64), torch.zeros(1, 3, dtype=torch.float64),
-                               torch.tensor([[0.0, 1.0]], dtype=torch.float64), boxes, P, priors)
+    out = boxes_from_variables(
+        torch.zeros(1, 2, dtype=torch.float64),
+        torch.zeros(1, dtype=torch.float64),
+        torch.zeros(1, 3, dtype=torch.float64),
+        torch.tensor([[0.0, 1.0]], dtype=torch.float64),
+        boxes,
+        P,
+        priors,
+    )
     assert out.location[0, 2] == pytest.approx(28.01)
     assert torch.allclose(out.dims, torch.tensor([[1.53, 1.63, 3.88]], dtype=torch.float64))
     assert torch.allclose(project_points(out.location[None], P)[0], torch.tensor([[550.0, 187.5]], dtype=torch.float64))
-    variables = [torch.randn(s, generator=generator, dtype=torch.float64, requires_grad=True) for s in ((2, 2), (2,), (2, 3), (2, 2))]
+    variables = [
+        torch.randn(s, generator=generator, dtype=torch.float64, requires_grad=True)
+        for s in ((2, 2), (2,), (2, 3), (2, 2))
+    ]
     two = boxes.expand(2, 4)
     assert torch.autograd.gradcheck(lambda *v: boxes_from_variables(*v, two, P, priors).location, variables)
     assert torch.autograd.gradcheck(lambda *v: boxes_from_variables(*v, two, P, priors).ry, variables)
@@ -95,7 +117,9 @@ def test_boxes_from_variables_at_the_initialisation_and_gradcheck(generator):
 
 def test_translation_shift_makes_K_project_like_P(generator):
     points = torch.rand(1, 6, 3, generator=generator, dtype=torch.float64) * 10 + torch.tensor([-5.0, 0, 5])
-    shifted = project_points(points + translation_shift(P), torch.cat([P[:, :3], torch.zeros(3, 1, dtype=torch.float64)], 1))
+    shifted = project_points(
+        points + translation_shift(P), torch.cat([P[:, :3], torch.zeros(3, 1, dtype=torch.float64)], 1)
+    )
     assert torch.allclose(shifted, project_points(points, P), atol=1e-9)
     with pytest.raises(ValueError, match=r"P must be \(3, 4\), got \(3, 3\)"):
         translation_shift(P[:, :3])

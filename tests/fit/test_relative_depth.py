@@ -57,9 +57,16 @@ def test_load_frame_reads_an_inverse_relative_map_in_metres(tmp_path):
     cv2.imwrite(str(tmp_path / "image_2" / "000004.png"), np.zeros((*SIZE, 3), np.uint8))
     eye = np.hstack([np.eye(3), np.zeros((3, 1))])
     (tmp_path / "calib" / "000004.txt").write_text(format_calibration(Calibration(P2, P2, P2, P2, np.eye(3), eye)))
-    np.savez(tmp_path / "detections" / "000004.npz", masks=masks, boxes=np.array([[400.0, 180, 600, 260]]), scores=np.array([0.9]))
+    np.savez(
+        tmp_path / "detections" / "000004.npz",
+        masks=masks,
+        boxes=np.array([[400.0, 180, 600, 260]]),
+        scores=np.array([0.9]),
+    )
     np.save(tmp_path / "depth" / "000004.npy", (7.0 / metres + 0.4).astype(np.float32))
-    inputs = load_frame(tmp_path, "000004", tmp_path / "detections", DepthSource(tmp_path / "depth", "inverse-relative"))
+    inputs = load_frame(
+        tmp_path, "000004", tmp_path / "detections", DepthSource(tmp_path / "depth", "inverse-relative")
+    )
     near = (metres < 60) & (inputs.depth > 0)
     assert near.mean() > 0.4
     assert np.median(np.abs(inputs.depth[near] / metres[near] - 1)) < 0.01

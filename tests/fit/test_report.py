@@ -1,4 +1,5 @@
 """fit-kitti's report.html, opened as a person would: in a real (headless) browser."""
+
 import json
 import shutil
 import subprocess
@@ -29,9 +30,29 @@ def run(tmp_path_factory):
     (root / "val.txt").write_text("000000\n000001\n")
     (root / "fast.yaml").write_text(yaml.safe_dump({"steps": 2}))
     out = root / "out"
-    assert fit_kitti(["--kitti-root", str(root / "kitti"), "--split", str(root / "val.txt"), "--detections", str(root / "kitti" / "detections"),
-                      "--depth", str(root / "kitti" / "depth"), "--out", str(out), "--weights", str(weights), "--config", str(root / "fast.yaml"),
-                      "--viz", "--no-progress"]) == 0
+    assert (
+        fit_kitti(
+            [
+                "--kitti-root",
+                str(root / "kitti"),
+                "--split",
+                str(root / "val.txt"),
+                "--detections",
+                str(root / "kitti" / "detections"),
+                "--depth",
+                str(root / "kitti" / "depth"),
+                "--out",
+                str(out),
+                "--weights",
+                str(weights),
+                "--config",
+                str(root / "fast.yaml"),
+                "--viz",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     return root, out
 
 
@@ -43,8 +64,22 @@ def browser() -> str:
 
 
 def open_page(path, *flags) -> subprocess.CompletedProcess:
-    return subprocess.run([browser(), "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--enable-logging=stderr", "--v=0",
-                           "--virtual-time-budget=5000", *flags, path.as_uri()], capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [
+            browser(),
+            "--no-sandbox",
+            "--disable-gpu",
+            "--hide-scrollbars",
+            "--enable-logging=stderr",
+            "--v=0",
+            "--virtual-time-budget=5000",
+            *flags,
+            path.as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def test_report_loads_with_every_image_and_every_car(run, tmp_path):
@@ -56,7 +91,7 @@ def test_report_loads_with_every_image_and_every_car(run, tmp_path):
     shown = open_page(page, "--dump-dom")
     assert shown.returncode == 0, shown.stderr[-2000:]
     assert ":CONSOLE" not in shown.stderr, [line for line in shown.stderr.splitlines() if ":CONSOLE" in line]
-    body = shown.stdout[shown.stdout.index("<body"):].split(">", 1)[0]
+    body = shown.stdout[shown.stdout.index("<body") :].split(">", 1)[0]
     images = text.count("<img ")
     assert images >= 6  # two overlays, two bird's-eye views, two precision-recall plots
     assert f'data-images="{images}"' in body and 'data-broken="0"' in body and f'data-cars="{cars}"' in body, body
@@ -72,10 +107,20 @@ def test_report_loads_with_every_image_and_every_car(run, tmp_path):
 def test_report_holds_the_kitti_table_flips_and_per_car_rows(run):
     _, out = run
     text = (out / "report.html").read_text()
-    for expected in ("KITTI evaluation (Car)", "AP|R40 moderate", "AP|R11 hard", "Heading and size",
-                     "fewer than 40 ground-truth cars", "report_files/pr_car_0.70.png", "viz/000001_bev.png", 'id="cars"'):
+    for expected in (
+        "KITTI evaluation (Car)",
+        "AP|R40 moderate",
+        "AP|R11 hard",
+        "Heading and size",
+        "fewer than 40 ground-truth cars",
+        "report_files/pr_car_0.70.png",
+        "viz/000001_bev.png",
+        'id="cars"',
+    ):
         assert expected in text, expected
-    assert text.count('<tr><td class="text">000000</td>') + text.count('<tr class="bad"><td class="text">000000</td>') >= 2
+    assert (
+        text.count('<tr><td class="text">000000</td>') + text.count('<tr class="bad"><td class="text">000000</td>') >= 2
+    )
 
 
 def test_fit_report_rebuilds_it_and_refuses_other_folders(run, tmp_path, capsys):

@@ -121,7 +121,9 @@ def test_fitter_switch_divides_each_cars_depth_by_its_ratio():
     cars = inputs.detections.masks.any(axis=0)
     true_depth = np.where(cars, inputs.depth, road).astype(np.float32)
     exact = FrameInputs(inputs.frame_id, inputs.image, inputs.calib, inputs.detections, true_depth)
-    biased = FrameInputs(inputs.frame_id, inputs.image, inputs.calib, inputs.detections, (1.25 * true_depth).astype(np.float32))
+    biased = FrameInputs(
+        inputs.frame_id, inputs.image, inputs.calib, inputs.detections, (1.25 * true_depth).astype(np.float32)
+    )
     plain = FrameFitter(exact, decoder, FitConfig(steps=0, depth_init="median", depth_calibration="none"))
     calibrated = FrameFitter(biased, decoder, FitConfig(steps=0, depth_init="median", depth_calibration="road"))
     uncalibrated = FrameFitter(biased, decoder, FitConfig(steps=0, depth_init="median", depth_calibration="none"))
@@ -143,7 +145,9 @@ def test_fitter_fits_the_road_plane_only_when_asked():
     frame = FrameInputs(inputs.frame_id, inputs.image, inputs.calib, inputs.detections, depth)
     level = FrameFitter(frame, decoder, FitConfig(steps=0, ground_weight=1.0))
     fitted = FrameFitter(frame, decoder, FitConfig(steps=0, ground_weight=1.0, road_plane="fitted"))
-    unused = FrameFitter(frame, decoder, FitConfig(steps=0, road_plane="fitted", ground_weight=0.0, depth_calibration="none"))  # nothing uses the road
+    unused = FrameFitter(
+        frame, decoder, FitConfig(steps=0, road_plane="fitted", ground_weight=0.0, depth_calibration="none")
+    )  # nothing uses the road
     assert level.road.normal == LEVEL and unused.road.normal == LEVEL
     assert np.allclose(fitted.road.normal, tilted, atol=2e-3)
     assert fitted.run().cars[0]["road_normal"] == pytest.approx(list(fitted.road.normal))

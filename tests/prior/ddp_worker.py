@@ -1,10 +1,12 @@
 """Run under torchrun by test_train: train a few steps, then write each rank's weights."""
+
 import os
 import sys
 from pathlib import Path
 
 import torch
 
+import prior.train as module
 from prior.train import PriorModel, load_config, train
 
 config_path, views, out = sys.argv[1:4]
@@ -15,7 +17,6 @@ if rank == 0:
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     torch.save(PriorModel(config.decoder).state_dict(), out / "initial.pt")
-import prior.train as module
 
 captured = {}
 real = module.PriorModel

@@ -4,6 +4,7 @@ It implements the documented definitions of ``prior.render.rasterize`` directly 
 every face, every pixel against every silhouette edge) and computes the outputs with plain
 autograd-friendly formulas, so the fast path can be checked forward and backward.
 """
+
 from __future__ import annotations
 
 import math
@@ -64,7 +65,9 @@ def reference_rasterize(verts, faces, K, image_size, radius, near=0.05):
                     continue
                 s, e, o = uv[tri[k]], uv[tri[(k + 1) % 3]], uv[tri[(k + 2) % 3]]
                 direction = e - s
-                t = (((cols - s[0]) * direction[0] + (rows - s[1]) * direction[1]) / (direction @ direction)).clamp(0, 1)
+                t = (((cols - s[0]) * direction[0] + (rows - s[1]) * direction[1]) / (direction @ direction)).clamp(
+                    0, 1
+                )
                 qx, qy = s[0] + t * direction[0], s[1] + t * direction[1]
                 dist = torch.sqrt((cols - qx) ** 2 + (rows - qy) ** 2 + 1e-12)
                 normal = torch.stack([direction[1], -direction[0]]) / direction.norm()

@@ -5,7 +5,11 @@ from prior import crop_intrinsics, project
 
 
 def _K(batch=1, dtype=torch.float64):
-    return torch.tensor([[720.0, 0.0, 610.0], [0.0, 710.0, 175.0], [0.0, 0.0, 1.0]], dtype=dtype).expand(batch, 3, 3).contiguous()
+    return (
+        torch.tensor([[720.0, 0.0, 610.0], [0.0, 710.0, 175.0], [0.0, 0.0, 1.0]], dtype=dtype)
+        .expand(batch, 3, 3)
+        .contiguous()
+    )
 
 
 def test_project_known_answer():
@@ -19,7 +23,9 @@ def test_crop_intrinsics_maps_the_box_onto_the_crop(generator):
     boxes = torch.tensor([[500.0, 120, 700, 220], [10, 10, 50, 90], [600, 150, 601, 151]], dtype=torch.float64)
     crop = (48, 96)
     Kc = crop_intrinsics(K, boxes, crop)
-    points = torch.randn(3, 20, 3, generator=generator, dtype=torch.float64) + torch.tensor([0.0, 0.0, 12.0], dtype=torch.float64)
+    points = torch.randn(3, 20, 3, generator=generator, dtype=torch.float64) + torch.tensor(
+        [0.0, 0.0, 12.0], dtype=torch.float64
+    )
     full = project(points, K)
     cropped = project(points, Kc)
     scale = torch.stack([crop[1] / (boxes[:, 2] - boxes[:, 0]), crop[0] / (boxes[:, 3] - boxes[:, 1])], 1)

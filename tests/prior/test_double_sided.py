@@ -29,7 +29,13 @@ def test_matches_pyrender_on_open_and_inside_out_meshes():
     height, width = 48, 64
     K = intrinsics(height, width)
     with OffscreenRenderer((height, width)) as renderer:
-        for angle, inside_out, drop in ((0.4, False, 4), (2.5, True, 4), (0.8, False, 1), (1.2, True, 3), (0.4, True, 4)):
+        for angle, inside_out, drop in (
+            (0.4, False, 4),
+            (2.5, True, 4),
+            (0.8, False, 1),
+            (1.2, True, 3),
+            (0.4, True, 4),
+        ):
             verts, faces = open_box(angle=angle, inside_out=inside_out, drop_side=drop)
             theirs = renderer.render_mesh(verts[0].numpy(), faces.numpy(), K.numpy(), depth_only=True).depth
             fragments = rasterize(verts, faces, K[None], (height, width), DOUBLE)
@@ -46,7 +52,9 @@ def test_matches_pyrender_on_open_and_inside_out_meshes():
 
 def test_closed_mesh_is_the_same_either_way(generator):
     t = cube_template(grid_size=5)
-    verts = (t.verts.double() * torch.tensor([1.4, 0.7, 1.1], dtype=torch.float64))[None] @ rotation_y(0.9).T + torch.tensor([0.0, 0.0, 5.0], dtype=torch.float64)
+    verts = (t.verts.double() * torch.tensor([1.4, 0.7, 1.1], dtype=torch.float64))[None] @ rotation_y(
+        0.9
+    ).T + torch.tensor([0.0, 0.0, 5.0], dtype=torch.float64)
     K = intrinsics(30, 40)[None]
     single = rasterize(verts, t.faces, K, (30, 40))
     double = rasterize(verts, t.faces, K, (30, 40), DOUBLE)
@@ -79,10 +87,16 @@ def test_gradcheck_double_sided_open_mesh():
     assert base.covered.sum() > 10
 
     v = verts.clone().requires_grad_()
-    assert torch.autograd.gradcheck(lambda x: rasterize(x, faces, K, (10, 12), settings).depth, (v,), eps=1e-6, atol=1e-5)
-    assert torch.autograd.gradcheck(lambda x: silhouette(rasterize(x, faces, K, (10, 12), settings), 0.8), (v,), eps=1e-6, atol=1e-5)
+    assert torch.autograd.gradcheck(
+        lambda x: rasterize(x, faces, K, (10, 12), settings).depth, (v,), eps=1e-6, atol=1e-5
+    )
+    assert torch.autograd.gradcheck(
+        lambda x: silhouette(rasterize(x, faces, K, (10, 12), settings), 0.8), (v,), eps=1e-6, atol=1e-5
+    )
 
 
 def test_finite_difference_of_iou_loss_double_sided():
     verts, faces = open_box(grid=6, angle=0.5, inside_out=True)
-    assert_iou_gradient_matches_finite_differences(verts, faces, intrinsics(40, 56)[None], (40, 56), RasterSettings(sigma=1.0, double_sided=True))
+    assert_iou_gradient_matches_finite_differences(
+        verts, faces, intrinsics(40, 56)[None], (40, 56), RasterSettings(sigma=1.0, double_sided=True)
+    )

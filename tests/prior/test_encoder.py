@@ -11,8 +11,15 @@ def torchvision_resnet18_keys() -> dict:
     keys = {"conv1.weight": (64, 3, 7, 7)}
 
     def bn(prefix, width):
-        keys.update({f"{prefix}.weight": (width,), f"{prefix}.bias": (width,), f"{prefix}.running_mean": (width,),
-                     f"{prefix}.running_var": (width,), f"{prefix}.num_batches_tracked": ()})
+        keys.update(
+            {
+                f"{prefix}.weight": (width,),
+                f"{prefix}.bias": (width,),
+                f"{prefix}.running_mean": (width,),
+                f"{prefix}.running_var": (width,),
+                f"{prefix}.num_batches_tracked": (),
+            }
+        )
 
     bn("bn1", 64)
     cin = 64

@@ -32,9 +32,16 @@ def test_export_loads_back_with_vertices_faces_and_texture(decoded, tmp_path, su
     assert len(loaded.faces) == 3072
     # Every template vertex is there (once per tile it belongs to), in the y-up frame.
     expected = cars.verts[1].double().numpy() * np.array([1.0, -1.0, -1.0])
-    assert np.allclose(np.sort(np.unique(np.round(loaded.vertices, 5), axis=0), axis=0)[[0, -1]],
-                       np.sort(np.unique(np.round(expected, 5), axis=0), axis=0)[[0, -1]], atol=1e-4)
-    image = loaded.visual.material.image if hasattr(loaded.visual.material, "image") else loaded.visual.material.baseColorTexture
+    assert np.allclose(
+        np.sort(np.unique(np.round(loaded.vertices, 5), axis=0), axis=0)[[0, -1]],
+        np.sort(np.unique(np.round(expected, 5), axis=0), axis=0)[[0, -1]],
+        atol=1e-4,
+    )
+    image = (
+        loaded.visual.material.image
+        if hasattr(loaded.visual.material, "image")
+        else loaded.visual.material.baseColorTexture
+    )
     assert image is not None and image.size == (48, 32)
     if suffix == ".obj":
         assert (tmp_path / "car.mtl").is_file()

@@ -55,12 +55,15 @@ def test_uv_layout_is_per_tile_and_in_range():
     assert torch.allclose(t.face_uvs[t.face_tiles == 1][..., 0], t.verts[corners][..., 1] + 0.5)
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"grid_size": 1}, "grid_size"),
-    ({"grid_size": 2.5}, "grid_size"),
-    ({"texture_size": 0}, "texture_size"),
-    ({"half_size": -1.0}, "half_size"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"grid_size": 1}, "grid_size"),
+        ({"grid_size": 2.5}, "grid_size"),
+        ({"texture_size": 0}, "texture_size"),
+        ({"half_size": -1.0}, "half_size"),
+    ],
+)
 def test_bad_parameters_raise(kwargs, match):
     with pytest.raises(ValueError, match=match):
         cube_template(**kwargs)

@@ -29,7 +29,9 @@ def posed_mesh(generator, grid=4, deform=0.0, dtype=torch.float64, distance=4.0)
 
 
 def intrinsics(height, width, dtype=torch.float64):
-    return torch.tensor([[0.9 * width, 0, (width - 1) / 2 + 1.3], [0, 1.1 * width, (height - 1) / 2 - 0.7], [0, 0, 1]], dtype=dtype)
+    return torch.tensor(
+        [[0.9 * width, 0, (width - 1) / 2 + 1.3], [0, 1.1 * width, (height - 1) / 2 - 0.7], [0, 0, 1]], dtype=dtype
+    )
 
 
 @pytest.mark.parametrize("grid, deform", [(17, 0.0), (17, 0.3), (9, 0.5)])
@@ -41,7 +43,9 @@ def test_matches_pyrender_osmesa(generator, grid, deform):
     with OffscreenRenderer((height, width)) as renderer:
         for _ in range(3):
             verts, faces = posed_mesh(generator, grid, deform)
-            theirs = renderer.render_mesh(verts.numpy(), faces.numpy(), K.numpy(), depth_only=True, double_sided=False).depth
+            theirs = renderer.render_mesh(
+                verts.numpy(), faces.numpy(), K.numpy(), depth_only=True, double_sided=False
+            ).depth
             fragments = rasterize(verts[None], faces, K[None], (height, width))
             ours = fragments.covered[0].numpy()
             seen = theirs > 0
@@ -95,7 +99,12 @@ def test_faces_larger_than_any_tile_match_the_reference(generator):
 def _small_scene(generator):
     verts, faces = posed_mesh(generator, grid=2, deform=0.1, distance=3.0)
     height, width = 14, 18
-    return verts[None], faces, intrinsics(height, width)[None] * torch.tensor([0.5, 0.5, 1.0], dtype=torch.float64)[:, None], (height, width)
+    return (
+        verts[None],
+        faces,
+        intrinsics(height, width)[None] * torch.tensor([0.5, 0.5, 1.0], dtype=torch.float64)[:, None],
+        (height, width),
+    )
 
 
 def test_gradcheck_depth_and_silhouette(generator):
@@ -158,8 +167,12 @@ def assert_iou_gradient_matches_finite_differences(verts, faces, K, size, settin
 
 def test_finite_difference_of_iou_loss_matches_autograd(generator):
     t = cube_template(grid_size=6)
-    verts = (t.verts.double() * torch.tensor([1.2, 0.8, 1.6], dtype=torch.float64))[None] @ rotation_y(0.5).T + torch.tensor([0.0, 0.0, 5.0], dtype=torch.float64)
-    assert_iou_gradient_matches_finite_differences(verts, t.faces, intrinsics(40, 56)[None], (40, 56), RasterSettings(sigma=1.0))
+    verts = (t.verts.double() * torch.tensor([1.2, 0.8, 1.6], dtype=torch.float64))[None] @ rotation_y(
+        0.5
+    ).T + torch.tensor([0.0, 0.0, 5.0], dtype=torch.float64)
+    assert_iou_gradient_matches_finite_differences(
+        verts, t.faces, intrinsics(40, 56)[None], (40, 56), RasterSettings(sigma=1.0)
+    )
 
 
 def test_recovers_translation_and_scale_from_silhouette_and_depth():
@@ -200,7 +213,13 @@ def test_near_plane_culls_whole_faces(generator):
 def test_empty_image_is_background():
     t = cube_template(grid_size=2)
     K = intrinsics(8, 8)[None]
-    fragments = rasterize(t.verts.double()[None] + torch.tensor([50.0, 0.0, 5.0], dtype=torch.float64), t.faces, K, (8, 8), RasterSettings(background_depth=-1.0))
+    fragments = rasterize(
+        t.verts.double()[None] + torch.tensor([50.0, 0.0, 5.0], dtype=torch.float64),
+        t.faces,
+        K,
+        (8, 8),
+        RasterSettings(background_depth=-1.0),
+    )
     assert fragments.face_index.shape == (1, 8, 8) and bool((fragments.face_index == -1).all())
     assert bool((fragments.depth == -1).all())
     assert fragments.bary.shape == (1, 8, 8, 3)
@@ -218,17 +237,56 @@ def test_face_neighbours_of_the_template():
             assert edge <= set(faces[g].tolist()) and g != f
 
 
-@pytest.mark.parametrize("verts, faces, K, size, match", [
-    (torch.zeros(2, 5), torch.zeros(1, 3, dtype=torch.long), torch.eye(3)[None], (4, 4), r"verts must be \(B, V, 3\), got \(2, 5\)"),
-    (torch.full((1, 3, 3), float("nan")), torch.zeros(1, 3, dtype=torch.long), torch.eye(3)[None], (4, 4), "verts must be finite"),
-    (torch.ones(1, 3, 3), torch.tensor([[0, 1, 3]]), torch.eye(3)[None], (4, 4), r"faces must index vertices in \[0, 2\]"),
-    (torch.ones(1, 3, 3), torch.tensor([[0.0, 1, 2]]), torch.eye(3)[None], (4, 4), "faces must be an integer tensor"),
-    (torch.ones(0, 3, 3), torch.tensor([[0, 1, 2]]), torch.eye(3)[None][:0], (4, 4), "empty batch"),
-    (torch.ones(1, 3, 3), torch.tensor([[0, 1, 2]]), torch.zeros(1, 3, 3), (4, 4), "K must have last row"),
-    (torch.ones(1, 3, 3), torch.tensor([[0, 1, 2]]), torch.diag(torch.tensor([1.0, 0.0, 1.0]))[None], (4, 4), "K must be invertible"),
-    (torch.ones(1, 3, 3), torch.tensor([[0, 1, 2]]), torch.eye(3)[None].repeat(2, 1, 1), (4, 4), r"K must be \(B, 3, 3\) with B=1"),
-    (torch.ones(1, 3, 3), torch.tensor([[0, 1, 2]]), torch.eye(3)[None], (0, 4), "image_size"),
-])
+@pytest.mark.parametrize(
+    "verts, faces, K, size, match",
+    [
+        (
+            torch.zeros(2, 5),
+            torch.zeros(1, 3, dtype=torch.long),
+            torch.eye(3)[None],
+            (4, 4),
+            r"verts must be \(B, V, 3\), got \(2, 5\)",
+        ),
+        (
+            torch.full((1, 3, 3), float("nan")),
+            torch.zeros(1, 3, dtype=torch.long),
+            torch.eye(3)[None],
+            (4, 4),
+            "verts must be finite",
+        ),
+        (
+            torch.ones(1, 3, 3),
+            torch.tensor([[0, 1, 3]]),
+            torch.eye(3)[None],
+            (4, 4),
+            r"faces must index vertices in \[0, 2\]",
+        ),
+        (
+            torch.ones(1, 3, 3),
+            torch.tensor([[0.0, 1, 2]]),
+            torch.eye(3)[None],
+            (4, 4),
+            "faces must be an integer tensor",
+        ),
+        (torch.ones(0, 3, 3), torch.tensor([[0, 1, 2]]), torch.eye(3)[None][:0], (4, 4), "empty batch"),
+        (torch.ones(1, 3, 3), torch.tensor([[0, 1, 2]]), torch.zeros(1, 3, 3), (4, 4), "K must have last row"),
+        (
+            torch.ones(1, 3, 3),
+            torch.tensor([[0, 1, 2]]),
+            torch.diag(torch.tensor([1.0, 0.0, 1.0]))[None],
+            (4, 4),
+            "K must be invertible",
+        ),
+        (
+            torch.ones(1, 3, 3),
+            torch.tensor([[0, 1, 2]]),
+            torch.eye(3)[None].repeat(2, 1, 1),
+            (4, 4),
+            r"K must be \(B, 3, 3\) with B=1",
+        ),
+        (torch.ones(1, 3, 3), torch.tensor([[0, 1, 2]]), torch.eye(3)[None], (0, 4), "image_size"),
+    ],
+)
 def test_bad_input_raises(verts, faces, K, size, match):
     with pytest.raises(ValueError, match=match):
         rasterize(verts, faces, K, size)
@@ -238,9 +296,11 @@ def test_a_face_seen_edge_on_keeps_every_gradient_finite():
     """A triangle in a plane through the camera centre projects to a line; rounding let one pass
     the candidates' area test with zero area in the weight planes, whose inf then turned the
     whole batch's backward into NaN (found fitting a synth-kitti frame)."""
-    edge_on = [[0.7515179514884949, 0.16515882313251495, 10.010285377502441],
-               [-0.3371313810348511, -0.0722365602850914, 10.017477989196777],
-               [-0.041066743433475494, -0.00818624161183834, 6.018171787261963]]
+    edge_on = [
+        [0.7515179514884949, 0.16515882313251495, 10.010285377502441],
+        [-0.3371313810348511, -0.0722365602850914, 10.017477989196777],
+        [-0.041066743433475494, -0.00818624161183834, 6.018171787261963],
+    ]
     visible = [[-1.0, -1.0, 9.0], [1.0, -1.0, 9.0], [0.0, 1.0, 9.0]]
     verts = torch.tensor([edge_on + visible], requires_grad=True)
     faces = torch.tensor([[0, 1, 2], [3, 5, 4]])

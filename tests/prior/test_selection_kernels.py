@@ -1,4 +1,5 @@
 """The compiled selection step (numba) against the vectorised PyTorch one: equal fragments."""
+
 import dataclasses
 import math
 
@@ -20,8 +21,10 @@ def _scene(generator, batch, grid, distances):
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-@pytest.mark.parametrize("size, sigma, double_sided", [((32, 32), 0.5, False), ((20, 44), 1.5, False), ((48, 64), 0.7, True),
-                                                       ((16, 16), 0.5, True)])
+@pytest.mark.parametrize(
+    "size, sigma, double_sided",
+    [((32, 32), 0.5, False), ((20, 44), 1.5, False), ((48, 64), 0.7, True), ((16, 16), 0.5, True)],
+)
 def test_numba_selection_gives_the_torch_fragments_and_gradients(generator, dtype, size, sigma, double_sided):
     # Distances from 1 m (big faces, every tile shape and the pair path) to 30 m (sub-pixel
     # faces), one mesh crossing the near plane and one off-screen.
@@ -36,13 +39,20 @@ def test_numba_selection_gives_the_torch_fragments_and_gradients(generator, dtyp
         settings = RasterSettings(sigma=sigma, double_sided=double_sided, selection=selection)
         fragments = rasterize(leaf, faces, K, size, settings)
         finite = torch.isfinite(fragments.signed_distance)
-        loss = (fragments.depth.sum() + fragments.bary.square().sum() + torch.where(finite, fragments.signed_distance, 0).sum())
+        loss = (
+            fragments.depth.sum()
+            + fragments.bary.square().sum()
+            + torch.where(finite, fragments.signed_distance, 0).sum()
+        )
         results[selection] = (_fields(fragments), torch.autograd.grad(loss, leaf)[0])
     (ours, our_grad), (theirs, their_grad) = results["numba"], results["torch"]
     for name in ours:
         assert torch.equal(ours[name], theirs[name]), name
     assert torch.equal(our_grad, their_grad)
-    assert int(ours["covered"].sum()) > 100 and int(torch.isfinite(ours["signed_distance"]).sum()) > int(ours["covered"].sum()) // 10
+    assert (
+        int(ours["covered"].sum()) > 100
+        and int(torch.isfinite(ours["signed_distance"]).sum()) > int(ours["covered"].sum()) // 10
+    )
 
 
 def test_numba_selection_without_blur_and_with_nothing_on_screen():
@@ -54,7 +64,13 @@ def test_numba_selection_without_blur_and_with_nothing_on_screen():
     assert torch.equal(hard.covered, reference.covered) and torch.equal(hard.depth, reference.depth)
     assert int(hard.covered.sum()) > 30
     assert bool(torch.isinf(hard.signed_distance).all())
-    away = rasterize(verts + torch.tensor([50.0, 0.0, 0.0], dtype=torch.float64), t.faces, K, (24, 24), RasterSettings(selection="numba"))
+    away = rasterize(
+        verts + torch.tensor([50.0, 0.0, 0.0], dtype=torch.float64),
+        t.faces,
+        K,
+        (24, 24),
+        RasterSettings(selection="numba"),
+    )
     assert not bool(away.covered.any()) and bool((away.face_index == -1).all())
     assert math.isinf(float(away.signed_distance.max()))
 

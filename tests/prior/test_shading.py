@@ -29,8 +29,12 @@ def reference_bilinear(textures, uv, tile, texture_index):
                 x1, y1 = min(x0 + 1, size - 1), min(y0 + 1, size - 1)
                 fx, fy = u - x0, v - y0
                 img = textures[texture_index[b], tile[b, i, j]]
-                out[b, i, j] = (img[y0, x0] * (1 - fx) * (1 - fy) + img[y0, x1] * fx * (1 - fy)
-                                + img[y1, x0] * (1 - fx) * fy + img[y1, x1] * fx * fy)
+                out[b, i, j] = (
+                    img[y0, x0] * (1 - fx) * (1 - fy)
+                    + img[y0, x1] * fx * (1 - fy)
+                    + img[y1, x0] * (1 - fx) * fy
+                    + img[y1, x1] * fx * fy
+                )
     return out
 
 
@@ -50,10 +54,18 @@ def test_sample_texture_matches_loop_reference_forward_and_backward(generator):
         assert torch.allclose(a, b)
 
 
-@pytest.mark.parametrize("index, threads, groups", [
-    ([0, 0, 1, 1], 2, 2), ([0, 1, 2, 3], 2, 2), ([0, 1, 0, 1], 2, 1), ([1, 1, 0, 0], 2, 1),
-    ([0, 0, 1, 1], 1, 1), ([0, 1, 2, 3], 4, 4), ([0, 0, 0, 0], 2, 1),
-])
+@pytest.mark.parametrize(
+    "index, threads, groups",
+    [
+        ([0, 0, 1, 1], 2, 2),
+        ([0, 1, 2, 3], 2, 2),
+        ([0, 1, 0, 1], 2, 1),
+        ([1, 1, 0, 0], 2, 1),
+        ([0, 0, 1, 1], 1, 1),
+        ([0, 1, 2, 3], 4, 4),
+        ([0, 0, 0, 0], 2, 1),
+    ],
+)
 def test_texture_groups_split_only_ordered_disjoint_blocks(index, threads, groups):
     from prior.render.shading import _texture_groups
 
@@ -118,8 +130,17 @@ def test_render_mesh_textured_and_vertex_coloured():
     t, verts, K, _ = _fragments(batch=2, grid=4)
     textures = torch.zeros(1, 6, 8, 8, 3, dtype=torch.float64)
     textures[..., 0] = 1.0
-    out = render_mesh(verts, t.faces, K, (16, 20), textures=textures, face_uvs=t.face_uvs, face_tiles=t.face_tiles,
-                      texture_index=torch.tensor([0, 0]), background=torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+    out = render_mesh(
+        verts,
+        t.faces,
+        K,
+        (16, 20),
+        textures=textures,
+        face_uvs=t.face_uvs,
+        face_tiles=t.face_tiles,
+        texture_index=torch.tensor([0, 0]),
+        background=torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64),
+    )
     assert out.rgb.shape == (2, 16, 20, 3) and out.alpha.shape == (2, 16, 20) and out.depth.shape == (2, 16, 20)
     assert torch.allclose(out.rgb[..., 0], out.alpha)  # red texture over blue background
     assert torch.allclose(out.rgb[..., 2], 1 - out.alpha)
@@ -140,21 +161,47 @@ def test_render_gradients_reach_vertices_and_textures(generator):
 
 def test_silhouette_and_composite():
     fragments = Fragments(
-        face_index=torch.zeros(1, 1, 3, dtype=torch.long), bary=torch.zeros(1, 1, 3, 3), depth=torch.zeros(1, 1, 3),
-        covered=torch.tensor([[[True, False, True]]]), signed_distance=torch.tensor([[[0.0, -math.inf, math.inf]]]),
+        face_index=torch.zeros(1, 1, 3, dtype=torch.long),
+        bary=torch.zeros(1, 1, 3, 3),
+        depth=torch.zeros(1, 1, 3),
+        covered=torch.tensor([[[True, False, True]]]),
+        signed_distance=torch.tensor([[[0.0, -math.inf, math.inf]]]),
     )
     assert torch.allclose(silhouette(fragments, 0.5), torch.tensor([[[0.5, 0.0, 1.0]]]))
     colours = torch.ones(1, 1, 3, 3)
-    assert torch.allclose(composite(colours, torch.tensor([[[0.5, 0.0, 1.0]]]), 0.2)[0, 0, :, 0], torch.tensor([0.6, 0.2, 1.0]))
+    assert torch.allclose(
+        composite(colours, torch.tensor([[[0.5, 0.0, 1.0]]]), 0.2)[0, 0, :, 0], torch.tensor([0.6, 0.2, 1.0])
+    )
 
 
-@pytest.mark.parametrize("call, match", [
-    (lambda: sample_texture(torch.zeros(1, 6, 4, 4, 3), torch.zeros(2, 3, 3, 2), torch.zeros(2, 3, 3, dtype=torch.long)), r"textures must be \(2, tiles, T, T, C\)"),
-    (lambda: sample_texture(torch.zeros(1, 6, 4, 4, 3), torch.zeros(1, 3, 3), torch.zeros(1, 3, 3, dtype=torch.long)), r"uv must be \(B, H, W, 2\)"),
-    (lambda: sample_texture(torch.zeros(1, 6, 4, 4, 3), torch.zeros(1, 3, 3, 2), torch.zeros(1, 3, 3, dtype=torch.long), torch.tensor([3])), "texture_index must be in"),
-    (lambda: silhouette(None, 0.0), "sigma must be positive"),
-    (lambda: interpolate(torch.zeros(5, 3), _fragments()[3]), r"attributes must be \(1, F, 3, C\)"),
-])
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        (
+            lambda: sample_texture(
+                torch.zeros(1, 6, 4, 4, 3), torch.zeros(2, 3, 3, 2), torch.zeros(2, 3, 3, dtype=torch.long)
+            ),
+            r"textures must be \(2, tiles, T, T, C\)",
+        ),
+        (
+            lambda: sample_texture(
+                torch.zeros(1, 6, 4, 4, 3), torch.zeros(1, 3, 3), torch.zeros(1, 3, 3, dtype=torch.long)
+            ),
+            r"uv must be \(B, H, W, 2\)",
+        ),
+        (
+            lambda: sample_texture(
+                torch.zeros(1, 6, 4, 4, 3),
+                torch.zeros(1, 3, 3, 2),
+                torch.zeros(1, 3, 3, dtype=torch.long),
+                torch.tensor([3]),
+            ),
+            "texture_index must be in",
+        ),
+        (lambda: silhouette(None, 0.0), "sigma must be positive"),
+        (lambda: interpolate(torch.zeros(5, 3), _fragments()[3]), r"attributes must be \(1, F, 3, C\)"),
+    ],
+)
 def test_shading_bad_input(call, match):
     with pytest.raises(ValueError, match=match):
         call()
@@ -173,6 +220,8 @@ def test_render_mesh_with_no_faces_returns_empty_buffers():
 
     verts = torch.rand(2, 4, 3) + torch.tensor([0.0, 0.0, 2.0])
     K = torch.tensor([[50.0, 0, 8], [0, 50.0, 8], [0, 0, 1]]).expand(2, 3, 3)
-    out = render_mesh(verts, torch.zeros(0, 3, dtype=torch.long), K, (16, 16), vertex_colors=torch.ones(2, 4, 3), background=0.5)
+    out = render_mesh(
+        verts, torch.zeros(0, 3, dtype=torch.long), K, (16, 16), vertex_colors=torch.ones(2, 4, 3), background=0.5
+    )
     assert out.rgb.shape == (2, 16, 16, 3) and torch.all(out.rgb == 0.5)
     assert torch.all(out.alpha == 0) and torch.all(out.depth == 0)

@@ -11,17 +11,38 @@ import torch
 import yaml
 
 from prior.encoder import Codes
-from prior.train import TrainConfig, TrainingError, draw_batch, latent_match_loss, learning_rate_at, load_config, table_codes, train
+from prior.train import (
+    TrainConfig,
+    TrainingError,
+    draw_batch,
+    latent_match_loss,
+    learning_rate_at,
+    load_config,
+    table_codes,
+    train,
+)
 from prior.views import ViewsError, list_view_files, load_views, split_models
 from prior.weights import load_decoder
 
 from .fake_views import write_fake_views
 
 ROOT = Path(__file__).resolve().parents[2]
-TINY = {"decoder": {"grid_size": 5, "texture_size": 8, "texture_widths": [4, 4], "shape_widths": [16]},
-        "image_size": 16, "batch_models": 4, "views_per_model": 2, "max_steps": 8, "silhouette_scales": [1, 2],
-        "held_out_fraction": 0.3, "log_every": 2, "eval_every": 4, "eval_models": 4, "checkpoint_every": 2, "sphere_samples": 8,
-        "decay_steps": 0, "free_latent_steps": 0}
+TINY = {
+    "decoder": {"grid_size": 5, "texture_size": 8, "texture_widths": [4, 4], "shape_widths": [16]},
+    "image_size": 16,
+    "batch_models": 4,
+    "views_per_model": 2,
+    "max_steps": 8,
+    "silhouette_scales": [1, 2],
+    "held_out_fraction": 0.3,
+    "log_every": 2,
+    "eval_every": 4,
+    "eval_models": 4,
+    "checkpoint_every": 2,
+    "sphere_samples": 8,
+    "decay_steps": 0,
+    "free_latent_steps": 0,
+}
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +61,10 @@ def test_bundled_configs_load_strictly(tmp_path):
     assert cpu == TrainConfig() == load_config()  # the base config documents the defaults
     assert cpu.decoder.texture_size == 16 and paper.decoder.texture_size == 128
     assert paper.decoder.latent_size == cpu.decoder.latent_size  # a partial decoder block keeps the other keys
-    assert load_config(None, {"decoder": {"texture_size": 32, "texture_widths": [32, 32, 16, 8]}}).decoder.texture_size == 32
+    assert (
+        load_config(None, {"decoder": {"texture_size": 32, "texture_widths": [32, 32, 16, 8]}}).decoder.texture_size
+        == 32
+    )
     bad = tmp_path / "bad.yaml"
     bad.write_text("image_size: 64\nimage_sise: 32\n")
     with pytest.raises(ValueError, match="bad.yaml: unknown key 'image_sise'"):
@@ -102,7 +126,14 @@ def test_training_lowers_the_loss_and_writes_everything(views_dir, tmp_path):
     losses = [float(line.split()[3]) for line in log if line.startswith("step") and " total " in line]
     assert losses[-1] < losses[0]
     assert result["step"] == 30 and 0 < result["iou"] <= 1
-    assert {p.name for p in tmp_path.iterdir()} >= {"checkpoint.pt", "decoder.safetensors", "decoder.json", "split.json", "train.log", "tensorboard"}
+    assert {p.name for p in tmp_path.iterdir()} >= {
+        "checkpoint.pt",
+        "decoder.safetensors",
+        "decoder.json",
+        "split.json",
+        "train.log",
+        "tensorboard",
+    }
     decoder = load_decoder(tmp_path / "decoder.safetensors")
     assert decoder.info["step"] == 30
     with pytest.raises(TrainingError, match="holds a checkpoint already; pass --resume"):
@@ -119,16 +150,38 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(views_dir, tmp_path, 
 
     def poisoned(*args, **kwargs):
         losses = real(*args, **kwargs)
-        return module.StepLosses(losses.total * float("nan"), losses.silhouette, losses.colour, losses.smoothness, losses.normal, losses.sphere)
+        return module.StepLosses(
+            losses.total * float("nan"),
+            losses.silhouette,
+            losses.colour,
+            losses.smoothness,
+            losses.normal,
+            losses.sphere,
+        )
 
     monkeypatch.setattr(module, "compute_losses", poisoned)
-    with pytest.raises(TrainingError, match=r"loss is not finite at step 4; stopping \(the last good checkpoint .*checkpoint.pt is kept\)"):
+    with pytest.raises(
+        TrainingError,
+        match=r"loss is not finite at step 4; stopping \(the last good checkpoint .*checkpoint.pt is kept\)",
+    ):
         train(config, [views_dir], tmp_path, resume=True, progress=False)
     assert (tmp_path / "checkpoint.pt").read_bytes() == good
 
 
 def _command(config: Path, views: Path, out: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "prior.train", "--config", str(config), "--data", str(views), "--out", str(out), "--no-progress", *extra]
+    return [
+        sys.executable,
+        "-m",
+        "prior.train_cli",
+        "--config",
+        str(config),
+        "--data",
+        str(views),
+        "--out",
+        str(out),
+        "--no-progress",
+        *extra,
+    ]
 
 
 def _env() -> dict:
@@ -139,7 +192,9 @@ def test_kill_9_and_resume_equals_an_uninterrupted_run(views_dir, tmp_path):
     config = write_config(tmp_path / "c.yaml", max_steps=12, checkpoint_every=1, eval_every=100)
     straight, killed = tmp_path / "straight", tmp_path / "killed"
     subprocess.run(_command(config, views_dir, straight), check=True, env=_env(), cwd=ROOT, capture_output=True)
-    process = subprocess.Popen(_command(config, views_dir, killed), env=_env(), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    process = subprocess.Popen(
+        _command(config, views_dir, killed), env=_env(), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     deadline = time.time() + 120
     while time.time() < deadline:
         log = killed / "train.log"
@@ -150,7 +205,9 @@ def test_kill_9_and_resume_equals_an_uninterrupted_run(views_dir, tmp_path):
     process.wait()
     state = torch.load(killed / "checkpoint.pt", weights_only=True)
     assert 0 < state["step"] < 12  # really interrupted mid-way, with an intact checkpoint
-    done = subprocess.run(_command(config, views_dir, killed, "--resume"), env=_env(), cwd=ROOT, capture_output=True, text=True)
+    done = subprocess.run(
+        _command(config, views_dir, killed, "--resume"), env=_env(), cwd=ROOT, capture_output=True, text=True
+    )
     assert done.returncode == 0, done.stderr
     a = torch.load(straight / "checkpoint.pt", weights_only=True)["model"]
     b = torch.load(killed / "checkpoint.pt", weights_only=True)["model"]
@@ -166,10 +223,19 @@ def test_command_line_errors_are_one_line(views_dir, tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
     cases = [
-        (["--config", str(config), "--data", str(empty), "--out", str(tmp_path / "o1")], f"--data {empty}: no index.json"),
-        (["--config", str(tmp_path / "none.yaml"), "--data", str(views_dir), "--out", str(tmp_path / "o2")], "no such file"),
+        (
+            ["--config", str(config), "--data", str(empty), "--out", str(tmp_path / "o1")],
+            f"--data {empty}: no index.json",
+        ),
+        (
+            ["--config", str(tmp_path / "none.yaml"), "--data", str(views_dir), "--out", str(tmp_path / "o2")],
+            "no such file",
+        ),
         (["--config", str(config), "--data", str(views_dir), "--out", str(config)], "exists and is not a folder"),
-        (["--config", str(config), "--data", str(views_dir), "--out", str(tmp_path / "o3"), "--max-steps", "0"], "--max-steps must be >= 1"),
+        (
+            ["--config", str(config), "--data", str(views_dir), "--out", str(tmp_path / "o3"), "--max-steps", "0"],
+            "--max-steps must be >= 1",
+        ),
     ]
     for argv, message in cases:
         assert main(argv) == 2
@@ -179,8 +245,24 @@ def test_two_process_ddp_ends_with_identical_weights(views_dir, tmp_path):
     # Both phases: the encoder's (DDP) and the free latents' (gradients averaged by hand).
     config = write_config(tmp_path / "c.yaml", max_steps=4, free_latent_steps=2, eval_every=100)
     worker = Path(__file__).with_name("ddp_worker.py")
-    done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29517", str(worker),
-                           str(config), str(views_dir), str(tmp_path / "out")], env=_env(), cwd=ROOT, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node=2",
+            "--master_port=29517",
+            str(worker),
+            str(config),
+            str(views_dir),
+            str(tmp_path / "out"),
+        ],
+        env=_env(),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     a = torch.load(tmp_path / "out" / "rank0.pt", weights_only=True)
     b = torch.load(tmp_path / "out" / "rank1.pt", weights_only=True)
@@ -192,12 +274,16 @@ def test_two_process_ddp_ends_with_identical_weights(views_dir, tmp_path):
 
 
 def test_learning_rate_holds_then_decays_along_a_half_cosine():
-    config = TrainConfig(max_steps=100, decay_steps=40, learning_rate=1e-3, final_learning_rate=1e-4, free_latent_steps=0)
+    config = TrainConfig(
+        max_steps=100, decay_steps=40, learning_rate=1e-3, final_learning_rate=1e-4, free_latent_steps=0
+    )
     rates = [learning_rate_at(s, config) for s in range(101)]
     assert rates[0] == rates[60] == 1e-3
     assert rates[80] == pytest.approx(5.5e-4) and rates[100] == pytest.approx(1e-4)
     assert all(a >= b for a, b in zip(rates, rates[1:]))
-    assert learning_rate_at(50, TrainConfig(max_steps=100, decay_steps=0, free_latent_steps=0, learning_rate=2e-4)) == 2e-4
+    assert (
+        learning_rate_at(50, TrainConfig(max_steps=100, decay_steps=0, free_latent_steps=0, learning_rate=2e-4)) == 2e-4
+    )
     with pytest.raises(ValueError, match=r"decay_steps must be an int in \[0, max_steps = 100\], got 101"):
         TrainConfig(max_steps=100, decay_steps=101)
 
@@ -217,7 +303,9 @@ def test_resume_may_extend_the_run_and_its_schedule_but_nothing_else(views_dir, 
 
 
 def test_free_latent_phase_trains_a_table_and_resumes_exactly(views_dir, tmp_path):
-    config = TrainConfig.from_dict({**TINY, "max_steps": 8, "free_latent_steps": 5, "learning_rate": 0.003, "latent_learning_rate": 0.05})
+    config = TrainConfig.from_dict(
+        {**TINY, "max_steps": 8, "free_latent_steps": 5, "learning_rate": 0.003, "latent_learning_rate": 0.05}
+    )
     straight = train(config, [views_dir], tmp_path / "straight", progress=False)
     assert straight["step"] == 8
     log = (tmp_path / "straight" / "train.log").read_text()
@@ -227,7 +315,11 @@ def test_free_latent_phase_trains_a_table_and_resumes_exactly(views_dir, tmp_pat
     assert state["latents"].shape == (train_models, 2 * config.decoder.latent_size)
     # The rows moved away from the encoder's unit-norm start.
     assert not torch.allclose(state["latents"].norm(dim=1), torch.ones(train_models), atol=1e-4)
-    assert all(" latent_match " in line for line in log.splitlines() if line.startswith(("step 4 total", "step 6 total", "step 8 total")))
+    assert all(
+        " latent_match " in line
+        for line in log.splitlines()
+        if line.startswith(("step 4 total", "step 6 total", "step 8 total"))
+    )
     # Stopped inside the phase and resumed: the same weights and the same table.
     train(config, [views_dir], tmp_path / "split", progress=False, max_steps=5)
     assert "latents" in torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)
@@ -239,7 +331,10 @@ def test_free_latent_phase_trains_a_table_and_resumes_exactly(views_dir, tmp_pat
     # A changed latent rate takes effect on resume inside the phase (not the saved optimiser's).
     faster = TrainConfig.from_dict({**config.to_dict(), "max_steps": 9, "latent_learning_rate": 0.2})
     train(faster, [views_dir], tmp_path / "split", resume=True, progress=False)
-    assert torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)["latent_optimizer"]["param_groups"][0]["lr"] == 0.2
+    assert (
+        torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)["latent_optimizer"]["param_groups"][0]["lr"]
+        == 0.2
+    )
 
 
 def test_free_latent_phase_can_be_added_to_a_finished_run(views_dir, tmp_path):
@@ -265,9 +360,13 @@ def test_table_codes_are_unit_rows_with_a_sparse_gradient_on_the_batch_only():
 
 
 def test_latent_match_loss_is_the_cosine_distance_and_moves_only_the_prediction():
-    target = Codes(shape=torch.tensor([[1.0, 0.0]], requires_grad=True), texture=torch.tensor([[0.0, 1.0]], requires_grad=True))
+    target = Codes(
+        shape=torch.tensor([[1.0, 0.0]], requires_grad=True), texture=torch.tensor([[0.0, 1.0]], requires_grad=True)
+    )
     assert float(latent_match_loss(target, target).detach()) == 0.0
-    predicted = Codes(shape=torch.tensor([[-1.0, 0.0]], requires_grad=True), texture=torch.tensor([[1.0, 0.0]], requires_grad=True))
+    predicted = Codes(
+        shape=torch.tensor([[-1.0, 0.0]], requires_grad=True), texture=torch.tensor([[1.0, 0.0]], requires_grad=True)
+    )
     loss = latent_match_loss(predicted, target)
     assert float(loss.detach()) == pytest.approx(3.0)  # opposite shape (2) + orthogonal texture (1)
     loss.backward()

@@ -55,7 +55,9 @@ def test_other_architecture(tmp_path):
     meta = json.loads((tmp_path / "d.json").read_text())
     meta["config"]["shape_widths"] = [32]
     (tmp_path / "d.json").write_text(json.dumps(meta))
-    with pytest.raises(WeightsError, match=r"tensor shape_net.0.bias is \(16,\), the config.s architecture needs \(32,\)"):
+    with pytest.raises(
+        WeightsError, match=r"tensor shape_net.0.bias is \(16,\), the config.s architecture needs \(32,\)"
+    ):
         load_decoder(path)
 
 
