@@ -62,6 +62,7 @@ demo: setup
 	  echo "  $(OUT)/demo/cars/contact_sheet.png  the procedural cars the frames were made of"
 
 test: setup
+	$(VENV)/bin/ruff check .
 	PYOPENGL_PLATFORM=osmesa $(PY) -m pytest -q -n 2 tests
 
 bench: setup

@@ -289,8 +289,7 @@ def main() -> None:
             print(f"{name:34s} " + " ".join(f"{' / '.join(f'{v:5.1f}' for v in cell):>22s}" for cell in cells))
     print(
         f"\n{'run (cars < 40 m, BEV IoU >= 0.5)':34s} {'matched':>7s} {'AOS@0.7 m':>9s} {'flipped':>7s} "
-        f"{'yaw med':>7s} "
-        + " ".join(f"{d + ' err/r/pin':>22s}" for d in ("h", "w", "l"))
+        f"{'yaw med':>7s} " + " ".join(f"{d + ' err/r/pin':>22s}" for d in ("h", "w", "l"))
     )
     for name, ap in results.items():
         if ap is None:

@@ -48,10 +48,7 @@ def main() -> None:
     print(f"\nEvaluator benchmark: {args.frames} frames, {objects} labelled objects, {detections} detections")
     print(f"{'method':<44}{'seconds':>10}{'vs monodr':>12}")
     print(f"{'monodr eval (numba), 4 metrics x 3 IoU':<44}{ours:>10.2f}{1.0:>11.1f}x")
-    print(
-        f"{f'literal Python devkit (scaled from {len(ids)} frames)':<44}{baseline:>10.1f}"
-        f"{baseline / ours:>11.0f}x"
-    )
+    print(f"{f'literal Python devkit (scaled from {len(ids)} frames)':<44}{baseline:>10.1f}{baseline / ours:>11.0f}x")
     print()
     print(result.table())
 

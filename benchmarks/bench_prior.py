@@ -262,7 +262,7 @@ def overlay_figure(rows: list[tuple[str, dict]], path: Path) -> None:
     plt.close(fig)
 
 
-def main() -> None:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument(
         "--run", type=Path, help="train-prior output folder (checkpoint.pt, split.json) for the quality part"
@@ -285,7 +285,11 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", type=Path)
     parser.add_argument("--figure", type=Path, default=ROOT / "outputs" / "bench" / "prior_latent_fits.png")
-    args = parser.parse_args()
+    return parser
+
+
+def main() -> None:
+    args = _parser().parse_args()
     torch.set_num_threads(args.threads)
     keep_freed_memory()
     repeats = 5 if args.quick else 15

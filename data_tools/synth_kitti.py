@@ -272,16 +272,8 @@ def _object_to_camera(car: _Placed) -> np.ndarray:
     return place @ turn @ lift @ scale @ centre
 
 
-def render_frame(
-    models: list[CarModel],
-    kinds: list[str],
-    rng: np.random.Generator,
-    config: SceneConfig,
-    noise: NoiseConfig,
-    renderer: OffscreenRenderer,
-    solo: OffscreenRenderer,
-) -> Frame:
-    height, width = IMAGE_SIZE
+def _street(rng: np.random.Generator, config: SceneConfig):
+    """The frame's road, kerbs, buildings, camera and sun: (scene, road half-width, lanes a side)."""
     lanes = int(rng.integers(config.lanes_per_side[0], config.lanes_per_side[1] + 1))
     road_half = lanes * rng.uniform(3.2, 3.7) + rng.uniform(1.5, 2.5)
     scene = pyrender.Scene(bg_color=np.zeros(4), ambient_light=np.full(3, rng.uniform(0.7, 1.0)))
@@ -293,6 +285,58 @@ def render_frame(
         rng.uniform(-1.2, -0.4), [1, 0, 0]
     ) @ trimesh.transformations.rotation_matrix(rng.uniform(-1, 1), [0, 1, 0])
     scene.add(pyrender.DirectionalLight(color=np.ones(3), intensity=rng.uniform(2.5, 4.5)), pose=light)
+    return scene, road_half, lanes
+
+
+def _instance_map(renderer: OffscreenRenderer, scene, nodes: list) -> np.ndarray:
+    """(H, W) int32: car i's pixels hold i + 1 (all mesh nodes of car i share it), 0 elsewhere."""
+    flat_nodes = [n for group in nodes for n in group]
+    if not flat_nodes:
+        return np.zeros(IMAGE_SIZE, np.int32)
+    owner = np.concatenate([[i] * len(g) for i, g in enumerate(nodes)]).astype(np.int32)
+    raw = renderer.render_instances(scene, flat_nodes)
+    return np.where(raw > 0, owner[np.maximum(raw - 1, 0)] + 1, 0).astype(np.int32)
+
+
+def _solo_camera(solo: OffscreenRenderer) -> tuple[float, np.ndarray]:
+    """The solo canvas covers twice the image each way, at ``scale`` of its size: (scale, its K)."""
+    height, width = IMAGE_SIZE
+    scale = solo.width / (2 * width)
+    K_solo = np.array(
+        [
+            [_K[0, 0] * scale, 0, (_K[0, 2] + width / 2) * scale + 0.5 * scale - 0.5],
+            [0, _K[1, 1] * scale, (_K[1, 2] + height / 2) * scale + 0.5 * scale - 0.5],
+            [0, 0, 1],
+        ]
+    )
+    return scale, K_solo
+
+
+def _truncation(solo: OffscreenRenderer, solo_scene, scale: float, car, pose) -> tuple[float, float]:
+    """The car drawn alone on the solo canvas: (share of it outside the image, its image-pixel
+    area inside the image as if nothing occluded it, at least 1)."""
+    height, width = IMAGE_SIZE
+    added = [solo_scene.add(pyrender_mesh(m), pose=pose) for m in car.model.meshes]
+    full = solo.render_scene(solo_scene, depth_only=True).depth > 0
+    for node in added:
+        solo_scene.remove_node(node)
+    top, left = int(round(height / 2 * scale)), int(round(width / 2 * scale))
+    inside = full[top : top + int(round(height * scale)), left : left + int(round(width * scale))]
+    full_area, inside_area = max(int(full.sum()), 1), int(inside.sum())
+    return float(np.clip(1 - inside_area / full_area, 0, 1)), max(inside_area / scale**2, 1.0)
+
+
+def render_frame(
+    models: list[CarModel],
+    kinds: list[str],
+    rng: np.random.Generator,
+    config: SceneConfig,
+    noise: NoiseConfig,
+    renderer: OffscreenRenderer,
+    solo: OffscreenRenderer,
+) -> Frame:
+    height, width = IMAGE_SIZE
+    scene, road_half, lanes = _street(rng, config)
     cars = _place_cars(rng, models, kinds, config, road_half, lanes)
     nodes, poses = [], []
     for car in cars:
@@ -304,40 +348,17 @@ def render_frame(
     depth_gt = image.depth
     sky = depth_gt <= 0
     rgb = np.where(sky[..., None], _sky(rng, IMAGE_SIZE), image.rgb)
-    # Instance ids: all mesh nodes of car i share the id i + 1.
-    flat_nodes = [n for group in nodes for n in group]
-    owner = (
-        np.concatenate([[i] * len(g) for i, g in enumerate(nodes)]).astype(np.int32)
-        if flat_nodes
-        else np.zeros(0, np.int32)
-    )
-    raw = renderer.render_instances(scene, flat_nodes) if flat_nodes else np.zeros(IMAGE_SIZE, np.int32)
-    instances = np.where(raw > 0, owner[np.maximum(raw - 1, 0)] + 1 if len(owner) else 0, 0).astype(np.int32)
+    instances = _instance_map(renderer, scene, nodes)
 
     rows = []
     masks, boxes, scores = [], [], []
-    scale = solo.width / (2 * width)  # the solo canvas covers twice the image each way, at half size
-    K_solo = np.array(
-        [
-            [_K[0, 0] * scale, 0, (_K[0, 2] + width / 2) * scale + 0.5 * scale - 0.5],
-            [0, _K[1, 1] * scale, (_K[1, 2] + height / 2) * scale + 0.5 * scale - 0.5],
-            [0, 0, 1],
-        ]
-    )
+    scale, K_solo = _solo_camera(solo)
     solo_scene = pyrender.Scene(bg_color=np.zeros(4))
     solo_scene.add(intrinsics_camera(K_solo, znear=0.3, zfar=400.0), pose=_camera2_pose())
     for i, car in enumerate(cars):
         visible = instances == i + 1
         count = int(visible.sum())
-        added = [solo_scene.add(pyrender_mesh(m), pose=poses[i]) for m in car.model.meshes]
-        full = solo.render_scene(solo_scene, depth_only=True).depth > 0
-        for node in added:
-            solo_scene.remove_node(node)
-        top, left = int(round(height / 2 * scale)), int(round(width / 2 * scale))
-        inside = full[top : top + int(round(height * scale)), left : left + int(round(width * scale))]
-        full_area, inside_area = max(int(full.sum()), 1), int(inside.sum())
-        truncation = float(np.clip(1 - inside_area / full_area, 0, 1))
-        unoccluded = max(inside_area / scale**2, 1.0)
+        truncation, unoccluded = _truncation(solo, solo_scene, scale, car, poses[i])
         fraction = count / unoccluded
         occlusion = 0 if fraction >= 0.95 else (1 if fraction >= 0.5 else 2)
         dont_care = car.location[2] > config.max_distance or count < 25

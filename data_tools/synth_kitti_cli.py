@@ -120,8 +120,7 @@ def claim_output(out: Path) -> None:
     (out / MARKER).write_text("this folder is written by synth-kitti, which cleans it on the next run\n")
 
 
-@command("synth-kitti")
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = CommandParser(
         prog="synth-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -145,15 +144,13 @@ def main(argv: list[str] | None = None) -> int:
         help="imperfection preset: none, default (the default), harsh, or one of the depth-robustness family "
         f"({', '.join(DEPTH_FAMILY)}: other depth error structures at about default's abs-rel, default detector)",
     )
-    args = parser.parse_args(argv)
-    if args.frames < 1:
-        parser.error(f"--frames must be >= 1, got {args.frames}")
-    from .kitti import format_calibration, format_labels
-    from .make_cars import write_car
-    from .noise import abs_rel, noise_from_dict
-    from .offscreen import OffscreenRenderer
-    from .shapenet import CAR_SYNSET, iter_models, list_models
-    from .synth_kitti import CALIBRATION, IMAGE_SIZE, render_frame, scene_from_dict
+    return parser
+
+
+def _read_config(args) -> tuple:
+    """(SceneConfig, NoiseConfig) from --noise and --config, or one-line ``CommandError``."""
+    from .noise import noise_from_dict
+    from .synth_kitti import scene_from_dict
 
     overrides = {}
     if args.config:
@@ -165,10 +162,25 @@ def main(argv: list[str] | None = None) -> int:
         if not isinstance(overrides, dict) or set(overrides) - {"scene", "noise"}:
             raise CommandError(f"--config {args.config}: top-level keys must be 'scene' and 'noise'")
     try:
-        scene_config = scene_from_dict(overrides.get("scene"))
-        noise = noise_from_dict(args.noise, overrides.get("noise"))
+        return scene_from_dict(overrides.get("scene")), noise_from_dict(args.noise, overrides.get("noise"))
     except (TypeError, ValueError) as error:
         raise CommandError(f"--config {args.config}: {error}") from None
+
+
+@command("synth-kitti")
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.frames < 1:
+        parser.error(f"--frames must be >= 1, got {args.frames}")
+    from .kitti import format_calibration, format_labels
+    from .make_cars import write_car
+    from .noise import abs_rel
+    from .offscreen import OffscreenRenderer
+    from .shapenet import CAR_SYNSET, iter_models, list_models
+    from .synth_kitti import CALIBRATION, IMAGE_SIZE, render_frame
+
+    scene_config, noise = _read_config(args)
 
     def usable_models(root: Path) -> list:
         errors: list = []

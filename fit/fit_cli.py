@@ -216,9 +216,8 @@ def viz_done(out: Path, frame_id: str) -> bool:
     return all((out / "viz" / f"{frame_id}{suffix}").is_file() for suffix in (".png", "_bev.png", ".glb"))
 
 
-@command("fit-kitti")
-def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+def _check_arguments(args) -> tuple[int, int]:
+    """Every check that needs no import of torch; returns the shard (index, count)."""
     existing_folder(args.kitti_root, "--kitti-root")
     existing_file(args.split, "--split")
     if not args.detections.exists():
@@ -232,24 +231,24 @@ def main(argv: list[str] | None = None) -> int:
         raise CommandError(f"--max-frames must be >= 1, got {args.max_frames}")
     if args.depth_scale is not None and not args.depth_scale > 0:
         raise CommandError(f"--depth-scale must be a positive number, got {args.depth_scale}")
-    shard_index, shard_count = parse_shard(args.shard)
+    shard = parse_shard(args.shard)
     check_output_folder(args.out, "--out")
-    import torch
-    from tqdm import tqdm
-
-    from data_tools.kitti import KittiFormatError, read_frame_ids
-    from prior import keep_freed_memory
-    from prior.weights import BUNDLED, WeightsError, load_decoder
-
-    from data_tools.config_file import parse_overrides
-
-    from .config import load_fit_config
-    from .fitter import fit_frame
-    from .inputs import DepthSource, FrameError, dropped_detections, load_frame, open_detections
-    from .run_folder import ManifestMismatch, claim, make_manifest, record_error, write_summary
-
     if args.device not in ("cpu", "cuda") and not args.device.startswith("cuda:"):
         raise CommandError(f"--device must be cpu or cuda, got {args.device!r}")
+    return shard
+
+
+def _open_inputs(args):
+    """(config, frame ids, decoder, detections source, depth source), or one-line ``CommandError``."""
+    import torch
+
+    from data_tools.config_file import parse_overrides
+    from data_tools.kitti import KittiFormatError, read_frame_ids
+    from prior.weights import WeightsError, load_decoder
+
+    from .config import load_fit_config
+    from .inputs import DepthSource, open_detections
+
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise CommandError("--device cuda: no CUDA device is available to this torch")
     try:
@@ -268,12 +267,69 @@ def main(argv: list[str] | None = None) -> int:
             f"note: {detections.unmatched} detections name no KITTI frame (e.g. image_id "
             f"{detections.unmatched_example}) and are ignored"
         )
-    manifest = make_manifest(
-        config.to_dict(),
-        args.weights or BUNDLED,
-        _stamps(args),
-        {"categories": list(detections.categories), "depth_kind": depth.kind, "depth_scale": depth.scale},
+    return config, frame_ids, decoder, detections, depth
+
+
+def _fit_one(args, out: Path, frame_id: str, refit: bool, config, decoder, detections, depth) -> None:
+    """Fit (or, when not ``refit``, only redraw) one frame; raises what the frame met."""
+    from .fitter import fit_frame
+    from .inputs import dropped_detections, load_frame
+
+    inputs = load_frame(args.kitti_root, frame_id, detections, depth, config.camera_height)
+    if refit:
+        start = time.perf_counter()
+        fit = fit_frame(inputs, decoder, config, args.device)
+        dropped = dropped_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
+        write_frame(out, fit, time.perf_counter() - start, dropped)
+    else:
+        fit = _redraw(out, frame_id)
+    if args.viz:
+        from .viz import write_visuals
+
+        write_visuals(out / "viz", inputs, fit, decoder, config, args.kitti_root)
+
+
+def _finish(args, out: Path, frame_ids: list[str], failed: int) -> int:
+    """The summary and report over every shard's frames; the exit status."""
+    from .report import build_report
+    from .run_folder import write_summary
+
+    summary = write_summary(out, frame_ids, {"device": args.device, "version": _version()})
+    truth = args.kitti_root / "label_2"
+    print(
+        f"{summary['frames']} of {summary['frames_in_split']} frames fitted in {out} (all shards), "
+        f"{summary['cars']} cars, {summary['seconds_per_frame'] or 0:.1f} s a frame, {summary['failures']} failed; "
+        f"labels in {out / 'data'}"
     )
+    try:
+        print(f"report: {build_report(out, truth if truth.is_dir() else None)}")
+    except Exception as error:  # the labels are written; a report that fails must not hide them
+        print(
+            f"fit-kitti: warning: no report ({type(error).__name__}: {error}); please report it. "
+            f"fit-report {out} retries",
+            file=sys.stderr,
+        )
+    if failed or summary["failures"]:
+        print(f"failed frames are listed in {out / 'errors.jsonl'}", file=sys.stderr)
+        return 1
+    return 0
+
+
+@command("fit-kitti")
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    shard_index, shard_count = _check_arguments(args)
+    from tqdm import tqdm
+
+    from prior import keep_freed_memory
+    from prior.weights import BUNDLED
+
+    from .inputs import FrameError
+    from .run_folder import ManifestMismatch, claim, make_manifest, record_error
+
+    config, frame_ids, decoder, detections, depth = _open_inputs(args)
+    options = {"categories": list(detections.categories), "depth_kind": depth.kind, "depth_scale": depth.scale}
+    manifest = make_manifest(config.to_dict(), args.weights or BUNDLED, _stamps(args), options)
     out = args.out
     try:
         claim(out, manifest, args.overwrite)
@@ -295,20 +351,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     for count, frame_id in enumerate(bar, start=1):
         try:
-            inputs = load_frame(args.kitti_root, frame_id, detections, depth, config.camera_height)
-            if frame_id in to_fit:
-                start = time.perf_counter()
-                fit = fit_frame(inputs, decoder, config, args.device)
-                dropped = dropped_detections(
-                    inputs.detections, inputs.image.shape[:2], config.min_height, config.border
-                )
-                write_frame(out, fit, time.perf_counter() - start, dropped)
-            else:
-                fit = _redraw(out, frame_id)
-            if args.viz:
-                from .viz import write_visuals
-
-                write_visuals(out / "viz", inputs, fit, decoder, config, args.kitti_root)
+            _fit_one(args, out, frame_id, frame_id in to_fit, config, decoder, detections, depth)
         except FrameError as error:
             failed += 1
             record_error(out, frame_id, str(error).splitlines()[0])
@@ -329,27 +372,7 @@ def main(argv: list[str] | None = None) -> int:
         dist.barrier()
         if shard_index != 0:
             return 1 if failed else 0
-    summary = write_summary(out, frame_ids, {"device": args.device, "version": _version()})
-    from .report import build_report
-
-    truth = args.kitti_root / "label_2"
-    print(
-        f"{summary['frames']} of {summary['frames_in_split']} frames fitted in {out} (all shards), {summary['cars']} "
-        "cars, "
-        f"{summary['seconds_per_frame'] or 0:.1f} s a frame, {summary['failures']} failed; labels in {out / 'data'}"
-    )
-    try:
-        print(f"report: {build_report(out, truth if truth.is_dir() else None)}")
-    except Exception as error:  # the labels are written; a report that fails must not hide them
-        print(
-            f"fit-kitti: warning: no report ({type(error).__name__}: {error}); please report it. fit-report {out} "
-            "retries",
-            file=sys.stderr,
-        )
-    if failed or summary["failures"]:
-        print(f"failed frames are listed in {out / 'errors.jsonl'}", file=sys.stderr)
-        return 1
-    return 0
+    return _finish(args, out, frame_ids, failed)
 
 
 if __name__ == "__main__":

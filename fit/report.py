@@ -202,18 +202,22 @@ def _frame_matches(truth, labels):
     return cars - len(pairs), len(labels) - len(pairs), flips, by_fit
 
 
+def _run_files(out: Path) -> tuple[dict, dict, list]:
+    """OUT's summary.json and manifest.json ({} when missing) and errors.jsonl's records."""
+    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
+    manifest = json.loads((out / "manifest.json").read_text()) if (out / "manifest.json").is_file() else {}
+    errors = []
+    if (out / "errors.jsonl").is_file():
+        errors = [json.loads(line) for line in (out / "errors.jsonl").read_text().splitlines() if line.strip()]
+    return summary, manifest, errors
+
+
 def build_report(out: Path, truth_dir: Path | None = None) -> Path:
     """Write ``out/report.html`` (see the module docstring) and return its path."""
     from data_tools.kitti import read_labels
 
     out = Path(out)
-    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
-    manifest = json.loads((out / "manifest.json").read_text()) if (out / "manifest.json").is_file() else {}
-    errors = (
-        [json.loads(line) for line in (out / "errors.jsonl").read_text().splitlines() if line.strip()]
-        if (out / "errors.jsonl").is_file()
-        else []
-    )
+    summary, manifest, errors = _run_files(out)
     frame_ids = sorted(p.stem for p in (out / "frames").glob("*.json") if (out / "data" / f"{p.stem}.txt").is_file())
     records = {f: json.loads((out / "frames" / f"{f}.json").read_text()) for f in frame_ids}
     labels = {f: read_labels(out / "data" / f"{f}.txt") for f in frame_ids}

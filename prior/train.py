@@ -612,15 +612,25 @@ def train(
             _average_over_ranks([b for b in model.buffers() if b.is_floating_point()], world_size)
         if not main_process:
             return
-        payload = {"step": at_step, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                   "rng": torch.get_rng_state(), "config": config.to_dict()}
+        payload = {
+            "step": at_step,
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "rng": torch.get_rng_state(),
+            "config": config.to_dict(),
+        }
         if latents is not None:
             payload["latents"] = latents.table.detach().cpu()
             payload["latent_optimizer"] = latents.optimizer.state_dict()
         atomic_write(checkpoint_path, lambda handle: torch.save(payload, handle))
-        about = {"step": at_step, "train_models": len(train_ids), "held_out_models": len(held_ids),
-                 "data": [str(d) for d in data], "image_size": config.image_size,
-                 "free_latent_steps": config.free_latent_steps}
+        about = {
+            "step": at_step,
+            "train_models": len(train_ids),
+            "held_out_models": len(held_ids),
+            "data": [str(d) for d in data],
+            "image_size": config.image_size,
+            "free_latent_steps": config.free_latent_steps,
+        }
         save_decoder(model.decoder, out / RELEASED, about)
 
     metrics: dict = {}
@@ -631,10 +641,24 @@ def train(
     while step < end:
         if free_from is not None and step >= free_from and latents is None:
             saved = state if state is not None and "latents" in state else None
-            latents = _start_latents(model, train_views, config, device, saved,
-                                     lambda message: run_log.say(f"step {step}: {message}"))
-        batch, losses, match = _training_step(model, wrapped, optimizer, latents, train_views, config, step, rank,
-                                              world_size, device, edges, pairs, checkpoint_path)
+            latents = _start_latents(
+                model, train_views, config, device, saved, lambda message: run_log.say(f"step {step}: {message}")
+            )
+        batch, losses, match = _training_step(
+            model,
+            wrapped,
+            optimizer,
+            latents,
+            train_views,
+            config,
+            step,
+            rank,
+            world_size,
+            device,
+            edges,
+            pairs,
+            checkpoint_path,
+        )
         step += 1
         images_done += batch.images.shape[0] * world_size
         bar.update(1)
@@ -655,8 +679,21 @@ def train(
     return {"step": step, **metrics}
 
 
-def _training_step(model, wrapped, optimizer, latents, train_views, config: TrainConfig, step: int, rank: int,
-                   world_size: int, device: str, edges, pairs, checkpoint_path: Path):
+def _training_step(
+    model,
+    wrapped,
+    optimizer,
+    latents,
+    train_views,
+    config: TrainConfig,
+    step: int,
+    rank: int,
+    world_size: int,
+    device: str,
+    edges,
+    pairs,
+    checkpoint_path: Path,
+):
     """One optimiser step on this rank's share of step ``step``'s batch; returns (batch, losses,
     latent-match loss or None). Through the encoder while ``latents`` is None, else from the
     free-latent table (outside DDP: the gradients are averaged over ranks by hand)."""
@@ -672,8 +709,11 @@ def _training_step(model, wrapped, optimizer, latents, train_views, config: Trai
     losses = compute_losses(codes, decoded, model.decoder, batch, config, edges, pairs, generator)
     total = losses.total if match is None else losses.total + config.latent_match_weight * match
     if not bool(torch.isfinite(total)):
-        kept = (f"the last good checkpoint {checkpoint_path} is kept" if checkpoint_path.is_file()
-                else "no checkpoint was written yet")
+        kept = (
+            f"the last good checkpoint {checkpoint_path} is kept"
+            if checkpoint_path.is_file()
+            else "no checkpoint was written yet"
+        )
         raise TrainingError(f"loss is not finite at step {step}; stopping ({kept})")
     optimizer.zero_grad(set_to_none=True)
     if latents is not None:
@@ -698,14 +738,24 @@ def _log_losses(run_log: _RunLog, bar, losses, match, rate: float, learning_rate
     if match is not None:
         values["latent_match"] = float(match.detach())
     bar.set_postfix(loss=f"{values['total']:.4f}", img_s=f"{rate:.1f}")
-    run_log.say(f"step {step} " + " ".join(f"{k} {v:.5f}" for k, v in values.items())
-                + f" images/s {rate:.2f} lr {learning_rate:.3g}")
-    run_log.scalars({**{f"loss/{k}": v for k, v in values.items()}, "speed/images_per_second": rate,
-                     "learning_rate": learning_rate}, step)
+    run_log.say(
+        f"step {step} "
+        + " ".join(f"{k} {v:.5f}" for k, v in values.items())
+        + f" images/s {rate:.2f} lr {learning_rate:.3g}"
+    )
+    run_log.scalars(
+        {
+            **{f"loss/{k}": v for k, v in values.items()},
+            "speed/images_per_second": rate,
+            "learning_rate": learning_rate,
+        },
+        step,
+    )
 
 
-def _log_held_out(run_log: _RunLog, metrics: dict, model, held_views, config: TrainConfig, device: str,
-                  step: int) -> None:
+def _log_held_out(
+    run_log: _RunLog, metrics: dict, model, held_views, config: TrainConfig, device: str, step: int
+) -> None:
     run_log.say(f"step {step} held-out novel-view iou {metrics['iou']:.4f} colour_l1 {metrics['colour_l1']:.4f}")
     run_log.scalars({"held_out/iou": metrics["iou"], "held_out/colour_l1": metrics["colour_l1"]}, step)
     if run_log.writer:

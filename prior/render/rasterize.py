@@ -581,6 +581,18 @@ def _nearest_edges(u, v, front, facing, faces, covered_image, batch: int, height
     return edge_pixel, edge_face_ids.index_select(0, edge), edge_slots.index_select(0, edge)
 
 
+def _check_inputs(verts, faces, K, image_size, settings: RasterSettings) -> tuple[dict, int, int]:
+    """``rasterize``'s argument checks; returns (the bound sizes, H, W)."""
+    sizes = check_mesh(verts, faces)
+    check_intrinsics(K, sizes=sizes)
+    height, width = check_image_size(image_size)
+    if K.dtype != verts.dtype:
+        raise ValueError(f"K must have the dtype of verts ({verts.dtype}), got {K.dtype}")
+    if settings.selection == "numba" and verts.device.type != "cpu":
+        raise ValueError(f"RasterSettings(selection='numba') runs on CPU tensors only, got verts on {verts.device}")
+    return sizes, height, width
+
+
 def rasterize(
     verts: torch.Tensor,
     faces: torch.Tensor,
@@ -596,13 +608,7 @@ def rasterize(
     image_size: (H, W), any aspect ratio.
     Returns ``Fragments`` of (B, H, W) buffers.
     """
-    sizes = check_mesh(verts, faces)
-    check_intrinsics(K, sizes=sizes)
-    height, width = check_image_size(image_size)
-    if K.dtype != verts.dtype:
-        raise ValueError(f"K must have the dtype of verts ({verts.dtype}), got {K.dtype}")
-    if settings.selection == "numba" and verts.device.type != "cpu":
-        raise ValueError(f"RasterSettings(selection='numba') runs on CPU tensors only, got verts on {verts.device}")
+    sizes, height, width = _check_inputs(verts, faces, K, image_size, settings)
     faces = faces.to(device=verts.device, dtype=torch.long)
     batch, num_verts = sizes["B"], sizes["V"]
     num_faces = faces.shape[0]
