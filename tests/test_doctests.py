@@ -10,7 +10,7 @@ import data_tools
 import fit
 import prior
 
-MODULES = sorted(
+MODULES = ["configs"] + sorted(
     info.name
     for package in (prior, fit, data_tools)
     for info in pkgutil.walk_packages(package.__path__, package.__name__ + ".")
