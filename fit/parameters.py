@@ -26,7 +26,6 @@ from dataclasses import dataclass
 import torch
 
 from prior.render.checks import check_tensor
-from prior.render.camera import apply_matrix
 
 
 @dataclass(frozen=True)
@@ -146,7 +145,7 @@ def place_mesh(unit_verts: torch.Tensor, location: torch.Tensor, dims: torch.Ten
         local
         - torch.stack([torch.zeros_like(dims[:, 0]), 0.5 * dims[:, 0], torch.zeros_like(dims[:, 0])], dim=1)[:, None]
     )
-    return apply_matrix(local, rotation_y(ry)) + location[:, None, :]
+    return local @ rotation_y(ry).transpose(1, 2) + location[:, None, :]
 
 
 def box_corners(location: torch.Tensor, dims: torch.Tensor, ry: torch.Tensor) -> torch.Tensor:
@@ -170,5 +169,5 @@ def box_corners(location: torch.Tensor, dims: torch.Tensor, ry: torch.Tensor) ->
 
 def project_points(points: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
     """(B, N, 3) camera-frame points through P (3, 4) -> (B, N, 2) pixels."""
-    homogeneous = apply_matrix(points, P[:, :3]) + P[:, 3]
+    homogeneous = points @ P[:, :3].T + P[:, 3]
     return homogeneous[..., :2] / homogeneous[..., 2:3].clamp(min=1e-6)

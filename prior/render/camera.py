@@ -27,20 +27,6 @@ def check_intrinsics(K: torch.Tensor, name: str = "K", sizes: dict | None = None
     return sizes
 
 
-def apply_matrix(points: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
-    """``points @ matrix^T``: points (B, N, 3) or (N, 3), matrix (B, 3, 3) or (3, 3) -> points' shape.
-
-    Computed as ``(matrix @ points^T)^T``, the same dot products, because CPU BLAS multiplies a
-    3 x 3 by a 3 x N block several times faster than an N x 3 by a 3 x 3 one. The result is a
-    transposed view (not contiguous); elementwise ops and indexing take it as it is.
-
-    >>> R = torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
-    >>> apply_matrix(torch.tensor([[1.0, 2, 3]]), R)
-    tensor([[-2.,  1.,  3.]])
-    """
-    return (matrix @ points.transpose(-1, -2)).transpose(-1, -2)
-
-
 def project(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """Project camera-frame points to pixels.
 
@@ -54,7 +40,7 @@ def project(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """
     sizes = check_tensor(points, "points", ("B", "N", 3), floating=True)
     check_intrinsics(K, sizes=sizes)
-    homogeneous = apply_matrix(points, K)
+    homogeneous = points @ K.transpose(1, 2)
     return homogeneous[..., :2] / homogeneous[..., 2:3]
 
 

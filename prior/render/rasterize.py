@@ -48,7 +48,7 @@ from typing import Sequence
 import torch
 
 from . import selection_kernels
-from .camera import apply_matrix, check_intrinsics
+from .camera import check_intrinsics
 from .checks import check_image_size, check_tensor
 from .selection_kernels import _LOW_BITS, _NO_KEY  # one key format for both selection paths
 
@@ -216,7 +216,7 @@ def _face_neighbours(faces: torch.Tensor) -> torch.Tensor:
 
 def _project(verts: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """(B, V, 3) -> (B, V, 3) of (u, v, z): pixel position and camera depth."""
-    homogeneous = apply_matrix(verts, K)
+    homogeneous = verts @ K.transpose(1, 2)
     uv = homogeneous[..., :2] / homogeneous[..., 2:3]
     return torch.cat([uv, verts[..., 2:3]], dim=-1)
 
