@@ -14,6 +14,7 @@ from pathlib import Path
 
 from data_tools.config_file import load_yaml_config, require_number, strict_from_dict
 
+from .losses import WEIGHTS
 from .parameters import Priors
 
 HYPOTHESES = ("h", "h+15", "h-15", "-h", "random", "h+180")
@@ -35,12 +36,7 @@ CHOICES = {
 }
 NON_NEGATIVE = (
     "learning_rate",
-    "pixel_weight",
-    "box_weight",
-    "mask_weight",
-    "depth_weight",
-    "dimension_weight",
-    "ground_weight",
+    *WEIGHTS,
     "box_margin",
     "crop_margin",
     "min_height",

@@ -1,55 +1,52 @@
 """``fit_frame``: all cars of one frame fitted together by render-and-compare.
 
-Per step (METHOD.md, paper section "Optimisation"):
-1. decode every car's shape and texture latents once (the decoder runs B times a step);
-2. render every rotation hypothesis of every car in one renderer call, without gradients,
-   ordered car by car with equal counts (so texture lookups run in parallel), score them and
-   set each car's angle to its best hypothesis;
-3. render the winners with gradients, compute the losses per car and take one Adam step.
-The cars' variables are independent, so the summed loss gives each car its own gradient.
+Three parts, in order:
 
-Rendering: each car is rendered straight into its crop: the detection box grown by
-``crop_margin`` on every side, resized to ``crop_size``, through ``crop_intrinsics``; P2's
-translation column is applied as a shift of the camera-frame vertices by K^-1 P2[:, 3].
-Observed crops are resampled from the full image (bilinear for colour and the foreground,
-nearest for depth so that invalid pixels stay invalid).
+1. ``observe``: what the frame shows, computed once (a frozen ``Observation``): the usable
+   detections, the road under the cars and each car's depth-map calibration on it, the
+   observed crops at full and at hypothesis scale.
+2. ``init_variables``: each car's optimised variables (``Variables``) and their Adam.
+3. ``FrameFitter.run``: one flat loop a step: decode every car's latents once; on the steps
+   ``scores_hypotheses`` names, render every rotation hypothesis of every car in one renderer
+   call without gradients, score them and turn each car to its best; render the winners with
+   gradients, compute the loss terms (``fit.losses.TERMS``) and take one Adam step. The cars'
+   variables are independent, so the summed loss gives each car its own gradient.
 
-Choices the paper leaves open, written down here: L_p composites the render over the observed
-crop (see ``losses.pixel_loss``); the hypotheses' scores and the final losses use the same loss
-weights; the written 2D box is the box of the projected mesh clipped to the image.
-Initial shape latent: the decoder sees only the latent's direction, and Adam moves every
-coordinate by about ``learning_rate`` a step whatever the gradient's scale, so a latent of norm r
-turns by up to about lr * sqrt(D) / r radians a step. The paper's N(0, 0.01) draw has r ~ 0.03:
-at lr 0.03 the first steps throw the shape across the sphere, and it settles only as Adam's
-steps grow the norm. ``shape_init_norm: 1`` keeps the draw's direction (the same uniform random
-point of the sphere) at norm 1, so the shape moves by at most about 5 degrees a step from where
-it started. On 200 ``synth-kitti`` default frames this turned "optimised shapes" from worse
-than frozen random ones into better (3D AP40@0.7 moderate 17.7 -> 22.4, random 20.3;
-benchmarks/RESULTS.md). The texture latent keeps the paper's draw (unit norm measured no better).
-Beyond the paper, off in its configuration: ``ground_weight`` adds L_g (``losses.ground_loss``),
-which holds each car's bottom on the road plane that ``depth_calibration: road`` also uses
-(level, or fitted to the frame's near road with ``road_plane: fitted``).
+Rendering: each car is rendered straight into its crop (``fit.crops``); P2's translation column
+is applied as a shift of the camera-frame vertices by K^-1 P2[:, 3].
+
+Choices the paper leaves open, fixed here: L_p composites the render over the observed crop
+(``losses.pixel_loss``); hypotheses are scored with the same loss weights as the fit (or the
+image terms only, ``scorer: image``); the written 2D box is the box of the projected mesh
+clipped to the image. ``shape_init_norm`` rescales the initial shape latent: the decoder sees
+only the latent's direction and Adam moves every coordinate by about ``learning_rate`` a step
+whatever the gradient's scale, so a latent of norm r turns by up to about lr * sqrt(D) / r
+radians a step; a start at norm 1 keeps the draw's direction and moves the shape steadily
+(docs/method.md has the measurements). ``ground_weight`` adds L_g, which holds each car's
+bottom on the road plane that ``depth_calibration: road`` also uses.
 """
 
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
 
 from data_tools.kitti import Labels
-from prior import crop_intrinsics, render_mesh
+from prior import render_mesh
 from prior.decoder import Decoder
 from prior.render.mesh_template import cube_template
 from prior.render.rasterize import RasterSettings
 
 from .confidence import confidence, protrusion
 from .config import FitConfig
+from .crops import Crops, make_crops
 from .hypotheses import hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
-from .losses import box_loss, depth_loss, dimension_loss, ground_loss, mask_loss, pixel_loss
+from .losses import TERMS, Comparison, weighted_total
 from .parameters import (
     Boxes3D,
     alpha_to_ry,
@@ -61,10 +58,14 @@ from .parameters import (
 )
 from .road import RoadPlane, fit_road_plane, road_ratios
 
+TIMED = ("decoder", "render", "losses", "scoring", "optimiser")
+
 
 @dataclass(frozen=True)
 class FrameFit:
-    """Result of one frame: KITTI labels (with scores) and a JSON-ready record per car."""
+    """Result of one frame: KITTI labels (with scores), a JSON-ready record per fitted car, and
+    seconds by part (``TIMED`` plus "total"). A frame without usable cars has empty labels and
+    no cars."""
 
     frame_id: str
     labels: Labels
@@ -73,82 +74,184 @@ class FrameFit:
 
 
 @dataclass(frozen=True)
-class Crops:
-    """Per-car observations, (B, Hc, Wc[, 3]) float32, and the crop cameras (B, 3, 3)."""
-
-    boxes: torch.Tensor
-    K: torch.Tensor
-    rgb: torch.Tensor
-    foreground: torch.Tensor
-    depth: torch.Tensor
-
-    @property
-    def size(self) -> tuple[int, int]:
-        return int(self.rgb.shape[1]), int(self.rgb.shape[2])
-
-
-def crop_boxes(boxes: torch.Tensor, margin: float) -> torch.Tensor:
-    """Detection boxes (B, 4) grown by ``margin`` times their size on every side."""
-    size = boxes[:, 2:] - boxes[:, :2]
-    return torch.cat([boxes[:, :2] - margin * size, boxes[:, 2:] + margin * size], dim=1)
-
-
-def sample_crops(image: torch.Tensor, boxes: torch.Tensor, size: tuple[int, int], mode: str) -> torch.Tensor:
-    """Resample ``image (H, W, C)`` inside each of ``boxes (B, 4)`` to (B, Hc, Wc, C); zeros outside.
-
-    Crop pixel (i, j) samples image point u = x1 + (j + 0.5) (x2 - x1) / Wc (the geometry of
-    ``crop_intrinsics``: the box edges are the crop's outer pixel edges).
-    """
-    height, width, channels = image.shape
-    crop_h, crop_w = size
-    j = (torch.arange(crop_w, dtype=boxes.dtype, device=boxes.device) + 0.5) / crop_w
-    i = (torch.arange(crop_h, dtype=boxes.dtype, device=boxes.device) + 0.5) / crop_h
-    u = boxes[:, 0:1] + j[None] * (boxes[:, 2:3] - boxes[:, 0:1])  # (B, Wc)
-    v = boxes[:, 1:2] + i[None] * (boxes[:, 3:4] - boxes[:, 1:2])  # (B, Hc)
-    grid_x = (u + 0.5) / width * 2 - 1
-    grid_y = (v + 0.5) / height * 2 - 1
-    grid = torch.stack([grid_x[:, None, :].expand(-1, crop_h, -1), grid_y[:, :, None].expand(-1, -1, crop_w)], dim=-1)
-    source = image.permute(2, 0, 1)[None].expand(boxes.shape[0], -1, -1, -1)
-    out = torch.nn.functional.grid_sample(source, grid, mode=mode, padding_mode="zeros", align_corners=False)
-    return out.permute(0, 2, 3, 1)
-
-
-def make_crops(
-    inputs: FrameInputs, keep: np.ndarray, config: FitConfig, device: torch.device, scale: float = 1.0
-) -> Crops:
-    """The cars' observed crops at ``crop_size`` times ``scale`` (the same boxes at any scale)."""
-    detections = inputs.detections
-    boxes = torch.tensor(detections.boxes[keep], dtype=torch.float32, device=device)
-    grown = crop_boxes(boxes, config.crop_margin)
-    K = torch.tensor(inputs.calib.P2[:, :3], dtype=torch.float32, device=device).expand(len(keep), 3, 3)
-    size = tuple(max(8, int(round(v * scale))) for v in config.crop_size)
-    foreground = detections.masks.any(axis=0).astype(np.float32)
-    image = torch.from_numpy(inputs.image).to(device)
-    return Crops(
-        boxes=boxes,
-        K=crop_intrinsics(K.contiguous(), grown, size),
-        rgb=sample_crops(image, grown, size, "bilinear"),
-        foreground=sample_crops(torch.from_numpy(foreground)[..., None].to(device), grown, size, "bilinear")[..., 0],
-        depth=sample_crops(torch.from_numpy(inputs.depth)[..., None].to(device), grown, size, "nearest")[..., 0],
-    )
-
-
-@dataclass(frozen=True)
 class CarLosses:
-    """Per-car (N,) loss terms and their weighted sum."""
+    """Per-row (N,) loss terms (``terms``, keyed as ``fit.losses.TERMS``), their weighted sum,
+    and the (N, 4) image-pixel boxes of the projected meshes the terms saw."""
 
-    pixel: torch.Tensor
-    box: torch.Tensor
-    mask: torch.Tensor
-    depth: torch.Tensor
-    dimension: torch.Tensor
-    ground: torch.Tensor
+    terms: dict
     total: torch.Tensor
     rendered_boxes: torch.Tensor
 
 
+class Timings:
+    """Seconds spent in each part of the fit, added up by ``with timings("render"): ...``."""
+
+    def __init__(self) -> None:
+        self.seconds = dict.fromkeys(TIMED, 0.0)
+
+    @contextmanager
+    def __call__(self, part: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[part] += time.perf_counter() - start
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What one frame shows the fitter, for its N usable cars; computed once by ``observe``.
+
+    keep: (N,) int64 positions of the usable detections in ``inputs.detections``.
+    crops: the cars' crops at ``crop_size``; hypothesis_crops: the same boxes at
+        ``hypothesis_scale`` of it (``crops`` itself at scale 1). Both have their depth divided
+        by ``depth_ratio`` when ``depth_calibration: road``.
+    score_2d: (N,) float32 detection scores.
+    road: the road plane (level, or fitted); road_normal: (3,) float32 its unit normal.
+    depth_ratio: (N,) float64 observed / analytic road depth under each car (1 uncalibrated).
+    P: (3, 4) float32 the camera's projection; shift: (3,) float32 K^-1 P[:, 3], metres.
+    """
+
+    keep: np.ndarray
+    crops: Crops | None
+    hypothesis_crops: Crops | None
+    score_2d: torch.Tensor
+    road: RoadPlane
+    road_normal: torch.Tensor
+    depth_ratio: np.ndarray
+    P: torch.Tensor
+    shift: torch.Tensor
+
+    @property
+    def num_cars(self) -> int:
+        return len(self.keep)
+
+
+def _calibrated(crops: Crops, depth_ratio: np.ndarray, config: FitConfig) -> Crops:
+    """``crops`` with each car's observed depth divided by its ``depth_ratio``."""
+    if config.depth_calibration == "none":
+        return crops
+    ratio = torch.tensor(depth_ratio, dtype=crops.depth.dtype, device=crops.depth.device)
+    return replace(crops, depth=crops.depth / ratio[:, None, None])
+
+
+def observe(
+    inputs: FrameInputs, config: FitConfig, device: torch.device | str = "cpu", only: list[int] | None = None
+) -> Observation:
+    """The frame's ``Observation``; ``only`` keeps just these usable detections (by position
+    among them), e.g. one car at a time. A frame without usable cars gives N = 0 and no crops."""
+    device = torch.device(device)
+    keep = usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
+    if only is not None:
+        keep = keep[list(only)]
+    P = torch.tensor(inputs.calib.P2, dtype=torch.float32, device=device)
+    road = RoadPlane(height=config.camera_height)
+    road_used = config.depth_calibration == "road" or config.ground_weight > 0
+    if len(keep) and config.road_plane == "fitted" and road_used:
+        road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
+    depth_ratio = np.ones(len(keep))
+    if len(keep) and config.depth_calibration == "road":
+        depth_ratio = road_ratios(
+            inputs.depth,
+            inputs.detections.masks,
+            inputs.detections.boxes[keep],
+            inputs.calib.P2,
+            config.camera_height,
+            normal=road.normal,
+        )
+    crops = hypothesis_crops = None
+    if len(keep):
+        crops = _calibrated(make_crops(inputs, keep, config, device), depth_ratio, config)
+        # Hypotheses are scored on the same crops at a lower resolution (hypothesis_scale): a
+        # 15-degree choice needs no full-resolution render, and it is most of a step's rendering.
+        hypothesis_crops = crops
+        if config.hypothesis_scale != 1:
+            scaled = make_crops(inputs, keep, config, device, config.hypothesis_scale)
+            hypothesis_crops = _calibrated(scaled, depth_ratio, config)
+    return Observation(
+        keep=keep,
+        crops=crops,
+        hypothesis_crops=hypothesis_crops,
+        score_2d=torch.tensor(inputs.detections.scores[keep], dtype=torch.float32, device=device),
+        road=road,
+        road_normal=torch.tensor(road.normal, dtype=torch.float32, device=device),
+        depth_ratio=depth_ratio,
+        P=P,
+        shift=translation_shift(P),
+    )
+
+
+@dataclass
+class Variables:
+    """The N cars' optimised variables (leaf tensors, float32) and their optimiser.
+
+    offset: (N, 2) the box's reference point from the detection box centre, in box sizes.
+    depth: (N,) standardised depth, z = mean_depth + depth * std_depth.
+    dims: (N, 3) standardised h, w, l. yaw: (N, 2) (h_sin, h_cos) of the allocentric angle.
+    shape, texture: (N, D) latents (the decoder projects them onto the sphere).
+    """
+
+    offset: torch.Tensor
+    depth: torch.Tensor
+    dims: torch.Tensor
+    yaw: torch.Tensor
+    shape: torch.Tensor
+    texture: torch.Tensor
+    optimizer: torch.optim.Optimizer
+
+
+def frame_generator(frame_id: str, config: FitConfig) -> torch.Generator:
+    """The frame's random numbers: from (seed, frame id), so shards and reruns agree."""
+    return torch.Generator().manual_seed(config.seed * 1_000_003 + int(frame_id) if frame_id.isdigit() else config.seed)
+
+
+def init_variables(
+    observation: Observation, inputs: FrameInputs, decoder: Decoder, config: FitConfig, generator: torch.Generator
+) -> Variables:
+    """Every car's starting variables (draws from ``generator`` in a fixed order) and Adam."""
+    count, dim, device = observation.num_cars, decoder.config.latent_size, observation.P.device
+
+    def randn(*shape: int, std: float) -> torch.Tensor:
+        return (torch.randn(*shape, generator=generator) * std).to(device)
+
+    offset = torch.zeros(count, 2, device=device, requires_grad=True)
+    depth = torch.zeros(count, device=device)
+    if config.depth_init == "median":
+        masks = inputs.detections.masks[observation.keep]
+        for car in range(count):
+            values = inputs.depth[masks[car] & (inputs.depth > 0)]
+            if values.size:
+                z = float(np.median(values)) / observation.depth_ratio[car] + config.depth_init_offset
+                depth[car] = (z - config.mean_depth) / config.std_depth
+    depth.requires_grad_(True)
+    dims = torch.zeros(count, 3, device=device, requires_grad=True)
+    yaw = randn(count, 2, std=config.yaw_init_std).requires_grad_(True)
+    shape = randn(count, dim, std=config.latent_init_std)
+    if config.shape_init_norm > 0:
+        # A multiply, not prior.normalize's divide: the fit is chaotic enough that a one-ulp
+        # change of the start moves a car by centimetres.
+        shape = shape * (config.shape_init_norm / shape.norm(dim=1, keepdim=True).clamp(min=1e-12))
+    shape.requires_grad_(True)
+    texture = randn(count, dim, std=config.latent_init_std)
+    if config.texture_init_norm > 0:  # as for the shape: the same direction, steadier steps
+        texture = texture * (config.texture_init_norm / texture.norm(dim=1, keepdim=True).clamp(min=1e-12))
+    texture.requires_grad_(True)
+    optimised = [offset, depth, dims, yaw, texture]
+    if config.shapes == "optimise":
+        optimised.append(shape)
+    elif config.shapes == "random":
+        with torch.no_grad():  # frozen at a random point of the sphere
+            shape.copy_(torch.randn(count, dim, generator=generator).to(device))
+    optimizer = torch.optim.Adam(optimised, lr=config.learning_rate, betas=tuple(config.betas))
+    return Variables(offset, depth, dims, yaw, shape, texture, optimizer)
+
+
 class FrameFitter:
-    """Holds one frame's crops and variables; ``run`` does the optimisation (see the module docstring)."""
+    """One frame's observation and variables; ``run`` is the fit (see the module docstring).
+
+    ``step(index)`` takes one step; ``boxes()`` gives the current boxes. Every attribute exists
+    for a frame without usable cars too (N = 0), where ``run`` returns an empty ``FrameFit``.
+    """
 
     def __init__(
         self,
@@ -161,111 +264,44 @@ class FrameFitter:
         """only: fit just these usable detections (by position among them), e.g. one car at a time."""
         self.inputs, self.decoder, self.config = inputs, decoder, config
         self.device = torch.device(device)
-        self.keep = usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
-        if only is not None:
-            self.keep = self.keep[list(only)]
-        self.num_cars = len(self.keep)
-        self.generator = torch.Generator().manual_seed(
-            config.seed * 1_000_003 + int(inputs.frame_id) if inputs.frame_id.isdigit() else config.seed
-        )
-        self.P = torch.tensor(inputs.calib.P2, dtype=torch.float32, device=self.device)
-        self.shift = translation_shift(self.P)
+        self.observation = observe(inputs, config, self.device, only)
+        self.generator = frame_generator(inputs.frame_id, config)
         self.settings = RasterSettings(sigma=config.sigma)
-        self.timings = {"decoder": 0.0, "render": 0.0, "losses": 0.0, "scoring": 0.0, "optimiser": 0.0}
-        self.chosen = None  # (B,) index into config.hypotheses of each car's last winner
-        if not self.num_cars:
-            return
-        self.road = RoadPlane(height=config.camera_height)
-        if config.road_plane == "fitted" and (config.depth_calibration == "road" or config.ground_weight > 0):
-            self.road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
-        self.road_normal = torch.tensor(self.road.normal, dtype=torch.float32, device=self.device)
-        self.depth_ratio = np.ones(self.num_cars)
-        if config.depth_calibration == "road":
-            self.depth_ratio = road_ratios(
-                inputs.depth,
-                inputs.detections.masks,
-                inputs.detections.boxes[self.keep],
-                inputs.calib.P2,
-                config.camera_height,
-                normal=self.road.normal,
-            )
-        self.crops = self._calibrated(make_crops(inputs, self.keep, config, self.device))
-        # Hypotheses are scored on the same crops at a lower resolution (hypothesis_scale): a
-        # 15-degree choice needs no full-resolution render, and it is most of a step's rendering.
-        self.hypothesis_crops = (
-            self.crops
-            if config.hypothesis_scale == 1
-            else self._calibrated(make_crops(inputs, self.keep, config, self.device, config.hypothesis_scale))
-        )
-        self.score_2d = torch.tensor(inputs.detections.scores[self.keep], dtype=torch.float32, device=self.device)
+        self.timings = Timings()
+        self.chosen = None  # (N,) index into config.hypotheses of each car's last winner
         self.mean_dims = torch.tensor(config.mean_dims, dtype=torch.float32, device=self.device)
-        self.std_dims = (
-            torch.tensor(config.std_dims, dtype=torch.float32, device=self.device)
-            if config.dimension_prior == "gaussian"
-            else None
-        )
-        self._init_variables()
-
-    def _calibrated(self, crops: Crops) -> Crops:
-        """``crops`` with each car's observed depth divided by its ``depth_ratio``."""
-        if self.config.depth_calibration == "none":
-            return crops
-        ratio = torch.tensor(self.depth_ratio, dtype=crops.depth.dtype, device=self.device)
-        return replace(crops, depth=crops.depth / ratio[:, None, None])
-
-    def _randn(self, *shape: int, std: float) -> torch.Tensor:
-        return (torch.randn(*shape, generator=self.generator) * std).to(self.device)
-
-    def _init_variables(self) -> None:
-        config, count = self.config, self.num_cars
-        dim = self.decoder.config.latent_size
-        self.offset = torch.zeros(count, 2, device=self.device, requires_grad=True)
-        depth = torch.zeros(count, device=self.device)
-        if config.depth_init == "median":
-            masks = self.inputs.detections.masks[self.keep]
-            for car in range(count):
-                values = self.inputs.depth[masks[car] & (self.inputs.depth > 0)]
-                if values.size:
-                    z = float(np.median(values)) / self.depth_ratio[car] + config.depth_init_offset
-                    depth[car] = (z - config.mean_depth) / config.std_depth
-        self.depth = depth.requires_grad_(True)
-        self.dims = torch.zeros(count, 3, device=self.device, requires_grad=True)
-        self.yaw = self._randn(count, 2, std=config.yaw_init_std).requires_grad_(True)
-        shape = self._randn(count, dim, std=config.latent_init_std)
-        if config.shape_init_norm > 0:
-            # A multiply, not prior.normalize's divide: the fit is chaotic enough that a one-ulp
-            # change of the start moves a car by centimetres, and the recorded tables used this.
-            shape = shape * (config.shape_init_norm / shape.norm(dim=1, keepdim=True).clamp(min=1e-12))
-        self.shape = shape.requires_grad_(True)
-        texture = self._randn(count, dim, std=config.latent_init_std)
-        if config.texture_init_norm > 0:  # as for the shape: the same direction, steadier steps
-            texture = texture * (config.texture_init_norm / texture.norm(dim=1, keepdim=True).clamp(min=1e-12))
-        self.texture = texture.requires_grad_(True)
-        variables = [self.offset, self.depth, self.dims, self.yaw, self.texture]
-        if config.shapes == "optimise":
-            variables.append(self.shape)
-        elif config.shapes == "random":
-            with torch.no_grad():  # frozen at a random point of the sphere
-                self.shape.copy_(torch.randn(count, dim, generator=self.generator).to(self.device))
-        self.optimizer = torch.optim.Adam(variables, lr=config.learning_rate, betas=tuple(config.betas))
+        self.std_dims = None
+        if config.dimension_prior == "gaussian":
+            self.std_dims = torch.tensor(config.std_dims, dtype=torch.float32, device=self.device)
+        self.variables = init_variables(self.observation, inputs, decoder, config, self.generator)
         if config.shapes == "cuboid":
-            template = cube_template(self.decoder.config.grid_size).verts.to(self.device)
-            self.cuboid = normalise_extent(template.expand(count, -1, -1))
+            template = cube_template(decoder.config.grid_size).verts.to(self.device)
+            self.cuboid = normalise_extent(template.expand(self.num_cars, -1, -1))
+
+    # The observation's and the variables' fields, read through the fitter.
+    num_cars = property(lambda self: self.observation.num_cars)
+    keep = property(lambda self: self.observation.keep)
+    crops = property(lambda self: self.observation.crops)
+    hypothesis_crops = property(lambda self: self.observation.hypothesis_crops)
+    depth_ratio = property(lambda self: self.observation.depth_ratio)
+    road = property(lambda self: self.observation.road)
+    P = property(lambda self: self.observation.P)
+    shape = property(lambda self: self.variables.shape)
+    texture = property(lambda self: self.variables.texture)
+    yaw = property(lambda self: self.variables.yaw)
 
     def boxes(self) -> Boxes3D:
-        return boxes_from_variables(
-            self.offset, self.depth, self.dims, self.yaw, self.crops.boxes, self.P, self.config.priors
-        )
+        v = self.variables
+        boxes = self.observation.crops.boxes if self.num_cars else torch.zeros(0, 4, device=self.device)
+        return boxes_from_variables(v.offset, v.depth, v.dims, v.yaw, boxes, self.P, self.config.priors)
 
     def _decode(self) -> tuple[torch.Tensor, torch.Tensor]:
-        start = time.perf_counter()
-        if self.config.shapes == "cuboid":
-            unit, textures = self.cuboid, self.decoder.decode_texture(self.texture)
-        else:
-            decoded = self.decoder(self.shape, self.texture)
-            unit, textures = normalise_extent(decoded.verts), decoded.textures
-        self.timings["decoder"] += time.perf_counter() - start
-        return unit, textures
+        """(N, V, 3) unit-extent canonical verts and (N, 6, T, T, 3) textures of every car."""
+        with self.timings("decoder"):
+            if self.config.shapes == "cuboid":
+                return self.cuboid, self.decoder.decode_texture(self.variables.texture)
+            decoded = self.decoder(self.variables.shape, self.variables.texture)
+            return normalise_extent(decoded.verts), decoded.textures
 
     def _render_and_losses(
         self,
@@ -279,46 +315,44 @@ class FrameFitter:
         """Render ``per_car`` poses of each car (rows car-major) into ``crops`` (default: the
         full-resolution ones) and compute every loss term."""
         crops = self.crops if crops is None else crops
-        start = time.perf_counter()
         expand = (lambda t: t.repeat_interleave(per_car, dim=0)) if per_car > 1 else (lambda t: t)
-        verts = place_mesh(expand(unit), expand(boxes.location), expand(boxes.dims), ry)
-        texture_index = torch.arange(self.num_cars, device=self.device).repeat_interleave(per_car)
-        rendered = render_mesh(
-            verts + self.shift,
-            self.decoder.faces,
-            expand(crops.K),
-            crops.size,
-            textures=textures,
-            face_uvs=self.decoder.face_uvs,
-            face_tiles=self.decoder.face_tiles,
-            texture_index=texture_index,
-            settings=self.settings,
-        )
-        middle = time.perf_counter()
-        self.timings["render"] += middle - start
-        projected = project_points(verts, self.P)
-        rendered_boxes = torch.cat([projected.amin(dim=1), projected.amax(dim=1)], dim=1)
-        foreground, config = expand(crops.foreground), self.config
-        terms = {
-            "pixel": pixel_loss(rendered.rgb, rendered.alpha, expand(crops.rgb)),
-            "box": box_loss(rendered_boxes, expand(crops.boxes), config.box_margin),
-            "mask": mask_loss(rendered.alpha, foreground),
-            "depth": depth_loss(
-                rendered.depth, expand(crops.depth), foreground, (rendered.depth > 0).to(rendered.depth.dtype)
-            ),
-            "dimension": dimension_loss(expand(boxes.dims), self.mean_dims, self.std_dims),
-            "ground": ground_loss(expand(boxes.location), config.camera_height, self.road_normal),
-        }
-        total = (
-            config.pixel_weight * terms["pixel"]
-            + config.box_weight * terms["box"]
-            + config.mask_weight * terms["mask"]
-            + config.depth_weight * terms["depth"]
-            + config.dimension_weight * terms["dimension"]
-            + config.ground_weight * terms["ground"]
-        )
-        self.timings["losses"] += time.perf_counter() - middle
-        return CarLosses(**terms, total=total, rendered_boxes=rendered_boxes), rendered
+        with self.timings("render"):
+            verts = place_mesh(expand(unit), expand(boxes.location), expand(boxes.dims), ry)
+            texture_index = torch.arange(self.num_cars, device=self.device).repeat_interleave(per_car)
+            rendered = render_mesh(
+                verts + self.observation.shift,
+                self.decoder.faces,
+                expand(crops.K),
+                crops.size,
+                textures=textures,
+                face_uvs=self.decoder.face_uvs,
+                face_tiles=self.decoder.face_tiles,
+                texture_index=texture_index,
+                settings=self.settings,
+            )
+        with self.timings("losses"):
+            projected = project_points(verts, self.P)
+            rendered_boxes = torch.cat([projected.amin(dim=1), projected.amax(dim=1)], dim=1)
+            comparison = Comparison(
+                rgb=rendered.rgb,
+                alpha=rendered.alpha,
+                depth=rendered.depth,
+                rendered_boxes=rendered_boxes,
+                observed_rgb=expand(crops.rgb),
+                foreground=expand(crops.foreground),
+                observed_depth=expand(crops.depth),
+                detected_boxes=expand(crops.boxes),
+                location=expand(boxes.location),
+                dims=expand(boxes.dims),
+                box_margin=self.config.box_margin,
+                mean_dims=self.mean_dims,
+                std_dims=self.std_dims,
+                camera_height=self.config.camera_height,
+                road_normal=self.observation.road_normal,
+            )
+            terms = {name: term(comparison) for name, term in TERMS.items()}
+            total = weighted_total(terms, self.config)
+        return CarLosses(terms, total, rendered_boxes), rendered
 
     @torch.no_grad()
     def _choose_hypotheses(self, unit: torch.Tensor, textures: torch.Tensor, boxes: Boxes3D) -> None:
@@ -326,41 +360,35 @@ class FrameFitter:
         if len(names) == 1:
             return
         count = len(names)
-        angles = hypothesis_angles(boxes.alpha.detach(), names, self.generator)  # (B, count)
+        angles = hypothesis_angles(boxes.alpha.detach(), names, self.generator)  # (N, count)
         location = boxes.location.detach().repeat_interleave(count, dim=0)
         ry = alpha_to_ry(angles.reshape(-1), location)
         crops = self.hypothesis_crops
-        losses, rendered = self._render_and_losses(
-            unit.detach(),
-            textures.detach(),
-            Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles.reshape(-1)),
-            ry,
-            count,
-            crops,
-        )
-        start = time.perf_counter()
-        config = self.config
-        if config.scorer == "ssim":
-            scores = ssim_scores(
-                rendered.rgb, crops.rgb.repeat_interleave(count, 0), crops.foreground.repeat_interleave(count, 0)
-            )
-        elif config.scorer == "image":  # only the terms that compare the render with the image
-            scores = (
-                config.pixel_weight * losses.pixel + config.mask_weight * losses.mask + config.box_weight * losses.box
-            )
-        else:
-            scores = losses.total
-        best = scores.reshape(self.num_cars, count).argmin(dim=1)
-        self.chosen = best
-        self.set_alpha(angles[torch.arange(self.num_cars, device=self.device), best])
-        self.timings["scoring"] += time.perf_counter() - start
+        posed = Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles.reshape(-1))
+        losses, rendered = self._render_and_losses(unit.detach(), textures.detach(), posed, ry, count, crops)
+        with self.timings("scoring"):
+            config = self.config
+            if config.scorer == "ssim":
+                observed, foreground = (
+                    crops.rgb.repeat_interleave(count, 0),
+                    crops.foreground.repeat_interleave(count, 0),
+                )
+                scores = ssim_scores(rendered.rgb, observed, foreground)
+            elif config.scorer == "image":  # only the terms that compare the render with the image
+                scores = weighted_total(losses.terms, config, ("pixel", "mask", "box"))
+            else:
+                scores = losses.total
+            best = scores.reshape(self.num_cars, count).argmin(dim=1)
+            self.chosen = best
+            self.set_alpha(angles[torch.arange(self.num_cars, device=self.device), best])
 
     @torch.no_grad()
     def set_alpha(self, alpha: torch.Tensor) -> None:
-        """Turn every car to the allocentric angle ``alpha (B,)``, keeping the norm of its
+        """Turn every car to the allocentric angle ``alpha (N,)``, keeping the norm of its
         (h_sin, h_cos) pair (so Adam's step size in the angle is unchanged)."""
-        radius = self.yaw.norm(dim=1).clamp(min=1e-6)
-        self.yaw.copy_(torch.stack([torch.sin(alpha), torch.cos(alpha)], dim=1) * radius[:, None])
+        yaw = self.variables.yaw
+        radius = yaw.norm(dim=1).clamp(min=1e-6)
+        yaw.copy_(torch.stack([torch.sin(alpha), torch.cos(alpha)], dim=1) * radius[:, None])
 
     def scores_hypotheses(self, step: int) -> bool:
         """Whether step ``step`` (0-based) tries the rotation hypotheses: every step of the first
@@ -369,16 +397,20 @@ class FrameFitter:
         return step < self.config.hypothesis_warmup or (every > 0 and step % every == 0)
 
     def step(self, index: int = 0) -> CarLosses:
+        """One step of the fit (the loop body of ``run``); returns the winners' losses."""
+        if not self.num_cars:
+            empty = torch.zeros(0, device=self.device)
+            return CarLosses({name: empty for name in TERMS}, empty, torch.zeros(0, 4, device=self.device))
         unit, textures = self._decode()
         if self.scores_hypotheses(index):
             self._choose_hypotheses(unit, textures, self.boxes())
         boxes = self.boxes()
         losses, _ = self._render_and_losses(unit, textures, boxes, boxes.ry, 1)
-        start = time.perf_counter()
-        self.optimizer.zero_grad(set_to_none=True)
-        losses.total.sum().backward()
-        self.optimizer.step()
-        self.timings["optimiser"] += time.perf_counter() - start
+        with self.timings("optimiser"):
+            optimizer = self.variables.optimizer
+            optimizer.zero_grad(set_to_none=True)
+            losses.total.sum().backward()
+            optimizer.step()
         return losses
 
     def run(self) -> FrameFit:
@@ -394,11 +426,11 @@ class FrameFitter:
         return self._result(boxes, final, time.perf_counter() - started)
 
     def _result(self, boxes: Boxes3D, final: CarLosses, seconds: float) -> FrameFit:
-        config = self.config
+        config, observation, v = self.config, self.observation, self.variables
         protruding = protrusion(final.rendered_boxes, self.crops.boxes)
         score = confidence(
-            self.score_2d,
-            final.mask,
+            observation.score_2d,
+            final.terms["mask"],
             protruding,
             config.confidence,
             config.confidence_mask,
@@ -409,9 +441,12 @@ class FrameFitter:
         box_2d[:, 0::2] = box_2d[:, 0::2].clamp(0, width - 1)
         box_2d[:, 1::2] = box_2d[:, 1::2].clamp(0, height - 1)
         values = [boxes.location, boxes.dims, boxes.ry, boxes.alpha, score, box_2d]
-        finite = torch.stack([torch.isfinite(v.reshape(self.num_cars, -1)).all(dim=1) for v in values]).all(dim=0)
+        finite = torch.stack([torch.isfinite(t.reshape(self.num_cars, -1)).all(dim=1) for t in values]).all(dim=0)
         keep = finite.cpu().numpy()
-        as_np = lambda t: t.detach().cpu().double().numpy()
+
+        def as_np(t: torch.Tensor) -> np.ndarray:
+            return t.detach().cpu().double().numpy()
+
         count = int(keep.sum())
         labels = Labels(
             type=np.array(["Car"] * count, dtype=object),
@@ -426,42 +461,63 @@ class FrameFitter:
         )
         cars = []
         for car in range(self.num_cars):
+            variables = {
+                "offset": as_np(v.offset[car]).tolist(),
+                "depth": float(v.depth[car].detach()),
+                "dims": as_np(v.dims[car]).tolist(),
+                "yaw": as_np(v.yaw[car]).tolist(),
+                "shape": as_np(v.shape[car]).tolist(),
+                "texture": as_np(v.texture[car]).tolist(),
+            }
+            losses = {name: float(value[car]) for name, value in final.terms.items()}
             cars.append(
                 {
-                    "detection": int(self.keep[car]),
+                    "detection": int(observation.keep[car]),
                     "finite": bool(keep[car]),
-                    "score_2d": float(self.score_2d[car]),
+                    "score_2d": float(observation.score_2d[car]),
                     "score_3d": float(score[car]),
                     "location": as_np(boxes.location[car]).tolist(),
                     "dimensions": as_np(boxes.dims[car]).tolist(),
                     "rotation_y": float(boxes.ry[car]),
                     "alpha": float(boxes.alpha[car]),
                     "bbox": as_np(box_2d[car]).tolist(),
-                    "variables": {
-                        "offset": as_np(self.offset[car]).tolist(),
-                        "depth": float(self.depth[car].detach()),
-                        "dims": as_np(self.dims[car]).tolist(),
-                        "yaw": as_np(self.yaw[car]).tolist(),
-                        "shape": as_np(self.shape[car]).tolist(),
-                        "texture": as_np(self.texture[car]).tolist(),
-                    },
-                    "losses": {
-                        k: float(getattr(final, k)[car])
-                        for k in ("pixel", "box", "mask", "depth", "dimension", "ground", "total")
-                    },
-                    "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.mask[car])},
-                    "depth_ratio": float(self.depth_ratio[car]),
+                    "variables": variables,
+                    "losses": {**losses, "total": float(final.total[car])},
+                    "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.terms["mask"][car])},
+                    "depth_ratio": float(observation.depth_ratio[car]),
                     "hypothesis": config.hypotheses[int(self.chosen[car])] if self.chosen is not None else "h",
-                    "road_normal": list(self.road.normal),
+                    "road_normal": list(observation.road.normal),
                 }
             )
-        return FrameFit(self.inputs.frame_id, labels, cars, {**self.timings, "total": seconds})
+        return FrameFit(self.inputs.frame_id, labels, cars, {**self.timings.seconds, "total": seconds})
 
 
 def fit_frame(
     inputs: FrameInputs, decoder: Decoder, config: FitConfig = FitConfig(), device: torch.device | str = "cpu"
 ) -> FrameFit:
-    """Fit every usable detection of a frame; see the module docstring."""
+    """Fit every usable detection of a frame (see the module docstring).
+
+    inputs: the frame (image, calibration, detections, metric depth map); decoder: the prior's
+    decoder, on ``device`` (its parameters are frozen here); config: the fit's settings.
+    Returns a ``FrameFit`` whose labels hold one scored box a usable detection (cars whose fit
+    is not finite are left out of the labels and marked ``finite: false`` in ``cars``).
+
+    Example:
+        >>> import numpy as np, torch
+        >>> from data_tools.kitti import Calibration
+        >>> from fit.inputs import Detections
+        >>> from prior.decoder import Decoder, DecoderConfig
+        >>> decoder = Decoder(DecoderConfig(texture_size=8, texture_widths=(4, 4), shape_widths=(16,), grid_size=5))
+        >>> P2 = np.array([[700.0, 0, 320, 0], [0, 700, 120, 0], [0, 0, 1, 0]])
+        >>> calib = Calibration(P0=P2, P1=P2, P2=P2, P3=P2, R0_rect=np.eye(3), Tr_velo_to_cam=P2)
+        >>> masks = np.zeros((1, 240, 640), bool); masks[0, 110:150, 280:360] = True
+        >>> detections = Detections(masks, np.array([[279.5, 109.5, 359.5, 149.5]]), np.array([0.9]))
+        >>> depth = np.where(masks[0], 15.0, 0.0).astype(np.float32)
+        >>> image = np.full((240, 640, 3), 0.5, np.float32)
+        >>> fit = fit_frame(FrameInputs("000001", image, calib, detections, depth), decoder, FitConfig(steps=2))
+        >>> len(fit.labels), sorted(fit.cars[0]["losses"])
+        (1, ['box', 'depth', 'dimension', 'ground', 'mask', 'pixel', 'total'])
+    """
     decoder.eval()
     for parameter in decoder.parameters():
         parameter.requires_grad_(False)

@@ -1,10 +1,15 @@
 """The fitting losses (paper section "Loss Functions"): pure functions of renders and crops.
 
 Each returns a (B,) float tensor, one value per car, so that hypotheses can be scored and cars
-weighted independently. Buffers are channels-last crops of one size (H, W).
+weighted independently. Buffers are channels-last crops of one size (H, W). ``TERMS`` names
+every term of the fitting loss once: the fitter computes, weighs, records and configures the
+terms from it.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
 
 import torch
 
@@ -119,3 +124,56 @@ def ground_loss(location: torch.Tensor, camera_height: float, normal: torch.Tens
         normal = location.new_tensor([0.0, 1.0, 0.0])
     check_tensor(normal, "normal", (3,), floating=True)
     return (location @ normal.to(location.dtype) - camera_height).abs()
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """One render set against the observations it is compared with; N rows (cars, or cars x
+    hypotheses car-major), every tensor row-aligned, float32, one crop size (H, W).
+
+    rgb: (N, H, W, 3) premultiplied render; alpha, depth: (N, H, W) soft silhouette and hard
+    camera depth (0 off the mesh); rendered_boxes: (N, 4) x1 y1 x2 y2 image pixels of the
+    projected mesh; observed_rgb (N, H, W, 3), foreground (N, H, W), observed_depth (N, H, W)
+    metres (0: invalid) and detected_boxes (N, 4): the crops; location (N, 3) bottom centres and
+    dims (N, 3) h, w, l, camera frame, metres. The rest are the priors the terms use.
+    """
+
+    rgb: torch.Tensor
+    alpha: torch.Tensor
+    depth: torch.Tensor
+    rendered_boxes: torch.Tensor
+    observed_rgb: torch.Tensor
+    foreground: torch.Tensor
+    observed_depth: torch.Tensor
+    detected_boxes: torch.Tensor
+    location: torch.Tensor
+    dims: torch.Tensor
+    box_margin: float
+    mean_dims: torch.Tensor
+    std_dims: torch.Tensor | None
+    camera_height: float
+    road_normal: torch.Tensor
+
+
+# The fitting loss, one entry a term: its name (the key of the per-car record and the config's
+# ``<name>_weight``) and the function computing its (N,) values. The total is the weighted sum
+# in this order.
+TERMS: dict[str, Callable[[Comparison], torch.Tensor]] = {
+    "pixel": lambda c: pixel_loss(c.rgb, c.alpha, c.observed_rgb),
+    "box": lambda c: box_loss(c.rendered_boxes, c.detected_boxes, c.box_margin),
+    "mask": lambda c: mask_loss(c.alpha, c.foreground),
+    "depth": lambda c: depth_loss(c.depth, c.observed_depth, c.foreground, (c.depth > 0).to(c.depth.dtype)),
+    "dimension": lambda c: dimension_loss(c.dims, c.mean_dims, c.std_dims),
+    "ground": lambda c: ground_loss(c.location, c.camera_height, c.road_normal),
+}
+WEIGHTS = tuple(f"{name}_weight" for name in TERMS)
+
+
+def weighted_total(terms: dict[str, torch.Tensor], config, names: tuple[str, ...] | None = None) -> torch.Tensor:
+    """(N,) sum of ``config.<name>_weight * terms[name]`` over ``names`` (default: every term),
+    added in that order."""
+    names = tuple(TERMS) if names is None else names
+    total = getattr(config, f"{names[0]}_weight") * terms[names[0]]
+    for name in names[1:]:
+        total = total + getattr(config, f"{name}_weight") * terms[name]
+    return total

@@ -28,9 +28,11 @@ from pathlib import Path
 
 from data_tools.command_line import atomic_write_text
 
+from .losses import TERMS
+
 REPORT = "report.html"
 FILES = "report_files"
-LOSSES = ("pixel", "box", "mask", "depth", "dimension", "ground", "total")
+LOSSES = (*TERMS, "total")
 
 STYLE = """
 body { font: 14px/1.4 system-ui, sans-serif; margin: 24px; color: #222; }

@@ -1,6 +1,7 @@
 """Training the prior: one flat loop (encode a view, decode, render at several views, compare).
 
-``python -m prior.train`` (and ``torchrun ... -m prior.train``) is the ``train-prior`` command.
+The ``train-prior`` command (``prior.train_cli``; ``torchrun ... -m prior.train_cli`` for several
+processes) calls ``train``.
 
 Per step, a batch of models is drawn; for each, one view is encoded into shape and texture
 codes, the decoder turns them into a textured mesh, and the renderer draws that mesh at the

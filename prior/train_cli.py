@@ -7,9 +7,9 @@ model ids), ``train.log`` and ``tensorboard/`` (scalars and image grids: input |
 reconstruction | two novel views of held-out models).
 
 Several processes on one or more machines:
-  torchrun --nproc_per_node=2 -m prior.train --config C --data D --out O
+  torchrun --nproc_per_node=2 -m prior.train_cli --config C --data D --out O
   torchrun --nnodes=2 --node_rank=R --master_addr=HOST --master_port=29500 --nproc_per_node=G \\
-      -m prior.train --config C --data D --out O --device cuda
+      -m prior.train_cli --config C --data D --out O --device cuda
 (gloo on the CPU, nccl on CUDA; every rank reads the data, takes its share of each batch, and
 rank 0 writes.)
 """

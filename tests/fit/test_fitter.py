@@ -7,7 +7,9 @@ import torch
 from data_tools.kitti import parse_labels, format_labels
 from fit.config import FitConfig, load_fit_config
 from configs import config_path
-from fit.fitter import FrameFitter, fit_frame, sample_crops
+from fit.crops import sample_crops
+from fit.fitter import TIMED, FrameFitter, fit_frame
+from fit.losses import TERMS
 from fit.inputs import Detections, FrameInputs
 from prior.decoder import Decoder, DecoderConfig
 
@@ -165,5 +167,37 @@ def test_ground_weight_holds_cars_on_the_road(decoder, frame):
     free_y, held_y = free.boxes().location[:, 1].detach(), held.boxes().location[:, 1].detach()
     assert ((held_y - 1.0).abs() < (free_y - 1.0).abs() - 0.1).all()
     losses = held.step()
-    assert torch.allclose(losses.ground, (held.boxes().location[:, 1].detach() - 1.0).abs(), atol=0.05)
+    assert torch.allclose(losses.terms["ground"], (held.boxes().location[:, 1].detach() - 1.0).abs(), atol=0.05)
     assert np.abs(truth.location[:, 1] - 1.0).min() > 0.3
+
+
+def test_a_frame_without_usable_cars_is_a_valid_empty_fit(decoder, frame):
+    inputs, _ = frame
+    tiny = Detections(
+        inputs.detections.masks,
+        inputs.detections.boxes * np.array([1, 1, 1, 0]) + np.array([0, 0, 0, 90.0]),
+        inputs.detections.scores,
+    )
+    fitter = FrameFitter(FrameInputs("000009", inputs.image, inputs.calib, tiny, inputs.depth), decoder, paper(steps=2))
+    assert fitter.num_cars == 0 and fitter.boxes().location.shape == (0, 3)
+    losses = fitter.step()
+    assert losses.total.shape == (0,) and set(losses.terms) == set(TERMS)
+    fit = fitter.run()
+    assert len(fit.labels) == 0 and fit.cars == []
+
+
+def test_each_loss_term_is_named_once_and_drives_config_record_and_total(decoder, frame):
+    from dataclasses import fields
+
+    inputs, _ = frame
+    assert {f"{name}_weight" for name in TERMS} <= {f.name for f in fields(FitConfig)}
+    documented = (ROOT / "configs" / "fit.yaml").read_text()
+    assert all(f"\n{name}_weight:" in documented for name in TERMS)
+    weights = {f"{name}_weight": float(k + 1) for k, name in enumerate(TERMS)}
+    fitter = FrameFitter(inputs, decoder, paper(steps=0, **weights))
+    losses = fitter.step()
+    expected = sum(weights[f"{name}_weight"] * value for name, value in losses.terms.items())
+    assert torch.allclose(losses.total, expected)
+    record = fitter.run().cars[0]["losses"]
+    assert list(record) == [*TERMS, "total"]
+    assert set(fitter.timings.seconds) == set(TIMED)
