@@ -37,6 +37,7 @@ import torch
 
 from data_tools.kitti import Labels
 from prior import render_mesh
+from prior.render.camera import perspective
 from prior.decoder import Decoder
 from prior.render.mesh_template import cube_template
 from prior.render.rasterize import RasterSettings
@@ -53,7 +54,6 @@ from .parameters import (
     boxes_from_variables,
     normalise_extent,
     place_mesh,
-    project_points,
     translation_shift,
 )
 from .road import RoadPlane, fit_road_plane, road_ratios
@@ -331,7 +331,7 @@ class FrameFitter:
                 settings=self.settings,
             )
         with self.timings("losses"):
-            projected = project_points(verts, self.P)
+            projected = perspective(verts, self.P, min_depth=1e-6)
             rendered_boxes = torch.cat([projected.amin(dim=1), projected.amax(dim=1)], dim=1)
             comparison = Comparison(
                 rgb=rendered.rgb,

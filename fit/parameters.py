@@ -146,28 +146,3 @@ def place_mesh(unit_verts: torch.Tensor, location: torch.Tensor, dims: torch.Ten
         - torch.stack([torch.zeros_like(dims[:, 0]), 0.5 * dims[:, 0], torch.zeros_like(dims[:, 0])], dim=1)[:, None]
     )
     return local @ rotation_y(ry).transpose(1, 2) + location[:, None, :]
-
-
-def box_corners(location: torch.Tensor, dims: torch.Tensor, ry: torch.Tensor) -> torch.Tensor:
-    """(B, 8, 3) corners of the boxes, camera frame, in ``data_tools.kitti.box_corners`` order."""
-    unit = torch.tensor(
-        [
-            [0.5, 0.5, 0.5],
-            [0.5, 0.5, -0.5],
-            [-0.5, 0.5, -0.5],
-            [-0.5, 0.5, 0.5],
-            [0.5, -0.5, 0.5],
-            [0.5, -0.5, -0.5],
-            [-0.5, -0.5, -0.5],
-            [-0.5, -0.5, 0.5],
-        ],
-        dtype=location.dtype,
-        device=location.device,
-    )
-    return place_mesh(unit.expand(location.shape[0], 8, 3), location, dims, ry)
-
-
-def project_points(points: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
-    """(B, N, 3) camera-frame points through P (3, 4) -> (B, N, 2) pixels."""
-    homogeneous = points @ P[:, :3].T + P[:, 3]
-    return homogeneous[..., :2] / homogeneous[..., 2:3].clamp(min=1e-6)

@@ -102,12 +102,15 @@ def draw_box_wireframes(picture: np.ndarray, labels, P2: np.ndarray, colour: tup
 
     if not len(labels):
         return
+    from prior.render.camera import perspective
+
     corners = box_corners(labels.dimensions, labels.location, labels.rotation_y)  # (N, 8, 3)
-    homogeneous = corners @ P2[:, :3].T + P2[:, 3]
-    for box, points in zip(corners, homogeneous):
-        if (points[:, 2] < 0.1).any():
+    pixels = perspective(torch.from_numpy(corners), torch.from_numpy(np.asarray(P2, dtype=np.float64))).numpy()
+    depth = corners[..., 2] + P2[2, 3]  # the divisor of each corner's projection
+    for box_pixels, box_depth in zip(pixels, depth):
+        if (box_depth < 0.1).any():
             continue
-        uv = np.round(points[:, :2] / points[:, 2:3]).astype(int)
+        uv = np.round(box_pixels).astype(int)
         for a, b in EDGES:
             cv2.line(picture, tuple(uv[a]), tuple(uv[b]), colour, thickness, cv2.LINE_AA)
         for a, b in FRONT:

@@ -1,4 +1,4 @@
-"""Pinhole camera maths: projection and the intrinsics of a resized box crop.
+"""Pinhole camera maths: the one projection (``perspective``) and the intrinsics of a resized box crop.
 
 Conventions (all of monodr): camera frame x right, y down, z forward, metres. Pixel
 coordinates (u, v) have their origin at the *centre* of the top-left pixel (OpenCV / KITTI), so
@@ -27,8 +27,28 @@ def check_intrinsics(K: torch.Tensor, name: str = "K", sizes: dict | None = None
     return sizes
 
 
+def perspective(points: torch.Tensor, matrix: torch.Tensor, min_depth: float | None = None) -> torch.Tensor:
+    """The one perspective projection of monodr, unchecked (``project`` is the checked verb).
+
+    points: (..., N, 3) camera frame, metres. matrix: intrinsics K, (3, 3) or batched (B, 3, 3),
+    or a KITTI projection P = [K | t] (3, 4), whose translation column is added before the
+    divide. min_depth: clamp the divisor at this (None: divide as it is).
+    Returns (..., N, 2) pixels (u, v), the dtype of ``points``.
+
+    >>> P = torch.tensor([[100.0, 0, 32, 5], [0, 100.0, 24, 0], [0, 0, 1, 0]])
+    >>> perspective(torch.tensor([[0.1, -0.2, 2.0]]), P)
+    tensor([[39.5000, 14.0000]])
+    """
+    if matrix.shape[-1] == 4:
+        homogeneous = points @ matrix[:, :3].T + matrix[:, 3]
+    else:
+        homogeneous = points @ matrix.transpose(-1, -2)
+    depth = homogeneous[..., 2:3] if min_depth is None else homogeneous[..., 2:3].clamp(min=min_depth)
+    return homogeneous[..., :2] / depth
+
+
 def project(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Project camera-frame points to pixels.
+    """Project camera-frame points to pixels (checked; ``perspective`` is the math).
 
     points: (B, N, 3) float, camera frame, metres (z > 0 for meaningful results).
     K: (B, 3, 3) intrinsics.
@@ -40,8 +60,7 @@ def project(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """
     sizes = check_tensor(points, "points", ("B", "N", 3), floating=True)
     check_intrinsics(K, sizes=sizes)
-    homogeneous = points @ K.transpose(1, 2)
-    return homogeneous[..., :2] / homogeneous[..., 2:3]
+    return perspective(points, K)
 
 
 def crop_intrinsics(K: torch.Tensor, boxes: torch.Tensor, crop_size: Sequence[int]) -> torch.Tensor:

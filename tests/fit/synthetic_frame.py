@@ -9,7 +9,8 @@ import torch
 
 from data_tools.kitti import Calibration, Labels, format_calibration, format_labels
 from fit.inputs import Detections, FrameInputs
-from fit.parameters import alpha_to_ry, normalise_extent, place_mesh, project_points, translation_shift
+from fit.parameters import alpha_to_ry, normalise_extent, place_mesh, translation_shift
+from prior.render.camera import perspective
 from prior import render_mesh
 
 HEIGHT, WIDTH = 160, 480
@@ -60,7 +61,7 @@ def make_frame(decoder, cars: list[dict], frame_id: str = "000007", seed: int = 
         rows, cols = np.nonzero(masks[i])
         boxes.append([cols.min() - 0.5, rows.min() - 0.5, cols.max() + 0.5, rows.max() + 0.5])
     boxes = np.asarray(boxes)
-    projected = project_points(verts, P)
+    projected = perspective(verts, P)
     labels = Labels(
         type=np.array(["Car"] * len(cars), dtype=object),
         truncated=np.zeros(len(cars)),

@@ -63,14 +63,15 @@ def test_labels_parse_and_agree_with_the_projected_mesh(decoder, frame):
     fitter = FrameFitter(inputs, decoder, paper(steps=0))
     result = fitter.run()
     # The 2D box is the box of the projected mesh (clipped to the image).
-    from fit.parameters import normalise_extent, place_mesh, project_points
+    from fit.parameters import normalise_extent, place_mesh
+    from prior.render.camera import perspective
 
     boxes = fitter.boxes()
     with torch.no_grad():
         verts = place_mesh(
             normalise_extent(decoder(fitter.shape, fitter.texture).verts), boxes.location, boxes.dims, boxes.ry
         )
-        uv = project_points(verts, fitter.P)
+        uv = perspective(verts, fitter.P)
     assert np.allclose(result.labels.bbox, torch.cat([uv.amin(1), uv.amax(1)], 1).numpy(), atol=1e-3)
     assert set(result.cars[0]) >= {"location", "dimensions", "variables", "losses", "confidence"}
 

@@ -6,16 +6,15 @@ import torch
 
 from data_tools.kitti import box_corners as kitti_box_corners
 from data_tools.kitti import read_calibration, read_labels
+from prior.render.camera import perspective
 from fit.parameters import (
     Priors,
     alpha_to_ry,
     translation_shift,
     back_project,
-    box_corners,
     boxes_from_variables,
     normalise_extent,
     place_mesh,
-    project_points,
     reference_pixel,
 )
 
@@ -26,7 +25,7 @@ def test_back_project_inverts_projection_with_the_translation_column(generator):
     points = torch.rand(5, 3, generator=generator, dtype=torch.float64) * torch.tensor([20.0, 3, 40]) + torch.tensor(
         [-10.0, 0, 5]
     )
-    pixels = project_points(points[None], P)[0]
+    pixels = perspective(points[None], P)[0]
     assert torch.allclose(back_project(pixels, points[:, 2], P), points, atol=1e-9)
     with pytest.raises(ValueError, match=r"depth must be \(B\) with B=5, got \(2\)"):
         back_project(pixels, points[:2, 2], P)
@@ -43,7 +42,9 @@ def test_box_corners_match_the_kitti_helper(generator):
     dims = torch.tensor([[1.5, 1.6, 3.9], [1.4, 1.7, 4.2]], dtype=torch.float64)
     ry = torch.tensor([0.3, -2.0], dtype=torch.float64)
     expected = kitti_box_corners(dims.numpy(), location.numpy(), ry.numpy())
-    assert np.allclose(box_corners(location, dims, ry).numpy(), expected)
+    # The unit cube placed as a car's mesh is: place_mesh and the one box_corners agree.
+    cube = torch.tensor(kitti_box_corners(np.ones((1, 3)), np.array([[0.0, 0.5, 0.0]]), np.zeros(1)))
+    assert np.allclose(place_mesh(cube.expand(2, 8, 3), location, dims, ry).numpy(), expected)
 
 
 def test_place_mesh_spans_exactly_the_box(generator):
@@ -81,8 +82,8 @@ def test_projected_label_boxes_match_the_2d_boxes(shared_dir):
         cars = labels.select((labels.type == "Car") & (labels.truncated < 0.05))
         if not len(cars):
             continue
-        corners = box_corners(torch.tensor(cars.location), torch.tensor(cars.dimensions), torch.tensor(cars.rotation_y))
-        uv = project_points(corners, torch.tensor(calib.P2))
+        corners = torch.tensor(kitti_box_corners(cars.dimensions, cars.location, cars.rotation_y))
+        uv = perspective(corners, torch.tensor(calib.P2))
         box = torch.cat([uv.amin(1), uv.amax(1)], 1).numpy()
         gt = cars.bbox
         inter = np.clip(np.minimum(box[:, 2:], gt[:, 2:]) - np.maximum(box[:, :2], gt[:, :2]), 0, None).prod(1)
@@ -105,7 +106,7 @@ def test_boxes_from_variables_at_the_initialisation_and_gradcheck(generator):
     )
     assert out.location[0, 2] == pytest.approx(28.01)
     assert torch.allclose(out.dims, torch.tensor([[1.53, 1.63, 3.88]], dtype=torch.float64))
-    assert torch.allclose(project_points(out.location[None], P)[0], torch.tensor([[550.0, 187.5]], dtype=torch.float64))
+    assert torch.allclose(perspective(out.location[None], P)[0], torch.tensor([[550.0, 187.5]], dtype=torch.float64))
     variables = [
         torch.randn(s, generator=generator, dtype=torch.float64, requires_grad=True)
         for s in ((2, 2), (2,), (2, 3), (2, 2))
@@ -117,9 +118,9 @@ def test_boxes_from_variables_at_the_initialisation_and_gradcheck(generator):
 
 def test_translation_shift_makes_K_project_like_P(generator):
     points = torch.rand(1, 6, 3, generator=generator, dtype=torch.float64) * 10 + torch.tensor([-5.0, 0, 5])
-    shifted = project_points(
+    shifted = perspective(
         points + translation_shift(P), torch.cat([P[:, :3], torch.zeros(3, 1, dtype=torch.float64)], 1)
     )
-    assert torch.allclose(shifted, project_points(points, P), atol=1e-9)
+    assert torch.allclose(shifted, perspective(points, P), atol=1e-9)
     with pytest.raises(ValueError, match=r"P must be \(3, 4\), got \(3, 3\)"):
         translation_shift(P[:, :3])
