@@ -1,4 +1,5 @@
-"""monodr.data_tools: KITTI formats, offscreen rendering (and, to come, synthetic data)."""
+"""monodr.data_tools: KITTI formats, car meshes (ShapeNet / Gazebo readers, procedural cars),
+offscreen rendering with pyrender on OSMesa, synthetic KITTI frames and their noise models."""
 
 from .kitti import (
     Calibration,

@@ -35,9 +35,9 @@ def write_car(out: Path, seed: int, index: int) -> Path:
     mesh.apply_scale(1.0 / diagonal)
     folder = out / CAR_SYNSET / car_id(seed, index) / "models"
     folder.mkdir(parents=True, exist_ok=True)
-    # trimesh writes the texture with PIL's default (slow) PNG compression, which was a third
-    # of make-cars' time: export with a 1 x 1 stand-in and write the real texture with OpenCV's
-    # fast setting under the name the MTL gives it.
+    # trimesh writes the texture with PIL's default (slow) PNG compression: export with a 1 x 1
+    # stand-in and write the real texture with OpenCV's fast setting under the name the MTL
+    # gives it.
     texture = np.asarray(mesh.visual.material.image.convert("RGB"))
     mesh.visual.material.image = Image.new("RGB", (1, 1))
     text, files = trimesh.exchange.obj.export_obj(

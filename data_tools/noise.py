@@ -137,9 +137,9 @@ def noisy_depth(
 
     The bleed acts at depth discontinuities only: pixels within ``bleed_px`` of a jump of more
     than 10 % between neighbours (or of an invalid pixel) in the true depth. A slanted surface
-    such as the road far ahead changes by a few percent a row and is left alone; testing the
-    spread of the whole window instead (as before) flagged every road pixel beyond about 35 m
-    and pulled the road 2-4 % nearer than the cars standing on it. The bleed blends the
+    such as the road far ahead changes by a few percent a row and is left alone (a test on the
+    spread of the whole window would flag the far road's every pixel and pull the road nearer
+    than the cars standing on it). The bleed blends the
     smooth estimate (before per-pixel noise) with its local minimum, so the minimum of noisy
     pixels does not pull the near side of an edge towards the camera too.
     """

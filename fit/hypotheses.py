@@ -1,5 +1,5 @@
-"""Rotation hypotheses tried at every step, and the scorers that pick one (METHOD.md
-"Escaping rotational local minima").
+"""Rotation hypotheses tried on the fit's scoring steps, and the scorers that pick one
+(docs/method.md, "Rotation hypotheses").
 
 Hypotheses of the allocentric angle h: ``h``, ``h+15`` and ``h-15`` degrees, ``-h`` (the mirror
 view), ``random`` (uniform in (-pi, pi]) and, as a switch, ``h+180`` (front / back ambiguity).

@@ -252,6 +252,16 @@ def evaluate(
     ground_truth: {frame_id: Labels} (label_2 contents); predictions: {frame_id: Labels} with
     scores; a frame missing from ``predictions`` has no detections. frame_ids: the frames to
     evaluate (default: every ground-truth frame, sorted).
+
+    Example (40 frames whose labels, given scores, are found exactly; the devkit's threshold
+    sampling, which this evaluator reproduces, reads 97.5 for such a perfect detector):
+        >>> from data_tools.kitti import parse_labels
+        >>> row = "Car 0.00 0 -1.58 587.0 153.3 654.1 220.1 1.65 1.67 3.64 -0.65 1.71 16.7 -1.59"
+        >>> ids = [f"{i:06d}" for i in range(40)]
+        >>> truth = {i: parse_labels(row) for i in ids}
+        >>> found = {i: parse_labels(f"{row} {0.99 - k / 100:.2f}") for k, i in enumerate(ids)}
+        >>> evaluate(truth, found, ious=[0.7]).ap["Car"]["3d"]["R40"]["0.70"]
+        [97.5, 97.5, 97.5]
     """
     if frame_ids is None:
         frame_ids = sorted(ground_truth)

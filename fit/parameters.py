@@ -1,6 +1,6 @@
 """The optimised variables of each car <-> camera-frame boxes and meshes <-> KITTI label rows.
 
-Parameterisation (ROI-10D style, METHOD.md "Parameterisation"), per car, all (B, ...) float:
+Parameterisation (ROI-10D style, docs/method.md "Parameterisation"), per car, all (B, ...) float:
 
 - ``offset`` (B, 2): the 2D reference point is ``(cu + offset_u * su, cv + 0.5 * sv + offset_v * sv)``
   with (cu, cv) the detection box centre and (su, sv) its half width and half height; the

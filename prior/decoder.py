@@ -11,8 +11,8 @@ origin at the box centre, longest side about 1). Metric size is kept outside the
 Textures: six T x T RGB tiles, one per cube face in the template's tile order (``axis * 2 +
 side``), laid out side by side in one T x 6T image while decoding, so the convolutions are
 shared by all tiles. Output layout (B, 6, T, T, 3) channels-last is what ``render_mesh`` takes;
-a channels-first atlas sampled in place was measured as no faster for the fitter's lookups
-(``benchmarks/bench_prior.py``, ``texture_layouts``; RESULTS.md).
+a channels-first atlas sampled in place is no faster for the fitter's lookups
+(``benchmarks/bench_prior.py``, ``texture_layouts``).
 
 Left-right symmetry (on by default): the car's mirror plane is z = 0. The shape is made
 symmetric by averaging every vertex with its mirror image (vertex ``i`` of the template mirrors

@@ -74,6 +74,15 @@ def load_decoder(path: str | Path | None = None, device: str | torch.device = "c
 
     Raises ``WeightsError`` (one line, naming the file) for a missing, truncated or foreign
     file, or one whose tensors do not fit the architecture its config describes.
+
+    Example:
+        >>> decoder = load_decoder()  # the bundled prior
+        >>> decoder.config.latent_size, decoder.config.texture_size
+        (8, 16)
+        >>> load_decoder("no/such.safetensors")
+        Traceback (most recent call last):
+        ...
+        prior.weights.WeightsError: no/such.safetensors: no such weights file
     """
     from safetensors import SafetensorError
     from safetensors.torch import load_file

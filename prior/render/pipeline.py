@@ -50,6 +50,15 @@ def render_mesh(
         and texture_index (B,) int64 picking each image's texture (default: N == B, one each), or
       vertex_colors (B, V, 3).
     background: scalar, (3,) or (B, H, W, 3) colour behind the mesh.
+
+    Example (one grey-coloured cube over a black background):
+        >>> from prior.render import cube_template
+        >>> cube = cube_template(grid_size=2)
+        >>> verts = cube.verts[None] + torch.tensor([0.0, 0.0, 4.0])
+        >>> K = torch.tensor([[[20.0, 0, 7.5], [0, 20.0, 7.5], [0, 0, 1]]])
+        >>> out = render_mesh(verts, cube.faces, K, (16, 16), vertex_colors=torch.full((1, cube.num_verts, 3), 0.5))
+        >>> out.rgb.shape, round(float(out.rgb[0, 8, 8, 0]), 3), round(float(out.alpha[0, 0, 0]), 3)
+        (torch.Size([1, 16, 16, 3]), 0.5, 0.0)
     """
     has_texture = textures is not None
     if has_texture == (vertex_colors is not None):

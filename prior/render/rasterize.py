@@ -404,6 +404,15 @@ def rasterize(
     K: (B, 3, 3) intrinsics with any fx, fy, skew, cx, cy; same dtype as verts.
     image_size: (H, W), any aspect ratio.
     Returns ``Fragments`` of (B, H, W) buffers.
+
+    Example (a unit cube 4 m ahead fills the middle of a 16 x 16 image):
+        >>> from prior.render import cube_template
+        >>> cube = cube_template(grid_size=2)
+        >>> verts = cube.verts[None] + torch.tensor([0.0, 0.0, 4.0])
+        >>> K = torch.tensor([[[20.0, 0, 7.5], [0, 20.0, 7.5], [0, 0, 1]]])
+        >>> fragments = rasterize(verts, cube.faces, K, (16, 16))
+        >>> int(fragments.covered.sum()), round(float(fragments.depth[0, 8, 8]), 3)
+        (36, 3.5)
     """
     sizes, height, width = _check_inputs(verts, faces, K, image_size, settings)
     faces = faces.to(device=verts.device, dtype=torch.long)

@@ -3,11 +3,10 @@
 ``rasterize`` first *selects*, without gradients, the front-most face at each pixel centre and
 the nearest silhouette edge near it; then it recomputes the differentiable quantities of what
 was selected in plain PyTorch. On the CPU the vectorised selection spends most of its time on
-temporaries: a 30-image batch of 32 x 32 crops enumerates about 150 000 (pixel, edge) pairs,
-each through some thirty tensor operations. The loops here visit the same pairs once, with the
-same float32 arithmetic and the same packed keys (so ties break the same way), and hand back
-exactly what the PyTorch path hands back. The PyTorch path stays the reference and the CUDA
-path; ``RasterSettings(selection=...)`` picks one, and the tests run both against the slow
+temporaries: every (pixel, edge) pair goes through some thirty tensor operations. The loops
+here visit the same pairs once, with the same float32 arithmetic and the same packed keys (so
+ties break the same way), and hand back exactly what the PyTorch path (``selection_torch``)
+hands back. The PyTorch path stays the reference and the CUDA path; ``RasterSettings(selection=...)`` picks one, and the tests run both against the slow
 reference.
 
 Keys, as in the PyTorch path: a z-buffer entry is ``bits(inverse depth) << 32 | candidate row``
