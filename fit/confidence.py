@@ -9,6 +9,9 @@ from prior.render.checks import check_tensor
 from .losses import box_intersection
 
 
+MODES = ("full", "silhouette", "protrusion", "none")
+
+
 def protrusion(rendered_boxes: torch.Tensor, detected_boxes: torch.Tensor) -> torch.Tensor:
     """(B,) fraction of each rendered box's area outside its detected box, both (B, 4) x1 y1 x2 y2.
 
@@ -39,8 +42,8 @@ def confidence(
     sizes = check_tensor(score_2d, "score_2d", ("B",), floating=True)
     check_tensor(mask_loss, "mask_loss", ("B",), sizes, floating=True)
     check_tensor(protruding, "protruding", ("B",), sizes, floating=True)
-    if mode not in ("full", "silhouette", "protrusion", "none"):
-        raise ValueError(f"mode must be full, silhouette, protrusion or none, got {mode!r}")
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     factor = torch.ones_like(score_2d)
     if mode in ("full", "silhouette"):
         factor = factor * torch.exp(-alpha_m * mask_loss)

@@ -14,13 +14,13 @@ from pathlib import Path
 
 from data_tools.config_file import load_yaml_config, require_number, strict_from_dict
 
+from .confidence import MODES as CONFIDENCE_MODES
 from .losses import WEIGHTS
 from .parameters import Priors
 
 HYPOTHESES = ("h", "h+15", "h-15", "-h", "random", "h+180")
 SCORERS = ("loss", "image", "ssim")
 SHAPES = ("optimise", "random", "cuboid")
-CONFIDENCES = ("full", "silhouette", "protrusion", "none")
 DEPTH_INITS = ("mean", "median")
 DEPTH_CALIBRATIONS = ("none", "road")
 ROAD_PLANES = ("level", "fitted")
@@ -28,7 +28,7 @@ DIMENSION_PRIORS = ("l1", "gaussian")
 CHOICES = {
     "scorer": SCORERS,
     "shapes": SHAPES,
-    "confidence": CONFIDENCES,
+    "confidence": CONFIDENCE_MODES,
     "depth_init": DEPTH_INITS,
     "depth_calibration": DEPTH_CALIBRATIONS,
     "road_plane": ROAD_PLANES,

@@ -4,6 +4,11 @@ Example (a synth-kitti set; a KITTI training folder works the same way):
   fit-kitti --kitti-root synth/training --split synth/ImageSets/val.txt \\
       --detections synth/training/detections.json --depth synth/training/depth --out fits --viz
 
+Config: the defaults are the best measured (configs/fit.yaml lists and documents every key);
+--config FILE changes the keys FILE lists (configs/fit_paper.yaml: the paper's settings;
+configs/fit_kitti.yaml: real KITTI frames, the road plane fitted per frame), and
+--set key=value changes single keys after it, e.g. --set steps=100 scorer=image.
+
 Inputs:
   --kitti-root   image_2/<id>.png and calib/<id>.txt (KITTI's P2 is used); <id>: six digits
   --split        frame ids, one a line (an id listed twice is an error)

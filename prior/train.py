@@ -38,7 +38,7 @@ import torch
 from torch import nn
 
 from data_tools.command_line import atomic_write
-from data_tools.config_file import load_yaml_config, merge, strict_from_dict
+from data_tools.config_file import load_yaml_config, merge, require_number, strict_from_dict
 
 from .render.allocator import keep_freed_memory
 from .decoder import Decoded, Decoder, DecoderConfig
@@ -114,13 +114,9 @@ class TrainConfig:
             "eval_models",
             "checkpoint_every",
         ):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
+            require_number(getattr(self, name), name, 1, integer=True)
         for name in ("decay_steps", "free_latent_steps"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= self.max_steps:
-                raise ValueError(f"{name} must be an int in [0, max_steps = {self.max_steps}], got {value!r}")
+            require_number(getattr(self, name), name, 0, self.max_steps, integer=True)
         for name in (
             "learning_rate",
             "final_learning_rate",
@@ -133,14 +129,7 @@ class TrainConfig:
             "latent_learning_rate",
             "latent_match_weight",
         ):
-            value = getattr(self, name)
-            if (
-                not isinstance(value, (int, float))
-                or isinstance(value, bool)
-                or not value >= 0
-                or not math.isfinite(value)
-            ):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+            require_number(getattr(self, name), name, 0)
         if self.views_per_model < 1:
             raise ValueError("views_per_model must be >= 1")
         if any(self.image_size % s for s in self.silhouette_scales):

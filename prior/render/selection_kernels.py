@@ -6,8 +6,8 @@ was selected in plain PyTorch. On the CPU the vectorised selection spends most o
 temporaries: every (pixel, edge) pair goes through some thirty tensor operations. The loops
 here visit the same pairs once, with the same float32 arithmetic and the same packed keys (so
 ties break the same way), and hand back exactly what the PyTorch path (``selection_torch``)
-hands back. The PyTorch path stays the reference and the CUDA path; ``RasterSettings(selection=...)`` picks one, and the tests run both against the slow
-reference.
+hands back. The PyTorch path stays the reference and the CUDA path;
+``RasterSettings(selection=...)`` picks one, and the tests run both against the slow reference.
 
 Keys, as in the PyTorch path: a z-buffer entry is ``bits(inverse depth) << 32 | candidate row``
 and the largest wins (0: empty); an edge entry is ``bits(squared distance) << 32 | edge number``

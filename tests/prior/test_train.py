@@ -70,7 +70,7 @@ def test_bundled_configs_load_strictly(tmp_path):
     with pytest.raises(ValueError, match="bad.yaml: unknown key 'image_sise'"):
         load_config(bad)
     bad.write_text("batch_models: lots\n")
-    with pytest.raises(ValueError, match="batch_models must be a positive int, got 'lots'"):
+    with pytest.raises(ValueError, match="batch_models must be an integer, got 'lots'"):
         load_config(bad)
     bad.write_text("decoder: [1,\n")
     with pytest.raises(ValueError, match="bad.yaml: not valid YAML at line"):
@@ -284,7 +284,7 @@ def test_learning_rate_holds_then_decays_along_a_half_cosine():
     assert (
         learning_rate_at(50, TrainConfig(max_steps=100, decay_steps=0, free_latent_steps=0, learning_rate=2e-4)) == 2e-4
     )
-    with pytest.raises(ValueError, match=r"decay_steps must be an int in \[0, max_steps = 100\], got 101"):
+    with pytest.raises(ValueError, match=r"decay_steps must be in \[0, 100\], got 101"):
         TrainConfig(max_steps=100, decay_steps=101)
 
 
@@ -343,9 +343,9 @@ def test_free_latent_phase_can_be_added_to_a_finished_run(views_dir, tmp_path):
     assert train(longer, [views_dir], tmp_path, resume=True, progress=False)["step"] == 10
     log = (tmp_path / "train.log").read_text()
     assert "free_latent_steps 0 -> 2" in log and "step 8: free latents from here on" in log
-    with pytest.raises(ValueError, match=r"free_latent_steps must be an int in \[0, max_steps = 8\], got 9"):
+    with pytest.raises(ValueError, match=r"free_latent_steps must be in \[0, 8\], got 9"):
         TrainConfig.from_dict({**TINY, "free_latent_steps": 9})
-    with pytest.raises(ValueError, match="latent_learning_rate must be a finite number >= 0, got -1"):
+    with pytest.raises(ValueError, match="latent_learning_rate must be >= 0, got -1"):
         TrainConfig.from_dict({**TINY, "latent_learning_rate": -1})
 
 
