@@ -4,9 +4,8 @@ A render-and-compare step allocates and frees tens of megabytes of temporaries (
 are texture gradients and coverage tiles, several MB each). With glibc's default, dynamic
 thresholds, freed blocks at the top of the heap are returned to the kernel as soon as they
 add up to twice the largest recent block, so the next step takes them back as fresh pages and
-pays a page fault and a kernel zero-fill for every 4 KiB. In the renderer benchmark on the
-project's 2-core VM that costs about 5 % of a fwd+bwd batch and up to 20 % of a forward pass
-at 128 x 128 (see benchmarks/RESULTS.md). Other allocators avoid this by caching (it is why
+pays a page fault and a kernel zero-fill for every 4 KiB (``benchmarks/bench_render.py``
+measures the cost: its "monodr, glibc" rows). Other allocators avoid this by caching (it is why
 jemalloc / tcmalloc are often preloaded for PyTorch on the CPU); here two ``mallopt`` settings
 do it: blocks up to 32 MiB come from the heap, and the heap is trimmed only beyond 2 GiB free.
 
