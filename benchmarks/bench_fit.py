@@ -1,17 +1,23 @@
-"""fit-kitti speed: one 6-car synth-kitti frame at the paper's settings (150 steps, 5 hypotheses).
+"""fit-kitti speed: one 6-car synth-kitti frame at fit-kitti's defaults (150 steps, 5 hypotheses).
 
-    PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/bench_fit.py [--weights W] [--steps 150] [--threads 2]
+    PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/bench_fit.py [--weights W] [--steps 150] [--threads 2] \\
+        [--frames 50 --workers 1 2]
 
 Prints a frame's wall time in a warm process (the once-a-process start-up is timed on its own
 line), peak RSS and the time split (decoder, render, losses, scoring, optimiser,
 I/O) of the batched fitter, and in the same run two baselines: the batched fitter with the
 PyTorch selection step (the CUDA path) instead of the compiled CPU kernels, and the paper's way,
-the same frame fitted one car at a time with one hypothesis per renderer call.
+the same frame fitted one car at a time with one hypothesis per renderer call. With
+``--frames N``, N frames of the same kind of scene go through ``fit-kitti`` as 1, 2, ...
+(``--workers``) plain ``--shard`` processes sharing the cores: frames a second for each, and
+the rate a core scaled to a 16-core machine on paper.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import resource
 import shutil
 import subprocess
@@ -57,7 +63,7 @@ class OneHypothesisPerCall(FrameFitter):
             self.set_alpha(angles[torch.arange(self.num_cars), best])
 
 
-def six_car_frame(folder: Path) -> tuple[Path, str]:
+def six_car_frame(folder: Path, frames: int = 6) -> tuple[Path, str]:
     """A synth-kitti frame with at least 6 usable cars (seeds tried in order)."""
     cars = folder / "cars"
     subprocess.run(
@@ -89,7 +95,7 @@ def six_car_frame(folder: Path) -> tuple[Path, str]:
             "--out",
             str(synth),
             "--frames",
-            "6",
+            str(max(frames, 6)),
             "--seed",
             "3",
             "--cars",
@@ -111,21 +117,85 @@ def six_car_frame(folder: Path) -> tuple[Path, str]:
     raise SystemExit("no synthetic frame with 6 usable cars; change the seed")
 
 
+def throughput(training: Path, frames: int, workers: list[int], folder: Path, weights: Path | None) -> None:
+    """Wall time of ``frames`` frames fitted by N plain ``fit-kitti --shard I/N`` processes, each
+    with cores / N torch threads, for each N of ``workers``; frames a second, and the machine
+    scaled on paper."""
+    split = folder / "throughput.txt"
+    split.write_text("".join(f"{i:06d}\n" for i in range(frames)))
+    cores = os.cpu_count() or 1
+    print(f"\nthroughput: {frames} frames, fit-kitti --shard I/N processes on {cores} cores")
+    print(
+        f"{'processes':>10s}{'threads each':>14s}{'wall s':>10s}{'frames/s':>10s}{'s a frame':>11s}{'start-up s':>12s}"
+    )
+    best = 0.0
+    for count in workers:
+        threads = max(1, cores // count)
+        out = folder / f"throughput_{count}"
+        command = [
+            sys.executable,
+            "-m",
+            "fit.fit_cli",
+            "--kitti-root",
+            str(training),
+            "--split",
+            str(split),
+            "--detections",
+            str(training / "detections.json"),
+            "--depth",
+            str(training / "depth"),
+            "--out",
+            str(out),
+            "--threads",
+            str(threads),
+            "--no-progress",
+        ]
+        command += ["--weights", str(weights)] if weights else []
+        start = time.perf_counter()
+        processes = [
+            subprocess.Popen(
+                command + ["--shard", f"{i}/{count}"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+            )
+            for i in range(count)
+        ]
+        codes = [p.wait() for p in processes]
+        wall = time.perf_counter() - start
+        if any(codes):
+            raise SystemExit(f"fit-kitti failed (exit codes {codes}); see {out / 'errors.jsonl'}")
+        summary = json.loads((out / "summary.json").read_text())
+        rate = frames / wall
+        best = max(best, rate / min(cores, count * threads))
+        print(
+            f"{count:10d}{threads:14d}{wall:10.1f}{rate:10.3f}{summary['seconds_per_frame']:11.2f}"
+            f"{summary['start_up_seconds']:12.2f}"
+        )
+    hours = 3769 / (best * 16) / 3600
+    print(
+        f"on paper, 16 cores at this machine's best rate a core: {best * 16:.2f} frames/s, "
+        f"KITTI val (3769 frames) in {hours:.1f} h (16 one-thread processes, about 0.5 GB each)"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--weights", type=Path, help="decoder weights (default: bundled)")
     parser.add_argument("--steps", type=int, default=150)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--skip-baseline", action="store_true")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    parser.add_argument("--frames", type=int, default=0, help="also time this many frames through fit-kitti processes")
+    parser.add_argument(
+        "--workers", type=int, nargs="+", default=[1, 2], help="process counts for --frames (default 1 2)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     keep_freed_memory()
-    decoder = load_decoder(args.weights)
+    decoder = load_decoder(args.weights, device=args.device)
     for p in decoder.parameters():
         p.requires_grad_(False)
     folder = Path(tempfile.mkdtemp(prefix="bench_fit_"))
     try:
-        training, frame_id = six_car_frame(folder)
+        training, frame_id = six_car_frame(folder, args.frames)
         start = time.perf_counter()
         inputs = load_frame(training, frame_id, training / "detections.json", training / "depth")
         io_seconds = time.perf_counter() - start
@@ -135,10 +205,10 @@ def main() -> None:
         # Once a process, not once a frame: torch imports torch._dynamo at the first optimiser
         # and numba loads (or, the first time, compiles) the renderer's selection kernels.
         start = time.perf_counter()
-        FrameFitter(inputs, decoder, FitConfig(steps=2), only=[0]).run()
+        FrameFitter(inputs, decoder, FitConfig(steps=2), args.device, only=[0]).run()
         start_up = time.perf_counter() - start
         start = time.perf_counter()
-        fitter = FrameFitter(inputs, decoder, config, only=list(range(cars)))
+        fitter = FrameFitter(inputs, decoder, config, args.device, only=list(range(cars)))
         fit = fitter.run()
         batched = time.perf_counter() - start
         peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
@@ -158,7 +228,7 @@ def main() -> None:
         if not args.skip_baseline:
             # The same fit with the vectorised PyTorch selection step (CUDA's path) instead of
             # the compiled CPU kernels: the kernels' share of the speed.
-            fitter = FrameFitter(inputs, decoder, config, only=list(range(cars)))
+            fitter = FrameFitter(inputs, decoder, config, args.device, only=list(range(cars)))
             fitter.settings = replace(fitter.settings, selection="torch")
             start = time.perf_counter()
             fitter.run()
@@ -169,10 +239,12 @@ def main() -> None:
             )
             start = time.perf_counter()
             for car in range(cars):
-                OneHypothesisPerCall(inputs, decoder, config, only=[car]).run()
+                OneHypothesisPerCall(inputs, decoder, config, args.device, only=[car]).run()
             sequential = time.perf_counter() - start
             print(f"{'one car, one hypothesis a call':28s}{sequential + io_seconds:10.2f}")
             print(f"speed-up {sequential / batched:.1f}x")
+        if args.frames:
+            throughput(training, args.frames, args.workers, folder, args.weights)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 

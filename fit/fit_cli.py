@@ -47,6 +47,11 @@ Writes into OUT:
                      bird's-eye view, and the frame's fitted cars posed in metres in one glTF
                      scene (camera frame turned y-up); a rerun with --viz draws what is missing.
 
+Timing: a process first pays a one-time start-up (imports, torch's optimiser machinery, the
+renderer's compiled kernels: compiled once after an install, then loaded from numba's cache),
+before its first frame; summary.json and the last line report it (start_up_seconds) apart
+from the seconds a frame. benchmarks/RESULTS.md has both measured.
+
 Runs are resumable: a frame whose outputs exist is skipped, and every file is written
 atomically, so a killed run loses only the frame in flight. Each frame's random numbers come
 from (seed, frame id), so a resumed or sharded run gives the same labels as one straight run.
@@ -130,6 +135,13 @@ def _parser() -> argparse.ArgumentParser:
         help="change single config keys after --config, e.g. --set steps=100 scorer=image",
     )
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        help="torch threads of this process (default: the machine's cores, "
+        "divided by LOCAL_WORLD_SIZE under torchrun); with N plain --shard processes on one machine "
+        "give each cores / N: threads that outnumber the cores slow every process down",
+    )
     parser.add_argument("--shard", default=None, help="I/N: fit only every N-th frame starting at I (0 <= I < N)")
     parser.add_argument(
         "--max-frames", type=int, help="fit at most this many frames of this shard now (a rerun fits the rest)"
@@ -240,6 +252,8 @@ def _check_arguments(args) -> tuple[int, int]:
     check_output_folder(args.out, "--out")
     if args.device not in ("cpu", "cuda") and not args.device.startswith("cuda:"):
         raise CommandError(f"--device must be cpu or cuda, got {args.device!r}")
+    if args.threads is not None and args.threads < 1:
+        raise CommandError(f"--threads must be >= 1, got {args.threads}")
     return shard
 
 
@@ -294,16 +308,18 @@ def _fit_one(args, out: Path, frame_id: str, refit: bool, config, decoder, detec
         write_visuals(out / "viz", inputs, fit, decoder, config, args.kitti_root)
 
 
-def _finish(args, out: Path, frame_ids: list[str], failed: int) -> int:
+def _finish(args, out: Path, frame_ids: list[str], failed: int, start_up: float) -> int:
     """The summary and report over every shard's frames; the exit status."""
     from .report import build_report
     from .run_folder import write_summary
 
-    summary = write_summary(out, frame_ids, {"device": args.device, "version": _version()})
+    run = {"device": args.device, "version": _version(), "start_up_seconds": round(start_up, 2)}
+    summary = write_summary(out, frame_ids, run)
     truth = args.kitti_root / "label_2"
     print(
         f"{summary['frames']} of {summary['frames_in_split']} frames fitted in {out} (all shards), "
-        f"{summary['cars']} cars, {summary['seconds_per_frame'] or 0:.1f} s a frame, {summary['failures']} failed; "
+        f"{summary['cars']} cars, {summary['seconds_per_frame'] or 0:.1f} s a frame after "
+        f"{start_up:.1f} s of start-up, {summary['failures']} failed; "
         f"labels in {out / 'data'}"
     )
     try:
@@ -322,8 +338,10 @@ def _finish(args, out: Path, frame_ids: list[str], failed: int) -> int:
 
 @command("fit-kitti")
 def main(argv: list[str] | None = None) -> int:
+    started = time.perf_counter()
     args = _parser().parse_args(argv)
     shard_index, shard_count = _check_arguments(args)
+    import torch
     from tqdm import tqdm
 
     from prior import keep_freed_memory
@@ -332,6 +350,11 @@ def main(argv: list[str] | None = None) -> int:
     from .inputs import FrameError
     from .run_folder import ManifestMismatch, claim, make_manifest, record_error
 
+    threads = args.threads
+    if threads is None and "LOCAL_WORLD_SIZE" in os.environ:
+        threads = max(1, (os.cpu_count() or 1) // int(os.environ["LOCAL_WORLD_SIZE"]))
+    if threads is not None:
+        torch.set_num_threads(threads)
     config, frame_ids, decoder, detections, depth = _open_inputs(args)
     options = {"categories": list(detections.categories), "depth_kind": depth.kind, "depth_scale": depth.scale}
     manifest = make_manifest(config.to_dict(), args.weights or BUNDLED, _stamps(args), options)
@@ -352,6 +375,10 @@ def main(argv: list[str] | None = None) -> int:
     to_fit = set(remaining)
     redraw = [f for f in mine if f not in to_fit and not viz_done(out, f)] if args.viz else []
     failed = 0
+    from .fitter import warm_up
+
+    warm_up(args.device)
+    start_up = time.perf_counter() - started
     bar = tqdm(redraw + todo, desc="fit-kitti", unit="frame", disable=args.no_progress)
     started = time.perf_counter()
     for count, frame_id in enumerate(bar, start=1):
@@ -377,7 +404,7 @@ def main(argv: list[str] | None = None) -> int:
         dist.barrier()
         if shard_index != 0:
             return 1 if failed else 0
-    return _finish(args, out, frame_ids, failed)
+    return _finish(args, out, frame_ids, failed, start_up)
 
 
 if __name__ == "__main__":

@@ -492,6 +492,21 @@ class FrameFitter:
         return FrameFit(self.inputs.frame_id, labels, cars, {**self.timings.seconds, "total": seconds})
 
 
+def warm_up(device: torch.device | str = "cpu") -> float:
+    """Pay a process's one-time costs before its first frame, so that frame times are frame
+    times: torch imports ``torch._dynamo`` when the first optimiser is built (about two seconds
+    on two cores), and the renderer's compiled selection kernels are loaded from numba's cache
+    (compiled, the first time after an install). Returns the seconds spent."""
+    start = time.perf_counter()
+    probe = torch.zeros(1, device=device, requires_grad=True)
+    torch.optim.Adam([probe], lr=0.0).step()
+    cube = cube_template(2)
+    verts = (cube.verts.to(device) + torch.tensor([0.0, 0.0, 4.0], device=device))[None]
+    K = torch.tensor([[[20.0, 0, 7.5], [0, 20.0, 7.5], [0, 0, 1]]], device=device)
+    render_mesh(verts, cube.faces.to(device), K, (16, 16), vertex_colors=torch.ones_like(verts))
+    return time.perf_counter() - start
+
+
 def fit_frame(
     inputs: FrameInputs, decoder: Decoder, config: FitConfig = FitConfig(), device: torch.device | str = "cpu"
 ) -> FrameFit:

@@ -70,6 +70,7 @@ def test_fits_a_split_and_resumes(dataset, tmp_path, capsys):
     assert len(labels) == 4 and all(text.count("Car") in (1, 2) for text in labels.values())
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 4 and summary["cars"] == 6 and summary["failures"] == 0
+    assert 0 < summary["start_up_seconds"] < 120  # reported apart from the seconds a frame
     record = json.loads((out / "frames" / "000001.json").read_text())
     assert len(record["cars"][0]["variables"]["shape"]) == 8
     assert (out / "viz" / "000003.png").is_file() and (out / "viz" / "000003_bev.png").is_file()
@@ -161,6 +162,7 @@ def test_an_unexpected_error_in_one_frame_is_recorded_and_the_run_goes_on(datase
         (("--shard", "2/2"), "--shard I/N needs 0 <= I < N, got '2/2'"),
         (("--device", "tpu"), "--device must be cpu or cuda, got 'tpu'"),
         (("--max-frames", "0"), "--max-frames must be >= 1, got 0"),
+        (("--threads", "0"), "--threads must be >= 1, got 0"),
     ],
 )
 def test_command_line_errors_are_one_line(dataset, tmp_path, capsys, change, message):
