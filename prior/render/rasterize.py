@@ -311,7 +311,8 @@ def _select(
 ) -> _Selection:
     """weights: (3, 3, Nf) planes from ``_weight_planes``, detached."""
     device = weights.device
-    if _use_kernels(settings, device):
+    kernels = _use_kernels(settings, device)
+    if kernels:
         covered_image, covered_pixel, covered_row = selection_kernels.coverage(
             weights.to(torch.float32),
             _tolerance(candidates),
@@ -321,34 +322,22 @@ def _select(
             height,
             width,
         )
-        edges = selection_kernels.nearest_edges(
-            candidates.u,
-            candidates.v,
-            candidates.front,
-            candidates.facing,
-            face_neighbours(faces),
-            covered_image,
-            batch,
-            height,
-            width,
-            settings.radius,
-        )
     else:
         covered_image, covered_pixel, covered_row = selection_torch.coverage(
             candidates, weights.to(torch.float32), _tolerance(candidates), batch, height, width, faces.shape[0]
         )
-        edges = selection_torch.nearest_edges(
-            candidates.u,
-            candidates.v,
-            candidates.front,
-            candidates.facing,
-            face_neighbours(faces),
-            covered_image,
-            batch,
-            height,
-            width,
-            settings.radius,
-        )
+    edges = (selection_kernels if kernels else selection_torch).nearest_edges(
+        candidates.u,
+        candidates.v,
+        candidates.front,
+        candidates.facing,
+        face_neighbours(faces),
+        covered_image,
+        batch,
+        height,
+        width,
+        settings.radius,
+    )
     if edges is None:
         empty = torch.zeros(0, dtype=torch.long, device=device)
         return _Selection(
