@@ -116,6 +116,23 @@ def existing_file(path: Path, flag: str) -> Path:
     return path
 
 
+def add_config_options(parser: argparse.ArgumentParser, base: str, config_example: str, set_example: str) -> None:
+    """``--config FILE`` (the keys to change from the defaults, which ``base`` documents) and
+    ``--set KEY=VALUE ...`` (single keys after it, into ``args.overrides``; see
+    ``config_file.parse_overrides``): one form for every command with a config."""
+    parser.add_argument(
+        "--config", type=Path, help=f"YAML of the keys to change from the defaults ({base}), e.g. {config_example}"
+    )
+    parser.add_argument(
+        "--set",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="overrides",
+        help=f"change single config keys after --config, e.g. --set {set_example}",
+    )
+
+
 def existing_folder(path: Path, flag: str) -> Path:
     """``path`` if it is a folder, else ``CommandError`` naming ``flag``."""
     path = Path(path)

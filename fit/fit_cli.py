@@ -74,6 +74,7 @@ import traceback
 from pathlib import Path
 
 from data_tools.command_line import (
+    add_config_options,
     CommandParser,
     CommandError,
     check_output_folder,
@@ -120,19 +121,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--weights", type=Path, help="decoder weights (.safetensors with its .json; default: the bundled prior)"
     )
-    parser.add_argument(
-        "--config",
-        type=Path,
-        help="YAML of the keys to change from the defaults (configs/fit.yaml, the best measured): "
-        "e.g. configs/fit_paper.yaml (the paper's settings) or configs/fit_kitti.yaml (real KITTI frames)",
-    )
-    parser.add_argument(
-        "--set",
-        nargs="+",
-        default=[],
-        metavar="KEY=VALUE",
-        dest="overrides",
-        help="change single config keys after --config, e.g. --set steps=100 scorer=image",
+    add_config_options(
+        parser,
+        "configs/fit.yaml, the best measured",
+        "configs/fit_paper.yaml (the paper's settings) or configs/fit_kitti.yaml (real KITTI frames)",
+        "steps=100 scorer=image",
     )
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     parser.add_argument(
@@ -338,7 +331,7 @@ def _finish(args, out: Path, frame_ids: list[str], failed: int, start_up: float)
 
 @command("fit-kitti")
 def main(argv: list[str] | None = None) -> int:
-    started = time.perf_counter()
+    process_started = time.perf_counter()
     args = _parser().parse_args(argv)
     shard_index, shard_count = _check_arguments(args)
     import torch
@@ -378,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
     from .fitter import warm_up
 
     warm_up(args.device)
-    start_up = time.perf_counter() - started
+    start_up = time.perf_counter() - process_started
     bar = tqdm(redraw + todo, desc="fit-kitti", unit="frame", disable=args.no_progress)
     started = time.perf_counter()
     for count, frame_id in enumerate(bar, start=1):

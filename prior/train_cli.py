@@ -20,26 +20,25 @@ import argparse
 import sys
 from pathlib import Path
 
-from data_tools.command_line import CommandParser, CommandError, check_output_folder, command, existing_file
+from data_tools.command_line import (
+    CommandError,
+    CommandParser,
+    add_config_options,
+    check_output_folder,
+    command,
+    existing_file,
+)
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = CommandParser(
         prog="train-prior", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "--config",
-        type=Path,
-        help="YAML of the keys to change from the defaults (configs/prior_cpu.yaml, the bundled "
-        "prior's run), e.g. configs/prior_paper.yaml (the paper-size prior, for a GPU)",
-    )
-    parser.add_argument(
-        "--set",
-        nargs="+",
-        default=[],
-        metavar="KEY=VALUE",
-        dest="overrides",
-        help="change single config keys after --config, e.g. --set max_steps=2000 decoder.texture_size=32",
+    add_config_options(
+        parser,
+        "configs/prior_cpu.yaml, the bundled prior's run",
+        "configs/prior_paper.yaml (the paper-size prior, for a GPU)",
+        "max_steps=2000 decoder.texture_size=32",
     )
     parser.add_argument("--data", type=Path, nargs="+", required=True, help="one or more render-views output folders")
     parser.add_argument("--out", type=Path, required=True, help="output folder (checkpoints, released decoder, logs)")

@@ -128,8 +128,26 @@ def test_filtering_and_frames_without_cars(decoder, frame):
         inputs.detections.boxes * np.array([1, 1, 1, 0]) + np.array([0, 0, 0, 90.0]),
         inputs.detections.scores,
     )
-    fit = fit_frame(FrameInputs("000009", inputs.image, inputs.calib, small, inputs.depth), decoder, paper(steps=2))
+    empty = FrameInputs("000009", inputs.image, inputs.calib, small, inputs.depth)
+    fit = fit_frame(empty, decoder, paper(steps=2))
     assert len(fit.labels) == 0 and fit.cars == []
+    # A frame without usable cars is a valid, empty fit: every attribute and step work.
+    fitter = FrameFitter(empty, decoder, paper(steps=2))
+    assert fitter.num_cars == 0 and fitter.boxes().location.shape == (0, 3)
+    losses = fitter.step()
+    assert losses.total.shape == (0,) and set(losses.terms) == set(TERMS)
+    fit = fitter.run()
+    assert len(fit.labels) == 0 and fit.cars == []
+
+
+def test_hypothesis_schedule(decoder, frame):
+    inputs, _ = frame
+    every = FrameFitter(inputs, decoder, paper(steps=0))
+    assert all(every.scores_hypotheses(step) for step in range(10))
+    warm = FrameFitter(inputs, decoder, paper(steps=0, hypothesis_warmup=3, hypothesis_every=4))
+    assert [step for step in range(12) if warm.scores_hypotheses(step)] == [0, 1, 2, 4, 8]
+    never = FrameFitter(inputs, decoder, paper(steps=0, hypothesis_warmup=2, hypothesis_every=0))
+    assert [step for step in range(12) if never.scores_hypotheses(step)] == [0, 1]
 
 
 def test_sample_crops_matches_integer_crops():
@@ -170,21 +188,6 @@ def test_ground_weight_holds_cars_on_the_road(decoder, frame):
     losses = held.step()
     assert torch.allclose(losses.terms["ground"], (held.boxes().location[:, 1].detach() - 1.0).abs(), atol=0.05)
     assert np.abs(truth.location[:, 1] - 1.0).min() > 0.3
-
-
-def test_a_frame_without_usable_cars_is_a_valid_empty_fit(decoder, frame):
-    inputs, _ = frame
-    tiny = Detections(
-        inputs.detections.masks,
-        inputs.detections.boxes * np.array([1, 1, 1, 0]) + np.array([0, 0, 0, 90.0]),
-        inputs.detections.scores,
-    )
-    fitter = FrameFitter(FrameInputs("000009", inputs.image, inputs.calib, tiny, inputs.depth), decoder, paper(steps=2))
-    assert fitter.num_cars == 0 and fitter.boxes().location.shape == (0, 3)
-    losses = fitter.step()
-    assert losses.total.shape == (0,) and set(losses.terms) == set(TERMS)
-    fit = fitter.run()
-    assert len(fit.labels) == 0 and fit.cars == []
 
 
 def test_each_loss_term_is_named_once_and_drives_config_record_and_total(decoder, frame):
