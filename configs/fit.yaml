@@ -16,6 +16,7 @@ depth_weight: 0.2             # lambda_d, L_d: depth L1 on foreground x rendered
 dimension_weight: 0.1         # lambda_dim, weight of the size prior L_dim
 ground_weight: 5.0            # lambda_g, L_g: distance of the box bottom from the road (not in the paper)
 dimension_prior: l1           # l1: the paper's L1 to mean_dims (metres); gaussian: 0.5 sum(((d - mean) / std)^2)
+depth_loss: absolute          # absolute: L_d compares metres; centred: each car's depth less its own centre (shape only)
 box_margin: 0.1               # t_b
 
 # --- crops and detections

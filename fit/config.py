@@ -25,6 +25,7 @@ DEPTH_INITS = ("mean", "median")
 DEPTH_CALIBRATIONS = ("none", "road")
 ROAD_PLANES = ("level", "fitted")
 DIMENSION_PRIORS = ("l1", "gaussian")
+DEPTH_LOSSES = ("absolute", "centred")
 CHOICES = {
     "scorer": SCORERS,
     "shapes": SHAPES,
@@ -33,6 +34,7 @@ CHOICES = {
     "depth_calibration": DEPTH_CALIBRATIONS,
     "road_plane": ROAD_PLANES,
     "dimension_prior": DIMENSION_PRIORS,
+    "depth_loss": DEPTH_LOSSES,
 }
 NON_NEGATIVE = (
     "learning_rate",
@@ -76,6 +78,7 @@ class FitConfig:
     dimension_weight: float = 0.1
     ground_weight: float = 5.0
     dimension_prior: str = "l1"
+    depth_loss: str = "absolute"
     box_margin: float = 0.1
     # crops and detections
     crop_size: tuple[int, int] = (64, 64)

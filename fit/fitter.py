@@ -349,6 +349,7 @@ class FrameFitter:
                 std_dims=self.std_dims,
                 camera_height=self.config.camera_height,
                 road_normal=self.observation.road_normal,
+                depth_loss=self.config.depth_loss,
             )
             terms = {name: term(comparison) for name, term in TERMS.items()}
             total = weighted_total(terms, self.config)

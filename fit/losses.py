@@ -54,19 +54,47 @@ def box_loss(rendered_boxes: torch.Tensor, detected_boxes: torch.Tensor, margin:
 
 
 def depth_loss(
-    rendered_depth: torch.Tensor, observed_depth: torch.Tensor, foreground: torch.Tensor, coverage: torch.Tensor
+    rendered_depth: torch.Tensor,
+    observed_depth: torch.Tensor,
+    foreground: torch.Tensor,
+    coverage: torch.Tensor,
+    centred: bool = False,
 ) -> torch.Tensor:
     """L_d: mean |rendered - observed| depth (metres) over pixels that are foreground, covered by
     the render and valid in the depth map (observed > 0). The mask carries no gradient; a car
     with no such pixel contributes 0.
 
+    ``centred``: compare each car's surface shape only: the rendered and the observed depth each
+    less its own median over those pixels. A depth map that is off by
+    any constant at a car then costs nothing, and the car's distance is left to its ground
+    contact, silhouette and box (a monocular map's error is mostly such a per-car offset).
+
     rendered_depth, observed_depth, foreground, coverage: (B, H, W) float.
+
+    Example:
+        >>> rendered = torch.tensor([[[10.0, 11.0], [12.0, 0.0]]])
+        >>> observed = rendered + 3.0 * (rendered > 0)
+        >>> ones = torch.ones(1, 2, 2)
+        >>> depth_loss(rendered, observed, ones, (rendered > 0).float())
+        tensor([3.])
+        >>> depth_loss(rendered, observed, ones, (rendered > 0).float(), centred=True)
+        tensor([0.])
     """
     sizes = check_tensor(rendered_depth, "rendered_depth", ("B", "H", "W"), floating=True)
     for value, name in ((observed_depth, "observed_depth"), (foreground, "foreground"), (coverage, "coverage")):
         check_tensor(value, name, ("B", "H", "W"), sizes, floating=True)
     mask = ((foreground > 0.5) & (coverage > 0.5) & (observed_depth > 0)).to(rendered_depth.dtype).detach()
-    return ((rendered_depth - observed_depth).abs() * mask).sum(dim=(1, 2)) / mask.sum(dim=(1, 2)).clamp(min=1)
+    count = mask.sum(dim=(1, 2)).clamp(min=1)
+    if centred:
+        # Each side less its own median over the compared pixels (the same statistic on both, so
+        # a constant offset cancels exactly); the median also ignores bleeding edges.
+        def centre(depth: torch.Tensor) -> torch.Tensor:
+            masked = torch.where(mask > 0, depth, torch.full_like(depth, float("nan")))
+            return masked.flatten(1).nanmedian(dim=1).values.nan_to_num(0.0)[:, None, None]
+
+        rendered_depth = rendered_depth - centre(rendered_depth)
+        observed_depth = observed_depth - centre(observed_depth)
+    return ((rendered_depth - observed_depth).abs() * mask).sum(dim=(1, 2)) / count
 
 
 def pixel_loss(rendered_rgb: torch.Tensor, alpha: torch.Tensor, observed_rgb: torch.Tensor) -> torch.Tensor:
@@ -135,7 +163,7 @@ class Comparison:
     camera depth (0 off the mesh); rendered_boxes: (N, 4) x1 y1 x2 y2 image pixels of the
     projected mesh; observed_rgb (N, H, W, 3), foreground (N, H, W), observed_depth (N, H, W)
     metres (0: invalid) and detected_boxes (N, 4): the crops; location (N, 3) bottom centres and
-    dims (N, 3) h, w, l, camera frame, metres. The rest are the priors the terms use.
+    dims (N, 3) h, w, l, camera frame, metres. The rest are the priors and modes the terms use.
     """
 
     rgb: torch.Tensor
@@ -153,6 +181,7 @@ class Comparison:
     std_dims: torch.Tensor | None
     camera_height: float
     road_normal: torch.Tensor
+    depth_loss: str = "absolute"
 
 
 # The fitting loss, one entry a term: its name (the key of the per-car record and the config's
@@ -162,7 +191,9 @@ TERMS: dict[str, Callable[[Comparison], torch.Tensor]] = {
     "pixel": lambda c: pixel_loss(c.rgb, c.alpha, c.observed_rgb),
     "box": lambda c: box_loss(c.rendered_boxes, c.detected_boxes, c.box_margin),
     "mask": lambda c: mask_loss(c.alpha, c.foreground),
-    "depth": lambda c: depth_loss(c.depth, c.observed_depth, c.foreground, (c.depth > 0).to(c.depth.dtype)),
+    "depth": lambda c: depth_loss(
+        c.depth, c.observed_depth, c.foreground, (c.depth > 0).to(c.depth.dtype), c.depth_loss == "centred"
+    ),
     "dimension": lambda c: dimension_loss(c.dims, c.mean_dims, c.std_dims),
     "ground": lambda c: ground_loss(c.location, c.camera_height, c.road_normal),
 }

@@ -48,6 +48,26 @@ def test_depth_loss_counts_valid_covered_foreground_only():
         depth_loss(rendered, observed, foreground, coverage[0])
 
 
+def test_centred_depth_loss_ignores_a_per_car_offset_but_not_shape():
+    rendered = torch.tensor([[[10.0, 11.0], [12.0, 13.0]], [[20.0, 20.0], [20.0, 20.0]]])
+    foreground, coverage = torch.ones(2, 2, 2), torch.ones(2, 2, 2)
+    shifted = rendered + torch.tensor([3.0, -5.0])[:, None, None]  # each car off by its own constant
+    assert torch.allclose(depth_loss(rendered, shifted, foreground, coverage, centred=True), torch.zeros(2))
+    assert torch.allclose(depth_loss(rendered, shifted, foreground, coverage), torch.tensor([3.0, 5.0]))
+    # a tilted surface against a flat one: shape errors still cost, the observed centre is its median
+    flat = torch.full((1, 2, 2), 30.0)
+    loss = depth_loss(rendered[:1], flat, foreground[:1], coverage[:1], centred=True)
+    assert torch.allclose(loss, torch.tensor([1.0]))  # |-1|, |0|, |1|, |2| around the median 11
+    # an offset with one outlier (a bleeding edge): the median removes the offset, only the outlier costs
+    bleed = torch.tensor([[[13.0, 14.0], [15.0, 60.0]]])
+    centred = depth_loss(rendered[:1], bleed, foreground[:1], coverage[:1], centred=True)
+    assert torch.allclose(centred, torch.tensor([44.0 / 4]))
+    depth = (10 + torch.rand(2, 2, 2, dtype=torch.float64)).requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda d: depth_loss(d, shifted.double(), foreground.double(), coverage.double(), centred=True), (depth,)
+    )
+
+
 def test_pixel_loss_background_costs_nothing():
     observed = torch.rand(1, 3, 3, 3)
     assert torch.allclose(pixel_loss(torch.zeros(1, 3, 3, 3), torch.zeros(1, 3, 3), observed), torch.zeros(1))
