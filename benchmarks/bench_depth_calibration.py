@@ -1,12 +1,15 @@
-"""How far off a depth map is at the cars, and what ``depth_calibration: road`` leaves of it.
+"""How far off a depth map is at the cars, and what the fitter's depth calibrations leave of it.
 
 For every unoccluded, untruncated car of a ``synth-kitti`` set: the median of the observed depth
 (``training/depth``) over the car's visible pixels (from ``depth_gt``), against the same median
-of the exact depth, raw and after dividing by the car's road ratio (``fit.road.road_ratios``,
-with the frame's detections as the masks, as fit-kitti calls it). Prints the median and 80th
-percentile relative error, the median error in metres and the share of cars within 0.5 m and
-1 m, plus the bound it puts on 3D AP: the ground-truth boxes moved along their rays to each
-depth estimate (everything else exact) and evaluated with eval-kitti's code.
+of the exact depth, raw, after dividing by the car's road ratio (``fit.road.road_ratios``, with
+the frame's detections as the masks, as fit-kitti calls it), from the car's road contact alone
+(``fit.road.contact_depths``, no depth map), blended with the contact at fixed weights a (log
+average), and blended by reliability (``fit.road.blend_contacts``, ``depth_calibration:
+road+contact``) at several ``contact_map_sigma``. Prints the median and 80th percentile
+relative error, the median error in metres, the share of cars within 0.5 m and 1 m, the signed
+median (bias), plus the bound it puts on 3D AP: the ground-truth boxes moved along their rays
+to each depth estimate (everything else exact) and evaluated with eval-kitti's code.
 
     .venv/bin/python benchmarks/bench_depth_calibration.py --synth SYNTH_DIR [--frames 40]
 """
@@ -25,9 +28,21 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from data_tools.kitti import read_calibration, read_frame_ids, read_labels  # noqa: E402
 from data_tools.synth_kitti_cli import png_to_depth  # noqa: E402
+from fit.box_overlap import image_overlap  # noqa: E402
 from fit.inputs import load_frame  # noqa: E402
 from fit.kitti_eval import evaluate  # noqa: E402
-from fit.road import road_ratios  # noqa: E402
+from fit.road import blend_contacts, contact_depths, road_ratios  # noqa: E402
+
+WEIGHTS = (0.25, 0.5, 0.75)
+MAP_SIGMAS = (0.02, 0.03, 0.04)
+
+
+def _matches(boxes: np.ndarray, detections: np.ndarray) -> np.ndarray:
+    """(N,) position of each box's best-overlapping detection (2D IoU >= 0.5), -1 for none."""
+    if len(boxes) == 0 or len(detections) == 0:
+        return np.full(len(boxes), -1)
+    iou = image_overlap(boxes[:, None], detections[None])
+    return np.where(iou.max(axis=1) >= 0.5, iou.argmax(axis=1), -1)
 
 
 def main() -> None:
@@ -38,7 +53,14 @@ def main() -> None:
     args = parser.parse_args()
     training = args.synth / "training"
     ids = read_frame_ids(args.synth / "ImageSets" / "val.txt")[: args.frames]
-    errors = {"median in the car": [], "divided by the road ratio": []}
+    names = [
+        "median in the car",
+        "divided by the road ratio",
+        "the contact alone",
+        *(f"road and contact, a = {a}" for a in WEIGHTS),
+        *(f"road+contact, map sigma {s}" for s in MAP_SIGMAS),
+    ]
+    errors = {name: [] for name in names}
     distances = []
     gt_all = {}
     moved = {name: {} for name in errors}
@@ -49,15 +71,21 @@ def main() -> None:
         labels = read_labels(training / "label_2" / f"{frame_id}.txt")
         gt_all[frame_id] = labels
         cars = labels.select(labels.type != "DontCare")
-        ratios = road_ratios(
-            inputs.depth,
-            inputs.detections.masks,
-            cars.bbox,
-            read_calibration(training / "calib" / f"{frame_id}.txt").P2,
-            args.camera_height,
-        )
+        P2 = read_calibration(training / "calib" / f"{frame_id}.txt").P2
+        masks = inputs.detections.masks
+        ratios = road_ratios(inputs.depth, masks, cars.bbox, P2, args.camera_height)
+        matched = _matches(cars.bbox, inputs.detections.boxes)
+        found = np.flatnonzero(matched >= 0)
+        contact = np.full(len(cars), np.nan)
+        blended = {s: ratios.copy() for s in MAP_SIGMAS}
+        if found.size:
+            contact[found] = contact_depths(masks, matched[found], P2, args.camera_height)
+            for s in MAP_SIGMAS:
+                blended[s][found] = blend_contacts(
+                    ratios[found], inputs.depth, masks, matched[found], P2, args.camera_height, map_sigma=s
+                )
         locations = {name: cars.location.copy() for name in errors}
-        for k in range(len(cars)):
+        for k in found:
             x0, y0, x1, y1 = np.round(cars.bbox[k]).astype(int)
             window = (slice(max(y0, 0), y1), slice(max(x0, 0), x1))
             visible = (
@@ -67,10 +95,16 @@ def main() -> None:
                 continue
             truth = float(np.median(exact[window][visible]))
             observed = float(np.median(inputs.depth[window][visible]))
-            for name, estimate in (
-                ("median in the car", observed),
-                ("divided by the road ratio", observed / ratios[k]),
-            ):
+            road = observed / ratios[k]
+            ground = contact[k] if np.isfinite(contact[k]) else road
+            estimates = [
+                observed,
+                road,
+                ground,
+                *(road ** (1 - a) * ground**a for a in WEIGHTS),
+                *(observed / blended[s][k] for s in MAP_SIGMAS),
+            ]
+            for name, estimate in zip(names, estimates):
                 locations[name][k] *= estimate / truth
                 if cars.occluded[k] == 0 and cars.truncated[k] == 0:
                     errors[name].append(estimate / truth - 1)
@@ -81,17 +115,19 @@ def main() -> None:
     distances = np.asarray(distances)
     print(f"{len(ids)} frames, {len(distances)} unoccluded cars, median distance {np.median(distances):.1f} m")
     print(
-        f"{'depth at the car':28s}{'|rel| median':>13s}{'p80':>7s}{'metres':>8s}{'<0.5 m':>8s}{'<1 m':>7s}"
-        f"{'3D AP40@0.5 mod':>17s}{'@0.7':>7s}"
+        f"{'depth at the car':30s}{'|rel| median':>13s}{'p80':>7s}{'metres':>8s}{'<0.5 m':>8s}{'<1 m':>7s}"
+        f"{'bias':>7s}{'3D AP40@0.5 mod':>17s}{'@0.7':>7s}"
     )
     for name, values in errors.items():
-        relative = np.abs(np.asarray(values))
+        signed = np.asarray(values)
+        relative = np.abs(signed)
         metres = relative * distances
         result = evaluate(gt_all, moved[name], ious=(0.7, 0.5))
         ap = {iou: result.ap["Car"]["3d"]["R40"][f"{iou:.2f}"][1] for iou in (0.7, 0.5)}
         print(
-            f"{name:28s}{np.median(relative):13.3f}{np.percentile(relative, 80):7.3f}{np.median(metres):8.2f}"
-            f"{np.mean(metres < 0.5):8.2f}{np.mean(metres < 1):7.2f}{ap[0.5]:17.1f}{ap[0.7]:7.1f}"
+            f"{name:30s}{np.median(relative):13.3f}{np.percentile(relative, 80):7.3f}{np.median(metres):8.2f}"
+            f"{np.mean(metres < 0.5):8.2f}{np.mean(metres < 1):7.2f}{np.median(signed):7.3f}"
+            f"{ap[0.5]:17.1f}{ap[0.7]:7.1f}"
         )
 
 

@@ -22,7 +22,7 @@ HYPOTHESES = ("h", "h+15", "h-15", "-h", "random", "h+180")
 SCORERS = ("loss", "image", "ssim")
 SHAPES = ("optimise", "random", "cuboid")
 DEPTH_INITS = ("mean", "median")
-DEPTH_CALIBRATIONS = ("none", "road")
+DEPTH_CALIBRATIONS = ("none", "road", "road+contact")
 ROAD_PLANES = ("level", "fitted")
 DIMENSION_PRIORS = ("l1", "gaussian")
 DEPTH_LOSSES = ("absolute", "centred")
@@ -105,6 +105,8 @@ class FitConfig:
     hypothesis_every: int = 1
     # road and depth map
     depth_calibration: str = "road"
+    contact_map_sigma: float = 0.03
+    contact_edge_px: float = 1.5
     camera_height: float = 1.65
     road_plane: str = "level"
     # shapes, confidence, renderer, randomness
@@ -125,7 +127,7 @@ class FitConfig:
             require_number(getattr(self, name), name, 0, integer=True)
         for name in NON_NEGATIVE:
             require_number(getattr(self, name), name, 0)
-        for name in ("std_depth", "sigma", "learning_rate", "camera_height"):
+        for name in ("std_depth", "sigma", "learning_rate", "camera_height", "contact_map_sigma", "contact_edge_px"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         require_number(self.hypothesis_scale, "hypothesis_scale", 0.125, 1)

@@ -56,7 +56,7 @@ from .parameters import (
     place_mesh,
     translation_shift,
 )
-from .road import RoadPlane, fit_road_plane, road_ratios
+from .road import RoadPlane, blend_contacts, fit_road_plane, road_ratios
 
 TIMED = ("decoder", "render", "losses", "scoring", "optimiser")
 
@@ -105,7 +105,7 @@ class Observation:
     keep: (N,) int64 positions of the usable detections in ``inputs.detections``.
     crops: the cars' crops at ``crop_size``; hypothesis_crops: the same boxes at
         ``hypothesis_scale`` of it (``crops`` itself at scale 1). Both have their depth divided
-        by ``depth_ratio`` when ``depth_calibration: road``.
+        by ``depth_ratio`` unless ``depth_calibration: none``.
     score_2d: (N,) float32 detection scores.
     road: the road plane (level, or fitted); road_normal: (3,) float32 its unit normal.
     depth_ratio: (N,) float64 observed / analytic road depth under each car (1 uncalibrated).
@@ -146,17 +146,29 @@ def observe(
         keep = keep[list(only)]
     P = torch.tensor(inputs.calib.P2, dtype=torch.float32, device=device)
     road = RoadPlane(height=config.camera_height)
-    road_used = config.depth_calibration == "road" or config.ground_weight > 0
+    road_used = config.depth_calibration != "none" or config.ground_weight > 0
     if len(keep) and config.road_plane == "fitted" and road_used:
         road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
     depth_ratio = np.ones(len(keep))
-    if len(keep) and config.depth_calibration == "road":
+    if len(keep) and config.depth_calibration != "none":
         depth_ratio = road_ratios(
             inputs.depth,
             inputs.detections.masks,
             inputs.detections.boxes[keep],
             inputs.calib.P2,
             config.camera_height,
+            normal=road.normal,
+        )
+    if len(keep) and config.depth_calibration == "road+contact":
+        depth_ratio = blend_contacts(
+            depth_ratio,
+            inputs.depth,
+            inputs.detections.masks,
+            keep,
+            inputs.calib.P2,
+            config.camera_height,
+            config.contact_map_sigma,
+            config.contact_edge_px,
             normal=road.normal,
         )
     crops = hypothesis_crops = None

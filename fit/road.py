@@ -67,20 +67,23 @@ def road_depth(P2: np.ndarray, image_size: tuple[int, int], camera_height: float
         raise ValueError(f"P2 must be (3, 4), got {P2.shape}")
     if not camera_height > 0:
         raise ValueError(f"camera_height must be positive, got {camera_height}")
-    normal = _unit_normal(normal)
     height, width = image_size
+    columns = np.arange(width, dtype=np.float64)[None, :]
+    rows = np.arange(height, dtype=np.float64)[:, None]
+    return _plane_depth(P2, columns, rows, camera_height, normal).astype(np.float32)
+
+
+def _plane_depth(P2: np.ndarray, u: np.ndarray, v: np.ndarray, camera_height: float, normal) -> np.ndarray:
+    """float64 depth of the road plane at pixels (u, v) (broadcast), 0 within 2 px of its horizon
+    and above it; P2 (3, 4) float64, camera_height > 0 (both checked by the callers)."""
+    normal = _unit_normal(normal)
     K = P2[:, :3]
     offset = translation_shift(torch.from_numpy(P2)).numpy()
     # n . K^-1 (u, v, 1) is affine in (u, v): its coefficients are n . K^-1's columns.
     rays = normal @ np.linalg.inv(K)
-    across = (
-        rays[0] * np.arange(width, dtype=np.float64)[None, :]
-        + rays[1] * np.arange(height, dtype=np.float64)[:, None]
-        + rays[2]
-    )
+    across = rays[0] * u + rays[1] * v + rays[2]
     below = across * K[1, 1] > 2  # more than 2 px below the horizon, as for a level road
-    depth = np.where(below, (camera_height + normal @ offset) / np.where(below, across, 1.0), 0.0)
-    return depth.astype(np.float32)
+    return np.where(below, (camera_height + normal @ offset) / np.where(below, across, 1.0), 0.0)
 
 
 def _road_pixels(
@@ -201,4 +204,115 @@ def road_ratios(
     return out
 
 
-__all__ = ["LEVEL", "RoadPlane", "fit_road_plane", "road_depth", "road_ratios"]
+def contact_depths(
+    masks: np.ndarray, own: np.ndarray, P2: np.ndarray, camera_height: float = 1.65, normal=LEVEL
+) -> np.ndarray:
+    """(N,) float64 depth in metres of the road where each car meets it; NaN where that contact
+    is not seen.
+
+    A car stands on the road at its mask's lowest row (the lowest row with at least 2 pixels),
+    so the road plane gives that contact's depth from the mask alone, with an error set by the
+    mask's edge (about a pixel in ``(v - horizon)`` pixels) and none from the depth map. The
+    contact is not seen where the rows just below it belong to another mask (an occluder hides
+    the car's bottom), where it touches the image's lower edge, or where it lies within 2 px of
+    the horizon. masks: (M, H, W) bool, every detection of the frame; own: (N,) int positions
+    in ``masks`` of the cars; P2: (3, 4); normal: the road's, default level.
+
+    >>> import numpy as np
+    >>> P2 = np.array([[700.0, 0, 600, 0], [0, 700, 170, 0], [0, 0, 1, 0]])
+    >>> masks = np.zeros((3, 300, 1200), bool)
+    >>> masks[0, 180:228, 560:640] = True  # bottom row 227: the road at row 227.5 is 700 * 1.65 / 57.5 m
+    >>> masks[1, 150:200, 100:200] = True  # car 1's bottom is hidden ...
+    >>> masks[2, 200:240, 80:220] = True  # ... by car 2 in front of it
+    >>> np.round(contact_depths(masks, np.array([0, 1]), P2), 3).tolist()
+    [20.087, nan]
+    """
+    masks = np.asarray(masks, dtype=bool)
+    if masks.ndim != 3:
+        raise ValueError(f"masks must be (M, H, W), got {masks.shape}")
+    own = np.asarray(own, dtype=np.int64)
+    if own.ndim != 1 or (own.size and (own.min() < 0 or own.max() >= len(masks))):
+        raise ValueError(f"own must be (N,) positions in masks (0..{len(masks) - 1}), got {own.tolist()}")
+    P2 = np.asarray(P2, dtype=np.float64)
+    if P2.shape != (3, 4):
+        raise ValueError(f"P2 must be (3, 4), got {P2.shape}")
+    if not camera_height > 0:
+        raise ValueError(f"camera_height must be positive, got {camera_height}")
+    height = masks.shape[1]
+    out = np.full(len(own), np.nan)
+    for index, position in enumerate(own):
+        mask = masks[position]
+        rows = np.nonzero(mask.sum(axis=1) >= 2)[0]
+        if rows.size == 0:
+            continue
+        bottom = int(rows.max())
+        if bottom >= height - 2:
+            continue
+        columns = np.nonzero(mask[bottom])[0]
+        others = np.delete(masks, position, axis=0)[:, bottom + 1 : bottom + 4][:, :, columns].any(axis=(0, 1))
+        if others.mean() > 0.2:
+            continue
+        depth = float(_plane_depth(P2, float(np.median(columns)), bottom + 0.5, camera_height, normal))
+        if depth > 0:
+            out[index] = depth
+    return out
+
+
+def blend_contacts(
+    ratios: np.ndarray,
+    depth: np.ndarray,
+    masks: np.ndarray,
+    own: np.ndarray,
+    P2: np.ndarray,
+    camera_height: float = 1.65,
+    map_sigma: float = 0.03,
+    edge_px: float = 1.5,
+    normal=LEVEL,
+) -> np.ndarray:
+    """(N,) float64 depth ratios (observed / true, as ``road_ratios`` gives) moved towards what
+    each car's road contact says, by the two estimates' reliability.
+
+    The road-calibrated depth of a car (its map median over ``ratios``) and its contact depth
+    (``contact_depths``, from the mask alone) err independently: the first by what the map gets
+    wrong between the road band and the car (``map_sigma``, relative, one number for every car),
+    the second by the mask's edge, ``edge_px`` pixels over the contact's ``fy camera_height / z``
+    rows below the horizon, so it grows with distance. Their log-average with inverse-variance
+    weights, ``w = map_sigma^2 / (map_sigma^2 + sigma_contact^2)`` on the contact, is the
+    car's depth; the returned ratio turns the map's median into it. A car whose contact is not
+    seen, or without valid depth in its mask, keeps its ratio.
+
+    masks: (M, H, W) bool, every detection; own: (N,) positions in masks of the cars whose
+    ``ratios`` (N,) these are; depth: (H, W) float32 metres, 0 invalid; P2: (3, 4).
+
+    >>> import numpy as np
+    >>> P2 = np.array([[700.0, 0, 600, 0], [0, 700, 170, 0], [0, 0, 1, 0]])
+    >>> masks = np.zeros((1, 300, 1200), bool)
+    >>> masks[0, 180:228, 560:640] = True  # contact 20.087 m; the map says 22 m, its road 1.0
+    >>> out = blend_contacts(np.array([1.0]), np.full((300, 1200), 22.0, np.float32), masks, np.array([0]), P2)
+    >>> w = 0.03**2 / (0.03**2 + (1.5 * 20.087 / (700 * 1.65)) ** 2)
+    >>> bool(np.isclose(22.0 / out[0], 22.0 ** (1 - w) * 20.087 ** w, rtol=1e-4)), round(w, 3)
+    (True, 0.569)
+    """
+    ratios = np.asarray(ratios, dtype=np.float64)
+    own = np.asarray(own, dtype=np.int64)
+    if ratios.shape != own.shape:
+        raise ValueError(f"ratios must be one per car of own {own.shape}, got {ratios.shape}")
+    if not (map_sigma > 0 and edge_px > 0):
+        raise ValueError(f"map_sigma and edge_px must be positive, got {map_sigma} and {edge_px}")
+    depth = np.asarray(depth)
+    if depth.shape != masks.shape[1:]:
+        raise ValueError(f"depth must be {masks.shape[1:]}, got {depth.shape}")
+    contacts = contact_depths(masks, own, P2, camera_height, normal)
+    fy = float(np.asarray(P2, dtype=np.float64)[1, 1])
+    out = ratios.copy()
+    for index, position in enumerate(own):
+        values = depth[masks[position] & (depth > 0)]
+        if not np.isfinite(contacts[index]) or values.size == 0:
+            continue
+        sigma_contact = edge_px * contacts[index] / (fy * camera_height)
+        weight = map_sigma**2 / (map_sigma**2 + sigma_contact**2)
+        out[index] = ratios[index] ** (1 - weight) * (float(np.median(values)) / contacts[index]) ** weight
+    return out
+
+
+__all__ = ["LEVEL", "RoadPlane", "blend_contacts", "contact_depths", "fit_road_plane", "road_depth", "road_ratios"]

@@ -6,7 +6,7 @@ from fit.config import FitConfig
 from fit.fitter import FrameFitter
 from fit.inputs import FrameInputs
 from fit.losses import ground_loss
-from fit.road import LEVEL, fit_road_plane, road_depth, road_ratios
+from fit.road import LEVEL, blend_contacts, contact_depths, fit_road_plane, road_depth, road_ratios
 from prior.decoder import Decoder
 
 from .synthetic_frame import P2, make_frame, two_cars
@@ -153,3 +153,75 @@ def test_fitter_fits_the_road_plane_only_when_asked():
     assert fitted.run().cars[0]["road_normal"] == pytest.approx(list(fitted.road.normal))
     with pytest.raises(ValueError, match="road_plane must be one of level, fitted"):
         FitConfig(road_plane="tilted")
+
+
+def test_contact_depth_known_answer_and_hidden_contacts():
+    size = (160, 480)
+    masks = np.zeros((4, *size), bool)
+    masks[0, 100:131, 40:120] = True  # bottom row 130, columns 40..119
+    masks[0, 131, 200:201] = True  # one stray pixel below: a row needs 2 pixels to count
+    masks[1, 95:120, 300:360] = True  # its bottom is hidden by car 2 just below it
+    masks[2, 120:150, 280:380] = True
+    masks[3, 140:160, 400:470] = True  # touches the image's lower edge
+    got = contact_depths(masks, np.array([0, 1, 2, 3]), P2)
+    K, offset = P2[:, :3], np.linalg.solve(P2[:, :3], P2[:, 3])
+    ray = np.linalg.solve(K, [np.median(np.arange(40, 120)), 130.5, 1.0])
+    expected = (1.65 + offset[1]) / ray[1]  # the slow way: where the pixel's ray meets the level road
+    assert got[0] == pytest.approx(expected, rel=1e-6)
+    assert np.isnan(got[1]) and np.isnan(got[3])
+    assert got[2] == pytest.approx((1.65 + offset[1]) / np.linalg.solve(K, [329.5, 149.5, 1.0])[1], rel=1e-6)
+
+
+def test_blend_trusts_a_near_cars_contact_more_than_a_far_ones():
+    size = (160, 480)
+    truth = road_depth(P2, size, 1.65)
+    masks = np.zeros((2, *size), bool)
+    masks[0, 110:151, 40:120] = True  # near: its contact 70 rows below the horizon
+    masks[1, 88:97, 300:330] = True  # far: 16 rows below it
+    contacts = contact_depths(masks, np.array([0, 1]), P2)
+    depth = truth.copy()
+    depth[masks[0]] = 1.1 * contacts[0]  # the map puts both cars 10 % too far, their road right
+    depth[masks[1]] = 1.1 * contacts[1]
+    ratios = road_ratios(depth, masks, np.array([[40.0, 110, 120, 151], [300, 88, 330, 97]]), P2)
+    assert ratios == pytest.approx([1.0, 1.0], abs=1e-3)
+    blended = blend_contacts(ratios, depth, masks, np.array([0, 1]), P2)
+    weight = np.log(blended) / np.log(1.1)  # the share of the contact in the car's depth
+    rows = 360.0 * 1.65 / contacts  # below the horizon: the contact's error is 1.5 px of these
+    expected = 0.03**2 / (0.03**2 + (1.5 / rows) ** 2)
+    assert weight == pytest.approx(expected, abs=1e-3)
+    assert weight[0] > 0.6 and weight[1] < 0.15
+    assert blend_contacts(ratios, depth, masks, np.array([0, 1]), P2, map_sigma=1e-6) == pytest.approx(ratios)
+
+
+def test_contact_bad_inputs():
+    size = (160, 480)
+    masks = np.zeros((1, *size), bool)
+    with pytest.raises(ValueError, match=r"own must be \(N,\) positions in masks \(0..0\), got \[1\]"):
+        contact_depths(masks, np.array([1]), P2)
+    with pytest.raises(ValueError, match=r"masks must be \(M, H, W\), got \(160, 480\)"):
+        contact_depths(masks[0], np.array([0]), P2)
+    with pytest.raises(ValueError, match=r"ratios must be one per car of own \(1,\), got \(2,\)"):
+        blend_contacts(np.ones(2), np.ones(size, np.float32), masks, np.array([0]), P2)
+    with pytest.raises(ValueError, match="map_sigma and edge_px must be positive, got 0.0 and 1.5"):
+        blend_contacts(np.ones(1), np.ones(size, np.float32), masks, np.array([0]), P2, map_sigma=0.0)
+    with pytest.raises(ValueError, match="contact_map_sigma"):
+        FitConfig(contact_map_sigma=0.0)
+
+
+def test_fitter_road_and_contact_sees_a_car_off_its_road():
+    torch.manual_seed(0)
+    decoder = Decoder(SMALL).eval()
+    inputs, _ = make_frame(decoder, two_cars(decoder))
+    road = road_depth(inputs.calib.P2, inputs.depth.shape, 1.65)
+    cars = inputs.detections.masks.any(axis=0)
+    depth = np.where(cars, 1.1 * inputs.depth, road).astype(np.float32)  # the cars 10 % too far, the road exact
+    frame = FrameInputs(inputs.frame_id, inputs.image, inputs.calib, inputs.detections, depth)
+    road_only = FrameFitter(frame, decoder, FitConfig(steps=0, depth_calibration="road"))
+    both = FrameFitter(frame, decoder, FitConfig(steps=0, depth_calibration="road+contact"))
+    assert np.allclose(road_only.depth_ratio, 1.0, atol=1e-3)
+    assert (both.depth_ratio > 1.03).all()  # part of the way: the contact counts by its reliability
+    assert torch.allclose(
+        both.crops.depth * torch.tensor(both.depth_ratio, dtype=torch.float32)[:, None, None],
+        road_only.crops.depth,
+        rtol=1e-4,
+    )
