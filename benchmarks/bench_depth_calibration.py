@@ -5,8 +5,9 @@ For every unoccluded, untruncated car of a ``synth-kitti`` set: the median of th
 of the exact depth, raw, after dividing by the car's road ratio (``fit.road.road_ratios``, with
 the frame's detections as the masks, as fit-kitti calls it), from the car's road contact alone
 (``fit.road.contact_depths``, no depth map), blended with the contact at fixed weights a (log
-average), and blended by reliability (``fit.road.blend_contacts``, ``depth_calibration:
-road+contact``) at several ``contact_map_sigma``. Prints the median and 80th percentile
+average), and blended by reliability (``fit.road.blend_contacts``) with a fixed map error, and as
+``depth_calibration: road+contact`` blends (the map's error ``hypot(contact_map_sigma,
+band_spreads)``) at two floors. Prints the median and 80th percentile
 relative error, the median error in metres, the share of cars within 0.5 m and 1 m, the signed
 median (bias), plus the bound it puts on 3D AP: the ground-truth boxes moved along their rays
 to each depth estimate (everything else exact) and evaluated with eval-kitti's code.
@@ -31,10 +32,11 @@ from data_tools.synth_kitti_cli import png_to_depth  # noqa: E402
 from fit.box_overlap import image_overlap  # noqa: E402
 from fit.inputs import load_frame  # noqa: E402
 from fit.kitti_eval import evaluate  # noqa: E402
-from fit.road import blend_contacts, contact_depths, road_ratios  # noqa: E402
+from fit.road import band_spreads, blend_contacts, contact_depths, road_ratios  # noqa: E402
 
 WEIGHTS = (0.25, 0.5, 0.75)
-MAP_SIGMAS = (0.02, 0.03, 0.04)
+MAP_SIGMAS = (0.02, 0.03)
+FLOORS = (0.01, 0.02)
 
 
 def _matches(boxes: np.ndarray, detections: np.ndarray) -> np.ndarray:
@@ -59,6 +61,7 @@ def main() -> None:
         "the contact alone",
         *(f"road and contact, a = {a}" for a in WEIGHTS),
         *(f"road+contact, map sigma {s}" for s in MAP_SIGMAS),
+        *(f"road+contact, hypot({f}, spread)" for f in FLOORS),
     ]
     errors = {name: [] for name in names}
     distances = []
@@ -77,12 +80,20 @@ def main() -> None:
         matched = _matches(cars.bbox, inputs.detections.boxes)
         found = np.flatnonzero(matched >= 0)
         contact = np.full(len(cars), np.nan)
-        blended = {s: ratios.copy() for s in MAP_SIGMAS}
+        spreads = band_spreads(inputs.depth, masks, cars.bbox, P2, args.camera_height)
+        sigmas = {**{s: s for s in MAP_SIGMAS}, **{("floor", f): np.hypot(f, spreads) for f in FLOORS}}
+        blended = {key: ratios.copy() for key in sigmas}
         if found.size:
             contact[found] = contact_depths(masks, matched[found], P2, args.camera_height)
-            for s in MAP_SIGMAS:
-                blended[s][found] = blend_contacts(
-                    ratios[found], inputs.depth, masks, matched[found], P2, args.camera_height, map_sigma=s
+            for key, sigma in sigmas.items():
+                blended[key][found] = blend_contacts(
+                    ratios[found],
+                    inputs.depth,
+                    masks,
+                    matched[found],
+                    P2,
+                    args.camera_height,
+                    map_sigma=np.broadcast_to(sigma, ratios.shape)[found],
                 )
         locations = {name: cars.location.copy() for name in errors}
         for k in found:
@@ -102,7 +113,7 @@ def main() -> None:
                 road,
                 ground,
                 *(road ** (1 - a) * ground**a for a in WEIGHTS),
-                *(observed / blended[s][k] for s in MAP_SIGMAS),
+                *(observed / blended[key][k] for key in sigmas),
             ]
             for name, estimate in zip(names, estimates):
                 locations[name][k] *= estimate / truth

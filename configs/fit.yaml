@@ -49,7 +49,7 @@ hypothesis_every: 1           # ... and after it every this-many-th step (0: non
 # --- road and depth map
 depth_calibration: road       # none; road: divide each car's depth by the map's error on the road below it;
                               # road+contact: then blend with the depth where the car's mask meets the road
-contact_map_sigma: 0.03       # road+contact: the road-calibrated map's relative error at a car
+contact_map_sigma: 0.01       # road+contact: the map's relative error at a car that its band cannot see
 contact_edge_px: 1.5          # road+contact: the mask's bottom edge error, pixels
 camera_height: 1.65           # metres above the road (KITTI's rig)
 road_plane: level             # level: camera_height straight down; fitted: a plane fitted to the near road

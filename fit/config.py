@@ -105,7 +105,7 @@ class FitConfig:
     hypothesis_every: int = 1
     # road and depth map
     depth_calibration: str = "road"
-    contact_map_sigma: float = 0.03
+    contact_map_sigma: float = 0.01
     contact_edge_px: float = 1.5
     camera_height: float = 1.65
     road_plane: str = "level"

@@ -56,7 +56,7 @@ from .parameters import (
     place_mesh,
     translation_shift,
 )
-from .road import RoadPlane, blend_contacts, fit_road_plane, road_ratios
+from .road import RoadPlane, band_spreads, blend_contacts, fit_road_plane, road_ratios
 
 TIMED = ("decoder", "render", "losses", "scoring", "optimiser")
 
@@ -160,6 +160,16 @@ def observe(
             normal=road.normal,
         )
     if len(keep) and config.depth_calibration == "road+contact":
+        # The band's ratio errs at the car by what the band cannot see (contact_map_sigma) and by
+        # how much the map's error changes along the band (band_spreads).
+        spreads = band_spreads(
+            inputs.depth,
+            inputs.detections.masks,
+            inputs.detections.boxes[keep],
+            inputs.calib.P2,
+            config.camera_height,
+            normal=road.normal,
+        )
         depth_ratio = blend_contacts(
             depth_ratio,
             inputs.depth,
@@ -167,7 +177,7 @@ def observe(
             keep,
             inputs.calib.P2,
             config.camera_height,
-            config.contact_map_sigma,
+            np.hypot(config.contact_map_sigma, spreads),
             config.contact_edge_px,
             normal=road.normal,
         )

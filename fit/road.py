@@ -192,15 +192,70 @@ def road_ratios(
     lower[: int(height * 0.55)] = False  # the frame's fallback: the road nearer the camera
     frame_ratio = float(np.median(ratio[lower])) if lower.sum() >= MIN_PIXELS else 1.0
     out = np.full(len(boxes), frame_ratio)
-    for index, (x0, y0, x1, y1) in enumerate(boxes):
-        box_width = x1 - x0
-        top = int(np.clip(np.ceil(y1), 0, height))
-        bottom = int(np.clip(np.ceil(y1 + max(4.0, band * (y1 - y0))), 0, height))
-        left = int(np.clip(np.floor(x0 - 0.5 * box_width), 0, width))
-        right = int(np.clip(np.ceil(x1 + 0.5 * box_width), 0, width))
+    for index, box in enumerate(boxes):
+        top, bottom, left, right = _band(box, band, height, width)
         pixels = road[top:bottom, left:right]
         if pixels.sum() >= MIN_PIXELS:
             out[index] = float(np.median(ratio[top:bottom, left:right][pixels]))
+    return out
+
+
+def _band(box: np.ndarray, band: float, height: int, width: int) -> tuple[int, int, int, int]:
+    """Rows top:bottom and columns left:right of the road band under ``box`` (x1 y1 x2 y2)."""
+    x0, y0, x1, y1 = box
+    box_width = x1 - x0
+    top = int(np.clip(np.ceil(y1), 0, height))
+    bottom = int(np.clip(np.ceil(y1 + max(4.0, band * (y1 - y0))), 0, height))
+    left = int(np.clip(np.floor(x0 - 0.5 * box_width), 0, width))
+    right = int(np.clip(np.ceil(x1 + 0.5 * box_width), 0, width))
+    return top, bottom, left, right
+
+
+def band_spreads(
+    depth: np.ndarray,
+    masks: np.ndarray,
+    boxes: np.ndarray,
+    P2: np.ndarray,
+    camera_height: float = 1.65,
+    band: float = 0.33,
+    max_ratio: float = 1.6,
+    normal=LEVEL,
+    parts: int = 4,
+) -> np.ndarray:
+    """(N,) float64: how much the map's scale error changes along the road band under each car
+    (the band of ``road_ratios``): half the range of log(observed / analytic depth) between the
+    medians of ``parts`` equal sections of the band, left to right, each of at least 5 road
+    pixels. A map whose error changes over a car's width changes between the band and the car
+    too, so this measures how far the band's ratio can be trusted at the car. 0 where fewer than
+    2 sections hold road (the car then keeps the frame's ratio) and for a map right, or wrong
+    by one scale, along the band.
+
+    >>> import numpy as np
+    >>> P2 = np.array([[700.0, 0, 600, 0], [0, 700, 170, 0], [0, 0, 1, 0]])
+    >>> truth = road_depth(P2, (300, 1200), 1.65)
+    >>> ramp = truth * np.exp(np.linspace(0, 0.4, 1200))[None]  # the error grows to the right
+    >>> none, box = np.zeros((0, 300, 1200), bool), np.array([[500.0, 200, 700, 250]])
+    >>> band_spreads(1.1 * truth, none, box, P2).round(6).tolist(), band_spreads(ramp, none, box, P2).round(3).tolist()
+    ([0.0], [0.05])
+    """
+    depth, ratio, road = _road_pixels(depth, masks, P2, camera_height, max_ratio, normal)
+    boxes = np.asarray(boxes, dtype=np.float64)
+    if boxes.ndim != 2 or boxes.shape[1] != 4:
+        raise ValueError(f"boxes must be (N, 4), got {boxes.shape}")
+    if not (isinstance(parts, int) and parts >= 2):
+        raise ValueError(f"parts must be an integer >= 2, got {parts!r}")
+    height, width = depth.shape
+    out = np.zeros(len(boxes))
+    for index, box in enumerate(boxes):
+        top, bottom, left, right = _band(box, band, height, width)
+        logs = []
+        edges = np.linspace(left, right, parts + 1).astype(int)
+        for first, last in zip(edges[:-1], edges[1:]):
+            pixels = road[top:bottom, first:last]
+            if pixels.sum() >= 5:
+                logs.append(np.log(np.median(ratio[top:bottom, first:last][pixels])))
+        if len(logs) >= 2:
+            out[index] = (max(logs) - min(logs)) / 2
     return out
 
 
@@ -265,7 +320,7 @@ def blend_contacts(
     own: np.ndarray,
     P2: np.ndarray,
     camera_height: float = 1.65,
-    map_sigma: float = 0.03,
+    map_sigma: float | np.ndarray = 0.03,
     edge_px: float = 1.5,
     normal=LEVEL,
 ) -> np.ndarray:
@@ -274,7 +329,8 @@ def blend_contacts(
 
     The road-calibrated depth of a car (its map median over ``ratios``) and its contact depth
     (``contact_depths``, from the mask alone) err independently: the first by what the map gets
-    wrong between the road band and the car (``map_sigma``, relative, one number for every car),
+    wrong between the road band and the car (``map_sigma``, relative: one number, or (N,) one
+    a car, as ``hypot(floor, band_spreads)`` in the fitter),
     the second by the mask's edge, ``edge_px`` pixels over the contact's ``fy camera_height / z``
     rows below the horizon, so it grows with distance. Their log-average with inverse-variance
     weights, ``w = map_sigma^2 / (map_sigma^2 + sigma_contact^2)`` on the contact, is the
@@ -297,8 +353,9 @@ def blend_contacts(
     own = np.asarray(own, dtype=np.int64)
     if ratios.shape != own.shape:
         raise ValueError(f"ratios must be one per car of own {own.shape}, got {ratios.shape}")
-    if not (map_sigma > 0 and edge_px > 0):
-        raise ValueError(f"map_sigma and edge_px must be positive, got {map_sigma} and {edge_px}")
+    map_sigma = np.broadcast_to(np.asarray(map_sigma, dtype=np.float64), own.shape)
+    if not ((map_sigma > 0).all() and edge_px > 0):
+        raise ValueError(f"map_sigma and edge_px must be positive, got {map_sigma.tolist()} and {edge_px}")
     depth = np.asarray(depth)
     if depth.shape != masks.shape[1:]:
         raise ValueError(f"depth must be {masks.shape[1:]}, got {depth.shape}")
@@ -310,9 +367,18 @@ def blend_contacts(
         if not np.isfinite(contacts[index]) or values.size == 0:
             continue
         sigma_contact = edge_px * contacts[index] / (fy * camera_height)
-        weight = map_sigma**2 / (map_sigma**2 + sigma_contact**2)
+        weight = map_sigma[index] ** 2 / (map_sigma[index] ** 2 + sigma_contact**2)
         out[index] = ratios[index] ** (1 - weight) * (float(np.median(values)) / contacts[index]) ** weight
     return out
 
 
-__all__ = ["LEVEL", "RoadPlane", "blend_contacts", "contact_depths", "fit_road_plane", "road_depth", "road_ratios"]
+__all__ = [
+    "LEVEL",
+    "RoadPlane",
+    "band_spreads",
+    "blend_contacts",
+    "contact_depths",
+    "fit_road_plane",
+    "road_depth",
+    "road_ratios",
+]

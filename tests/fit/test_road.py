@@ -6,7 +6,7 @@ from fit.config import FitConfig
 from fit.fitter import FrameFitter
 from fit.inputs import FrameInputs
 from fit.losses import ground_loss
-from fit.road import LEVEL, blend_contacts, contact_depths, fit_road_plane, road_depth, road_ratios
+from fit.road import LEVEL, band_spreads, blend_contacts, contact_depths, fit_road_plane, road_depth, road_ratios
 from prior.decoder import Decoder
 
 from .synthetic_frame import P2, make_frame, two_cars
@@ -202,8 +202,12 @@ def test_contact_bad_inputs():
         contact_depths(masks[0], np.array([0]), P2)
     with pytest.raises(ValueError, match=r"ratios must be one per car of own \(1,\), got \(2,\)"):
         blend_contacts(np.ones(2), np.ones(size, np.float32), masks, np.array([0]), P2)
-    with pytest.raises(ValueError, match="map_sigma and edge_px must be positive, got 0.0 and 1.5"):
+    with pytest.raises(ValueError, match=r"map_sigma and edge_px must be positive, got \[0.0\] and 1.5"):
         blend_contacts(np.ones(1), np.ones(size, np.float32), masks, np.array([0]), P2, map_sigma=0.0)
+    with pytest.raises(ValueError, match="parts must be an integer >= 2, got 1"):
+        band_spreads(np.ones(size, np.float32), masks, np.zeros((0, 4)), P2, parts=1)
+    with pytest.raises(ValueError, match=r"boxes must be \(N, 4\), got \(4,\)"):
+        band_spreads(np.ones(size, np.float32), masks, np.zeros(4), P2)
     with pytest.raises(ValueError, match="contact_map_sigma"):
         FitConfig(contact_map_sigma=0.0)
 
@@ -217,11 +221,26 @@ def test_fitter_road_and_contact_sees_a_car_off_its_road():
     depth = np.where(cars, 1.1 * inputs.depth, road).astype(np.float32)  # the cars 10 % too far, the road exact
     frame = FrameInputs(inputs.frame_id, inputs.image, inputs.calib, inputs.detections, depth)
     road_only = FrameFitter(frame, decoder, FitConfig(steps=0, depth_calibration="road"))
-    both = FrameFitter(frame, decoder, FitConfig(steps=0, depth_calibration="road+contact"))
+    # The road is exact along each band, so the band's ratio is trusted to contact_map_sigma.
+    trusting = FrameFitter(frame, decoder, FitConfig(steps=0, depth_calibration="road+contact"))
+    both = FrameFitter(frame, decoder, FitConfig(steps=0, depth_calibration="road+contact", contact_map_sigma=0.05))
     assert np.allclose(road_only.depth_ratio, 1.0, atol=1e-3)
-    assert (both.depth_ratio > 1.03).all()  # part of the way: the contact counts by its reliability
+    assert (trusting.depth_ratio > 1.003).all() and (trusting.depth_ratio < 1.03).all()
+    assert (both.depth_ratio > 1.04).all()  # part of the way: the contact counts by its reliability
     assert torch.allclose(
         both.crops.depth * torch.tensor(both.depth_ratio, dtype=torch.float32)[:, None, None],
         road_only.crops.depth,
         rtol=1e-4,
     )
+
+
+def test_band_spread_sees_an_error_that_changes_under_a_car_not_one_scale():
+    size = (160, 480)
+    truth = road_depth(P2, size, 1.65)
+    boxes = np.array([[100.0, 100, 180, 120], [300, 100, 380, 120]])
+    none = np.zeros((0, *size), bool)
+    assert band_spreads(1.2 * truth, none, boxes, P2) == pytest.approx([0, 0], abs=1e-6)
+    # 3 % steps every 30 columns: each band (160 px wide, 4 sections of 40) spans about 4 steps
+    steps = truth * 1.03 ** (np.arange(size[1]) // 30)[None]
+    spread = band_spreads(steps, none, boxes, P2)
+    assert ((spread > 1.0 * np.log(1.03)) & (spread < 2.5 * np.log(1.03))).all()
