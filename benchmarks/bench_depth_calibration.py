@@ -61,7 +61,7 @@ def main() -> None:
         "the contact alone",
         *(f"road and contact, a = {a}" for a in WEIGHTS),
         *(f"road+contact, map sigma {s}" for s in MAP_SIGMAS),
-        *(f"road+contact, hypot({f}, spread)" for f in FLOORS),
+        *(f"road+contact, floor {f}" for f in FLOORS),
     ]
     errors = {name: [] for name in names}
     distances = []

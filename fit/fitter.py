@@ -150,26 +150,14 @@ def observe(
     if len(keep) and config.road_plane == "fitted" and road_used:
         road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
     depth_ratio = np.ones(len(keep))
+    # The road band under each car: its depth ratio, and for road+contact how far it can be trusted.
+    band = (inputs.depth, inputs.detections.masks, inputs.detections.boxes[keep], inputs.calib.P2, config.camera_height)
     if len(keep) and config.depth_calibration != "none":
-        depth_ratio = road_ratios(
-            inputs.depth,
-            inputs.detections.masks,
-            inputs.detections.boxes[keep],
-            inputs.calib.P2,
-            config.camera_height,
-            normal=road.normal,
-        )
+        depth_ratio = road_ratios(*band, normal=road.normal)
     if len(keep) and config.depth_calibration == "road+contact":
         # The band's ratio errs at the car by what the band cannot see (contact_map_sigma) and by
         # how much the map's error changes along the band (band_spreads).
-        spreads = band_spreads(
-            inputs.depth,
-            inputs.detections.masks,
-            inputs.detections.boxes[keep],
-            inputs.calib.P2,
-            config.camera_height,
-            normal=road.normal,
-        )
+        spreads = band_spreads(*band, normal=road.normal)
         depth_ratio = blend_contacts(
             depth_ratio,
             inputs.depth,

@@ -184,9 +184,7 @@ def road_ratios(
     1.1
     """
     depth, ratio, road = _road_pixels(depth, masks, P2, camera_height, max_ratio, normal)
-    boxes = np.asarray(boxes, dtype=np.float64)
-    if boxes.ndim != 2 or boxes.shape[1] != 4:
-        raise ValueError(f"boxes must be (N, 4), got {boxes.shape}")
+    boxes = _checked_boxes(boxes)
     height, width = depth.shape
     lower = road.copy()
     lower[: int(height * 0.55)] = False  # the frame's fallback: the road nearer the camera
@@ -198,6 +196,13 @@ def road_ratios(
         if pixels.sum() >= MIN_PIXELS:
             out[index] = float(np.median(ratio[top:bottom, left:right][pixels]))
     return out
+
+
+def _checked_boxes(boxes) -> np.ndarray:
+    boxes = np.asarray(boxes, dtype=np.float64)
+    if boxes.ndim != 2 or boxes.shape[1] != 4:
+        raise ValueError(f"boxes must be (N, 4), got {boxes.shape}")
+    return boxes
 
 
 def _band(box: np.ndarray, band: float, height: int, width: int) -> tuple[int, int, int, int]:
@@ -239,9 +244,7 @@ def band_spreads(
     ([0.0], [0.05])
     """
     depth, ratio, road = _road_pixels(depth, masks, P2, camera_height, max_ratio, normal)
-    boxes = np.asarray(boxes, dtype=np.float64)
-    if boxes.ndim != 2 or boxes.shape[1] != 4:
-        raise ValueError(f"boxes must be (N, 4), got {boxes.shape}")
+    boxes = _checked_boxes(boxes)
     if not (isinstance(parts, int) and parts >= 2):
         raise ValueError(f"parts must be an integer >= 2, got {parts!r}")
     height, width = depth.shape
