@@ -92,8 +92,8 @@ def main() -> None:
                     masks,
                     matched[found],
                     P2,
+                    np.broadcast_to(sigma, ratios.shape)[found],
                     args.camera_height,
-                    map_sigma=np.broadcast_to(sigma, ratios.shape)[found],
                 )
         locations = {name: cars.location.copy() for name in errors}
         for k in found:

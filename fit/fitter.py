@@ -164,8 +164,8 @@ def observe(
             inputs.detections.masks,
             keep,
             inputs.calib.P2,
-            config.camera_height,
             np.hypot(config.contact_map_sigma, spreads),
+            config.camera_height,
             config.contact_edge_px,
             normal=road.normal,
         )

@@ -62,15 +62,21 @@ def road_depth(P2: np.ndarray, image_size: tuple[int, int], camera_height: float
     P2: (3, 4) projection of the image (KITTI ``P2``); normal: (3,) pointing down, default level.
     A pixel's ray is X = w K^-1 (u, v, 1) - t with t = K^-1 P2[:, 3] and w its depth in the map.
     """
+    P2 = _checked_camera(P2, camera_height)
+    height, width = image_size
+    columns = np.arange(width, dtype=np.float64)[None, :]
+    rows = np.arange(height, dtype=np.float64)[:, None]
+    return _plane_depth(P2, columns, rows, camera_height, normal).astype(np.float32)
+
+
+def _checked_camera(P2, camera_height: float) -> np.ndarray:
+    """``P2`` as (3, 4) float64, after checking it and ``camera_height`` (> 0)."""
     P2 = np.asarray(P2, dtype=np.float64)
     if P2.shape != (3, 4):
         raise ValueError(f"P2 must be (3, 4), got {P2.shape}")
     if not camera_height > 0:
         raise ValueError(f"camera_height must be positive, got {camera_height}")
-    height, width = image_size
-    columns = np.arange(width, dtype=np.float64)[None, :]
-    rows = np.arange(height, dtype=np.float64)[:, None]
-    return _plane_depth(P2, columns, rows, camera_height, normal).astype(np.float32)
+    return P2
 
 
 def _plane_depth(P2: np.ndarray, u: np.ndarray, v: np.ndarray, camera_height: float, normal) -> np.ndarray:
@@ -291,11 +297,7 @@ def contact_depths(
     own = np.asarray(own, dtype=np.int64)
     if own.ndim != 1 or (own.size and (own.min() < 0 or own.max() >= len(masks))):
         raise ValueError(f"own must be (N,) positions in masks (0..{len(masks) - 1}), got {own.tolist()}")
-    P2 = np.asarray(P2, dtype=np.float64)
-    if P2.shape != (3, 4):
-        raise ValueError(f"P2 must be (3, 4), got {P2.shape}")
-    if not camera_height > 0:
-        raise ValueError(f"camera_height must be positive, got {camera_height}")
+    P2 = _checked_camera(P2, camera_height)
     height = masks.shape[1]
     out = np.full(len(own), np.nan)
     for index, position in enumerate(own):
@@ -307,8 +309,9 @@ def contact_depths(
         if bottom >= height - 2:
             continue
         columns = np.nonzero(mask[bottom])[0]
-        others = np.delete(masks, position, axis=0)[:, bottom + 1 : bottom + 4][:, :, columns].any(axis=(0, 1))
-        if others.mean() > 0.2:
+        below = masks[:, bottom + 1 : bottom + 4][:, :, columns]  # a copy: the car's own rows go
+        below[position] = False
+        if below.any(axis=(0, 1)).mean() > 0.2:
             continue
         depth = float(_plane_depth(P2, float(np.median(columns)), bottom + 0.5, camera_height, normal))
         if depth > 0:
@@ -322,8 +325,8 @@ def blend_contacts(
     masks: np.ndarray,
     own: np.ndarray,
     P2: np.ndarray,
+    map_sigma: float | np.ndarray,
     camera_height: float = 1.65,
-    map_sigma: float | np.ndarray = 0.03,
     edge_px: float = 1.5,
     normal=LEVEL,
 ) -> np.ndarray:
@@ -332,10 +335,10 @@ def blend_contacts(
 
     The road-calibrated depth of a car (its map median over ``ratios``) and its contact depth
     (``contact_depths``, from the mask alone) err independently: the first by what the map gets
-    wrong between the road band and the car (``map_sigma``, relative: one number, or (N,) one
-    a car, as ``hypot(floor, band_spreads)`` in the fitter),
-    the second by the mask's edge, ``edge_px`` pixels over the contact's ``fy camera_height / z``
-    rows below the horizon, so it grows with distance. Their log-average with inverse-variance
+    wrong between the road band and the car (``map_sigma``, relative: one number, or (N,) one a
+    car; the fitter passes ``hypot(contact_map_sigma, band_spreads)``), the second by the
+    mask's edge, ``edge_px`` pixels over the contact's ``fy camera_height / z`` rows below the
+    horizon, so it grows with distance. Their log-average with inverse-variance
     weights, ``w = map_sigma^2 / (map_sigma^2 + sigma_contact^2)`` on the contact, is the
     car's depth; the returned ratio turns the map's median into it. A car whose contact is not
     seen, or without valid depth in its mask, keeps its ratio.
@@ -347,7 +350,7 @@ def blend_contacts(
     >>> P2 = np.array([[700.0, 0, 600, 0], [0, 700, 170, 0], [0, 0, 1, 0]])
     >>> masks = np.zeros((1, 300, 1200), bool)
     >>> masks[0, 180:228, 560:640] = True  # contact 20.087 m; the map says 22 m, its road 1.0
-    >>> out = blend_contacts(np.array([1.0]), np.full((300, 1200), 22.0, np.float32), masks, np.array([0]), P2)
+    >>> out = blend_contacts(np.array([1.0]), np.full((300, 1200), 22.0, np.float32), masks, np.array([0]), P2, 0.03)
     >>> w = 0.03**2 / (0.03**2 + (1.5 * 20.087 / (700 * 1.65)) ** 2)
     >>> bool(np.isclose(22.0 / out[0], 22.0 ** (1 - w) * 20.087 ** w, rtol=1e-4)), round(w, 3)
     (True, 0.569)

@@ -184,13 +184,13 @@ def test_blend_trusts_a_near_cars_contact_more_than_a_far_ones():
     depth[masks[1]] = 1.1 * contacts[1]
     ratios = road_ratios(depth, masks, np.array([[40.0, 110, 120, 151], [300, 88, 330, 97]]), P2)
     assert ratios == pytest.approx([1.0, 1.0], abs=1e-3)
-    blended = blend_contacts(ratios, depth, masks, np.array([0, 1]), P2)
+    blended = blend_contacts(ratios, depth, masks, np.array([0, 1]), P2, 0.03)
     weight = np.log(blended) / np.log(1.1)  # the share of the contact in the car's depth
     rows = 360.0 * 1.65 / contacts  # below the horizon: the contact's error is 1.5 px of these
     expected = 0.03**2 / (0.03**2 + (1.5 / rows) ** 2)
     assert weight == pytest.approx(expected, abs=1e-3)
     assert weight[0] > 0.6 and weight[1] < 0.15
-    assert blend_contacts(ratios, depth, masks, np.array([0, 1]), P2, map_sigma=1e-6) == pytest.approx(ratios)
+    assert blend_contacts(ratios, depth, masks, np.array([0, 1]), P2, 1e-6) == pytest.approx(ratios)
 
 
 def test_contact_bad_inputs():
@@ -201,9 +201,9 @@ def test_contact_bad_inputs():
     with pytest.raises(ValueError, match=r"masks must be \(M, H, W\), got \(160, 480\)"):
         contact_depths(masks[0], np.array([0]), P2)
     with pytest.raises(ValueError, match=r"ratios must be one per car of own \(1,\), got \(2,\)"):
-        blend_contacts(np.ones(2), np.ones(size, np.float32), masks, np.array([0]), P2)
+        blend_contacts(np.ones(2), np.ones(size, np.float32), masks, np.array([0]), P2, 0.03)
     with pytest.raises(ValueError, match=r"map_sigma and edge_px must be positive, got \[0.0\] and 1.5"):
-        blend_contacts(np.ones(1), np.ones(size, np.float32), masks, np.array([0]), P2, map_sigma=0.0)
+        blend_contacts(np.ones(1), np.ones(size, np.float32), masks, np.array([0]), P2, 0.0)
     with pytest.raises(ValueError, match="parts must be an integer >= 2, got 1"):
         band_spreads(np.ones(size, np.float32), masks, np.zeros((0, 4)), P2, parts=1)
     with pytest.raises(ValueError, match=r"boxes must be \(N, 4\), got \(4,\)"):
