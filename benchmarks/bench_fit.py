@@ -1,13 +1,14 @@
-"""fit-kitti speed: one 6-car synth-kitti frame at fit-kitti's defaults (150 steps, 5 hypotheses).
+"""fit-kitti speed: one 6-car synth-kitti frame at fit-kitti's defaults (``fit.config.FitConfig``).
 
-    PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/bench_fit.py [--weights W] [--steps 150] [--threads 2] \\
+    PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/bench_fit.py [--weights W] [--steps S] [--threads 2] \\
         [--frames 50 --workers 1 2]
 
-Prints a frame's wall time in a warm process (the once-a-process start-up is timed on its own
-line), peak RSS and the time split (decoder, render, losses, scoring, optimiser,
-I/O) of the batched fitter, and in the same run two baselines: the batched fitter with the
-PyTorch selection step (the CUDA path) instead of the compiled CPU kernels, and the paper's way,
-the same frame fitted one car at a time with one hypothesis per renderer call. With
+Prints a frame's wall time in a warm process as ``fit-kitti --threads T`` fits it (the cars in T
+groups side by side, ``fit.fitter.fit_groups``; the once-a-process start-up is timed on its own
+line), peak RSS and the time split (decoder, render, losses, scoring, optimiser, I/O), and in
+the same run three baselines: the same cars as one batch on T torch threads, that batch with
+the PyTorch selection step (the CUDA path) instead of the compiled CPU kernels, and the paper's
+way, the frame fitted one car at a time with one hypothesis per renderer call. With
 ``--frames N``, N frames of the same kind of scene go through ``fit-kitti`` as 1, 2, ...
 (``--workers``) plain ``--shard`` processes sharing the cores: frames a second for each, and
 the rate a core scaled to a 16-core machine on paper.
@@ -27,13 +28,14 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from fit.config import FitConfig  # noqa: E402
-from fit.fitter import FrameFitter  # noqa: E402
+from fit.fitter import TIMED, FrameFitter, fit_groups  # noqa: E402
 from fit.inputs import load_frame, usable_detections  # noqa: E402
 from prior import keep_freed_memory  # noqa: E402
 from prior.weights import load_decoder  # noqa: E402
@@ -47,7 +49,7 @@ class OneHypothesisPerCall(FrameFitter):
         from fit.parameters import Boxes3D, alpha_to_ry
 
         with torch.no_grad():
-            angles = hypothesis_angles(boxes.alpha.detach(), self.config.hypotheses, self.generator)
+            angles = hypothesis_angles(boxes.alpha.detach(), self.config.hypotheses, self.random_draws())
             scores = []
             for column in range(angles.shape[1]):
                 ry = alpha_to_ry(angles[:, column], boxes.location.detach())
@@ -179,7 +181,7 @@ def throughput(training: Path, frames: int, workers: list[int], folder: Path, we
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--weights", type=Path, help="decoder weights (default: bundled)")
-    parser.add_argument("--steps", type=int, default=150)
+    parser.add_argument("--steps", type=int, help="Adam steps (default: the config's)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--skip-baseline", action="store_true")
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
@@ -199,7 +201,7 @@ def main() -> None:
         start = time.perf_counter()
         inputs = load_frame(training, frame_id, training / "detections.json", training / "depth")
         io_seconds = time.perf_counter() - start
-        config = FitConfig(steps=args.steps)
+        config = FitConfig() if args.steps is None else FitConfig(steps=args.steps)
         usable = len(usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border))
         cars = min(usable, 6)
         # Once a process, not once a frame: torch imports torch._dynamo at the first optimiser
@@ -207,25 +209,34 @@ def main() -> None:
         start = time.perf_counter()
         FrameFitter(inputs, decoder, FitConfig(steps=2), args.device, only=[0]).run()
         start_up = time.perf_counter() - start
+        groups = [g.tolist() for g in np.array_split(np.arange(cars), min(args.threads, cars))]
         start = time.perf_counter()
-        fitter = FrameFitter(inputs, decoder, config, args.device, only=list(range(cars)))
-        fit = fitter.run()
+        fit = fit_groups(inputs, decoder, config, args.device, groups) if len(groups) > 1 else None
+        if fit is None:
+            fit = FrameFitter(inputs, decoder, config, args.device, only=list(range(cars))).run()
         batched = time.perf_counter() - start
         peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
         print(
-            f"frame {frame_id}: {cars} cars, {args.steps} steps, {len(config.hypotheses)} hypotheses a step, "
-            f"{args.threads} threads"
+            f"frame {frame_id}: {cars} cars, {config.steps} steps, {len(config.hypotheses)} hypotheses a step, "
+            f"{args.threads} threads ({len(groups)} car groups side by side)"
         )
         print(f"{'':28s}{'seconds':>10s}")
-        print(f"{'batched (monodr) wall':28s}{batched + io_seconds:10.2f}")
-        for key in ("decoder", "render", "losses", "scoring", "optimiser"):
-            print(f"  {key:26s}{fit.timings[key]:10.2f}")
+        print(f"{'monodr wall':28s}{batched + io_seconds:10.2f}")
+        cpu = sum(fit.timings[k] for k in TIMED)
+        for key in TIMED:
+            print(f"  {key:26s}{fit.timings[key]:10.2f}  (CPU s, summed over the groups)")
         print(f"  {'I/O (load frame)':26s}{io_seconds:10.2f}")
-        other = batched - sum(fit.timings[k] for k in ("decoder", "render", "losses", "scoring", "optimiser"))
-        print(f"  {'other (autograd, python)':26s}{other:10.2f}")
+        print(f"  {'other (autograd, python)':26s}{batched * len(groups) - cpu:10.2f}  (CPU s, wall x groups - parts)")
         print(f"peak RSS {peak_gb:.2f} GB")
         print(f"{'process start-up (once)':28s}{start_up:10.2f}  (not in the frame's time: lazy imports, kernel cache)")
         if not args.skip_baseline:
+            # The same cars as one batch on torch's intra-op threads: the groups' share of the speed.
+            start = time.perf_counter()
+            FrameFitter(inputs, decoder, config, args.device, only=list(range(cars))).run()
+            one_batch = time.perf_counter() - start
+            print(
+                f"{'one batch, torch threads':28s}{one_batch + io_seconds:10.2f}  ({one_batch / batched:.2f}x the time)"
+            )
             # The same fit with the vectorised PyTorch selection step (CUDA's path) instead of
             # the compiled CPU kernels: the kernels' share of the speed.
             fitter = FrameFitter(inputs, decoder, config, args.device, only=list(range(cars)))
@@ -234,7 +245,7 @@ def main() -> None:
             fitter.run()
             torch_selection = time.perf_counter() - start
             print(
-                f"{'batched, PyTorch selection':28s}{torch_selection + io_seconds:10.2f}  "
+                f"{'one batch, PyTorch selection':28s}{torch_selection + io_seconds:10.2f}  "
                 f"({torch_selection / batched:.2f}x the time)"
             )
             start = time.perf_counter()

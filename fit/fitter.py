@@ -29,6 +29,7 @@ bottom on the road plane that ``depth_calibration: road`` also uses.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 
@@ -39,7 +40,8 @@ from data_tools.kitti import Labels
 from prior import render_mesh
 from prior.render.camera import perspective
 from prior.decoder import Decoder
-from prior.render.mesh_template import cube_template
+from prior.schedule import cosine_decay
+from prior.render.mesh_template import cube_template, subgrid_index
 from prior.render.rasterize import RasterSettings
 
 from .confidence import confidence, protrusion
@@ -81,6 +83,43 @@ class CarLosses:
     terms: dict
     total: torch.Tensor
     rendered_boxes: torch.Tensor
+
+
+@dataclass(frozen=True)
+class RenderMesh:
+    """A mesh of the decoder's surface to render with: faces (F, 3) int64, face_uvs (F, 3, 2),
+    face_tiles (F,) of a cube template, and vertex_index (V',) int64 picking its vertices from
+    the decoder's (V, 3) verts (None: the decoder's own mesh, all of them)."""
+
+    vertex_index: torch.Tensor | None
+    faces: torch.Tensor
+    face_uvs: torch.Tensor
+    face_tiles: torch.Tensor
+
+
+def subgrid_mesh(decoder: Decoder, step: int) -> RenderMesh:
+    """The decoder's mesh with every ``step``-th grid line (1: the mesh itself).
+
+    Hypotheses are scored on crops at ``hypothesis_scale`` of the full size, where the full
+    mesh's faces shrink below a pixel: at half size, every 2nd grid line draws the same
+    silhouette to a fraction of a pixel with a quarter of the faces, and the renderer's cost at
+    such sizes is per face more than per pixel.
+    """
+    faces = (decoder.faces, decoder.face_uvs, decoder.face_tiles)
+    if step == 1:
+        return RenderMesh(None, *faces)
+    grid = decoder.config.grid_size
+    if (grid - 1) % step:
+        raise ValueError(f"hypothesis_mesh_step must divide the decoder's grid_size - 1 ({grid - 1}), got {step}")
+    fine = cube_template(grid, decoder.config.texture_size)
+    coarse = cube_template((grid - 1) // step + 1, decoder.config.texture_size)
+    device = decoder.faces.device
+    return RenderMesh(
+        subgrid_index(fine, coarse).to(device),
+        coarse.faces.to(device),
+        coarse.face_uvs.to(device),
+        coarse.face_tiles.to(device),
+    )
 
 
 class Timings:
@@ -210,19 +249,30 @@ class Variables:
     optimizer: torch.optim.Optimizer
 
 
-def frame_generator(frame_id: str, config: FitConfig) -> torch.Generator:
-    """The frame's random numbers: from (seed, frame id), so shards and reruns agree."""
-    return torch.Generator().manual_seed(config.seed * 1_000_003 + int(frame_id) if frame_id.isdigit() else config.seed)
+def car_generators(frame_id: str, detections: np.ndarray, config: FitConfig) -> list[torch.Generator]:
+    """One random stream a car, from (seed, frame id, the car's detection index): a car's draws do
+    not depend on which other cars are fitted beside it (one batch, thread groups, shards) and
+    reruns agree."""
+    frame = int(frame_id) if frame_id.isdigit() else 0
+    seeds = [np.random.SeedSequence([config.seed, frame, int(d)]).generate_state(1, np.uint64)[0] for d in detections]
+    return [torch.Generator().manual_seed(int(seed)) for seed in seeds]
 
 
 def init_variables(
-    observation: Observation, inputs: FrameInputs, decoder: Decoder, config: FitConfig, generator: torch.Generator
+    observation: Observation,
+    inputs: FrameInputs,
+    decoder: Decoder,
+    config: FitConfig,
+    generators: list[torch.Generator],
 ) -> Variables:
-    """Every car's starting variables (draws from ``generator`` in a fixed order) and Adam."""
+    """Every car's starting variables (each car's draws from its own generator, in a fixed
+    order: yaw, shape, texture, then a random shape for ``shapes: random``) and Adam."""
     count, dim, device = observation.num_cars, decoder.config.latent_size, observation.P.device
 
-    def randn(*shape: int, std: float) -> torch.Tensor:
-        return (torch.randn(*shape, generator=generator) * std).to(device)
+    def randn(size: int, std: float = 1.0) -> torch.Tensor:
+        if not count:
+            return torch.zeros(0, size, device=device)
+        return (torch.stack([torch.randn(size, generator=g) for g in generators]) * std).to(device)
 
     offset = torch.zeros(count, 2, device=device, requires_grad=True)
     depth = torch.zeros(count, device=device)
@@ -235,14 +285,14 @@ def init_variables(
                 depth[car] = (z - config.mean_depth) / config.std_depth
     depth.requires_grad_(True)
     dims = torch.zeros(count, 3, device=device, requires_grad=True)
-    yaw = randn(count, 2, std=config.yaw_init_std).requires_grad_(True)
-    shape = randn(count, dim, std=config.latent_init_std)
+    yaw = randn(2, config.yaw_init_std).requires_grad_(True)
+    shape = randn(dim, config.latent_init_std)
     if config.shape_init_norm > 0:
         # A multiply, not prior.normalize's divide: the fit is chaotic enough that a one-ulp
         # change of the start moves a car by centimetres.
         shape = shape * (config.shape_init_norm / shape.norm(dim=1, keepdim=True).clamp(min=1e-12))
     shape.requires_grad_(True)
-    texture = randn(count, dim, std=config.latent_init_std)
+    texture = randn(dim, config.latent_init_std)
     if config.texture_init_norm > 0:  # as for the shape: the same direction, steadier steps
         texture = texture * (config.texture_init_norm / texture.norm(dim=1, keepdim=True).clamp(min=1e-12))
     texture.requires_grad_(True)
@@ -251,7 +301,7 @@ def init_variables(
         optimised.append(shape)
     elif config.shapes == "random":
         with torch.no_grad():  # frozen at a random point of the sphere
-            shape.copy_(torch.randn(count, dim, generator=generator).to(device))
+            shape.copy_(randn(dim))
     optimizer = torch.optim.Adam(optimised, lr=config.learning_rate, betas=tuple(config.betas))
     return Variables(offset, depth, dims, yaw, shape, texture, optimizer)
 
@@ -275,7 +325,7 @@ class FrameFitter:
         self.inputs, self.decoder, self.config = inputs, decoder, config
         self.device = torch.device(device)
         self.observation = observe(inputs, config, self.device, only)
-        self.generator = frame_generator(inputs.frame_id, config)
+        self.generators = car_generators(inputs.frame_id, self.observation.keep, config)
         self.settings = RasterSettings(sigma=config.sigma)
         self.timings = Timings()
         self.chosen = None  # (N,) index into config.hypotheses of each car's last winner
@@ -283,10 +333,12 @@ class FrameFitter:
         self.std_dims = None
         if config.dimension_prior == "gaussian":
             self.std_dims = torch.tensor(config.std_dims, dtype=torch.float32, device=self.device)
-        self.variables = init_variables(self.observation, inputs, decoder, config, self.generator)
+        self.variables = init_variables(self.observation, inputs, decoder, config, self.generators)
         if config.shapes == "cuboid":
             template = cube_template(decoder.config.grid_size).verts.to(self.device)
             self.cuboid = normalise_extent(template.expand(self.num_cars, -1, -1))
+        self.mesh = subgrid_mesh(decoder, 1)
+        self.scoring_mesh = subgrid_mesh(decoder, config.hypothesis_mesh_step)
 
     # The observation's and the variables' fields, read through the fitter.
     num_cars = property(lambda self: self.observation.num_cars)
@@ -321,22 +373,27 @@ class FrameFitter:
         ry: torch.Tensor,
         per_car: int,
         crops: Crops | None = None,
+        mesh: RenderMesh | None = None,
     ) -> tuple[CarLosses, object]:
         """Render ``per_car`` poses of each car (rows car-major) into ``crops`` (default: the
-        full-resolution ones) and compute every loss term."""
+        full-resolution ones) with ``mesh`` (default: the decoder's own) and compute every loss
+        term."""
         crops = self.crops if crops is None else crops
+        mesh = self.mesh if mesh is None else mesh
+        if mesh.vertex_index is not None:
+            unit = unit.index_select(1, mesh.vertex_index)
         expand = (lambda t: t.repeat_interleave(per_car, dim=0)) if per_car > 1 else (lambda t: t)
         with self.timings("render"):
             verts = place_mesh(expand(unit), expand(boxes.location), expand(boxes.dims), ry)
             texture_index = torch.arange(self.num_cars, device=self.device).repeat_interleave(per_car)
             rendered = render_mesh(
                 verts + self.observation.shift,
-                self.decoder.faces,
+                mesh.faces,
                 expand(crops.K),
                 crops.size,
                 textures=textures,
-                face_uvs=self.decoder.face_uvs,
-                face_tiles=self.decoder.face_tiles,
+                face_uvs=mesh.face_uvs,
+                face_tiles=mesh.face_tiles,
                 texture_index=texture_index,
                 settings=self.settings,
             )
@@ -371,12 +428,14 @@ class FrameFitter:
         if len(names) == 1:
             return
         count = len(names)
-        angles = hypothesis_angles(boxes.alpha.detach(), names, self.generator)  # (N, count)
+        angles = hypothesis_angles(boxes.alpha.detach(), names, self.random_draws())  # (N, count)
         location = boxes.location.detach().repeat_interleave(count, dim=0)
         ry = alpha_to_ry(angles.reshape(-1), location)
         crops = self.hypothesis_crops
         posed = Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles.reshape(-1))
-        losses, rendered = self._render_and_losses(unit.detach(), textures.detach(), posed, ry, count, crops)
+        losses, rendered = self._render_and_losses(
+            unit.detach(), textures.detach(), posed, ry, count, crops, self.scoring_mesh
+        )
         with self.timings("scoring"):
             config = self.config
             if config.scorer == "ssim":
@@ -392,6 +451,10 @@ class FrameFitter:
             best = scores.reshape(self.num_cars, count).argmin(dim=1)
             self.chosen = best
             self.set_alpha(angles[torch.arange(self.num_cars, device=self.device), best])
+
+    def random_draws(self) -> torch.Tensor:
+        """(N,) float32 uniform [0, 1) draws, one from each car's generator."""
+        return torch.stack([torch.rand((), generator=g) for g in self.generators]).to(self.device)
 
     @torch.no_grad()
     def set_alpha(self, alpha: torch.Tensor) -> None:
@@ -421,6 +484,10 @@ class FrameFitter:
             optimizer = self.variables.optimizer
             optimizer.zero_grad(set_to_none=True)
             losses.total.sum().backward()
+            config = self.config
+            rate = cosine_decay(index, config.steps, config.decay_steps, config.learning_rate, config.final_learning_rate)
+            for group in optimizer.param_groups:
+                group["lr"] = rate
             optimizer.step()
         return losses
 
@@ -519,14 +586,22 @@ def warm_up(device: torch.device | str = "cpu") -> float:
 
 
 def fit_frame(
-    inputs: FrameInputs, decoder: Decoder, config: FitConfig = FitConfig(), device: torch.device | str = "cpu"
+    inputs: FrameInputs,
+    decoder: Decoder,
+    config: FitConfig = FitConfig(),
+    device: torch.device | str = "cpu",
+    workers: int = 1,
 ) -> FrameFit:
     """Fit every usable detection of a frame (see the module docstring).
 
     inputs: the frame (image, calibration, detections, metric depth map); decoder: the prior's
-    decoder, on ``device`` (its parameters are frozen here); config: the fit's settings.
-    Returns a ``FrameFit`` whose labels hold one scored box a usable detection (cars whose fit
-    is not finite are left out of the labels and marked ``finite: false`` in ``cars``).
+    decoder, on ``device`` (its parameters are frozen here); config: the fit's settings;
+    workers: CPU threads, each fitting its share of the cars (a contiguous group) with one torch
+    thread. The cars' fits are independent (own variables, own random streams), so groups give
+    the fits of one batch; they use the cores where one batch of small operators cannot (see
+    ``fit_groups``). Returns a ``FrameFit`` whose labels hold one scored box a usable detection
+    (cars whose fit is not finite are left out of the labels and marked ``finite: false`` in
+    ``cars``).
 
     Example:
         >>> import numpy as np, torch
@@ -547,4 +622,38 @@ def fit_frame(
     decoder.eval()
     for parameter in decoder.parameters():
         parameter.requires_grad_(False)
-    return FrameFitter(inputs, decoder, config, device).run()
+    if not int(workers) == workers or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    count = len(usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border))
+    groups = [g.tolist() for g in np.array_split(np.arange(count), min(workers, count))] if count else []
+    if len(groups) <= 1 or torch.device(device).type != "cpu":
+        return FrameFitter(inputs, decoder, config, device).run()
+    return fit_groups(inputs, decoder, config, device, groups)
+
+
+def fit_groups(
+    inputs: FrameInputs, decoder: Decoder, config: FitConfig, device: torch.device | str, groups: list[list[int]]
+) -> FrameFit:
+    """The frame fitted as ``groups`` of usable detections (positions among them, in order), each
+    in its own thread with one torch thread, merged into one ``FrameFit`` in the cars' order.
+
+    A step of a few cars is thousands of operators of a few microseconds each, too small for
+    torch's intra-op threads; the operators release the GIL (as do the renderer's compiled
+    kernels), so threads fitting disjoint cars run side by side. Timings of the parts are summed
+    over the groups (CPU seconds); "total" is the frame's wall time.
+    """
+    started = time.perf_counter()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # one pool thread each: threads of two groups would spin on each other
+    try:
+        with ThreadPoolExecutor(len(groups), thread_name_prefix="fit-group") as pool:
+            fits = list(pool.map(lambda group: FrameFitter(inputs, decoder, config, device, group).run(), groups))
+    finally:
+        torch.set_num_threads(threads)
+    timings = {part: sum(f.timings.get(part, 0.0) for f in fits) for part in TIMED}
+    return FrameFit(
+        inputs.frame_id,
+        Labels.concatenate([f.labels for f in fits]),
+        [car for f in fits for car in f.cars],
+        {**timings, "total": time.perf_counter() - started},
+    )

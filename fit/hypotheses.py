@@ -31,9 +31,15 @@ from .parameters import wrap_angle
 _OFFSETS = {"h": 0.0, "h+15": math.radians(15), "h-15": -math.radians(15), "h+180": math.pi}
 
 
-def hypothesis_angles(alpha: torch.Tensor, names: Sequence[str], generator: torch.Generator) -> torch.Tensor:
-    """(B,) current angles -> (B, len(names)) hypotheses, column j from ``names[j]``, wrapped to (-pi, pi]."""
-    check_tensor(alpha, "alpha", ("B",), floating=True)
+def hypothesis_angles(alpha: torch.Tensor, names: Sequence[str], draws: torch.Tensor) -> torch.Tensor:
+    """(B,) current angles -> (B, len(names)) hypotheses, column j from ``names[j]``, wrapped to
+    (-pi, pi]. ``draws``: (B,) uniform [0, 1) numbers, from which ``random`` takes its angles.
+
+    >>> hypothesis_angles(torch.tensor([0.5]), ["h", "-h", "random"], torch.tensor([0.75]))
+    tensor([[ 0.5000, -0.5000,  1.5708]])
+    """
+    sizes = check_tensor(alpha, "alpha", ("B",), floating=True)
+    check_tensor(draws, "draws", ("B",), sizes, floating=True)
     columns = []
     for name in names:
         if name in _OFFSETS:
@@ -41,9 +47,7 @@ def hypothesis_angles(alpha: torch.Tensor, names: Sequence[str], generator: torc
         elif name == "-h":
             columns.append(-alpha)
         elif name == "random":
-            columns.append(
-                (torch.rand(alpha.shape, generator=generator, dtype=alpha.dtype) * 2 - 1).to(alpha.device) * math.pi
-            )
+            columns.append((draws.to(alpha) * 2 - 1) * math.pi)
         else:
             raise ValueError(f"unknown hypothesis {name!r}")
     return wrap_angle(torch.stack(columns, dim=1))

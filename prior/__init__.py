@@ -2,7 +2,7 @@
 
 from .render.allocator import keep_freed_memory
 from .render.camera import crop_intrinsics, project
-from .render.mesh_template import MeshTemplate, cube_template
+from .render.mesh_template import MeshTemplate, cube_template, subgrid_index
 from .render.rasterize import Fragments, RasterSettings, face_neighbours, rasterize
 from .render.pipeline import Rendered, render_mesh
 from .render.shading import composite, interpolate, sample_texture, silhouette
@@ -16,6 +16,7 @@ __all__ = [
     "keep_freed_memory",
     "MeshTemplate",
     "cube_template",
+    "subgrid_index",
     "crop_intrinsics",
     "project",
     "Fragments",

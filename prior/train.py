@@ -27,7 +27,6 @@ averages the gradients; rank 0 alone writes.
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -53,6 +52,7 @@ from .losses import (
     silhouette_iou_loss,
 )
 from .render.rasterize import RasterSettings
+from .schedule import cosine_decay
 from .render import render_mesh
 from .sphere import normalize, sample_sphere, sphere_regularizer
 from .views import ViewSet, list_view_files, load_views, split_models
@@ -175,13 +175,7 @@ def learning_rate_at(step: int, config: TrainConfig) -> float:
     >>> [round(learning_rate_at(s, config), 6) for s in (0, 60, 80, 100)]
     [0.001, 0.001, 0.0005, 0.0]
     """
-    start = config.max_steps - config.decay_steps
-    if step < start or config.decay_steps == 0:
-        return config.learning_rate
-    progress = min(1.0, (step - start) / config.decay_steps)
-    return config.final_learning_rate + (config.learning_rate - config.final_learning_rate) * 0.5 * (
-        1 + math.cos(math.pi * progress)
-    )
+    return cosine_decay(step, config.max_steps, config.decay_steps, config.learning_rate, config.final_learning_rate)
 
 
 def resume_changes(saved: dict, config: TrainConfig) -> list[str]:

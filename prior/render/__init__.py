@@ -2,7 +2,7 @@
 
 from .allocator import keep_freed_memory
 from .camera import crop_intrinsics, project
-from .mesh_template import MeshTemplate, cube_template
+from .mesh_template import MeshTemplate, cube_template, subgrid_index
 from .pipeline import Rendered, render_mesh
 from .rasterize import Fragments, RasterSettings, face_neighbours, rasterize
 from .shading import composite, interpolate, sample_texture, silhouette
@@ -13,6 +13,7 @@ __all__ = [
     "project",
     "MeshTemplate",
     "cube_template",
+    "subgrid_index",
     "Rendered",
     "render_mesh",
     "Fragments",

@@ -106,3 +106,37 @@ def cube_template(grid_size: int = 17, texture_size: int = 128, half_size: float
         grid_size=grid,
         texture_size=int(texture_size),
     )
+
+
+def subgrid_index(fine: MeshTemplate, coarse: MeshTemplate) -> torch.Tensor:
+    """(V_coarse,) int64: the vertex of ``fine`` at each vertex of ``coarse``, a template of the
+    same cube whose grid lines are every k-th of ``fine``'s (``(G_fine - 1) = k (G_coarse - 1)``).
+
+    Deformed verts of the fine template, indexed by it, are a coarser mesh of the same surface
+    that the coarse template's faces, UVs and tiles describe: a level of detail for small renders.
+
+    >>> fine, coarse = cube_template(5), cube_template(3)
+    >>> index = subgrid_index(fine, coarse)
+    >>> index.shape, bool(torch.equal(fine.verts[index], coarse.verts))
+    (torch.Size([26]), True)
+    """
+    steps_fine, steps_coarse = fine.grid_size - 1, coarse.grid_size - 1
+    if steps_fine % steps_coarse:
+        raise ValueError(
+            f"coarse.grid_size - 1 must divide fine.grid_size - 1, got grid sizes {coarse.grid_size} and {fine.grid_size}"
+        )
+    half = fine.verts.abs().max()
+    if not torch.isclose(coarse.verts.abs().max(), half):
+        raise ValueError("fine and coarse must be templates of the same cube (half_size)")
+
+    def keys(verts: torch.Tensor) -> torch.Tensor:
+        # Integer coordinates on the fine grid make the match exact.
+        coords = torch.round((verts / half + 1) * steps_fine / 2).long()
+        return (coords[:, 0] * fine.grid_size + coords[:, 1]) * fine.grid_size + coords[:, 2]
+
+    fine_keys, wanted = keys(fine.verts), keys(coarse.verts)
+    order = torch.argsort(fine_keys)
+    index = order[torch.searchsorted(fine_keys[order], wanted).clamp(max=len(order) - 1)]
+    if not torch.equal(fine_keys[index], wanted):
+        raise ValueError("coarse's vertices are not on fine's grid")
+    return index

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from prior import cube_template
+from prior import cube_template, subgrid_index
 
 
 def _edge_counts(faces):
@@ -67,3 +67,31 @@ def test_uv_layout_is_per_tile_and_in_range():
 def test_bad_parameters_raise(kwargs, match):
     with pytest.raises(ValueError, match=match):
         cube_template(**kwargs)
+
+
+def test_subgrid_index_picks_the_coarse_grid_and_its_faces_draw_the_same_surface():
+    fine, coarse = cube_template(17), cube_template(9)
+    index = subgrid_index(fine, coarse)
+    assert index.shape == (coarse.num_verts,) and len(set(index.tolist())) == coarse.num_verts
+    assert torch.equal(fine.verts[index], coarse.verts)
+    # The same deformation, indexed: coarse faces over the fine mesh's own (deformed) vertices.
+    bent = fine.verts * (1 + 0.2 * torch.sin(3 * fine.verts[:, :1]))
+    assert torch.equal(bent[index], coarse.verts * (1 + 0.2 * torch.sin(3 * coarse.verts[:, :1])))
+
+
+@pytest.mark.parametrize(
+    "fine, coarse, match",
+    [(17, 6, "must divide"), (9, 9, None), (5, 3, None)],
+)
+def test_subgrid_index_grid_sizes(fine, coarse, match):
+    if match is None:
+        index = subgrid_index(cube_template(fine), cube_template(coarse))
+        assert index.max() < cube_template(fine).num_verts
+    else:
+        with pytest.raises(ValueError, match=match):
+            subgrid_index(cube_template(fine), cube_template(coarse))
+
+
+def test_subgrid_index_needs_the_same_cube():
+    with pytest.raises(ValueError, match="same cube"):
+        subgrid_index(cube_template(5), cube_template(3, half_size=1.0))
