@@ -162,7 +162,7 @@ def run(
         except FrameError as error:  # refused: no labels, every car of the frame missed
             write_frame(out, FrameFit(frame_id, Labels(), [], {"refused": str(error)}), 0.0)
             continue
-        fit = fit_frame(inputs, decoder, config, workers=torch.get_num_threads())
+        fit = fit_frame(inputs, decoder, config)
         write_frame(out, fit, fit.timings.get("total", 0.0))
 
 

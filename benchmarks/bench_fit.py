@@ -3,12 +3,12 @@
     PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/bench_fit.py [--weights W] [--steps S] [--threads 2] \\
         [--frames 50 --workers 1 2]
 
-Prints a frame's wall time in a warm process as ``fit-kitti --threads T`` fits it (the cars in T
-groups side by side, ``fit.fitter.fit_groups``; the once-a-process start-up is timed on its own
-line), peak RSS and the time split (decoder, render, losses, scoring, optimiser, I/O), and in
-the same run three baselines: the same cars as one batch on T torch threads, that batch with
-the PyTorch selection step (the CUDA path) instead of the compiled CPU kernels, and the paper's
-way, the frame fitted one car at a time with one hypothesis per renderer call. With
+Prints a frame's wall time in a warm process (the once-a-process start-up is timed on its own
+line), peak RSS and the time split (decoder, render, losses, scoring, optimiser,
+I/O) of the batched fitter, and in the same run three baselines: the hypotheses rendered with
+the decoder's full mesh (``hypothesis_mesh_step: 1``), the batched fitter with the PyTorch
+selection step (the CUDA path) instead of the compiled CPU kernels, and the paper's way, the
+same frame fitted one car at a time with one hypothesis per renderer call. With
 ``--frames N``, N frames of the same kind of scene go through ``fit-kitti`` as 1, 2, ...
 (``--workers``) plain ``--shard`` processes sharing the cores: frames a second for each, and
 the rate a core scaled to a 16-core machine on paper.
@@ -28,14 +28,13 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from fit.config import FitConfig  # noqa: E402
-from fit.fitter import TIMED, FrameFitter, fit_groups  # noqa: E402
+from fit.fitter import FrameFitter  # noqa: E402
 from fit.inputs import load_frame, usable_detections  # noqa: E402
 from prior import keep_freed_memory  # noqa: E402
 from prior.weights import load_decoder  # noqa: E402
@@ -209,33 +208,31 @@ def main() -> None:
         start = time.perf_counter()
         FrameFitter(inputs, decoder, FitConfig(steps=2), args.device, only=[0]).run()
         start_up = time.perf_counter() - start
-        groups = [g.tolist() for g in np.array_split(np.arange(cars), min(args.threads, cars))]
         start = time.perf_counter()
-        fit = fit_groups(inputs, decoder, config, args.device, groups) if len(groups) > 1 else None
-        if fit is None:
-            fit = FrameFitter(inputs, decoder, config, args.device, only=list(range(cars))).run()
+        fitter = FrameFitter(inputs, decoder, config, args.device, only=list(range(cars)))
+        fit = fitter.run()
         batched = time.perf_counter() - start
         peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
         print(
             f"frame {frame_id}: {cars} cars, {config.steps} steps, {len(config.hypotheses)} hypotheses a step, "
-            f"{args.threads} threads ({len(groups)} car groups side by side)"
+            f"{args.threads} threads"
         )
         print(f"{'':28s}{'seconds':>10s}")
-        print(f"{'monodr wall':28s}{batched + io_seconds:10.2f}")
-        cpu = sum(fit.timings[k] for k in TIMED)
-        for key in TIMED:
-            print(f"  {key:26s}{fit.timings[key]:10.2f}  (CPU s, summed over the groups)")
+        print(f"{'batched (monodr) wall':28s}{batched + io_seconds:10.2f}")
+        for key in ("decoder", "render", "losses", "scoring", "optimiser"):
+            print(f"  {key:26s}{fit.timings[key]:10.2f}")
         print(f"  {'I/O (load frame)':26s}{io_seconds:10.2f}")
-        print(f"  {'other (autograd, python)':26s}{batched * len(groups) - cpu:10.2f}  (CPU s, wall x groups - parts)")
+        other = batched - sum(fit.timings[k] for k in ("decoder", "render", "losses", "scoring", "optimiser"))
+        print(f"  {'other (autograd, python)':26s}{other:10.2f}")
         print(f"peak RSS {peak_gb:.2f} GB")
         print(f"{'process start-up (once)':28s}{start_up:10.2f}  (not in the frame's time: lazy imports, kernel cache)")
         if not args.skip_baseline:
-            # The same cars as one batch on torch's intra-op threads: the groups' share of the speed.
+            # The hypotheses scored with every grid line of the decoder's mesh: the subgrid's share.
             start = time.perf_counter()
-            FrameFitter(inputs, decoder, config, args.device, only=list(range(cars))).run()
-            one_batch = time.perf_counter() - start
+            FrameFitter(inputs, decoder, replace(config, hypothesis_mesh_step=1), args.device, only=list(range(cars))).run()
+            full_mesh = time.perf_counter() - start
             print(
-                f"{'one batch, torch threads':28s}{one_batch + io_seconds:10.2f}  ({one_batch / batched:.2f}x the time)"
+                f"{'hypotheses on the full mesh':28s}{full_mesh + io_seconds:10.2f}  ({full_mesh / batched:.2f}x the time)"
             )
             # The same fit with the vectorised PyTorch selection step (CUDA's path) instead of
             # the compiled CPU kernels: the kernels' share of the speed.
@@ -245,7 +242,7 @@ def main() -> None:
             fitter.run()
             torch_selection = time.perf_counter() - start
             print(
-                f"{'one batch, PyTorch selection':28s}{torch_selection + io_seconds:10.2f}  "
+                f"{'batched, PyTorch selection':28s}{torch_selection + io_seconds:10.2f}  "
                 f"({torch_selection / batched:.2f}x the time)"
             )
             start = time.perf_counter()

@@ -6,7 +6,7 @@
 # --- optimiser: Adam over every car's variables, all cars of a frame together
 steps: 150                    # Adam iterations per frame
 learning_rate: 0.03
-decay_steps: 0                # the last this-many steps lower the rate in a half cosine to final_learning_rate
+decay_fraction: 0.5           # the last this fraction of the steps lowers the rate in a half cosine to final_learning_rate
 final_learning_rate: 0.0      # (Adam's steps never shrink on their own: a constant rate ends the fit jittering)
 betas: [0.5, 0.9]
 
@@ -47,7 +47,8 @@ scorer: loss                  # loss (the fitting loss itself), image (L_p + L_m
 hypothesis_scale: 0.5         # hypotheses are scored on the crops at this fraction of crop_size (1: full)
 hypothesis_warmup: 0          # every step below this one tries the hypotheses ...
 hypothesis_every: 1           # ... and after it every this-many-th step (0: none after the warm-up)
-hypothesis_mesh_step: 1       # hypotheses are rendered with every this-many-th grid line of the decoder's mesh (1: all)
+hypothesis_mesh_step: 2       # hypotheses are rendered with every this-many-th grid line of the decoder's mesh
+                              # (1, or a step that does not divide the decoder's grid_size - 1: the full mesh)
 
 # --- road and depth map
 depth_calibration: road       # none; road: divide each car's depth by the map's error on the road below it;

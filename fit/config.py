@@ -70,7 +70,7 @@ class FitConfig:
     # optimiser
     steps: int = 150
     learning_rate: float = 0.03
-    decay_steps: int = 0
+    decay_fraction: float = 0.5
     final_learning_rate: float = 0.0
     betas: tuple[float, float] = (0.5, 0.9)
     # losses
@@ -106,7 +106,7 @@ class FitConfig:
     hypothesis_scale: float = 0.5
     hypothesis_warmup: int = 0
     hypothesis_every: int = 1
-    hypothesis_mesh_step: int = 1
+    hypothesis_mesh_step: int = 2
     # road and depth map
     depth_calibration: str = "road"
     contact_map_sigma: float = 0.01
@@ -127,7 +127,7 @@ class FitConfig:
             if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
                 raise ValueError(f"{name} must be a list, got {value!r}")
             object.__setattr__(self, name, tuple(value))
-        for name in ("steps", "seed", "hypothesis_warmup", "hypothesis_every", "decay_steps"):
+        for name in ("steps", "seed", "hypothesis_warmup", "hypothesis_every"):
             require_number(getattr(self, name), name, 0, integer=True)
         for name in NON_NEGATIVE:
             require_number(getattr(self, name), name, 0)
@@ -136,6 +136,7 @@ class FitConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         require_number(self.hypothesis_scale, "hypothesis_scale", 0.125, 1)
         require_number(self.hypothesis_mesh_step, "hypothesis_mesh_step", 1, integer=True)
+        require_number(self.decay_fraction, "decay_fraction", 0, 1)
         if not (
             len(self.crop_size) == 2
             and all(isinstance(v, int) and not isinstance(v, bool) and v >= 8 for v in self.crop_size)

@@ -131,10 +131,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--threads",
         type=int,
-        help="CPU threads of this process (default: the machine's cores, divided by LOCAL_WORLD_SIZE "
-        "under torchrun): a frame's cars are fitted in this many groups side by side, one thread each "
-        "(a one-car frame gets them all as torch threads); with N plain --shard processes on one "
-        "machine give each cores / N: threads that outnumber the cores slow every process down",
+        help="torch threads of this process (default: the machine's cores, "
+        "divided by LOCAL_WORLD_SIZE under torchrun); with N plain --shard processes on one machine "
+        "give each cores / N: threads that outnumber the cores slow every process down",
     )
     parser.add_argument("--shard", default=None, help="I/N: fit only every N-th frame starting at I (0 <= I < N)")
     parser.add_argument(
@@ -285,15 +284,13 @@ def _open_inputs(args):
 
 def _fit_one(args, out: Path, frame_id: str, refit: bool, config, decoder, detections, depth) -> None:
     """Fit (or, when not ``refit``, only redraw) one frame; raises what the frame met."""
-    import torch
-
     from .fitter import fit_frame
     from .inputs import dropped_detections, load_frame
 
     inputs = load_frame(args.kitti_root, frame_id, detections, depth, config.camera_height)
     if refit:
         start = time.perf_counter()
-        fit = fit_frame(inputs, decoder, config, args.device, torch.get_num_threads())
+        fit = fit_frame(inputs, decoder, config, args.device)
         dropped = dropped_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
         write_frame(out, fit, time.perf_counter() - start, dropped)
     else:

@@ -29,7 +29,6 @@ bottom on the road plane that ``depth_calibration: road`` also uses.
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 
@@ -98,7 +97,8 @@ class RenderMesh:
 
 
 def subgrid_mesh(decoder: Decoder, step: int) -> RenderMesh:
-    """The decoder's mesh with every ``step``-th grid line (1: the mesh itself).
+    """The decoder's mesh with every ``step``-th grid line (1, or a ``step`` that does not divide
+    the decoder's ``grid_size - 1``: the mesh itself, as ``configs/fit.yaml`` documents).
 
     Hypotheses are scored on crops at ``hypothesis_scale`` of the full size, where the full
     mesh's faces shrink below a pixel: at half size, every 2nd grid line draws the same
@@ -106,11 +106,9 @@ def subgrid_mesh(decoder: Decoder, step: int) -> RenderMesh:
     such sizes is per face more than per pixel.
     """
     faces = (decoder.faces, decoder.face_uvs, decoder.face_tiles)
-    if step == 1:
-        return RenderMesh(None, *faces)
     grid = decoder.config.grid_size
-    if (grid - 1) % step:
-        raise ValueError(f"hypothesis_mesh_step must divide the decoder's grid_size - 1 ({grid - 1}), got {step}")
+    if step == 1 or (grid - 1) % step:
+        return RenderMesh(None, *faces)
     fine = cube_template(grid, decoder.config.texture_size)
     coarse = cube_template((grid - 1) // step + 1, decoder.config.texture_size)
     device = decoder.faces.device
@@ -485,7 +483,8 @@ class FrameFitter:
             optimizer.zero_grad(set_to_none=True)
             losses.total.sum().backward()
             config = self.config
-            rate = cosine_decay(index, config.steps, config.decay_steps, config.learning_rate, config.final_learning_rate)
+            decay = round(config.decay_fraction * config.steps)
+            rate = cosine_decay(index, config.steps, decay, config.learning_rate, config.final_learning_rate)
             for group in optimizer.param_groups:
                 group["lr"] = rate
             optimizer.step()
@@ -586,22 +585,14 @@ def warm_up(device: torch.device | str = "cpu") -> float:
 
 
 def fit_frame(
-    inputs: FrameInputs,
-    decoder: Decoder,
-    config: FitConfig = FitConfig(),
-    device: torch.device | str = "cpu",
-    workers: int = 1,
+    inputs: FrameInputs, decoder: Decoder, config: FitConfig = FitConfig(), device: torch.device | str = "cpu"
 ) -> FrameFit:
     """Fit every usable detection of a frame (see the module docstring).
 
     inputs: the frame (image, calibration, detections, metric depth map); decoder: the prior's
-    decoder, on ``device`` (its parameters are frozen here); config: the fit's settings;
-    workers: CPU threads, each fitting its share of the cars (a contiguous group) with one torch
-    thread. The cars' fits are independent (own variables, own random streams), so groups give
-    the fits of one batch; they use the cores where one batch of small operators cannot (see
-    ``fit_groups``). Returns a ``FrameFit`` whose labels hold one scored box a usable detection
-    (cars whose fit is not finite are left out of the labels and marked ``finite: false`` in
-    ``cars``).
+    decoder, on ``device`` (its parameters are frozen here); config: the fit's settings.
+    Returns a ``FrameFit`` whose labels hold one scored box a usable detection (cars whose fit
+    is not finite are left out of the labels and marked ``finite: false`` in ``cars``).
 
     Example:
         >>> import numpy as np, torch
@@ -622,38 +613,4 @@ def fit_frame(
     decoder.eval()
     for parameter in decoder.parameters():
         parameter.requires_grad_(False)
-    if not int(workers) == workers or workers < 1:
-        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
-    count = len(usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border))
-    groups = [g.tolist() for g in np.array_split(np.arange(count), min(workers, count))] if count else []
-    if len(groups) <= 1 or torch.device(device).type != "cpu":
-        return FrameFitter(inputs, decoder, config, device).run()
-    return fit_groups(inputs, decoder, config, device, groups)
-
-
-def fit_groups(
-    inputs: FrameInputs, decoder: Decoder, config: FitConfig, device: torch.device | str, groups: list[list[int]]
-) -> FrameFit:
-    """The frame fitted as ``groups`` of usable detections (positions among them, in order), each
-    in its own thread with one torch thread, merged into one ``FrameFit`` in the cars' order.
-
-    A step of a few cars is thousands of operators of a few microseconds each, too small for
-    torch's intra-op threads; the operators release the GIL (as do the renderer's compiled
-    kernels), so threads fitting disjoint cars run side by side. Timings of the parts are summed
-    over the groups (CPU seconds); "total" is the frame's wall time.
-    """
-    started = time.perf_counter()
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # one pool thread each: threads of two groups would spin on each other
-    try:
-        with ThreadPoolExecutor(len(groups), thread_name_prefix="fit-group") as pool:
-            fits = list(pool.map(lambda group: FrameFitter(inputs, decoder, config, device, group).run(), groups))
-    finally:
-        torch.set_num_threads(threads)
-    timings = {part: sum(f.timings.get(part, 0.0) for f in fits) for part in TIMED}
-    return FrameFit(
-        inputs.frame_id,
-        Labels.concatenate([f.labels for f in fits]),
-        [car for f in fits for car in f.cars],
-        {**timings, "total": time.perf_counter() - started},
-    )
+    return FrameFitter(inputs, decoder, config, device).run()

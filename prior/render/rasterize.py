@@ -170,7 +170,7 @@ _TOPOLOGY_CACHE: list[_Topology] = []
 def _topology(faces: torch.Tensor) -> _Topology:
     # The last few topologies are kept (checked by exact equality of ``faces``): the fitter
     # and the trainer render one face list thousands of times.
-    for known in list(_TOPOLOGY_CACHE):  # a copy: another thread may insert meanwhile
+    for known in _TOPOLOGY_CACHE:
         if known.faces.shape == faces.shape and known.faces.device == faces.device and torch.equal(known.faces, faces):
             return known
     entry = _Topology(faces.clone(), _face_neighbours(faces), {})
@@ -229,15 +229,12 @@ def _gather_corners(proj_t: torch.Tensor, global_faces: torch.Tensor, face_ids: 
 def _global_faces(faces: torch.Tensor, batch: int, num_verts: int) -> torch.Tensor:
     """(F, 3) faces -> (3 corners, B*F) indices into the batch's flat (B*V) vertices (cached)."""
     known = _topology(faces).global_faces
-    # One lookup and one store: threads rendering side by side may clear the cache between them.
-    entry = known.get((batch, num_verts))
-    if entry is None:
-        offsets = torch.arange(batch, device=faces.device, dtype=faces.dtype) * num_verts
-        entry = (faces.t()[:, None, :] + offsets[None, :, None]).reshape(3, -1)
+    if (batch, num_verts) not in known:
         if len(known) >= 4:
             known.clear()
-        known[(batch, num_verts)] = entry
-    return entry
+        offsets = torch.arange(batch, device=faces.device, dtype=faces.dtype) * num_verts
+        known[(batch, num_verts)] = (faces.t()[:, None, :] + offsets[None, :, None]).reshape(3, -1)
+    return known[(batch, num_verts)]
 
 
 @torch.no_grad()

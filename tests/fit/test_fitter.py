@@ -216,31 +216,17 @@ def test_each_car_draws_from_its_own_stream(decoder, frame):
     assert torch.equal(both.random_draws()[1:], second.random_draws())
 
 
-def test_cars_fitted_in_thread_groups_match_one_batch(decoder, frame):
-    inputs, _ = frame
-    threads = torch.get_num_threads()
-    one, grouped = fit_frame(inputs, decoder, paper(steps=0)), fit_frame(inputs, decoder, paper(steps=0), workers=2)
-    assert torch.get_num_threads() == threads
-    assert [c["detection"] for c in grouped.cars] == [c["detection"] for c in one.cars] == [0, 1]
-    assert np.allclose(one.labels.location, grouped.labels.location, atol=1e-5)
-    assert np.allclose(one.labels.rotation_y, grouped.labels.rotation_y, atol=1e-6)
-    assert set(grouped.timings) == {*TIMED, "total"}
-    # A few steps: each car's fit is its own (up to float rounding of other batch sizes).
-    one, grouped = fit_frame(inputs, decoder, paper(steps=3)), fit_frame(inputs, decoder, paper(steps=3), workers=2)
-    assert np.abs(one.labels.location - grouped.labels.location).max() < 0.3
-    with pytest.raises(ValueError, match="workers must be an int >= 1, got 0"):
-        fit_frame(inputs, decoder, paper(steps=0), workers=0)
-
-
 def test_learning_rate_decays_over_the_last_steps(decoder, frame):
     inputs, _ = frame
-    fitter = FrameFitter(inputs, decoder, paper(steps=4, decay_steps=2, learning_rate=0.02, final_learning_rate=0.0))
+    fitter = FrameFitter(inputs, decoder, paper(steps=4, decay_fraction=0.5, learning_rate=0.02, final_learning_rate=0.0))
     fitter.run()
     # The last step (index 3) is half way down the cosine.
     assert fitter.variables.optimizer.param_groups[0]["lr"] == pytest.approx(0.01)
     constant = FrameFitter(inputs, decoder, paper(steps=2))
     constant.run()
     assert constant.variables.optimizer.param_groups[0]["lr"] == PAPER.learning_rate
+    with pytest.raises(ValueError, match=r"decay_fraction must be in \[0, 1\], got 1.5"):
+        paper(decay_fraction=1.5)
 
 
 def test_hypotheses_on_the_coarse_mesh(decoder, frame):
@@ -250,8 +236,7 @@ def test_hypotheses_on_the_coarse_mesh(decoder, frame):
     coarse = subgrid_mesh(decoder, 2)
     assert coarse.faces.shape[0] == decoder.faces.shape[0] // 4 and coarse.vertex_index.max() < decoder.num_verts
     assert subgrid_mesh(decoder, 1).vertex_index is None
-    with pytest.raises(ValueError, match="hypothesis_mesh_step must divide"):
-        subgrid_mesh(decoder, 3)
+    assert subgrid_mesh(decoder, 3).vertex_index is None  # 3 does not divide grid_size - 1 = 16
     with pytest.raises(ValueError, match="hypothesis_mesh_step"):
         paper(hypothesis_mesh_step=0)
     fitter = FrameFitter(inputs, decoder, paper(steps=2, hypothesis_mesh_step=2))
