@@ -64,6 +64,28 @@ class OneHypothesisPerCall(FrameFitter):
             self.set_alpha(angles[torch.arange(self.num_cars), best])
 
 
+class MeshAgreement(FrameFitter):
+    """The fit as it is, counting how often the full mesh would have picked the same hypothesis
+    (the same states, the same random angles) as the scoring mesh did."""
+
+    agree = total = 0
+
+    def _choose_hypotheses(self, unit, textures, boxes):
+        states = [g.get_state() for g in self.generators]
+        yaw = self.variables.yaw.detach().clone()
+        scoring, self.scoring_mesh = self.scoring_mesh, self.mesh
+        super()._choose_hypotheses(unit, textures, boxes)
+        full = self.chosen
+        for g, state in zip(self.generators, states):
+            g.set_state(state)
+        with torch.no_grad():
+            self.variables.yaw.copy_(yaw)
+        self.scoring_mesh = scoring
+        super()._choose_hypotheses(unit, textures, boxes)
+        self.agree += int((full == self.chosen).sum())
+        self.total += int(full.numel())
+
+
 def six_car_frame(folder: Path, frames: int = 6) -> tuple[Path, str]:
     """A synth-kitti frame with at least 6 usable cars (seeds tried in order)."""
     cars = folder / "cars"
@@ -229,10 +251,19 @@ def main() -> None:
         if not args.skip_baseline:
             # The hypotheses scored with every grid line of the decoder's mesh: the subgrid's share.
             start = time.perf_counter()
-            FrameFitter(inputs, decoder, replace(config, hypothesis_mesh_step=1), args.device, only=list(range(cars))).run()
+            full = replace(config, hypothesis_mesh_step=1)
+            FrameFitter(inputs, decoder, full, args.device, only=list(range(cars))).run()
             full_mesh = time.perf_counter() - start
             print(
-                f"{'hypotheses on the full mesh':28s}{full_mesh + io_seconds:10.2f}  ({full_mesh / batched:.2f}x the time)"
+                f"{'hypotheses on the full mesh':28s}{full_mesh + io_seconds:10.2f}  "
+                f"({full_mesh / batched:.2f}x the time)"
+            )
+            agreement = MeshAgreement(inputs, decoder, config, args.device, only=list(range(cars)))
+            agreement.run()
+            print(
+                f"  the scoring mesh picks the full mesh's hypothesis in "
+                f"{100 * agreement.agree / max(agreement.total, 1):.1f} % "
+                f"of {agreement.total} (car, step) choices"
             )
             # The same fit with the vectorised PyTorch selection step (CUDA's path) instead of
             # the compiled CPU kernels: the kernels' share of the speed.

@@ -64,4 +64,4 @@ confidence: full              # full, silhouette, protrusion or none (fit/confid
 confidence_mask: 0.1          # alpha_m
 confidence_protrusion: 0.03   # alpha_b
 sigma: 0.5                    # silhouette softness, pixels of the crop
-seed: 0                       # per-frame seeds derive from this and the frame id
+seed: 0                       # each car's seed derives from this, the frame id and the car's detection index

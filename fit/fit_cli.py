@@ -53,8 +53,9 @@ before its first frame; summary.json and the last line report it (start_up_secon
 from the seconds a frame. benchmarks/RESULTS.md has both measured.
 
 Runs are resumable: a frame whose outputs exist is skipped, and every file is written
-atomically, so a killed run loses only the frame in flight. Each frame's random numbers come
-from (seed, frame id), so a resumed or sharded run gives the same labels as one straight run.
+atomically, so a killed run loses only the frame in flight. Each car's random numbers come
+from (seed, frame id, its detection), so a resumed or sharded run gives the same labels as one
+straight run.
 
 Sharding: --shard I/N takes every N-th frame of the split starting at I. Under torchrun (RANK
 and WORLD_SIZE set) each process takes its share by rank, e.g. on two machines with 8 each:

@@ -123,7 +123,8 @@ def subgrid_index(fine: MeshTemplate, coarse: MeshTemplate) -> torch.Tensor:
     steps_fine, steps_coarse = fine.grid_size - 1, coarse.grid_size - 1
     if steps_fine % steps_coarse:
         raise ValueError(
-            f"coarse.grid_size - 1 must divide fine.grid_size - 1, got grid sizes {coarse.grid_size} and {fine.grid_size}"
+            "coarse.grid_size - 1 must divide fine.grid_size - 1, "
+            f"got grid sizes {coarse.grid_size} and {fine.grid_size}"
         )
     half = fine.verts.abs().max()
     if not torch.isclose(coarse.verts.abs().max(), half):

@@ -218,7 +218,8 @@ def test_each_car_draws_from_its_own_stream(decoder, frame):
 
 def test_learning_rate_decays_over_the_last_steps(decoder, frame):
     inputs, _ = frame
-    fitter = FrameFitter(inputs, decoder, paper(steps=4, decay_fraction=0.5, learning_rate=0.02, final_learning_rate=0.0))
+    config = paper(steps=4, decay_fraction=0.5, learning_rate=0.02, final_learning_rate=0.0)
+    fitter = FrameFitter(inputs, decoder, config)
     fitter.run()
     # The last step (index 3) is half way down the cosine.
     assert fitter.variables.optimizer.param_groups[0]["lr"] == pytest.approx(0.01)
