@@ -8,9 +8,12 @@ Three parts, in order:
 2. ``init_variables``: each car's optimised variables (``Variables``) and their Adam.
 3. ``FrameFitter.run``: one flat loop a step: decode every car's latents once; on the steps
    ``scores_hypotheses`` names, render every rotation hypothesis of every car in one renderer
-   call without gradients, score them and turn each car to its best; render the winners with
-   gradients, compute the loss terms (``fit.losses.TERMS``) and take one Adam step. The cars'
-   variables are independent, so the summed loss gives each car its own gradient.
+   call without gradients (on the decoder's mesh thinned to every ``hypothesis_mesh_step``-th
+   grid line, ``subgrid_mesh``), score them and turn each car to its best; render the winners
+   with gradients, compute the loss terms (``fit.losses.TERMS``) and take one Adam step, at the
+   rate ``prior.schedule.cosine_decay`` gives (constant, then down over the last
+   ``decay_fraction`` of the steps). The cars' variables and random streams are independent, so
+   the summed loss gives each car its own gradient.
 
 Rendering: each car is rendered straight into its crop (``fit.crops``); P2's translation column
 is applied as a shift of the camera-frame vertices by K^-1 P2[:, 3].
@@ -101,8 +104,8 @@ def subgrid_mesh(decoder: Decoder, step: int) -> RenderMesh:
     the decoder's ``grid_size - 1``: the mesh itself, as ``configs/fit.yaml`` documents).
 
     Hypotheses are scored on crops at ``hypothesis_scale`` of the full size, where the full
-    mesh's faces shrink below a pixel: at half size, every 2nd grid line draws the same
-    silhouette to a fraction of a pixel with a quarter of the faces, and the renderer's cost at
+    mesh's faces shrink below a pixel: at half size, every 2nd grid line draws the silhouette to
+    within about 1 % of its alpha mass with a quarter of the faces, and the renderer's cost at
     such sizes is per face more than per pixel.
     """
     faces = (decoder.faces, decoder.face_uvs, decoder.face_tiles)
@@ -249,8 +252,8 @@ class Variables:
 
 def car_generators(frame_id: str, detections: np.ndarray, config: FitConfig) -> list[torch.Generator]:
     """One random stream a car, from (seed, frame id, the car's detection index): a car's draws do
-    not depend on which other cars are fitted beside it (one batch, thread groups, shards) and
-    reruns agree."""
+    not depend on which other cars are fitted beside it (the whole frame, or an ``only`` subset),
+    and shards and reruns agree. A frame id that is not a number counts as frame 0."""
     frame = int(frame_id) if frame_id.isdigit() else 0
     seeds = [np.random.SeedSequence([config.seed, frame, int(d)]).generate_state(1, np.uint64)[0] for d in detections]
     return [torch.Generator().manual_seed(int(seed)) for seed in seeds]
