@@ -30,7 +30,7 @@ import torch
 from torch import nn
 
 from .render.checks import check_tensor
-from .render.mesh_template import MeshTemplate, cube_template
+from .render.mesh_template import MeshTemplate, cube_template, find_vertices, grid_coordinates
 from .sphere import normalize
 
 
@@ -105,17 +105,9 @@ class Decoded:
 
 def mirror_vertex_index(template: MeshTemplate) -> torch.Tensor:
     """(V,) int64: the template vertex at each vertex's mirror position (z negated)."""
-    grid = template.grid_size
-    # Template vertices lie on an exact grid; integer grid coordinates make the match exact.
-    coords = torch.round((template.verts / template.verts.abs().max() + 1) * (grid - 1) / 2).long()
-    keys = (coords[:, 0] * grid + coords[:, 1]) * grid + coords[:, 2]
-    mirrored = (coords[:, 0] * grid + coords[:, 1]) * grid + (grid - 1 - coords[:, 2])
-    order = torch.argsort(keys)
-    position = torch.searchsorted(keys[order], mirrored)
-    index = order[position]
-    if not torch.equal(keys[index], mirrored):
-        raise ValueError("template is not mirror-symmetric about z = 0")
-    return index
+    mirrored = grid_coordinates(template)
+    mirrored[:, 2] = template.grid_size - 1 - mirrored[:, 2]
+    return find_vertices(template, mirrored, "template is not mirror-symmetric about z = 0")
 
 
 class Decoder(nn.Module):

@@ -108,6 +108,29 @@ def cube_template(grid_size: int = 17, texture_size: int = 128, half_size: float
     )
 
 
+def grid_coordinates(template: MeshTemplate) -> torch.Tensor:
+    """(V, 3) int64: each vertex's integer position on the template's own grid, 0..G-1 an axis."""
+    steps = template.grid_size - 1
+    # Template vertices lie on an exact grid; rounding makes the coordinates exact.
+    return torch.round((template.verts / template.verts.abs().max() + 1) * steps / 2).long()
+
+
+def find_vertices(template: MeshTemplate, coords: torch.Tensor, missing: str) -> torch.Tensor:
+    """(M,) int64: the template vertex at each of ``coords (M, 3)``, integer positions on its grid
+    (``grid_coordinates``); ``ValueError(missing)`` when one is not a vertex."""
+    grid = template.grid_size
+
+    def keys(c: torch.Tensor) -> torch.Tensor:
+        return (c[:, 0] * grid + c[:, 1]) * grid + c[:, 2]
+
+    known, wanted = keys(grid_coordinates(template)), keys(coords)
+    order = torch.argsort(known)
+    index = order[torch.searchsorted(known[order], wanted).clamp(max=len(order) - 1)]
+    if not torch.equal(known[index], wanted):
+        raise ValueError(missing)
+    return index
+
+
 def subgrid_index(fine: MeshTemplate, coarse: MeshTemplate) -> torch.Tensor:
     """(V_coarse,) int64: the vertex of ``fine`` at each vertex of ``coarse``, a template of the
     same cube whose grid lines are every k-th of ``fine``'s (``(G_fine - 1) = k (G_coarse - 1)``).
@@ -126,18 +149,7 @@ def subgrid_index(fine: MeshTemplate, coarse: MeshTemplate) -> torch.Tensor:
             "coarse.grid_size - 1 must divide fine.grid_size - 1, "
             f"got grid sizes {coarse.grid_size} and {fine.grid_size}"
         )
-    half = fine.verts.abs().max()
-    if not torch.isclose(coarse.verts.abs().max(), half):
+    if not torch.isclose(coarse.verts.abs().max(), fine.verts.abs().max()):
         raise ValueError("fine and coarse must be templates of the same cube (half_size)")
-
-    def keys(verts: torch.Tensor) -> torch.Tensor:
-        # Integer coordinates on the fine grid make the match exact.
-        coords = torch.round((verts / half + 1) * steps_fine / 2).long()
-        return (coords[:, 0] * fine.grid_size + coords[:, 1]) * fine.grid_size + coords[:, 2]
-
-    fine_keys, wanted = keys(fine.verts), keys(coarse.verts)
-    order = torch.argsort(fine_keys)
-    index = order[torch.searchsorted(fine_keys[order], wanted).clamp(max=len(order) - 1)]
-    if not torch.equal(fine_keys[index], wanted):
-        raise ValueError("coarse's vertices are not on fine's grid")
-    return index
+    coords = grid_coordinates(coarse) * (steps_fine // steps_coarse)
+    return find_vertices(fine, coords, "coarse's vertices are not on fine's grid")
