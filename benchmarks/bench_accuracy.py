@@ -61,7 +61,8 @@ ABLATIONS = {
     "depth init mean (paper)": {"depth_init": "mean"},
     "depth calibration off (paper)": {"depth_calibration": "none"},
     "scorer ssim": {"scorer": "ssim"},
-    "hypotheses + h+180": {"hypotheses": ["h", "h+15", "h-15", "-h", "random", "h+180"]},
+    "hypotheses without h+180 (paper)": {"hypotheses": ["h", "h+15", "h-15", "-h", "random"]},
+    "dimension prior L1 (paper)": {"dimension_prior": "l1", "dimension_weight": 0.1},
     "hypotheses scored at full size": {"hypothesis_scale": 1.0},
 }
 
@@ -210,7 +211,8 @@ def main() -> None:
         "--config",
         type=Path,
         default=ROOT / "configs" / "fit.yaml",
-        help="base fit config (default: paper + median depth init + road calibration)",
+        help="fit config, read as fit-kitti --config reads it: the keys it leaves out keep "
+        "configs/fit.yaml's values (default: configs/fit.yaml)",
     )
     parser.add_argument("--shard", default="0/1")
     parser.add_argument("--threads", type=int, default=1)

@@ -15,9 +15,10 @@ pixel_weight: 1.0             # lambda_p, L_p: colour L1, the render composited 
 box_weight: 1.0               # lambda_b, L_b = max(1 - IoU(rendered box, detection box) - box_margin, 0)
 mask_weight: 1.0              # lambda_m, L_m = 1 - soft IoU with the union of the frame's masks
 depth_weight: 0.2             # lambda_d, L_d: depth L1 on foreground x rendered pixels
-dimension_weight: 0.1         # lambda_dim, weight of the size prior L_dim
+dimension_weight: 0.01        # lambda_dim, weight of the size prior L_dim
 ground_weight: 5.0            # lambda_g, L_g: distance of the box bottom from the road (not in the paper)
-dimension_prior: l1           # l1: the paper's L1 to mean_dims (metres); gaussian: 0.5 sum(((d - mean) / std)^2)
+dimension_prior: gaussian     # gaussian: 0.5 sum(((d - mean) / std)^2), std_dims below; l1: the paper's L1 to mean_dims
+                              # (metres), whose constant pull holds any size with weaker evidence at the mean
 depth_loss: absolute          # absolute: L_d compares metres; centred: each car's depth less its own centre (shape only)
 box_margin: 0.1               # t_b
 
@@ -42,7 +43,7 @@ shape_init_norm: 1.0          # > 0: the shape latent starts at this norm (same 
 texture_init_norm: 0.0        # the same for the texture latent
 
 # --- rotation hypotheses, tried on the steps named below; the best sets each car's angle
-hypotheses: [h, h+15, h-15, "-h", random]   # h+180 adds the front / back turn
+hypotheses: [h, h+15, h-15, "-h", random, h+180]   # h+180: the front / back turn (the paper has the first five)
 scorer: loss                  # loss (the fitting loss itself), image (L_p + L_m + L_b only) or ssim
 hypothesis_scale: 0.5         # hypotheses are scored on the crops at this fraction of crop_size (1: full)
 hypothesis_warmup: 0          # every step below this one tries the hypotheses ...

@@ -6,3 +6,6 @@ shape_init_norm: 0.0          # the shape latent keeps its N(0, 0.01) draw
 depth_calibration: none       # the depth map is used as it is
 decay_fraction: 0.0           # a constant learning rate
 hypothesis_mesh_step: 1       # hypotheses rendered with the full mesh
+dimension_prior: l1           # the L1 pull to the mean dimensions ...
+dimension_weight: 0.1         # ... at the paper's weight
+hypotheses: [h, h+15, h-15, "-h", random]   # no front / back turn

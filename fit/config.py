@@ -78,9 +78,9 @@ class FitConfig:
     box_weight: float = 1.0
     mask_weight: float = 1.0
     depth_weight: float = 0.2
-    dimension_weight: float = 0.1
+    dimension_weight: float = 0.01
     ground_weight: float = 5.0
-    dimension_prior: str = "l1"
+    dimension_prior: str = "gaussian"
     depth_loss: str = "absolute"
     box_margin: float = 0.1
     # crops and detections
@@ -101,7 +101,7 @@ class FitConfig:
     shape_init_norm: float = 1.0
     texture_init_norm: float = 0.0
     # rotation hypotheses
-    hypotheses: tuple[str, ...] = ("h", "h+15", "h-15", "-h", "random")
+    hypotheses: tuple[str, ...] = ("h", "h+15", "h-15", "-h", "random", "h+180")
     scorer: str = "loss"
     hypothesis_scale: float = 0.5
     hypothesis_warmup: int = 0
