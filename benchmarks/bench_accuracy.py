@@ -40,6 +40,7 @@ from fit.config import FitConfig  # noqa: E402
 from fit.fit_cli import frame_done, write_frame  # noqa: E402
 from fit.fitter import fit_frame  # noqa: E402
 from fit.inputs import DepthSource, FrameError, load_frame, read_depth  # noqa: E402
+from fit.box_quality import VIEWS  # noqa: E402
 from fit.kitti_eval import evaluate  # noqa: E402
 from prior import keep_freed_memory  # noqa: E402
 from prior.weights import load_decoder  # noqa: E402
@@ -180,6 +181,40 @@ def table(synth: Path, out: Path, frame_ids: list[str]) -> dict | None:
     return {**result.ap["Car"], "quality": quality_table(collect_matches(gt, pred, frame_ids, 0.5, max_depth=40.0))}
 
 
+def print_quality(results: dict) -> None:
+    """What AP cannot see, a row a run: matched cars, AOS, flips, size errors; then flips by view."""
+    print(
+        f"\n{'run (cars < 40 m, BEV IoU >= 0.5)':34s} {'matched':>7s} {'AOS@0.7 m':>9s} {'flipped':>7s} "
+        f"{'yaw med':>7s} " + " ".join(f"{d + ' err/r/pin':>22s}" for d in ("h", "w", "l"))
+    )
+    for name, ap in results.items():
+        if ap is None:
+            continue
+        quality = ap["quality"]
+        if not quality["matched"]:
+            print(f"{name:34s} {0:7d}")
+            continue
+        cells = [
+            f"{100 * quality[d]['median_rel_error']:4.1f}% / {quality[d]['pearson']:5.2f} / "
+            f"{100 * quality[d]['pinned']:3.0f}%"
+            for d in ("height", "width", "length")
+        ]
+        print(
+            f"{name:34s} {quality['matched']:7d} {ap['aos']['R40']['0.70'][1]:9.1f} {100 * quality['flip_rate']:6.1f}% "
+            f"{quality['median_heading_deg']:6.1f}d " + " ".join(f"{c:>22s}" for c in cells)
+        )
+    print(f"\n{'flipped by view (cars matched)':34s} " + " ".join(f"{v:>16s}" for v in VIEWS))
+    for name, ap in results.items():
+        if ap is None or not ap["quality"]["matched"]:
+            continue
+        views = ap["quality"]["flip_by_view"]
+        cells = [
+            f"{100 * views[v]['flip_rate']:5.1f}% ({views[v]['matched']:4d})" if views[v]["matched"] else "-"
+            for v in VIEWS
+        ]
+        print(f"{name:34s} " + " ".join(f"{c:>16s}" for c in cells))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=200)
@@ -289,26 +324,7 @@ def main() -> None:
                 continue
             cells = [ap[box][metric][iou] for box in ("3d", "bev") for iou in ("0.70", "0.50")]
             print(f"{name:34s} " + " ".join(f"{' / '.join(f'{v:5.1f}' for v in cell):>22s}" for cell in cells))
-    print(
-        f"\n{'run (cars < 40 m, BEV IoU >= 0.5)':34s} {'matched':>7s} {'AOS@0.7 m':>9s} {'flipped':>7s} "
-        f"{'yaw med':>7s} " + " ".join(f"{d + ' err/r/pin':>22s}" for d in ("h", "w", "l"))
-    )
-    for name, ap in results.items():
-        if ap is None:
-            continue
-        quality = ap["quality"]
-        if not quality["matched"]:
-            print(f"{name:34s} {0:7d}")
-            continue
-        cells = [
-            f"{100 * quality[d]['median_rel_error']:4.1f}% / {quality[d]['pearson']:5.2f} / "
-            f"{100 * quality[d]['pinned']:3.0f}%"
-            for d in ("height", "width", "length")
-        ]
-        print(
-            f"{name:34s} {quality['matched']:7d} {ap['aos']['R40']['0.70'][1]:9.1f} {100 * quality['flip_rate']:6.1f}% "
-            f"{quality['median_heading_deg']:6.1f}d " + " ".join(f"{c:>22s}" for c in cells)
-        )
+    print_quality(results)
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
 
 

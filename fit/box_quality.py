@@ -6,6 +6,8 @@ labels) one to one, greedily by BEV IoU (at least ``min_overlap``), and for ever
 module reports
 
 - the heading error ``|wrap(ry_fit - ry_true)|``; a car is *flipped* when it exceeds 90 degrees;
+  the flip rate also by view (``VIEWS``), since a car seen end-on shows its front or back far
+  less clearly than one seen side-on;
 - for each of height, width and length: the relative error, the Pearson correlation of
   fitted with true values over the matches, and how pinned the fitted values are: the largest
   fraction of matches whose fitted value lies within ``pin_tolerance`` (1 cm) of one value.
@@ -20,6 +22,21 @@ import numpy as np
 from .box_overlap import ground_overlap
 
 DIMENSIONS = ("height", "width", "length")
+# The angle between the line of sight and the car's length axis, from its true alpha: under 30
+# degrees end-on, over 60 side-on.
+VIEWS = ("end-on", "oblique", "side-on")
+
+
+def view_of(alpha) -> np.ndarray:
+    """``VIEWS`` index (0, 1, 2) of each car from its observation angle ``alpha`` (radians): the
+    line of sight meets the length axis at ``arccos |sin alpha|``.
+
+    Example:
+        >>> view_of(np.array([np.pi / 2, np.pi / 4, 0.1, -2.0]))
+        array([0, 1, 2, 0])
+    """
+    sight = np.degrees(np.arccos(np.clip(np.abs(np.sin(np.asarray(alpha, dtype=np.float64))), 0, 1)))
+    return np.digitize(sight, [30.0, 60.0])
 
 
 def heading_error(fit_ry, true_ry):
@@ -31,7 +48,7 @@ def heading_error(fit_ry, true_ry):
 class Matches:
     """Matched cars over a set of frames, (N,) or (N, 3) float64 arrays: ``frame`` ids, ``true_ry``,
     ``fit_ry`` (radians), ``true_dims``, ``fit_dims`` (h, w, l metres), ``depth`` (true camera z,
-    metres), ``iou`` (BEV)."""
+    metres), ``iou`` (BEV), ``true_alpha`` (radians, from the true box's position)."""
 
     frame: np.ndarray
     true_ry: np.ndarray
@@ -40,6 +57,7 @@ class Matches:
     fit_dims: np.ndarray
     depth: np.ndarray
     iou: np.ndarray
+    true_alpha: np.ndarray
 
     def __len__(self) -> int:
         return int(self.iou.shape[0])
@@ -100,12 +118,13 @@ def collect_matches(
                     fit.dimensions[j],
                     gt.location[i, 2],
                     iou,
+                    gt.rotation_y[i] - np.arctan2(gt.location[i, 0], gt.location[i, 2]),
                 )
             )
     if not rows:
         empty = np.zeros(0)
-        return Matches(np.zeros(0, dtype=object), empty, empty, np.zeros((0, 3)), np.zeros((0, 3)), empty, empty)
-    frame, true_ry, fit_ry, true_dims, fit_dims, depth, iou = zip(*rows)
+        return Matches(np.zeros(0, dtype=object), empty, empty, np.zeros((0, 3)), np.zeros((0, 3)), empty, empty, empty)
+    frame, true_ry, fit_ry, true_dims, fit_dims, depth, iou, true_alpha = zip(*rows)
     return Matches(
         np.array(frame, dtype=object),
         np.array(true_ry),
@@ -114,6 +133,7 @@ def collect_matches(
         np.array(fit_dims),
         np.array(depth),
         np.array(iou),
+        np.array(true_alpha),
     )
 
 
@@ -135,13 +155,23 @@ def pinned_fraction(values: np.ndarray, tolerance: float = 0.01) -> float:
 
 def quality_table(matches: Matches, pin_tolerance: float = 0.01) -> dict:
     """The figures of the module docstring: ``{"matched", "flip_rate", "median_heading_deg",
-    "height" | "width" | "length": {"median_rel_error", "pearson", "pinned"}}``."""
+    "flip_by_view": {view: {"matched", "flip_rate"}} for each of ``VIEWS`` (flip_rate None
+    without cars), "height" | "width" | "length": {"median_rel_error", "pearson", "pinned"}}``."""
     table: dict = {"matched": len(matches)}
     if not len(matches):
         return table
     error = matches.heading_error
-    table["flip_rate"] = float((error > np.pi / 2).mean())
+    flipped = error > np.pi / 2
+    table["flip_rate"] = float(flipped.mean())
     table["median_heading_deg"] = float(np.degrees(np.median(error)))
+    views = view_of(matches.true_alpha)
+    table["flip_by_view"] = {
+        name: {
+            "matched": int((views == k).sum()),
+            "flip_rate": float(flipped[views == k].mean()) if (views == k).any() else None,
+        }
+        for k, name in enumerate(VIEWS)
+    }
     for k, name in enumerate(DIMENSIONS):
         fit, true = matches.fit_dims[:, k], matches.true_dims[:, k]
         spread = fit.std() * true.std()
@@ -157,10 +187,12 @@ def quality_table(matches: Matches, pin_tolerance: float = 0.01) -> dict:
 
 __all__ = [
     "DIMENSIONS",
+    "VIEWS",
     "Matches",
     "collect_matches",
     "heading_error",
     "match_cars",
     "pinned_fraction",
     "quality_table",
+    "view_of",
 ]

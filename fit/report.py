@@ -176,7 +176,13 @@ def _quality_section(quality: dict) -> str:
         "<h2>Heading and size (what AP cannot see)</h2>"
         f"<p>{quality['matched']} fitted cars matched to ground-truth cars under 40 m (BEV IoU &ge; 0.5). "
         f"<b>Flipped front to back: {100 * quality['flip_rate']:.1f} %</b>; median heading error "
-        f"{quality['median_heading_deg']:.1f} degrees.</p>"
+        f"{quality['median_heading_deg']:.1f} degrees. By view: "
+        + ", ".join(
+            f"{view} {100 * cell['flip_rate']:.1f} % of {cell['matched']}"
+            for view, cell in quality["flip_by_view"].items()
+            if cell["matched"]
+        )
+        + " (the line of sight within 30 degrees of the car's length axis is end-on, beyond 60 side-on).</p>"
         + _table(
             [
                 "dimension",

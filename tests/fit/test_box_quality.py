@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from data_tools.kitti import Labels
-from fit.box_quality import collect_matches, match_cars, pinned_fraction, quality_table
+from fit.box_quality import collect_matches, match_cars, pinned_fraction, quality_table, view_of
 
 
 def labels(rows, kind="Car"):
@@ -57,3 +57,21 @@ def test_no_match_gives_an_empty_table():
     assert quality_table(collect_matches({"a": labels([(0, 10, 0, 4)])}, {"a": labels([(20, 40, 0, 4)])}, ["a"])) == {
         "matched": 0
     }
+
+
+def test_flips_are_counted_by_view():
+    # ry = alpha + atan2(x, z): a car straight ahead (x = 0) has alpha = ry.
+    truth = labels([(0, 10, math.pi / 2, 4.0), (0, 20, 0.1, 4.0), (0, 30, math.pi / 4, 4.0)])
+    fitted = labels([(0, 10, -math.pi / 2, 4.0), (0, 20, 0.1, 4.0), (0, 30, math.pi / 4, 4.0)])
+    views = quality_table(collect_matches({"a": truth}, {"a": fitted}, ["a"]))["flip_by_view"]
+    assert views == {
+        "end-on": {"matched": 1, "flip_rate": 1.0},
+        "oblique": {"matched": 1, "flip_rate": 0.0},
+        "side-on": {"matched": 1, "flip_rate": 0.0},
+    }
+    # A car off to the side is seen along another line of sight: 45 degrees to the left, a
+    # car heading along the camera's x axis (ry = 0) is seen obliquely, not side-on.
+    assert view_of(np.array([0.0 - math.atan2(-10, 10)])).tolist() == [1]
+    first = np.array([0])
+    only_end_on = quality_table(collect_matches({"a": truth.select(first)}, {"a": fitted.select(first)}, ["a"]))
+    assert only_end_on["flip_by_view"]["side-on"] == {"matched": 0, "flip_rate": None}
