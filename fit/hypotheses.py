@@ -2,7 +2,8 @@
 (docs/method.md, "Rotation hypotheses").
 
 Hypotheses of the allocentric angle h: ``h``, ``h+15`` and ``h-15`` degrees, ``-h`` (the mirror
-view), ``random`` (uniform in (-pi, pi]) and, as a switch, ``h+180`` (front / back ambiguity).
+view), ``random`` (uniform in (-pi, pi]) and ``h+180`` (the front / back turn; the defaults try
+all six, the paper the first five).
 
 Scorers compare a hypothesis's render with the observed crop (all hypotheses of a car share
 one crop, so they are compared on equal box areas). Lower is better:
