@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from fit.config import FitConfig  # noqa: E402
-from fit.fitter import FrameFitter  # noqa: E402
+from fit.fitter import TIMED, FrameFitter  # noqa: E402
 from fit.inputs import load_frame, usable_detections  # noqa: E402
 from prior import keep_freed_memory  # noqa: E402
 from prior.weights import load_decoder  # noqa: E402
@@ -241,10 +241,10 @@ def main() -> None:
         )
         print(f"{'':28s}{'seconds':>10s}")
         print(f"{'batched (monodr) wall':28s}{batched + io_seconds:10.2f}")
-        for key in ("decoder", "render", "losses", "scoring", "optimiser"):
+        for key in TIMED:
             print(f"  {key:26s}{fit.timings[key]:10.2f}")
         print(f"  {'I/O (load frame)':26s}{io_seconds:10.2f}")
-        other = batched - sum(fit.timings[k] for k in ("decoder", "render", "losses", "scoring", "optimiser"))
+        other = batched - sum(fit.timings[k] for k in TIMED)
         print(f"  {'other (autograd, python)':26s}{other:10.2f}")
         print(f"peak RSS {peak_gb:.2f} GB")
         print(f"{'process start-up (once)':28s}{start_up:10.2f}  (not in the frame's time: lazy imports, kernel cache)")
