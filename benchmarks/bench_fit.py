@@ -225,8 +225,8 @@ def main() -> None:
         config = FitConfig() if args.steps is None else FitConfig(steps=args.steps)
         usable = len(usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border))
         cars = min(usable, 6)
-        # Once a process, not once a frame: torch imports torch._dynamo at the first optimiser
-        # and numba loads (or, the first time, compiles) the renderer's selection kernels.
+        # Once a process, not once a frame: numba loads (or, the first time, compiles) the
+        # renderer's selection kernels.
         start = time.perf_counter()
         FrameFitter(inputs, decoder, FitConfig(steps=2), args.device, only=[0]).run()
         start_up = time.perf_counter() - start

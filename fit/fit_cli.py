@@ -47,7 +47,7 @@ Writes into OUT:
                      bird's-eye view, and the frame's fitted cars posed in metres in one glTF
                      scene (camera frame turned y-up); a rerun with --viz draws what is missing.
 
-Timing: a process first pays a one-time start-up (imports, torch's optimiser machinery, the
+Timing: a process first pays a one-time start-up (imports, the decoder's weights, the
 renderer's compiled kernels: compiled once after an install, then loaded from numba's cache),
 before its first frame; summary.json and the last line report it (start_up_seconds) apart
 from the seconds a frame. benchmarks/RESULTS.md has both measured.

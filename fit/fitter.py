@@ -47,6 +47,7 @@ from prior.render.mesh_template import cube_template, subgrid_index
 from prior.render.rasterize import RasterSettings
 
 from .confidence import confidence, protrusion
+from .adam import Adam
 from .config import FitConfig
 from .crops import Crops, make_crops
 from .hypotheses import hypothesis_angles, ssim_scores
@@ -247,7 +248,7 @@ class Variables:
     yaw: torch.Tensor
     shape: torch.Tensor
     texture: torch.Tensor
-    optimizer: torch.optim.Optimizer
+    optimizer: Adam
 
 
 def car_generators(frame_id: str, detections: np.ndarray, config: FitConfig) -> list[torch.Generator]:
@@ -303,7 +304,7 @@ def init_variables(
     elif config.shapes == "random":
         with torch.no_grad():  # frozen at a random point of the sphere
             shape.copy_(randn(dim))
-    optimizer = torch.optim.Adam(optimised, lr=config.learning_rate, betas=tuple(config.betas))
+    optimizer = Adam(optimised, lr=config.learning_rate, betas=tuple(config.betas))
     return Variables(offset, depth, dims, yaw, shape, texture, optimizer)
 
 
@@ -483,14 +484,11 @@ class FrameFitter:
         losses, _ = self._render_and_losses(unit, textures, boxes, boxes.ry, 1)
         with self.timings("optimiser"):
             optimizer = self.variables.optimizer
-            optimizer.zero_grad(set_to_none=True)
+            optimizer.zero_grad()
             losses.total.sum().backward()
             config = self.config
             decay = round(config.decay_fraction * config.steps)
-            rate = cosine_decay(index, config.steps, decay, config.learning_rate, config.final_learning_rate)
-            for group in optimizer.param_groups:
-                group["lr"] = rate
-            optimizer.step()
+            optimizer.step(cosine_decay(index, config.steps, decay, config.learning_rate, config.final_learning_rate))
         return losses
 
     def run(self) -> FrameFit:
@@ -574,12 +572,9 @@ class FrameFitter:
 
 def warm_up(device: torch.device | str = "cpu") -> float:
     """Pay a process's one-time costs before its first frame, so that frame times are frame
-    times: torch imports ``torch._dynamo`` when the first optimiser is built (about two seconds
-    on two cores), and the renderer's compiled selection kernels are loaded from numba's cache
-    (compiled, the first time after an install). Returns the seconds spent."""
+    times: the renderer's compiled selection kernels are loaded from numba's cache (compiled,
+    the first time after an install). Returns the seconds spent."""
     start = time.perf_counter()
-    probe = torch.zeros(1, device=device, requires_grad=True)
-    torch.optim.Adam([probe], lr=0.0).step()
     cube = cube_template(2)
     verts = (cube.verts.to(device) + torch.tensor([0.0, 0.0, 4.0], device=device))[None]
     K = torch.tensor([[[20.0, 0, 7.5], [0, 20.0, 7.5], [0, 0, 1]]], device=device)

@@ -222,10 +222,10 @@ def test_learning_rate_decays_over_the_last_steps(decoder, frame):
     fitter = FrameFitter(inputs, decoder, config)
     fitter.run()
     # The last step (index 3) is half way down the cosine.
-    assert fitter.variables.optimizer.param_groups[0]["lr"] == pytest.approx(0.01)
+    assert fitter.variables.optimizer.lr == pytest.approx(0.01)
     constant = FrameFitter(inputs, decoder, paper(steps=2))
     constant.run()
-    assert constant.variables.optimizer.param_groups[0]["lr"] == PAPER.learning_rate
+    assert constant.variables.optimizer.lr == PAPER.learning_rate
     with pytest.raises(ValueError, match=r"decay_fraction must be in \[0, 1\], got 1.5"):
         paper(decay_fraction=1.5)
 
