@@ -44,7 +44,7 @@ from prior.render.camera import perspective
 from prior.decoder import Decoder
 from prior.schedule import cosine_decay
 from prior.render.mesh_template import cube_template, subgrid_index
-from prior.render.rasterize import RasterSettings
+from prior.render.rasterize import RasterSettings, face_neighbours
 
 from .confidence import confidence, protrusion
 from .adam import Adam
@@ -52,7 +52,7 @@ from .config import FitConfig
 from .crops import Crops, make_crops
 from .hypotheses import hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
-from .losses import TERMS, Comparison, weighted_total
+from .losses import TERMS, Comparison, box_loss, dimension_loss, ground_loss, weighted_total
 from .parameters import (
     Boxes3D,
     alpha_to_ry,
@@ -62,8 +62,10 @@ from .parameters import (
     translation_shift,
 )
 from .road import RoadPlane, band_spreads, blend_contacts, fit_road_plane, road_ratios
+from .scoring_kernels import image_terms
 
 TIMED = ("decoder", "render", "losses", "scoring", "optimiser")
+SCORED_BY_IMAGE = ("pixel", "mask", "box")  # scorer: image, the terms that compare the render with the image
 
 
 @dataclass(frozen=True)
@@ -341,6 +343,7 @@ class FrameFitter:
             self.cuboid = normalise_extent(template.expand(self.num_cars, -1, -1))
         self.mesh = subgrid_mesh(decoder, 1)
         self.scoring_mesh = subgrid_mesh(decoder, config.hypothesis_mesh_step)
+        self.scoring_neighbours = face_neighbours(self.scoring_mesh.faces)
 
     # The observation's and the variables' fields, read through the fitter.
     num_cars = property(lambda self: self.observation.num_cars)
@@ -353,6 +356,18 @@ class FrameFitter:
     shape = property(lambda self: self.variables.shape)
     texture = property(lambda self: self.variables.texture)
     yaw = property(lambda self: self.variables.yaw)
+
+    @property
+    def compiled_scoring(self) -> bool:
+        """Whether hypotheses are scored by ``fit.scoring_kernels`` (the CPU with the renderer's
+        compiled selection, ``RasterSettings.selection``; the loss or image scorer; absolute
+        depth) rather than through ``render_mesh``."""
+        return (
+            self.settings.selection != "torch"
+            and self.device.type == "cpu"
+            and self.config.scorer in ("loss", "image")
+            and self.config.depth_loss == "absolute"
+        )
 
     def boxes(self) -> Boxes3D:
         v = self.variables
@@ -433,11 +448,19 @@ class FrameFitter:
         angles = hypothesis_angles(boxes.alpha.detach(), names, self.random_draws())  # (N, count)
         location = boxes.location.detach().repeat_interleave(count, dim=0)
         ry = alpha_to_ry(angles.reshape(-1), location)
-        crops = self.hypothesis_crops
         posed = Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles.reshape(-1))
-        losses, rendered = self._render_and_losses(
-            unit.detach(), textures.detach(), posed, ry, count, crops, self.scoring_mesh
-        )
+        if self.compiled_scoring:
+            scores = self._compiled_scores(unit.detach(), textures.detach(), posed, count)
+        else:
+            scores = self._reference_scores(unit.detach(), textures.detach(), posed, count)
+        best = scores.reshape(self.num_cars, count).argmin(dim=1)
+        self.chosen = best
+        self.set_alpha(angles[torch.arange(self.num_cars, device=self.device), best])
+
+    def _reference_scores(self, unit: torch.Tensor, textures: torch.Tensor, posed: Boxes3D, count: int) -> torch.Tensor:
+        """(N * count,) scores of the posed hypotheses (rows car-major), through ``render_mesh``."""
+        crops = self.hypothesis_crops
+        losses, rendered = self._render_and_losses(unit, textures, posed, posed.ry, count, crops, self.scoring_mesh)
         with self.timings("scoring"):
             config = self.config
             if config.scorer == "ssim":
@@ -445,14 +468,48 @@ class FrameFitter:
                     crops.rgb.repeat_interleave(count, 0),
                     crops.foreground.repeat_interleave(count, 0),
                 )
-                scores = ssim_scores(rendered.rgb, observed, foreground)
-            elif config.scorer == "image":  # only the terms that compare the render with the image
-                scores = weighted_total(losses.terms, config, ("pixel", "mask", "box"))
-            else:
-                scores = losses.total
-            best = scores.reshape(self.num_cars, count).argmin(dim=1)
-            self.chosen = best
-            self.set_alpha(angles[torch.arange(self.num_cars, device=self.device), best])
+                return ssim_scores(rendered.rgb, observed, foreground)
+            if config.scorer == "image":  # only the terms that compare the render with the image
+                return weighted_total(losses.terms, config, SCORED_BY_IMAGE)
+            return losses.total
+
+    def _compiled_scores(self, unit: torch.Tensor, textures: torch.Tensor, posed: Boxes3D, count: int) -> torch.Tensor:
+        """The same scores as ``_reference_scores`` (scorer loss or image), the image terms from
+        ``fit.scoring_kernels`` in one compiled call instead of a differentiable render."""
+        crops, mesh, config = self.hypothesis_crops, self.scoring_mesh, self.config
+        if mesh.vertex_index is not None:
+            unit = unit.index_select(1, mesh.vertex_index)
+        expand = lambda t: t.repeat_interleave(count, dim=0)  # noqa: E731
+        with self.timings("render"):
+            verts = place_mesh(expand(unit), expand(posed.location), expand(posed.dims), posed.ry)
+            camera = verts + self.observation.shift
+            K = expand(crops.K)
+            terms = image_terms(
+                torch.cat([perspective(camera, K), camera[..., 2:3]], dim=-1),
+                mesh.faces,
+                self.scoring_neighbours,
+                torch.sign(K[:, 0, 0] * K[:, 1, 1]),
+                mesh.face_uvs,
+                mesh.face_tiles,
+                textures,
+                torch.arange(self.num_cars).repeat_interleave(count),
+                crops.rgb,
+                crops.foreground,
+                crops.depth,
+                self.settings.near,
+                self.settings.sigma,
+                self.settings.radius,
+            )
+        with self.timings("losses"):
+            projected = perspective(verts, self.P, min_depth=1e-6)
+            rendered_boxes = torch.cat([projected.amin(dim=1), projected.amax(dim=1)], dim=1)
+            terms["box"] = box_loss(rendered_boxes, expand(crops.boxes), config.box_margin)
+            if config.scorer == "image":
+                return weighted_total(terms, config, SCORED_BY_IMAGE)
+            dims = expand(posed.dims)
+            terms["dimension"] = dimension_loss(dims, self.mean_dims, self.std_dims)
+            terms["ground"] = ground_loss(expand(posed.location), config.camera_height, self.observation.road_normal)
+            return weighted_total(terms, config)
 
     def random_draws(self) -> torch.Tensor:
         """(N,) float32 uniform [0, 1) draws, one from each car's generator."""

@@ -25,7 +25,7 @@ _LOW_BITS = (1 << 32) - 1
 
 
 @numba.njit(cache=True, nogil=True)
-def _coverage_keys(weights, tolerance, box, image_of, batch, height, width):
+def coverage_keys(weights, tolerance, box, image_of, batch, height, width):
     """weights (3 c/a/b, 3 corners, Nf), tolerance (3, Nf), box (4, Nf) float32; image_of (Nf,)
     int64. Returns the z-buffer keys (B*H*W,) int64."""
     keys = np.zeros(batch * height * width, np.int64)
@@ -57,7 +57,7 @@ def _coverage_keys(weights, tolerance, box, image_of, batch, height, width):
 
 
 @numba.njit(cache=True, nogil=True)
-def _edge_keys(u, v, front, facing, neighbour, covered, batch, num_faces, height, width, radius, radius_sq):
+def edge_keys(u, v, front, facing, neighbour, covered, batch, num_faces, height, width, radius, radius_sq):
     """u, v (3 corners, B*F) float32; front, facing (B*F,) bool; neighbour (F, 3) int64;
     covered (B*H*W,) bool. Returns the nearest-edge keys (B*H*W,) int64 and, per edge number,
     its flat face (B*F) and slot."""
@@ -140,7 +140,7 @@ def coverage(
     candidate rows (Nc,) int64.
     """
     keys = torch.from_numpy(
-        _coverage_keys(
+        coverage_keys(
             weights.contiguous().numpy(),
             tolerance.contiguous().numpy(),
             box.contiguous().numpy(),
@@ -175,7 +175,7 @@ def nearest_edges(
     """
     if radius <= 0:
         return None
-    keys, edge_face, edge_slot = _edge_keys(
+    keys, edge_face, edge_slot = edge_keys(
         u.contiguous().numpy(),
         v.contiguous().numpy(),
         front.contiguous().numpy(),

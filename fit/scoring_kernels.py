@@ -1,0 +1,277 @@
+"""The hypothesis pass's render and image terms in one compiled loop (numba, CPU, no gradients).
+
+Scoring the rotation hypotheses renders every car in every hypothesis each step without
+gradients and keeps only three numbers a render: L_p, L_m and L_d (``fit.losses``). Done with
+``render_mesh`` and the loss functions, that is some four hundred small tensor operations a
+step, and on two cores the fit's time goes to dispatching operations far more than to
+arithmetic. ``image_terms`` does the same work as one call: it finds the candidate faces, runs
+the renderer's own selection loops (``prior.render.selection_kernels``: the same z-buffer and
+silhouette-edge keys, so the same face wins each pixel), recomputes each selected pixel's
+barycentrics, depth and signed edge distance with the renderer's float32 formulas, samples the
+texture bilinearly, composites over black and sums the three terms per render.
+
+Its contract is ``render_mesh`` (closed, single-sided meshes, a black background) followed by
+``pixel_loss``, ``mask_loss`` and ``depth_loss`` (``depth_loss: absolute``): the differentiable
+path stays the reference, and ``tests/fit/test_scoring_kernels.py`` holds the two side by side.
+Sums run in float64, so the terms agree with the reference's float32 reductions to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+import torch
+
+from prior.render.selection_kernels import coverage_keys, edge_keys
+
+_LOW_BITS = (1 << 32) - 1
+_NO_KEY = np.iinfo(np.int64).max
+
+
+@numba.njit(cache=True, nogil=True)
+def _candidates(proj, faces, orientation, height, width, near):
+    """proj (R, V, 3) float32 u, v, z; faces (F, 3); orientation (R,) float32. The renderer's
+    ``_candidates`` and ``_weight_planes`` (float32, the same formulas): corner u, v, z
+    (3, R*F), front and facing (R*F,), and for the faces whose box holds pixel centres their
+    flat ids, boxes (4, Nf), planes (3, 3, Nf) and tolerances (3, Nf)."""
+    rows, num_faces = proj.shape[0], faces.shape[0]
+    total = rows * num_faces
+    u = np.empty((3, total), np.float32)
+    v = np.empty((3, total), np.float32)
+    z = np.empty((3, total), np.float32)
+    front = np.zeros(total, np.bool_)
+    facing = np.zeros(total, np.bool_)
+    ids = np.empty(total, np.int64)
+    boxes = np.empty((4, total), np.float32)
+    count = 0
+    for flat in range(total):
+        image = flat // num_faces
+        face = flat - image * num_faces
+        for k in range(3):
+            corner = faces[face, k]
+            u[k, flat] = proj[image, corner, 0]
+            v[k, flat] = proj[image, corner, 1]
+            z[k, flat] = proj[image, corner, 2]
+        area = (u[1, flat] - u[0, flat]) * (v[2, flat] - v[0, flat]) - (v[1, flat] - v[0, flat]) * (
+            u[2, flat] - u[0, flat]
+        )
+        alive = min(z[0, flat], z[1, flat], z[2, flat]) >= near
+        facing[flat] = area * orientation[image] < 0
+        front[flat] = alive and facing[flat]
+        col0 = max(np.ceil(min(u[0, flat], u[1, flat], u[2, flat])), np.float32(0.0))
+        col1 = min(np.floor(max(u[0, flat], u[1, flat], u[2, flat])), np.float32(width - 1))
+        row0 = max(np.ceil(min(v[0, flat], v[1, flat], v[2, flat])), np.float32(0.0))
+        row1 = min(np.floor(max(v[0, flat], v[1, flat], v[2, flat])), np.float32(height - 1))
+        if front[flat] and col1 >= col0 and row1 >= row0 and abs(area) > 1e-12:
+            ids[count] = flat
+            boxes[0, count], boxes[1, count], boxes[2, count], boxes[3, count] = col0, col1, row0, row1
+            count += 1
+    weights = np.empty((3, 3, count), np.float32)
+    tolerance = np.empty((3, count), np.float32)
+    image_of = np.empty(count, np.int64)
+    tiny, one, millionth = np.float32(1e-12), np.float32(1.0), np.float32(1e-6)
+    du = np.empty(3, np.float32)
+    dv = np.empty(3, np.float32)
+    coef = np.empty(3, np.float32)
+    for row in range(count):
+        flat = ids[row]
+        image_of[row] = flat // num_faces
+        for k in range(3):
+            du[k] = u[k, flat] - boxes[0, row]
+            dv[k] = v[k, flat] - boxes[2, row]
+        for k in range(3):
+            nxt, prv = (k + 1) % 3, (k + 2) % 3
+            coef[k] = du[nxt] * dv[prv] - dv[nxt] * du[prv]
+        twice_area = coef[0] + coef[1] + coef[2]
+        degenerate = abs(twice_area) <= tiny
+        for k in range(3):
+            nxt, prv = (k + 1) % 3, (k + 2) % 3
+            scale = np.float32(0.0) if degenerate else one / (z[k, flat] * twice_area)
+            weights[0, k, row] = np.float32(-1.0) if degenerate else coef[k] * scale
+            weights[1, k, row] = (dv[nxt] - dv[prv]) * scale
+            weights[2, k, row] = (du[prv] - du[nxt]) * scale
+            tolerance[k, row] = (one / z[k, flat]) * millionth
+    return u, v, z, front, facing, ids[:count], boxes[:, :count].copy(), weights, tolerance, image_of
+
+
+@numba.njit(cache=True, nogil=True)
+def _texel(textures, car, tile, uu, vv, out):
+    """``out`` (3,) = bilinear RGB at (u, v) of one tile, clamped to the border texel centres
+    (``prior.render.shading.sample_texture``'s lookup)."""
+    size = textures.shape[2]
+    half = np.float32(0.5) / np.float32(size)
+    uu = min(max(uu, half), np.float32(1.0) - half)
+    vv = min(max(vv, half), np.float32(1.0) - half)
+    x = uu * size - np.float32(0.5)
+    y = vv * size - np.float32(0.5)
+    x0, y0 = int(np.floor(x)), int(np.floor(y))
+    fx, fy = x - x0, y - y0
+    x1, y1 = min(x0 + 1, size - 1), min(y0 + 1, size - 1)
+    for c in range(3):
+        top = textures[car, tile, y0, x0, c] * (1 - fx) + textures[car, tile, y0, x1, c] * fx
+        bottom = textures[car, tile, y1, x0, c] * (1 - fx) + textures[car, tile, y1, x1, c] * fx
+        out[c] = top * (1 - fy) + bottom * fy
+
+
+@numba.njit(cache=True, nogil=True)
+def _image_terms(
+    proj,
+    faces,
+    neighbour,
+    orientation,
+    face_uvs,
+    face_tiles,
+    textures,
+    car_of,
+    observed_rgb,
+    foreground,
+    observed_depth,
+    height,
+    width,
+    near,
+    radius,
+    sigma,
+):
+    rows, num_faces = proj.shape[0], faces.shape[0]
+    u, v, z, front, facing, ids, boxes, weights, tolerance, image_of = _candidates(
+        proj, faces, orientation, height, width, near
+    )
+    keys = coverage_keys(weights, tolerance, boxes, image_of, rows, height, width)
+    covered = keys > 0
+    edges = np.full(rows * height * width, _NO_KEY, np.int64)
+    edge_face = np.empty(0, np.int64)
+    edge_slot = np.empty(0, np.int64)
+    if radius > 0:
+        edges, edge_face, edge_slot = edge_keys(
+            u, v, front, facing, neighbour, covered, rows, num_faces, height, width, radius, radius * radius
+        )
+    pixel_term = np.zeros(rows, np.float32)
+    mask_term = np.zeros(rows, np.float32)
+    depth_term = np.zeros(rows, np.float32)
+    bary = np.empty(3, np.float32)
+    colour = np.empty(3, np.float32)
+    zero, one = np.float32(0.0), np.float32(1.0)
+    for image in range(rows):
+        car = car_of[image]
+        colour_sum = 0.0
+        intersection = 0.0
+        union = 0.0
+        depth_sum = 0.0
+        depth_count = 0
+        for pixel_row in range(height):
+            for col in range(width):
+                pixel = (image * height + pixel_row) * width + col
+                fg = foreground[car, pixel_row, col]
+                if not covered[pixel] and edges[pixel] == _NO_KEY:
+                    union += fg  # alpha 0: the composite is the observed colour, no depth
+                    continue
+                face = -1
+                depth = zero
+                signed = np.float32(np.inf) if covered[pixel] else np.float32(-np.inf)
+                if covered[pixel]:
+                    row = keys[pixel] & _LOW_BITS
+                    x = np.float32(col) - boxes[0, row]
+                    y = np.float32(pixel_row) - boxes[2, row]
+                    for k in range(3):
+                        bary[k] = (weights[0, k, row] + weights[1, k, row] * x) + weights[2, k, row] * y
+                    depth = one / ((bary[0] + bary[1]) + bary[2])
+                    for k in range(3):
+                        bary[k] = bary[k] * depth
+                    face = ids[row] - image * num_faces
+                if edges[pixel] != _NO_KEY:
+                    item = edges[pixel] & _LOW_BITS
+                    flat, slot = edge_face[item], edge_slot[item]
+                    nxt = (slot + 1) % 3
+                    su, sv, sz = u[slot, flat], v[slot, flat], z[slot, flat]
+                    du, dv = u[nxt, flat] - su, v[nxt, flat] - sv
+                    from_u, from_v = np.float32(col) - su, np.float32(pixel_row) - sv
+                    t = (from_u * du + from_v * dv) / max(du * du + dv * dv, np.float32(1e-20))
+                    t = min(max(t, zero), one)
+                    off_u, off_v = from_u - t * du, from_v - t * dv
+                    distance = np.sqrt(off_u * off_u + off_v * off_v + np.float32(1e-12))
+                    signed = distance if covered[pixel] else -distance
+                    if not covered[pixel]:
+                        w_end = t / z[nxt, flat]
+                        s = w_end / ((one - t) / sz + w_end)
+                        bary[0], bary[1], bary[2] = zero, zero, zero
+                        bary[slot] = one - s
+                        bary[nxt] = s
+                        face = flat - image * num_faces
+                alpha = one if signed == np.inf else one / (one + np.exp(-(signed / sigma)))
+                intersection += alpha * fg
+                union += alpha + fg - alpha * fg
+                colour[0], colour[1], colour[2] = zero, zero, zero
+                if face >= 0 and alpha > 0:
+                    uu = (face_uvs[face, 0, 0] * bary[0] + face_uvs[face, 1, 0] * bary[1]) + face_uvs[face, 2, 0] * bary[2]
+                    vv = (face_uvs[face, 0, 1] * bary[0] + face_uvs[face, 1, 1] * bary[1]) + face_uvs[face, 2, 1] * bary[2]
+                    _texel(textures, car, face_tiles[face], uu, vv, colour)
+                for c in range(3):
+                    seen = observed_rgb[car, pixel_row, col, c]
+                    colour_sum += abs((colour[c] * alpha + (one - alpha) * seen) - seen)
+                seen_depth = observed_depth[car, pixel_row, col]
+                if fg > 0.5 and depth > 0 and seen_depth > 0:
+                    depth_sum += abs(depth - seen_depth)
+                    depth_count += 1
+        pixel_term[image] = colour_sum / (height * width * 3)
+        mask_term[image] = 1.0 - intersection / max(union, 1e-6)
+        depth_term[image] = depth_sum / max(depth_count, 1)
+    return pixel_term, mask_term, depth_term
+
+
+def image_terms(
+    proj: torch.Tensor,
+    faces: torch.Tensor,
+    neighbour: torch.Tensor,
+    orientation: torch.Tensor,
+    face_uvs: torch.Tensor,
+    face_tiles: torch.Tensor,
+    textures: torch.Tensor,
+    car_of: torch.Tensor,
+    observed_rgb: torch.Tensor,
+    foreground: torch.Tensor,
+    observed_depth: torch.Tensor,
+    near: float = 0.05,
+    sigma: float = 0.5,
+    radius: float | None = None,
+) -> dict[str, torch.Tensor]:
+    """L_p, L_m and L_d of R renders of N cars, without gradients (see the module docstring).
+
+    proj: (R, V, 3) float32, each render's vertices as crop pixels (u, v) and camera depth z
+        (``rasterize``'s projection); faces (F, 3) int64, counter-clockwise seen from outside,
+        and neighbour (F, 3) int64 their ``face_neighbours``; orientation (R,) float32,
+        sign(fx * fy) of each render's intrinsics.
+    face_uvs (F, 3, 2) float32, face_tiles (F,) int64: the template's texture layout;
+    textures (N, 6, T, T, 3) float32; car_of (R,) int64: the car each render shows.
+    observed_rgb (N, H, W, 3), foreground (N, H, W), observed_depth (N, H, W) float32: each
+        car's crop (depth 0: invalid).
+    near, sigma: ``RasterSettings``' near plane and silhouette softness; radius: its blur
+        radius (None: ``sigma * ln(99)``).
+    Returns {"pixel", "mask", "depth"}: (R,) float32 CPU tensors.
+    """
+    radius = sigma * math.log(99.0) if radius is None else radius
+    height, width = observed_rgb.shape[1:3]
+
+    def array(t: torch.Tensor, dtype) -> np.ndarray:
+        return t.detach().to(dtype).contiguous().numpy()
+
+    pixel, mask, depth = _image_terms(
+        array(proj, torch.float32),
+        array(faces, torch.int64),
+        array(neighbour, torch.int64),
+        array(orientation, torch.float32),
+        array(face_uvs, torch.float32),
+        array(face_tiles, torch.int64),
+        array(textures, torch.float32),
+        array(car_of, torch.int64),
+        array(observed_rgb, torch.float32),
+        array(foreground, torch.float32),
+        array(observed_depth, torch.float32),
+        height,
+        width,
+        np.float32(near),
+        np.float32(radius),
+        np.float32(sigma),
+    )
+    return {"pixel": torch.from_numpy(pixel), "mask": torch.from_numpy(mask), "depth": torch.from_numpy(depth)}
