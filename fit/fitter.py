@@ -60,6 +60,7 @@ from .parameters import (
     normalise_extent,
     place_mesh,
     translation_shift,
+    turned,
 )
 from .road import RoadPlane, band_spreads, blend_contacts, fit_road_plane, road_ratios
 from .scoring_kernels import image_terms
@@ -535,9 +536,10 @@ class FrameFitter:
             empty = torch.zeros(0, device=self.device)
             return CarLosses({name: empty for name in TERMS}, empty, torch.zeros(0, 4, device=self.device))
         unit, textures = self._decode()
-        if self.scores_hypotheses(index):
-            self._choose_hypotheses(unit, textures, self.boxes())
         boxes = self.boxes()
+        if self.scores_hypotheses(index):
+            self._choose_hypotheses(unit, textures, boxes)
+            boxes = turned(boxes, self.variables.yaw)  # location and dims do not depend on the angle
         losses, _ = self._render_and_losses(unit, textures, boxes, boxes.ry, 1)
         with self.timings("optimiser"):
             optimizer = self.variables.optimizer

@@ -110,8 +110,18 @@ def boxes_from_variables(
     z = priors.mean_depth + depth * priors.std_depth
     location = back_project(reference_pixel(offset, det_boxes), z, P)
     metric = dims.new_tensor(priors.mean_dims) + dims * dims.new_tensor(priors.std_dims)
+    return _posed(location, metric, yaw)
+
+
+def turned(boxes: Boxes3D, yaw: torch.Tensor) -> Boxes3D:
+    """``boxes`` at the angle the variables ``yaw (B, 2)`` (h_sin, h_cos) give, location and dims
+    unchanged (differentiable): after the hypotheses turn the cars, only the angles change."""
+    return _posed(boxes.location, boxes.dims, yaw)
+
+
+def _posed(location: torch.Tensor, dims: torch.Tensor, yaw: torch.Tensor) -> Boxes3D:
     alpha = torch.atan2(yaw[:, 0], yaw[:, 1])
-    return Boxes3D(location=location, dims=metric, ry=alpha_to_ry(alpha, location), alpha=alpha)
+    return Boxes3D(location=location, dims=dims, ry=alpha_to_ry(alpha, location), alpha=alpha)
 
 
 def normalise_extent(verts: torch.Tensor) -> torch.Tensor:
@@ -125,9 +135,7 @@ def rotation_y(ry: torch.Tensor) -> torch.Tensor:
     """(B,) -> (B, 3, 3) rotation about camera y taking the object's x (length) to (cos ry, 0, -sin ry)."""
     c, s = torch.cos(ry), torch.sin(ry)
     zero, one = torch.zeros_like(ry), torch.ones_like(ry)
-    return torch.stack(
-        [torch.stack([c, zero, s], -1), torch.stack([zero, one, zero], -1), torch.stack([-s, zero, c], -1)], dim=1
-    )
+    return torch.stack([c, zero, s, zero, one, zero, -s, zero, c], -1).reshape(-1, 3, 3)
 
 
 def place_mesh(unit_verts: torch.Tensor, location: torch.Tensor, dims: torch.Tensor, ry: torch.Tensor) -> torch.Tensor:

@@ -161,7 +161,7 @@ class Decoder(nn.Module):
         verts = self.config.bound * torch.tanh(self.base + offsets)
         if self.config.symmetric:
             flip = verts.new_tensor([1.0, 1.0, -1.0])
-            verts = 0.5 * (verts + verts[:, self.mirror] * flip)
+            verts = 0.5 * (verts + verts.index_select(1, self.mirror) * flip)
         return verts
 
     def decode_texture(self, texture: torch.Tensor) -> torch.Tensor:
