@@ -1,13 +1,15 @@
 """fit-kitti speed: one 6-car synth-kitti frame at fit-kitti's defaults (``fit.config.FitConfig``).
 
     PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/bench_fit.py [--weights W] [--steps S] [--threads 2] \\
-        [--frames 50 --workers 1 2]
+        [--repeats 3] [--frames 50 --workers 1 2]
 
 Prints a frame's wall time in a warm process (the once-a-process start-up is timed on its own
 line), peak RSS and the time split (decoder, render, losses, scoring, optimiser,
-I/O) of the batched fitter, and in the same run three baselines: the hypotheses rendered with
-the decoder's full mesh (``hypothesis_mesh_step: 1``), the batched fitter with the PyTorch
-selection step (the CUDA path) instead of the compiled CPU kernels, and the paper's way, the
+I/O) of the batched fitter, and in the same run four baselines: the hypotheses rendered with
+the decoder's full mesh (``hypothesis_mesh_step: 1``), the hypotheses scored through
+``render_mesh`` instead of ``fit.scoring_kernels``, the batched fitter with the PyTorch
+selection step (the CUDA path; it scores through ``render_mesh`` too) instead of the compiled
+CPU kernels, and the paper's way, the
 same frame fitted one car at a time with one hypothesis per renderer call. With
 ``--frames N``, N frames of the same kind of scene go through ``fit-kitti`` as 1, 2, ...
 (``--workers``) plain ``--shard`` processes sharing the cores: frames a second for each, and
@@ -21,6 +23,7 @@ import json
 import os
 import resource
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -62,6 +65,13 @@ class OneHypothesisPerCall(FrameFitter):
                 scores.append(losses.total)
             best = torch.stack(scores, 1).argmin(1)
             self.set_alpha(angles[torch.arange(self.num_cars), best])
+
+
+class ReferenceScoring(FrameFitter):
+    """The fit with its hypotheses scored through ``render_mesh`` and the loss functions (the
+    reference of ``fit.scoring_kernels``)."""
+
+    compiled_scoring = False
 
 
 class MeshAgreement(FrameFitter):
@@ -205,12 +215,17 @@ def main() -> None:
     parser.add_argument("--steps", type=int, help="Adam steps (default: the config's)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--skip-baseline", action="store_true")
+    parser.add_argument(
+        "--repeats", type=int, default=3, help="runs of the frame, each beside one scored through render_mesh (default 3)"
+    )
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     parser.add_argument("--frames", type=int, default=0, help="also time this many frames through fit-kitti processes")
     parser.add_argument(
         "--workers", type=int, nargs="+", default=[1, 2], help="process counts for --frames (default 1 2)"
     )
     args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
     torch.set_num_threads(args.threads)
     keep_freed_memory()
     decoder = load_decoder(args.weights, device=args.device)
@@ -230,17 +245,29 @@ def main() -> None:
         start = time.perf_counter()
         FrameFitter(inputs, decoder, FitConfig(steps=2), args.device, only=[0]).run()
         start_up = time.perf_counter() - start
-        start = time.perf_counter()
-        fitter = FrameFitter(inputs, decoder, config, args.device, only=list(range(cars)))
-        fit = fitter.run()
-        batched = time.perf_counter() - start
+        # The fit and the fit scored through render_mesh, in turn: this machine's speed drifts
+        # by tens of percent over a minute, and the ratio of medians of interleaved runs does not.
+        times, reference_times = [], []
+        for _ in range(args.repeats):
+            start = time.perf_counter()
+            fit = FrameFitter(inputs, decoder, config, args.device, only=list(range(cars))).run()
+            times.append(time.perf_counter() - start)
+            if not args.skip_baseline:
+                start = time.perf_counter()
+                ReferenceScoring(inputs, decoder, config, args.device, only=list(range(cars))).run()
+                reference_times.append(time.perf_counter() - start)
+        batched = statistics.median(times)
         peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
         print(
             f"frame {frame_id}: {cars} cars, {config.steps} steps, {len(config.hypotheses)} hypotheses a step, "
             f"{args.threads} threads"
         )
         print(f"{'':28s}{'seconds':>10s}")
-        print(f"{'batched (monodr) wall':28s}{batched + io_seconds:10.2f}")
+        print(
+            f"{'batched (monodr) wall':28s}{batched + io_seconds:10.2f}  (median of {args.repeats}: "
+            + ", ".join(f"{t + io_seconds:.2f}" for t in times)
+            + "; the split below is the last run's)"
+        )
         for key in TIMED:
             print(f"  {key:26s}{fit.timings[key]:10.2f}")
         print(f"  {'I/O (load frame)':26s}{io_seconds:10.2f}")
@@ -264,6 +291,11 @@ def main() -> None:
                 f"  the scoring mesh picks the full mesh's hypothesis in "
                 f"{100 * agreement.agree / max(agreement.total, 1):.1f} % "
                 f"of {agreement.total} (car, step) choices"
+            )
+            reference_scoring = statistics.median(reference_times)
+            print(
+                f"{'scored through render_mesh':28s}{reference_scoring + io_seconds:10.2f}  "
+                f"({reference_scoring / batched:.2f}x the time, medians of {args.repeats} in turn)"
             )
             # The same fit with the vectorised PyTorch selection step (CUDA's path) instead of
             # the compiled CPU kernels: the kernels' share of the speed.

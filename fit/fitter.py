@@ -94,13 +94,15 @@ class CarLosses:
 @dataclass(frozen=True)
 class RenderMesh:
     """A mesh of the decoder's surface to render with: faces (F, 3) int64, face_uvs (F, 3, 2),
-    face_tiles (F,) of a cube template, and vertex_index (V',) int64 picking its vertices from
-    the decoder's (V, 3) verts (None: the decoder's own mesh, all of them)."""
+    face_tiles (F,) of a cube template, neighbours (F, 3) int64 its ``face_neighbours``, and
+    vertex_index (V',) int64 picking its vertices from the decoder's (V, 3) verts (None: the
+    decoder's own mesh, all of them)."""
 
     vertex_index: torch.Tensor | None
     faces: torch.Tensor
     face_uvs: torch.Tensor
     face_tiles: torch.Tensor
+    neighbours: torch.Tensor
 
 
 def subgrid_mesh(decoder: Decoder, step: int) -> RenderMesh:
@@ -112,18 +114,20 @@ def subgrid_mesh(decoder: Decoder, step: int) -> RenderMesh:
     within about 1 % of its alpha mass with a quarter of the faces, and the renderer's cost at
     such sizes is per face more than per pixel.
     """
-    faces = (decoder.faces, decoder.face_uvs, decoder.face_tiles)
     grid = decoder.config.grid_size
     if step == 1 or (grid - 1) % step:
-        return RenderMesh(None, *faces)
+        faces = decoder.faces
+        return RenderMesh(None, faces, decoder.face_uvs, decoder.face_tiles, face_neighbours(faces))
     fine = cube_template(grid, decoder.config.texture_size)
     coarse = cube_template((grid - 1) // step + 1, decoder.config.texture_size)
     device = decoder.faces.device
+    faces = coarse.faces.to(device)
     return RenderMesh(
         subgrid_index(fine, coarse).to(device),
-        coarse.faces.to(device),
+        faces,
         coarse.face_uvs.to(device),
         coarse.face_tiles.to(device),
+        face_neighbours(faces),
     )
 
 
@@ -344,7 +348,6 @@ class FrameFitter:
             self.cuboid = normalise_extent(template.expand(self.num_cars, -1, -1))
         self.mesh = subgrid_mesh(decoder, 1)
         self.scoring_mesh = subgrid_mesh(decoder, config.hypothesis_mesh_step)
-        self.scoring_neighbours = face_neighbours(self.scoring_mesh.faces)
 
     # The observation's and the variables' fields, read through the fitter.
     num_cars = property(lambda self: self.observation.num_cars)
@@ -488,7 +491,7 @@ class FrameFitter:
             terms = image_terms(
                 torch.cat([perspective(camera, K), camera[..., 2:3]], dim=-1),
                 mesh.faces,
-                self.scoring_neighbours,
+                mesh.neighbours,
                 torch.sign(K[:, 0, 0] * K[:, 1, 1]),
                 mesh.face_uvs,
                 mesh.face_tiles,
@@ -631,13 +634,28 @@ class FrameFitter:
 
 def warm_up(device: torch.device | str = "cpu") -> float:
     """Pay a process's one-time costs before its first frame, so that frame times are frame
-    times: the renderer's compiled selection kernels are loaded from numba's cache (compiled,
-    the first time after an install). Returns the seconds spent."""
+    times: the renderer's selection kernels and the hypothesis scoring kernel are loaded from
+    numba's cache (compiled, the first time after an install). Returns the seconds spent."""
     start = time.perf_counter()
-    cube = cube_template(2)
+    cube = cube_template(2, 2)
     verts = (cube.verts.to(device) + torch.tensor([0.0, 0.0, 4.0], device=device))[None]
     K = torch.tensor([[[20.0, 0, 7.5], [0, 20.0, 7.5], [0, 0, 1]]], device=device)
     render_mesh(verts, cube.faces.to(device), K, (16, 16), vertex_colors=torch.ones_like(verts))
+    if torch.device(device).type == "cpu":
+        crop = torch.zeros(1, 16, 16)
+        image_terms(
+            torch.cat([perspective(verts, K), verts[..., 2:3]], dim=-1),
+            cube.faces,
+            face_neighbours(cube.faces),
+            torch.ones(1),
+            cube.face_uvs,
+            cube.face_tiles,
+            torch.zeros(1, 6, 2, 2, 3),
+            torch.zeros(1, dtype=torch.long),
+            torch.zeros(1, 16, 16, 3),
+            crop,
+            crop,
+        )
     return time.perf_counter() - start
 
 

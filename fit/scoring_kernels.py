@@ -24,6 +24,7 @@ import numba
 import numpy as np
 import torch
 
+from prior.render.checks import check_tensor
 from prior.render.selection_kernels import coverage_keys, edge_keys
 
 _LOW_BITS = (1 << 32) - 1
@@ -250,8 +251,28 @@ def image_terms(
         radius (None: ``sigma * ln(99)``).
     Returns {"pixel", "mask", "depth"}: (R,) float32 CPU tensors.
     """
+    # The loops index without bounds checks: every size and index is checked here.
+    sizes = check_tensor(proj, "proj", ("R", "V", 3), floating=True)
+    check_tensor(faces, "faces", ("F", 3), sizes, floating=False)
+    check_tensor(neighbour, "neighbour", ("F", 3), sizes, floating=False)
+    check_tensor(orientation, "orientation", ("R",), sizes, floating=True)
+    check_tensor(face_uvs, "face_uvs", ("F", 3, 2), sizes, floating=True)
+    check_tensor(face_tiles, "face_tiles", ("F",), sizes, floating=False)
+    check_tensor(textures, "textures", ("N", "tiles", "T", "T", 3), sizes, floating=True)
+    check_tensor(car_of, "car_of", ("R",), sizes, floating=False)
+    check_tensor(observed_rgb, "observed_rgb", ("N", "H", "W", 3), sizes, floating=True)
+    check_tensor(foreground, "foreground", ("N", "H", "W"), sizes, floating=True)
+    check_tensor(observed_depth, "observed_depth", ("N", "H", "W"), sizes, floating=True)
+    for value, name, low, high in (
+        (faces, "faces", 0, sizes["V"]),
+        (neighbour, "neighbour", -1, sizes["F"]),
+        (face_tiles, "face_tiles", 0, sizes["tiles"]),
+        (car_of, "car_of", 0, sizes["N"]),
+    ):
+        if value.numel() and (int(value.min()) < low or int(value.max()) >= high):
+            raise ValueError(f"{name} must be in [{low}, {high - 1}], got values in [{int(value.min())}, {int(value.max())}]")
     radius = sigma * math.log(99.0) if radius is None else radius
-    height, width = observed_rgb.shape[1:3]
+    height, width = sizes["H"], sizes["W"]
 
     def array(t: torch.Tensor, dtype) -> np.ndarray:
         return t.detach().to(dtype).contiguous().numpy()

@@ -103,3 +103,28 @@ def test_a_mesh_behind_the_near_plane_draws_nothing():
         torch.full((1, 16, 16), 3.0),
     )
     assert float(got["pixel"]) == 0.0 and float(got["mask"]) == 1.0 and float(got["depth"]) == 0.0
+
+
+def test_mismatched_inputs_raise_instead_of_reading_out_of_bounds():
+    decoder, textures, verts, K, car_of, observed, foreground, depth = _scene()
+    proj = torch.cat([perspective(verts, K), verts[..., 2:3]], dim=-1)
+    args = [
+        proj,
+        decoder.faces,
+        face_neighbours(decoder.faces),
+        torch.sign(K[:, 0, 0] * K[:, 1, 1]),
+        decoder.face_uvs,
+        decoder.face_tiles,
+        textures,
+        car_of,
+        observed,
+        foreground,
+        depth,
+    ]
+    coarse = cube_template(3, 8)
+    with pytest.raises(ValueError, match=r"neighbour must be \(F, 3\) with F=192, got \(48, 3\)"):
+        image_terms(*args[:2], face_neighbours(coarse.faces), *args[3:])
+    with pytest.raises(ValueError, match=r"car_of must be in \[0, 3\], got values in \[1, 4\]"):
+        image_terms(*args[:7], car_of + 1, *args[8:])
+    with pytest.raises(ValueError, match=r"foreground must be \(N, H, W\) with H=24, got \(4, 23, 32\)"):
+        image_terms(*args[:9], foreground[:, 1:], depth)
