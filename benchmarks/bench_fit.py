@@ -271,7 +271,7 @@ def main() -> None:
         for key in TIMED:
             print(f"  {key:26s}{fit.timings[key]:10.2f}")
         print(f"  {'I/O (load frame)':26s}{io_seconds:10.2f}")
-        other = batched - sum(fit.timings[k] for k in TIMED)
+        other = times[-1] - sum(fit.timings[k] for k in TIMED)  # the last run, as the split
         print(f"  {'other (autograd, python)':26s}{other:10.2f}")
         print(f"peak RSS {peak_gb:.2f} GB")
         print(f"{'process start-up (once)':28s}{start_up:10.2f}  (not in the frame's time: lazy imports, kernel cache)")
