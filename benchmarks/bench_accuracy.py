@@ -38,6 +38,7 @@ sys.path.insert(0, str(ROOT))
 from data_tools.kitti import read_labels  # noqa: E402
 from fit.config import FitConfig  # noqa: E402
 from fit.fit_cli import frame_done, write_frame  # noqa: E402
+from fit.run_folder import heading_margins  # noqa: E402
 from fit.fitter import fit_frame  # noqa: E402
 from fit.inputs import DepthSource, FrameError, load_frame, read_depth  # noqa: E402
 from fit.box_quality import VIEWS  # noqa: E402
@@ -177,8 +178,10 @@ def table(synth: Path, out: Path, frame_ids: list[str]) -> dict | None:
         return None
     gt = {f: read_labels(synth / "training" / "label_2" / f"{f}.txt") for f in frame_ids}
     pred = {f: read_labels(out / "data" / f"{f}.txt") for f in frame_ids}
+    margins = {f: heading_margins(json.loads((out / "frames" / f"{f}.json").read_text())) for f in frame_ids}
     result = evaluate(gt, pred, frame_ids, classes=["Car"], ious=[0.7, 0.5])
-    return {**result.ap["Car"], "quality": quality_table(collect_matches(gt, pred, frame_ids, 0.5, max_depth=40.0))}
+    matches = collect_matches(gt, pred, frame_ids, 0.5, max_depth=40.0, margins=margins)
+    return {**result.ap["Car"], "quality": quality_table(matches)}
 
 
 def print_quality(results: dict) -> None:
@@ -213,6 +216,13 @@ def print_quality(results: dict) -> None:
             for v in VIEWS
         ]
         print(f"{name:34s} " + " ".join(f"{c:>16s}" for c in cells))
+    quarters = ("least sure", "2nd", "3rd", "surest")
+    print(f"\n{'flipped by heading margin (quarters)':34s} " + " ".join(f"{q:>16s}" for q in quarters))
+    for name, ap in results.items():
+        groups = ap["quality"].get("flip_by_margin") if ap is not None and ap["quality"]["matched"] else None
+        if groups:
+            cells = [f"{100 * g['flip_rate']:5.1f}% ({g['matched']:4d})" for g in groups]
+            print(f"{name:34s} " + " ".join(f"{c:>16s}" for c in cells))
 
 
 def main() -> None:

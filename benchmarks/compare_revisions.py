@@ -5,7 +5,7 @@ single optimisations. This script loads ``prior/`` as it is at ``--base`` (any g
 and as it is in the working tree, as two packages in one process, and alternates fwd+bwd
 renders of the benchmark scene between them, so that both see the same machine.
 
-    python benchmarks/compare_revisions.py --base HEAD~3 [--size 64] [--steps 30]
+    python benchmarks/compare_revisions.py --base HEAD~3 [--size 64] [--steps 30] [--cars 6 --per-car 6]
 """
 
 from __future__ import annotations
@@ -43,6 +43,10 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=64, help="crop size in pixels (square)")
     parser.add_argument("--steps", type=int, default=30, help="fwd+bwd renders of each version")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (the targets assume 2)")
+    parser.add_argument("--cars", type=int, default=6, help="cars of the scene (default 6)")
+    parser.add_argument(
+        "--per-car", type=int, default=6, help="crops a car: 6 like the hypotheses, 1 like the fit's winners"
+    )
     args = parser.parse_args()
 
     import torch
@@ -54,7 +58,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as folder:
         base = load_prior_at(args.base, Path(folder), "prior_at_base")
-        crops = random_cars(6, 6, args.size, seed=0)
+        crops = random_cars(args.cars, args.per_car, args.size, seed=0)
         verts = crops.verts.clone().requires_grad_(True)
         textures = crops.textures.clone().requires_grad_(True)
 
@@ -75,7 +79,8 @@ def main() -> None:
                 times[label].append(step(versions[label]))
     medians = {label: sorted(values)[len(values) // 2] for label, values in times.items()}
     print(
-        f"fwd+bwd at {args.size} x {args.size}, 36 crops, median of {args.steps} interleaved steps, torch threads "
+        f"fwd+bwd at {args.size} x {args.size}, {args.cars * args.per_car} crops, median of {args.steps} interleaved "
+        "steps, torch threads "
         f"{args.threads}"
     )
     for label, value in medians.items():

@@ -7,7 +7,8 @@ module reports
 
 - the heading error ``|wrap(ry_fit - ry_true)|``; a car is *flipped* when it exceeds 90 degrees;
   the flip rate also by view (``VIEWS``), since a car seen end-on shows its front or back far
-  less clearly than one seen side-on;
+  less clearly than one seen side-on, and by the fit's own heading margin
+  (``fit.hypotheses.heading_margin``), which tells a user which headings to doubt;
 - for each of height, width and length: the relative error, the Pearson correlation of
   fitted with true values over the matches, and how pinned the fitted values are: the largest
   fraction of matches whose fitted value lies within ``pin_tolerance`` (1 cm) of one value.
@@ -48,7 +49,8 @@ def heading_error(fit_ry, true_ry):
 class Matches:
     """Matched cars over a set of frames, (N,) or (N, 3) float64 arrays: ``frame`` ids, ``true_ry``,
     ``fit_ry`` (radians), ``true_dims``, ``fit_dims`` (h, w, l metres), ``depth`` (true camera z,
-    metres), ``iou`` (BEV), ``true_alpha`` (radians, from the true box's position)."""
+    metres), ``iou`` (BEV), ``true_alpha`` (radians, from the true box's position), ``margin``
+    (the fitted car's ``heading_margin``, NaN where unknown)."""
 
     frame: np.ndarray
     true_ry: np.ndarray
@@ -58,6 +60,7 @@ class Matches:
     depth: np.ndarray
     iou: np.ndarray
     true_alpha: np.ndarray
+    margin: np.ndarray
 
     def __len__(self) -> int:
         return int(self.iou.shape[0])
@@ -99,15 +102,22 @@ def match_cars(truth, fitted, min_overlap: float = 0.5, max_depth: float | None 
 
 
 def collect_matches(
-    truth: dict, fitted: dict, frame_ids, min_overlap: float = 0.5, max_depth: float | None = None
+    truth: dict,
+    fitted: dict,
+    frame_ids,
+    min_overlap: float = 0.5,
+    max_depth: float | None = None,
+    margins: dict | None = None,
 ) -> Matches:
     """``Matches`` over ``frame_ids`` of ``{frame: Labels}`` ground truth and fits (a frame missing
-    from ``fitted`` has no fits)."""
+    from ``fitted`` has no fits); ``margins``: ``{frame: (M,) float}`` each fitted row's heading
+    margin (None: unknown)."""
     rows = []
     for frame in frame_ids:
         gt, fit = truth[frame], fitted.get(frame)
         if fit is None:
             continue
+        margin = np.full(len(fit), np.nan) if margins is None or frame not in margins else margins[frame]
         for i, j, iou in match_cars(gt, fit, min_overlap, max_depth):
             rows.append(
                 (
@@ -119,12 +129,15 @@ def collect_matches(
                     gt.location[i, 2],
                     iou,
                     gt.rotation_y[i] - np.arctan2(gt.location[i, 0], gt.location[i, 2]),
+                    margin[j],
                 )
             )
     if not rows:
         empty = np.zeros(0)
-        return Matches(np.zeros(0, dtype=object), empty, empty, np.zeros((0, 3)), np.zeros((0, 3)), empty, empty, empty)
-    frame, true_ry, fit_ry, true_dims, fit_dims, depth, iou, true_alpha = zip(*rows)
+        return Matches(
+            np.zeros(0, dtype=object), empty, empty, np.zeros((0, 3)), np.zeros((0, 3)), empty, empty, empty, empty
+        )
+    frame, true_ry, fit_ry, true_dims, fit_dims, depth, iou, true_alpha, margin = zip(*rows)
     return Matches(
         np.array(frame, dtype=object),
         np.array(true_ry),
@@ -134,7 +147,33 @@ def collect_matches(
         np.array(depth),
         np.array(iou),
         np.array(true_alpha),
+        np.array(margin, dtype=np.float64),
     )
+
+
+def flips_by_margin(margin: np.ndarray, flipped: np.ndarray, groups: int = 4) -> list[dict]:
+    """Flip rates of the matched cars split into ``groups`` equal groups by heading margin,
+    lowest first: ``[{"matched", "flip_rate", "margin_below"}]`` (the group's largest margin;
+    an infinite margin, no hypothesis turned round, counts as the largest). Cars without a
+    margin (NaN) are left out; [] when none has one.
+
+    Example:
+        >>> flips_by_margin(np.array([0.01, 0.5, 0.02, 0.9]), np.array([True, False, True, False]), 2)
+        [{'matched': 2, 'flip_rate': 1.0, 'margin_below': 0.02}, {'matched': 2, 'flip_rate': 0.0, 'margin_below': 0.9}]
+    """
+    known = ~np.isnan(margin)
+    margin, flipped = margin[known], flipped[known]
+    if not len(margin):
+        return []
+    order = np.argsort(margin, kind="stable")
+    return [
+        {
+            "matched": int(len(part)),
+            "flip_rate": float(flipped[part].mean()),
+            "margin_below": float(margin[part].max()),
+        }
+        for part in np.array_split(order, min(groups, len(order)))
+    ]
 
 
 def pinned_fraction(values: np.ndarray, tolerance: float = 0.01) -> float:
@@ -172,6 +211,7 @@ def quality_table(matches: Matches, pin_tolerance: float = 0.01) -> dict:
         }
         for k, name in enumerate(VIEWS)
     }
+    table["flip_by_margin"] = flips_by_margin(matches.margin, flipped)
     for k, name in enumerate(DIMENSIONS):
         fit, true = matches.fit_dims[:, k], matches.true_dims[:, k]
         spread = fit.std() * true.std()
@@ -190,6 +230,7 @@ __all__ = [
     "VIEWS",
     "Matches",
     "collect_matches",
+    "flips_by_margin",
     "heading_error",
     "match_cars",
     "pinned_fraction",

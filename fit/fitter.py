@@ -50,7 +50,7 @@ from .confidence import confidence, protrusion
 from .adam import Adam
 from .config import FitConfig
 from .crops import Crops, make_crops
-from .hypotheses import hypothesis_angles, ssim_scores
+from .hypotheses import heading_margin, hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
 from .losses import TERMS, Comparison, box_loss, dimension_loss, ground_loss, weighted_total
 from .parameters import (
@@ -338,6 +338,7 @@ class FrameFitter:
         self.settings = RasterSettings(sigma=config.sigma)
         self.timings = Timings()
         self.chosen = None  # (N,) index into config.hypotheses of each car's last winner
+        self.margin = None  # (N,) its heading_margin on that step
         self.mean_dims = torch.tensor(config.mean_dims, dtype=torch.float32, device=self.device)
         self.std_dims = None
         if config.dimension_prior == "gaussian":
@@ -457,8 +458,10 @@ class FrameFitter:
             scores = self._compiled_scores(unit.detach(), textures.detach(), posed, count)
         else:
             scores = self._reference_scores(unit.detach(), textures.detach(), posed, count)
-        best = scores.reshape(self.num_cars, count).argmin(dim=1)
+        scores = scores.reshape(self.num_cars, count)
+        best = scores.argmin(dim=1)
         self.chosen = best
+        self.margin = heading_margin(scores, angles, best)
         self.set_alpha(angles[torch.arange(self.num_cars, device=self.device), best])
 
     def _reference_scores(self, unit: torch.Tensor, textures: torch.Tensor, posed: Boxes3D, count: int) -> torch.Tensor:
@@ -626,10 +629,17 @@ class FrameFitter:
                     "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.terms["mask"][car])},
                     "depth_ratio": float(observation.depth_ratio[car]),
                     "hypothesis": config.hypotheses[int(self.chosen[car])] if self.chosen is not None else "h",
+                    "heading_margin": _finite_or_none(self.margin[car]) if self.margin is not None else None,
                     "road_normal": list(observation.road.normal),
                 }
             )
         return FrameFit(self.inputs.frame_id, labels, cars, {**self.timings.seconds, "total": seconds})
+
+
+def _finite_or_none(value: torch.Tensor) -> float | None:
+    """A JSON-ready float, or None where it is not finite."""
+    value = float(value)
+    return value if np.isfinite(value) else None
 
 
 def warm_up(device: torch.device | str = "cpu") -> float:

@@ -54,6 +54,29 @@ def hypothesis_angles(alpha: torch.Tensor, names: Sequence[str], draws: torch.Te
     return wrap_angle(torch.stack(columns, dim=1))
 
 
+def heading_margin(scores: torch.Tensor, angles: torch.Tensor, best: torch.Tensor) -> torch.Tensor:
+    """How clearly each car's evidence tells its front from its back: the lowest score among the
+    hypotheses turned more than 90 degrees from the winner, less the winner's score; +inf where
+    no hypothesis is turned that far. ``scores``, ``angles``: (B, K) one scoring step's scores
+    and angles (radians); ``best``: (B,) int64 the winners. Returns (B,) >= 0.
+
+    A small margin flags a car whose heading the fit could as well have turned round (seen
+    end-on, the silhouette and the depth of a car and of the car reversed nearly agree).
+
+    >>> scores = torch.tensor([[0.2, 0.3, 0.25], [0.5, 0.4, 0.9]])
+    >>> angles = torch.tensor([[0.1, 0.2, 0.1 + math.pi], [0.0, 0.3, 2.0]])
+    >>> heading_margin(scores, angles, scores.argmin(1))
+    tensor([0.0500, 0.5000])
+    """
+    sizes = check_tensor(scores, "scores", ("B", "K"), floating=True)
+    check_tensor(angles, "angles", ("B", "K"), sizes, floating=True)
+    check_tensor(best, "best", ("B",), sizes, floating=False)
+    rows = torch.arange(sizes["B"], device=scores.device)
+    turned = wrap_angle(angles - angles[rows, best][:, None]).abs() > math.pi / 2
+    rival = torch.where(turned, scores, torch.full_like(scores, math.inf)).amin(dim=1)
+    return rival - scores[rows, best]
+
+
 def ssim_scores(rendered_rgb: torch.Tensor, observed_rgb: torch.Tensor, foreground: torch.Tensor) -> torch.Tensor:
     """(N,) 1 - SSIM of each render (N, H, W, 3) against the observed crop masked by the foreground."""
     from skimage.metrics import structural_similarity

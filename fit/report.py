@@ -29,6 +29,7 @@ from pathlib import Path
 from data_tools.command_line import atomic_write_text
 
 from .losses import TERMS
+from .run_folder import heading_margins
 
 REPORT = "report.html"
 FILES = "report_files"
@@ -182,7 +183,9 @@ def _quality_section(quality: dict) -> str:
             for view, cell in quality["flip_by_view"].items()
             if cell["matched"]
         )
-        + " (the line of sight within 30 degrees of the car's length axis is end-on, beyond 60 side-on).</p>"
+        + " (the line of sight within 30 degrees of the car's length axis is end-on, beyond 60 side-on)."
+        + _margin_sentence(quality.get("flip_by_margin", []))
+        + "</p>"
         + _table(
             [
                 "dimension",
@@ -192,6 +195,17 @@ def _quality_section(quality: dict) -> str:
             ],
             rows,
         )
+    )
+
+
+def _margin_sentence(groups: list[dict]) -> str:
+    if not groups:
+        return ""
+    return (
+        " By the fit's heading margin (how much worse the best turned-round hypothesis scored), in "
+        f"{len(groups)} equal groups from the least sure: "
+        + ", ".join(f"{100 * g['flip_rate']:.1f} % flipped" for g in groups)
+        + "; the per-car table lists each margin, so the least sure headings can be checked or dropped."
     )
 
 
@@ -275,14 +289,17 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         ids = sorted(truth)
         result = evaluate(truth, {f: labels[f] for f in ids}, ids, classes=["Car"], ious=[0.7, 0.5])
         parts.append(_kitti_section(result, folder, out))
-        parts.append(_quality_section(quality_table(collect_matches(truth, labels, ids, 0.5, max_depth=40.0))))
+        margins = {f: heading_margins(records[f]) for f in ids if f in records}
+        matches = collect_matches(truth, labels, ids, 0.5, max_depth=40.0, margins=margins)
+        parts.append(_quality_section(quality_table(matches)))
         for f in ids:
             missed, spurious, flips, by_fit = _frame_matches(truth[f], labels[f])
             scores[f] = missed + spurious + flips
             fit_matches[f] = by_fit
     order = sorted(frame_ids, key=lambda f: (-scores.get(f, 0), f))
 
-    head = ["frame", "car", "score 3D", "score 2D", "h", "w", "l", "z (m)", "yaw (deg)", "hypothesis", *LOSSES]
+    head = ["frame", "car", "score 3D", "score 2D", "h", "w", "l", "z (m)", "yaw (deg)", "hypothesis", "heading margin"]
+    head += LOSSES
     if truth:
         head += ["BEV IoU", "yaw error (deg)"]
     all_rows, all_classes = [], []
@@ -301,6 +318,7 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
                 _number(car["location"][2], 1),
                 _number(math.degrees(car["rotation_y"]), 0),
                 _e(car.get("hypothesis", "-")),
+                _number(car.get("heading_margin"), 4),
                 *(_number(car["losses"].get(name), 3) for name in LOSSES),
             ]
             flipped = False

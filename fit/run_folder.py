@@ -26,6 +26,8 @@ import math
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from data_tools.command_line import atomic_write_text
 
 MANIFEST = "manifest.json"
@@ -167,6 +169,16 @@ def write_frame(out: Path, fit, seconds: float, dropped: list | None = None) -> 
     stale = out / "errors" / f"{fit.frame_id}.json"
     if stale.exists():
         stale.unlink()
+
+
+def heading_margins(record: dict) -> np.ndarray:
+    """(M,) float64 the ``heading_margin`` of each labelled (finite) car of a frame record, in
+    label order: inf where no hypothesis turned the car round, NaN where the record has none."""
+    cars = [car for car in record["cars"] if car.get("finite", True)]
+    return np.array(
+        [np.nan if "heading_margin" not in car else np.inf if car["heading_margin"] is None else car["heading_margin"] for car in cars],
+        dtype=np.float64,
+    )
 
 
 def record_error(out: Path, frame_id: str, message: str, details: str | None = None) -> None:

@@ -15,7 +15,9 @@ Two stages, in the spirit of nvdiffrast and PyTorch3D:
    vertices (the selection tests the same planes, detached); covered pixels evaluate their
    face's planes, and for the (pixel, edge) pairs the signed distance to the silhouette is
    recomputed. Autograd gives exact gradients of barycentrics, depth and distance with
-   respect to ``verts`` and ``K``.
+   respect to ``verts`` and ``K``. Where the selection runs compiled (``selection_kernels``,
+   CPU), so does the recompute after the planes (``recompute_kernels``: the same formulas in
+   two loops, with the backward written out); the PyTorch code here is its reference.
 
 Conventions and choices:
 
@@ -47,7 +49,7 @@ from typing import Sequence
 
 import torch
 
-from . import selection_kernels, selection_torch
+from . import recompute_kernels, selection_kernels, selection_torch
 from .camera import check_intrinsics, perspective
 from .checks import check_image_size, check_tensor
 
@@ -71,8 +73,9 @@ class RasterSettings:
         for closed meshes, an edge softens a covered pixel only where its far side is empty.
     selection: how the no-gradient selection step runs: "torch" (vectorised tensor code, any
         device), "numba" (compiled loops, CPU tensors only; ``selection_kernels``) or "auto"
-        (numba on the CPU, torch elsewhere). Both give the same fragments; gradients are
-        computed by the same PyTorch code either way.
+        (numba on the CPU, torch elsewhere). Both select the same faces and edges; with
+        "numba" the differentiable recompute also runs compiled (``recompute_kernels``), whose
+        values and gradients agree with the PyTorch path's to rounding.
     """
 
     sigma: float = 0.5
@@ -414,8 +417,26 @@ def rasterize(
     candidates = _candidates(proj_t.detach(), global_faces, orientation, num_faces, height, width, settings)
     # One table a face, computed once however many pixels the face covers: the coverage test
     # uses it detached, the covered pixels' barycentrics and depth are two multiply-adds on it.
-    weights = _weight_planes(proj_t, global_faces, candidates)  # (3, 3 corners, Nf)
+    kernels = _use_kernels(settings, verts.device)
+    if kernels:  # the compiled recompute evaluates the planes itself, with its own backward
+        with torch.no_grad():
+            weights = _weight_planes(proj_t, global_faces, candidates)
+    else:
+        weights = _weight_planes(proj_t, global_faces, candidates)  # (3, 3 corners, Nf)
     selection = _select(candidates, weights.detach(), faces, batch, height, width, settings)
+    shape = (batch, height, width)
+    if kernels:
+        face_local, bary, depth, signed_distance = recompute_kernels.recompute(
+            proj_t, global_faces, candidates.face_ids, candidates.box, selection, num_faces, height, width,
+            settings.background_depth,
+        )
+        return Fragments(
+            face_index=face_local.reshape(shape),
+            bary=bary.t().reshape(*shape, 3),
+            depth=depth.reshape(shape),
+            covered=selection.covered_image.reshape(shape),
+            signed_distance=signed_distance.reshape(shape),
+        )
 
     device, dtype = verts.device, verts.dtype
     num_pixels = batch * height * width
@@ -482,7 +503,6 @@ def rasterize(
     covered = selection.covered_image
     signed_distance = torch.where(covered, math.inf, -math.inf).to(dtype)
     signed_distance.scatter_(0, selection.edge_pixel, signed)
-    shape = (batch, height, width)
     return Fragments(
         face_index=face_local.reshape(shape),
         bary=bary.t().reshape(*shape, 3),

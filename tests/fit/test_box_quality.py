@@ -75,3 +75,15 @@ def test_flips_are_counted_by_view():
     first = np.array([0])
     only_end_on = quality_table(collect_matches({"a": truth.select(first)}, {"a": fitted.select(first)}, ["a"]))
     assert only_end_on["flip_by_view"]["side-on"] == {"matched": 0, "flip_rate": None}
+
+
+def test_flips_by_margin_groups_the_least_sure_first():
+    from fit.box_quality import flips_by_margin
+
+    margin = np.array([0.3, np.nan, 0.01, np.inf, 0.02, 0.5])
+    flipped = np.array([False, True, True, False, True, False])
+    groups = flips_by_margin(margin, flipped, 2)
+    assert [g["matched"] for g in groups] == [3, 2]  # the car without a margin is left out
+    assert groups[0] == {"matched": 3, "flip_rate": 2 / 3, "margin_below": 0.3}
+    assert groups[1]["flip_rate"] == 0.0 and groups[1]["margin_below"] == np.inf
+    assert flips_by_margin(np.full(2, np.nan), flipped[:2]) == []

@@ -1,4 +1,5 @@
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -287,3 +288,24 @@ def test_cars_seen_side_on_face_the_right_way(bundled):
         fit = fit_frame(inputs, bundled, FitConfig(**EXACT))
         error = angle_difference(fit.labels.rotation_y, truth.rotation_y)
         assert (error < math.radians(20)).all(), np.degrees(error)
+
+
+def test_compiled_scoring_gives_the_render_mesh_fit_and_a_heading_margin(decoder, frame):
+    inputs, _ = frame
+    config = FitConfig(steps=6, depth_calibration="none")  # the defaults' six hypotheses, scored every step
+    compiled = FrameFitter(inputs, decoder, config)
+
+    class RenderMeshScoring(FrameFitter):
+        compiled_scoring = False
+
+    reference = RenderMeshScoring(inputs, decoder, config)
+    assert compiled.compiled_scoring and not reference.compiled_scoring
+    a, b = compiled.run(), reference.run()
+    assert np.array_equal(a.labels.location, b.labels.location) and np.array_equal(a.labels.rotation_y, b.labels.rotation_y)
+    margins = [car["heading_margin"] for car in a.cars]
+    # The scores agree to float32 rounding (float64 sums against torch's float32 reductions).
+    assert margins == pytest.approx([car["heading_margin"] for car in b.cars], rel=1e-4, abs=1e-6)
+    assert all(m is None or m >= 0 for m in margins) and any(m is not None for m in margins)
+    # The reference stays the path wherever the compiled loop does not apply.
+    assert not FrameFitter(inputs, decoder, replace(config, scorer="ssim")).compiled_scoring
+    assert not FrameFitter(inputs, decoder, replace(config, depth_loss="centred")).compiled_scoring

@@ -108,6 +108,7 @@ def _small_scene(generator):
 
 
 def test_gradcheck_depth_and_silhouette(generator):
+    # On the numba path this checks the compiled recompute's hand-written backward.
     verts, faces, K, size = _small_scene(generator)
     settings = RasterSettings(sigma=0.8)
     base = rasterize(verts, faces, K, size, settings)

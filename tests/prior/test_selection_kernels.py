@@ -46,9 +46,15 @@ def test_numba_selection_gives_the_torch_fragments_and_gradients(generator, dtyp
         )
         results[selection] = (_fields(fragments), torch.autograd.grad(loss, leaf)[0])
     (ours, our_grad), (theirs, their_grad) = results["numba"], results["torch"]
-    for name in ours:
-        assert torch.equal(ours[name], theirs[name]), name
-    assert torch.equal(our_grad, their_grad)
+    # The selection is the same to the bit; the recompute (``recompute_kernels``) evaluates the
+    # same formulas in compiled loops, so values agree to rounding and gradients, written out
+    # by hand there, to rounding of the float64 accumulation.
+    assert torch.equal(ours["face_index"], theirs["face_index"]) and torch.equal(ours["covered"], theirs["covered"])
+    tolerance = {"rtol": 1e-12, "atol": 1e-12} if dtype == torch.float64 else {"rtol": 1e-5, "atol": 1e-5}
+    for name in ("bary", "depth", "signed_distance"):
+        torch.testing.assert_close(ours[name], theirs[name], **tolerance, msg=name)
+    scale = float(their_grad.abs().max())
+    torch.testing.assert_close(our_grad / scale, their_grad / scale, **tolerance)
     assert (
         int(ours["covered"].sum()) > 100
         and int(torch.isfinite(ours["signed_distance"]).sum()) > int(ours["covered"].sum()) // 10
