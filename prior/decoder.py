@@ -103,6 +103,40 @@ class Decoded:
     textures: torch.Tensor
 
 
+# Which taps of a 5-tap kernel along one axis land on each input offset -1, 0, +1 for each of
+# the two output phases of a nearest 2x upsampling: _PHASE_TAPS[phase, offset, tap].
+_PHASE_TAPS = torch.tensor(
+    [
+        [[1, 1, 0, 0, 0], [0, 0, 1, 1, 0], [0, 0, 0, 0, 1]],
+        [[1, 0, 0, 0, 0], [0, 1, 1, 0, 0], [0, 0, 0, 1, 1]],
+    ],
+    dtype=torch.float32,
+)
+
+
+def upsampled_conv(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """``conv2d(upsample_nearest_2x(x), weight, bias, padding=2)`` for a 5 x 5 ``weight``
+    (C_out, C_in, 5, 5), computed without the upsampled map: each of the four output phases
+    (row and column parity) of a nearest-upsampled input sees a 3 x 3 window of ``x`` with
+    the 5 x 5 taps summed onto it, so one 3 x 3 convolution to 4 C_out channels and a pixel
+    shuffle give the same output (the same sums, in another order) with 36 instead of 100
+    multiply-adds per input pixel and channel pair. x: (B, C_in, H, W) -> (B, C_out, 2H, 2W).
+
+    Example:
+        >>> x, w, b = torch.rand(1, 2, 3, 4), torch.rand(3, 2, 5, 5), torch.rand(3)
+        >>> up = torch.nn.functional.interpolate(x, scale_factor=2, mode="nearest")
+        >>> torch.allclose(upsampled_conv(x, w, b), torch.nn.functional.conv2d(up, w, b, padding=2), atol=1e-5)
+        True
+    """
+    check_tensor(weight, "weight", ("C_out", "C_in", 5, 5), floating=True)
+    check_tensor(x, "x", ("B", weight.shape[1], "H", "W"), floating=True)
+    taps = _PHASE_TAPS.to(weight)
+    # (C_out, row phase, column phase, C_in, 3, 3), channels ordered as pixel_shuffle reads them.
+    phases = torch.einsum("apy,bqx,oiyx->oabipq", taps, taps, weight).reshape(-1, weight.shape[1], 3, 3)
+    out = torch.nn.functional.conv2d(x, phases, bias.repeat_interleave(4), padding=1)
+    return torch.nn.functional.pixel_shuffle(out, 2)
+
+
 def mirror_vertex_index(template: MeshTemplate) -> torch.Tensor:
     """(V,) int64: the template vertex at each vertex's mirror position (z negated)."""
     mirrored = grid_coordinates(template)
@@ -169,7 +203,16 @@ class Decoder(nn.Module):
         check_tensor(texture, "texture", ("B", self.config.latent_size), floating=True)
         batch, base, size = texture.shape[0], self.config.texture_base, self.config.texture_size
         x = self.texture_in(normalize(texture)).reshape(batch, self.config.texture_widths[0], base, 6 * base)
-        x = torch.sigmoid(self.texture_net(torch.relu(x)))  # (B, 3, T, 6T)
+        x = torch.relu(x)
+        upsample = False
+        for layer in self.texture_net:
+            if isinstance(layer, nn.Upsample):
+                upsample = True  # folded into the convolution that follows
+            elif upsample:
+                x, upsample = upsampled_conv(x, layer.weight, layer.bias), False
+            else:
+                x = layer(x)
+        x = torch.sigmoid(x)  # (B, 3, T, 6T)
         tiles = x.reshape(batch, 3, size, 6, size).permute(0, 3, 2, 4, 1)  # (B, 6, T(v), T(u), 3)
         if self.config.symmetric:
             # x and y tiles: v runs along z, so the mirror reverses rows; the z tiles swap.

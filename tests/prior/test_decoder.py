@@ -75,3 +75,20 @@ def test_gradcheck_float64(generator):
     t = torch.randn(2, 8, dtype=torch.float64, generator=generator, requires_grad=True)
     assert torch.autograd.gradcheck(lambda a: decoder.decode_shape(a), (z,))
     assert torch.autograd.gradcheck(lambda b: decoder.decode_texture(b), (t,))
+
+
+def test_upsampled_conv_is_upsample_then_conv():
+    # The slow reference: nearest 2x upsampling, then the 5 x 5 convolution (float64, any size).
+    from prior.decoder import upsampled_conv
+
+    generator = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 3, 5, 7, generator=generator, dtype=torch.float64)
+    weight = torch.randn(4, 3, 5, 5, generator=generator, dtype=torch.float64)
+    bias = torch.randn(4, generator=generator, dtype=torch.float64)
+    upsampled = torch.nn.functional.interpolate(x, scale_factor=2, mode="nearest")
+    expected = torch.nn.functional.conv2d(upsampled, weight, bias, padding=2)
+    assert torch.allclose(upsampled_conv(x, weight, bias), expected, atol=1e-12)
+    leaf = x.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda v: upsampled_conv(v, weight, bias), (leaf,))
+    with pytest.raises(ValueError, match=r"weight must be \(C_out, C_in, 5, 5\), got \(4, 3, 3, 3\)"):
+        upsampled_conv(x, weight[..., 1:4, 1:4], bias)
