@@ -36,8 +36,9 @@ Writes into OUT:
   manifest.json      what the results were made from (config, weights digest, inputs); a
                      rerun with other inputs stops and names the difference, unless --overwrite
   data/<id>.txt      KITTI labels with scores (eval-ready); empty when no usable detection;
-  frames/<id>.json   every fitted variable, the final losses, the confidence terms per car,
-                     and the dropped detections with their reasons;
+  frames/<id>.json   every fitted variable, the final losses, the confidence terms and the
+                     heading_margin per car (small: the car might face the other way; no IoU
+                     can tell), and the dropped detections with their reasons;
   errors.jsonl       one {"frame", "error"} line per frame that could not be fitted (all shards);
   summary.json       frames, cars, seconds per frame, failures (every frame under OUT);
   report.html        the run for a person: failures, pictures, every car in a sortable table, and
@@ -48,7 +49,8 @@ Writes into OUT:
                      scene (camera frame turned y-up); a rerun with --viz draws what is missing.
 
 Timing: a process first pays a one-time start-up (imports, the decoder's weights, the
-renderer's compiled kernels: compiled once after an install, then loaded from numba's cache),
+compiled kernels of the renderer and the hypothesis scorer: compiled once after an install,
+then loaded from numba's cache),
 before its first frame; summary.json and the last line report it (start_up_seconds) apart
 from the seconds a frame. benchmarks/RESULTS.md has both measured.
 

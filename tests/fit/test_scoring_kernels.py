@@ -56,27 +56,20 @@ def _reference(decoder, textures, verts, K, car_of, observed, foreground, depth,
     }
 
 
+def _kernel_args(decoder, textures, verts, K, car_of, observed, foreground, depth) -> list:
+    """``image_terms``' positional arguments for a ``_scene``."""
+    proj = torch.cat([perspective(verts, K), verts[..., 2:3]], dim=-1)
+    orientation = torch.sign(K[:, 0, 0] * K[:, 1, 1])
+    mesh = (decoder.faces, face_neighbours(decoder.faces), orientation, decoder.face_uvs, decoder.face_tiles)
+    return [proj, *mesh, textures, car_of, observed, foreground, depth]
+
+
 @pytest.mark.parametrize("sigma", [0.5, 1.5])
 def test_terms_match_render_mesh_and_the_losses(sigma):
     decoder, textures, verts, K, car_of, observed, foreground, depth = _scene()
     settings = RasterSettings(sigma=sigma)
     expected = _reference(decoder, textures, verts, K, car_of, observed, foreground, depth, settings)
-    proj = torch.cat([perspective(verts, K), verts[..., 2:3]], dim=-1)
-    orientation = torch.sign(K[:, 0, 0] * K[:, 1, 1])
-    got = image_terms(
-        proj,
-        decoder.faces,
-        face_neighbours(decoder.faces),
-        orientation,
-        decoder.face_uvs,
-        decoder.face_tiles,
-        textures,
-        car_of,
-        observed,
-        foreground,
-        depth,
-        sigma=sigma,
-    )
+    got = image_terms(*_kernel_args(decoder, textures, verts, K, car_of, observed, foreground, depth), sigma=sigma)
     for name in ("pixel", "mask", "depth"):
         assert got[name].shape == (8,) and got[name].dtype == torch.float32
         torch.testing.assert_close(got[name], expected[name], rtol=1e-5, atol=1e-6, msg=name)
@@ -106,25 +99,11 @@ def test_a_mesh_behind_the_near_plane_draws_nothing():
 
 
 def test_mismatched_inputs_raise_instead_of_reading_out_of_bounds():
-    decoder, textures, verts, K, car_of, observed, foreground, depth = _scene()
-    proj = torch.cat([perspective(verts, K), verts[..., 2:3]], dim=-1)
-    args = [
-        proj,
-        decoder.faces,
-        face_neighbours(decoder.faces),
-        torch.sign(K[:, 0, 0] * K[:, 1, 1]),
-        decoder.face_uvs,
-        decoder.face_tiles,
-        textures,
-        car_of,
-        observed,
-        foreground,
-        depth,
-    ]
+    args = _kernel_args(*_scene())
     coarse = cube_template(3, 8)
     with pytest.raises(ValueError, match=r"neighbour must be \(F, 3\) with F=192, got \(48, 3\)"):
         image_terms(*args[:2], face_neighbours(coarse.faces), *args[3:])
     with pytest.raises(ValueError, match=r"car_of must be in \[0, 3\], got values in \[1, 4\]"):
-        image_terms(*args[:7], car_of + 1, *args[8:])
+        image_terms(*args[:7], args[7] + 1, *args[8:])
     with pytest.raises(ValueError, match=r"foreground must be \(N, H, W\) with H=24, got \(4, 23, 32\)"):
-        image_terms(*args[:9], foreground[:, 1:], depth)
+        image_terms(*args[:9], args[9][:, 1:], args[10])
