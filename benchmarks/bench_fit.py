@@ -209,6 +209,45 @@ def throughput(training: Path, frames: int, workers: list[int], folder: Path, we
     )
 
 
+def baselines(inputs, decoder, config, device, cars, batched, io_seconds, reference_times) -> None:
+    """The same frame fitted the other ways (see the module docstring), each against ``batched``."""
+    # The hypotheses scored with every grid line of the decoder's mesh: the subgrid's share.
+    start = time.perf_counter()
+    full = replace(config, hypothesis_mesh_step=1)
+    FrameFitter(inputs, decoder, full, device, only=list(range(cars))).run()
+    full_mesh = time.perf_counter() - start
+    print(f"{'hypotheses on the full mesh':28s}{full_mesh + io_seconds:10.2f}  ({full_mesh / batched:.2f}x the time)")
+    agreement = MeshAgreement(inputs, decoder, config, device, only=list(range(cars)))
+    agreement.run()
+    print(
+        f"  the scoring mesh picks the full mesh's hypothesis in "
+        f"{100 * agreement.agree / max(agreement.total, 1):.1f} % "
+        f"of {agreement.total} (car, step) choices"
+    )
+    reference_scoring = statistics.median(reference_times)
+    print(
+        f"{'scored through render_mesh':28s}{reference_scoring + io_seconds:10.2f}  "
+        f"({reference_scoring / batched:.2f}x the time, medians of {len(reference_times)} in turn)"
+    )
+    # The same fit with the vectorised PyTorch selection step (CUDA's path) instead of
+    # the compiled CPU kernels: the kernels' share of the speed.
+    fitter = FrameFitter(inputs, decoder, config, device, only=list(range(cars)))
+    fitter.settings = replace(fitter.settings, selection="torch")
+    start = time.perf_counter()
+    fitter.run()
+    torch_selection = time.perf_counter() - start
+    print(
+        f"{'batched, PyTorch selection':28s}{torch_selection + io_seconds:10.2f}  "
+        f"({torch_selection / batched:.2f}x the time)"
+    )
+    start = time.perf_counter()
+    for car in range(cars):
+        OneHypothesisPerCall(inputs, decoder, config, device, only=[car]).run()
+    sequential = time.perf_counter() - start
+    print(f"{'one car, one hypothesis a call':28s}{sequential + io_seconds:10.2f}")
+    print(f"speed-up {sequential / batched:.1f}x")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--weights", type=Path, help="decoder weights (default: bundled)")
@@ -216,7 +255,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--skip-baseline", action="store_true")
     parser.add_argument(
-        "--repeats", type=int, default=3, help="runs of the frame, each beside one scored through render_mesh (default 3)"
+        "--repeats",
+        type=int,
+        default=3,
+        help="runs of the frame, each beside one scored through render_mesh (default 3)",
     )
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     parser.add_argument("--frames", type=int, default=0, help="also time this many frames through fit-kitti processes")
@@ -276,44 +318,7 @@ def main() -> None:
         print(f"peak RSS {peak_gb:.2f} GB")
         print(f"{'process start-up (once)':28s}{start_up:10.2f}  (not in the frame's time: lazy imports, kernel cache)")
         if not args.skip_baseline:
-            # The hypotheses scored with every grid line of the decoder's mesh: the subgrid's share.
-            start = time.perf_counter()
-            full = replace(config, hypothesis_mesh_step=1)
-            FrameFitter(inputs, decoder, full, args.device, only=list(range(cars))).run()
-            full_mesh = time.perf_counter() - start
-            print(
-                f"{'hypotheses on the full mesh':28s}{full_mesh + io_seconds:10.2f}  "
-                f"({full_mesh / batched:.2f}x the time)"
-            )
-            agreement = MeshAgreement(inputs, decoder, config, args.device, only=list(range(cars)))
-            agreement.run()
-            print(
-                f"  the scoring mesh picks the full mesh's hypothesis in "
-                f"{100 * agreement.agree / max(agreement.total, 1):.1f} % "
-                f"of {agreement.total} (car, step) choices"
-            )
-            reference_scoring = statistics.median(reference_times)
-            print(
-                f"{'scored through render_mesh':28s}{reference_scoring + io_seconds:10.2f}  "
-                f"({reference_scoring / batched:.2f}x the time, medians of {args.repeats} in turn)"
-            )
-            # The same fit with the vectorised PyTorch selection step (CUDA's path) instead of
-            # the compiled CPU kernels: the kernels' share of the speed.
-            fitter = FrameFitter(inputs, decoder, config, args.device, only=list(range(cars)))
-            fitter.settings = replace(fitter.settings, selection="torch")
-            start = time.perf_counter()
-            fitter.run()
-            torch_selection = time.perf_counter() - start
-            print(
-                f"{'batched, PyTorch selection':28s}{torch_selection + io_seconds:10.2f}  "
-                f"({torch_selection / batched:.2f}x the time)"
-            )
-            start = time.perf_counter()
-            for car in range(cars):
-                OneHypothesisPerCall(inputs, decoder, config, args.device, only=[car]).run()
-            sequential = time.perf_counter() - start
-            print(f"{'one car, one hypothesis a call':28s}{sequential + io_seconds:10.2f}")
-            print(f"speed-up {sequential / batched:.1f}x")
+            baselines(inputs, decoder, config, args.device, cars, batched, io_seconds, reference_times)
         if args.frames:
             throughput(training, args.frames, args.workers, folder, args.weights)
     finally:

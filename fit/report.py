@@ -290,16 +290,27 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         result = evaluate(truth, {f: labels[f] for f in ids}, ids, classes=["Car"], ious=[0.7, 0.5])
         parts.append(_kitti_section(result, folder, out))
         margins = {f: heading_margins(records[f]) for f in ids if f in records}
-        matches = collect_matches(truth, labels, ids, 0.5, max_depth=40.0, margins=margins)
-        parts.append(_quality_section(quality_table(matches)))
+        parts.append(_quality_section(quality_table(collect_matches(truth, labels, ids, 0.5, 40.0, margins))))
         for f in ids:
             missed, spurious, flips, by_fit = _frame_matches(truth[f], labels[f])
             scores[f] = missed + spurious + flips
             fit_matches[f] = by_fit
     order = sorted(frame_ids, key=lambda f: (-scores.get(f, 0), f))
 
-    head = ["frame", "car", "score 3D", "score 2D", "h", "w", "l", "z (m)", "yaw (deg)", "hypothesis", "heading margin"]
-    head += LOSSES
+    head = [
+        "frame",
+        "car",
+        "score 3D",
+        "score 2D",
+        "h",
+        "w",
+        "l",
+        "z (m)",
+        "yaw (deg)",
+        "hypothesis",
+        "heading margin",
+        *LOSSES,
+    ]
     if truth:
         head += ["BEV IoU", "yaw error (deg)"]
     all_rows, all_classes = [], []

@@ -176,7 +176,14 @@ def heading_margins(record: dict) -> np.ndarray:
     label order: inf where no hypothesis turned the car round, NaN where the record has none."""
     cars = [car for car in record["cars"] if car.get("finite", True)]
     return np.array(
-        [np.nan if "heading_margin" not in car else np.inf if car["heading_margin"] is None else car["heading_margin"] for car in cars],
+        [
+            np.nan
+            if "heading_margin" not in car
+            else np.inf
+            if car["heading_margin"] is None
+            else car["heading_margin"]
+            for car in cars
+        ],
         dtype=np.float64,
     )
 

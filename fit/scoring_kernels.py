@@ -117,6 +117,38 @@ def _texel(textures, car, tile, uu, vv, out):
 
 
 @numba.njit(cache=True, nogil=True)
+def _edge_point(u, v, z, flat, slot, col, row, covered, bary):
+    """The signed distance (pixels, positive where ``covered``) from pixel (col, row) to the
+    edge of face ``flat`` from corner ``slot`` to the next; for an uncovered pixel ``bary`` (3,)
+    becomes the perspective-correct barycentrics of the edge's nearest point."""
+    zero, one = np.float32(0.0), np.float32(1.0)
+    nxt = (slot + 1) % 3
+    su, sv, sz = u[slot, flat], v[slot, flat], z[slot, flat]
+    du, dv = u[nxt, flat] - su, v[nxt, flat] - sv
+    from_u, from_v = np.float32(col) - su, np.float32(row) - sv
+    t = (from_u * du + from_v * dv) / max(du * du + dv * dv, np.float32(1e-20))
+    t = min(max(t, zero), one)
+    off_u, off_v = from_u - t * du, from_v - t * dv
+    distance = np.sqrt(off_u * off_u + off_v * off_v + np.float32(1e-12))
+    if covered:
+        return distance
+    w_end = t / z[nxt, flat]
+    s = w_end / ((one - t) / sz + w_end)
+    bary[0], bary[1], bary[2] = zero, zero, zero
+    bary[slot] = one - s
+    bary[nxt] = s
+    return -distance
+
+
+@numba.njit(cache=True, nogil=True)
+def _surface_colour(face_uvs, face_tiles, textures, car, face, bary, colour):
+    """``colour`` (3,) = the texture at the surface point ``bary`` of ``face``."""
+    uu = (face_uvs[face, 0, 0] * bary[0] + face_uvs[face, 1, 0] * bary[1]) + face_uvs[face, 2, 0] * bary[2]
+    vv = (face_uvs[face, 0, 1] * bary[0] + face_uvs[face, 1, 1] * bary[1]) + face_uvs[face, 2, 1] * bary[2]
+    _texel(textures, car, face_tiles[face], uu, vv, colour)
+
+
+@numba.njit(cache=True, nogil=True)
 def _image_terms(
     proj,
     faces,
@@ -183,31 +215,17 @@ def _image_terms(
                     face = ids[row] - image * num_faces
                 if edges[pixel] != _NO_KEY:
                     item = edges[pixel] & _LOW_BITS
-                    flat, slot = edge_face[item], edge_slot[item]
-                    nxt = (slot + 1) % 3
-                    su, sv, sz = u[slot, flat], v[slot, flat], z[slot, flat]
-                    du, dv = u[nxt, flat] - su, v[nxt, flat] - sv
-                    from_u, from_v = np.float32(col) - su, np.float32(pixel_row) - sv
-                    t = (from_u * du + from_v * dv) / max(du * du + dv * dv, np.float32(1e-20))
-                    t = min(max(t, zero), one)
-                    off_u, off_v = from_u - t * du, from_v - t * dv
-                    distance = np.sqrt(off_u * off_u + off_v * off_v + np.float32(1e-12))
-                    signed = distance if covered[pixel] else -distance
+                    signed = _edge_point(
+                        u, v, z, edge_face[item], edge_slot[item], col, pixel_row, covered[pixel], bary
+                    )
                     if not covered[pixel]:
-                        w_end = t / z[nxt, flat]
-                        s = w_end / ((one - t) / sz + w_end)
-                        bary[0], bary[1], bary[2] = zero, zero, zero
-                        bary[slot] = one - s
-                        bary[nxt] = s
-                        face = flat - image * num_faces
+                        face = edge_face[item] - image * num_faces
                 alpha = one if signed == np.inf else one / (one + np.exp(-(signed / sigma)))
                 intersection += alpha * fg
                 union += alpha + fg - alpha * fg
                 colour[0], colour[1], colour[2] = zero, zero, zero
                 if face >= 0 and alpha > 0:
-                    uu = (face_uvs[face, 0, 0] * bary[0] + face_uvs[face, 1, 0] * bary[1]) + face_uvs[face, 2, 0] * bary[2]
-                    vv = (face_uvs[face, 0, 1] * bary[0] + face_uvs[face, 1, 1] * bary[1]) + face_uvs[face, 2, 1] * bary[2]
-                    _texel(textures, car, face_tiles[face], uu, vv, colour)
+                    _surface_colour(face_uvs, face_tiles, textures, car, face, bary, colour)
                 for c in range(3):
                     seen = observed_rgb[car, pixel_row, col, c]
                     colour_sum += abs((colour[c] * alpha + (one - alpha) * seen) - seen)
@@ -270,7 +288,9 @@ def image_terms(
         (car_of, "car_of", 0, sizes["N"]),
     ):
         if value.numel() and (int(value.min()) < low or int(value.max()) >= high):
-            raise ValueError(f"{name} must be in [{low}, {high - 1}], got values in [{int(value.min())}, {int(value.max())}]")
+            raise ValueError(
+                f"{name} must be in [{low}, {high - 1}], got values in [{int(value.min())}, {int(value.max())}]"
+            )
     radius = sigma * math.log(99.0) if radius is None else radius
     height, width = sizes["H"], sizes["W"]
 

@@ -382,6 +382,29 @@ def _check_inputs(verts, faces, K, image_size, settings: RasterSettings) -> tupl
     return sizes, height, width
 
 
+def _compiled_fragments(proj_t, global_faces, candidates, selection, num_faces, batch, height, width, settings):
+    """``Fragments`` of a selection from ``recompute_kernels`` (the CPU path)."""
+    face_local, bary, depth, signed_distance = recompute_kernels.recompute(
+        proj_t,
+        global_faces,
+        candidates.face_ids,
+        candidates.box,
+        selection,
+        num_faces,
+        height,
+        width,
+        settings.background_depth,
+    )
+    shape = (batch, height, width)
+    return Fragments(
+        face_index=face_local.reshape(shape),
+        bary=bary.t().reshape(*shape, 3),
+        depth=depth.reshape(shape),
+        covered=selection.covered_image.reshape(shape),
+        signed_distance=signed_distance.reshape(shape),
+    )
+
+
 def rasterize(
     verts: torch.Tensor,
     faces: torch.Tensor,
@@ -418,24 +441,14 @@ def rasterize(
     # One table a face, computed once however many pixels the face covers: the coverage test
     # uses it detached, the covered pixels' barycentrics and depth are two multiply-adds on it.
     kernels = _use_kernels(settings, verts.device)
-    if kernels:  # the compiled recompute evaluates the planes itself, with its own backward
-        with torch.no_grad():
-            weights = _weight_planes(proj_t, global_faces, candidates)
-    else:
+    # The compiled recompute evaluates the planes itself, with its own backward: there the
+    # selection's copy needs no graph.
+    with torch.set_grad_enabled(torch.is_grad_enabled() and not kernels):
         weights = _weight_planes(proj_t, global_faces, candidates)  # (3, 3 corners, Nf)
     selection = _select(candidates, weights.detach(), faces, batch, height, width, settings)
-    shape = (batch, height, width)
     if kernels:
-        face_local, bary, depth, signed_distance = recompute_kernels.recompute(
-            proj_t, global_faces, candidates.face_ids, candidates.box, selection, num_faces, height, width,
-            settings.background_depth,
-        )
-        return Fragments(
-            face_index=face_local.reshape(shape),
-            bary=bary.t().reshape(*shape, 3),
-            depth=depth.reshape(shape),
-            covered=selection.covered_image.reshape(shape),
-            signed_distance=signed_distance.reshape(shape),
+        return _compiled_fragments(
+            proj_t, global_faces, candidates, selection, num_faces, batch, height, width, settings
         )
 
     device, dtype = verts.device, verts.dtype
@@ -503,6 +516,7 @@ def rasterize(
     covered = selection.covered_image
     signed_distance = torch.where(covered, math.inf, -math.inf).to(dtype)
     signed_distance.scatter_(0, selection.edge_pixel, signed)
+    shape = (batch, height, width)
     return Fragments(
         face_index=face_local.reshape(shape),
         bary=bary.t().reshape(*shape, 3),

@@ -144,6 +144,30 @@ def _backward(
 ):
     """The chain rule of ``_forward`` (module docstring), accumulated in float64."""
     grad = np.zeros(proj_t.shape, np.float64)
+    _covered_backward(
+        proj_t, global_faces, face_ids, box, covered_pixel, covered_row, height, width, grad_bary, grad_depth, grad
+    )
+    _edge_backward(
+        proj_t,
+        global_faces,
+        edge_pixel,
+        edge_face,
+        edge_slot,
+        edge_covered,
+        height,
+        width,
+        grad_bary,
+        grad_signed,
+        grad,
+    )
+    return grad
+
+
+@numba.njit(cache=True, nogil=True)
+def _covered_backward(
+    proj_t, global_faces, face_ids, box, covered_pixel, covered_row, height, width, grad_bary, grad_depth, grad
+):
+    """Covered pixels' barycentrics and depth, back to ``grad`` (3, B*V) of their faces' corners."""
     vertex = np.empty(3, np.int64)
     U = np.empty(3, np.float64)
     V = np.empty(3, np.float64)
@@ -198,6 +222,13 @@ def _backward(
             grad[1, vertex[prv]] += g_area * du[nxt]
             grad[1, vertex[nxt]] -= g_area * du[prv]
             grad[0, vertex[prv]] -= g_area * dv[nxt]
+
+
+@numba.njit(cache=True, nogil=True)
+def _edge_backward(
+    proj_t, global_faces, edge_pixel, edge_face, edge_slot, edge_covered, height, width, grad_bary, grad_signed, grad
+):
+    """Edge pixels' signed distances (and uncovered ones' barycentrics), back to ``grad``."""
     for i in range(edge_pixel.shape[0]):
         pixel, flat, slot = edge_pixel[i], edge_face[i], edge_slot[i]
         nxt = (slot + 1) % 3
@@ -244,7 +275,6 @@ def _backward(
         grad[1, end] += g_dv
         grad[2, start] += g_sz
         grad[2, end] += g_ez
-    return grad
 
 
 class _Recompute(torch.autograd.Function):
@@ -292,7 +322,9 @@ class _Recompute(torch.autograd.Function):
         return torch.from_numpy(grad.astype(values.dtype)), None, None, None, None, None, None, None, None
 
 
-def recompute(proj_t, global_faces, face_ids, box, selection, num_faces: int, height: int, width: int, background_depth):
+def recompute(
+    proj_t, global_faces, face_ids, box, selection, num_faces: int, height: int, width: int, background_depth
+):
     """(face index (B*H*W,) int64 local to each mesh, -1 for none; and, differentiable, bary
     (3, B*H*W), depth (B*H*W,), signed distance (B*H*W,)) of a selection, in the dtype of
     ``proj_t`` (3, B*V) (u, v, z rows; CPU); ``global_faces`` (3, B*F), ``face_ids`` (Nf,),

@@ -301,7 +301,9 @@ def test_compiled_scoring_gives_the_render_mesh_fit_and_a_heading_margin(decoder
     reference = RenderMeshScoring(inputs, decoder, config)
     assert compiled.compiled_scoring and not reference.compiled_scoring
     a, b = compiled.run(), reference.run()
-    assert np.array_equal(a.labels.location, b.labels.location) and np.array_equal(a.labels.rotation_y, b.labels.rotation_y)
+    assert np.array_equal(a.labels.location, b.labels.location) and np.array_equal(
+        a.labels.rotation_y, b.labels.rotation_y
+    )
     margins = [car["heading_margin"] for car in a.cars]
     # The scores agree to float32 rounding (float64 sums against torch's float32 reductions).
     assert margins == pytest.approx([car["heading_margin"] for car in b.cars], rel=1e-4, abs=1e-6)

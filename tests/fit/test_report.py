@@ -116,6 +116,8 @@ def test_report_holds_the_kitti_table_flips_and_per_car_rows(run):
         "report_files/pr_car_0.70.png",
         "viz/000001_bev.png",
         'id="cars"',
+        "heading margin",  # the car table's column
+        "By the fit's heading margin",  # flips by margin, with ground truth
     ):
         assert expected in text, expected
     assert (

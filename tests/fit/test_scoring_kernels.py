@@ -25,7 +25,9 @@ def _scene(rows=8, size=(24, 32), seed=0):
     c, s = torch.cos(angle), torch.sin(angle)
     zero, one = torch.zeros(rows), torch.ones(rows)
     rotation = torch.stack([c, zero, s, zero, one, zero, -s, zero, c], 1).reshape(rows, 3, 3)
-    offset = torch.stack([torch.rand(rows, generator=generator) - 0.5, zero, 3 + 3 * torch.rand(rows, generator=generator)], 1)
+    offset = torch.stack(
+        [torch.rand(rows, generator=generator) - 0.5, zero, 3 + 3 * torch.rand(rows, generator=generator)], 1
+    )
     verts = decoded.verts[car_of] * 2.0 @ rotation.transpose(1, 2) + offset[:, None]
     height, width = size
     K = torch.tensor([[30.0, 0, width / 2 - 0.5], [0, 30.0, height / 2 - 0.5], [0, 0, 1]]).repeat(rows, 1, 1)
