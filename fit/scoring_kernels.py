@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from prior.render.checks import check_tensor
+from prior.render.recompute_kernels import edge_point, planes, surface_point
 from prior.render.selection_kernels import coverage_keys, edge_keys
 
 _LOW_BITS = (1 << 32) - 1
@@ -34,7 +35,7 @@ _NO_KEY = np.iinfo(np.int64).max
 @numba.njit(cache=True, nogil=True)
 def _candidates(proj, faces, orientation, height, width, near):
     """proj (R, V, 3) float32 u, v, z; faces (F, 3); orientation (R,) float32. The renderer's
-    ``_candidates`` and ``_weight_planes`` (float32, the same formulas): corner u, v, z
+    ``_candidates`` (float32, the same formulas) and ``recompute_kernels.planes``: corner u, v, z
     (3, R*F), front and facing (R*F,), and for the faces whose box holds pixel centres their
     flat ids, boxes (4, Nf), planes (3, 3, Nf) and tolerances (3, Nf)."""
     rows, num_faces = proj.shape[0], faces.shape[0]
@@ -69,32 +70,19 @@ def _candidates(proj, faces, orientation, height, width, near):
             ids[count] = flat
             boxes[0, count], boxes[1, count], boxes[2, count], boxes[3, count] = col0, col1, row0, row1
             count += 1
-    weights = np.empty((3, 3, count), np.float32)
+    boxes = boxes[:, :count].copy()
+    corners = np.empty((3, 3, count), np.float32)
     tolerance = np.empty((3, count), np.float32)
     image_of = np.empty(count, np.int64)
-    tiny, one, millionth = np.float32(1e-12), np.float32(1.0), np.float32(1e-6)
-    du = np.empty(3, np.float32)
-    dv = np.empty(3, np.float32)
-    coef = np.empty(3, np.float32)
+    one, millionth = np.float32(1.0), np.float32(1e-6)
     for row in range(count):
         flat = ids[row]
         image_of[row] = flat // num_faces
         for k in range(3):
-            du[k] = u[k, flat] - boxes[0, row]
-            dv[k] = v[k, flat] - boxes[2, row]
-        for k in range(3):
-            nxt, prv = (k + 1) % 3, (k + 2) % 3
-            coef[k] = du[nxt] * dv[prv] - dv[nxt] * du[prv]
-        twice_area = coef[0] + coef[1] + coef[2]
-        degenerate = abs(twice_area) <= tiny
-        for k in range(3):
-            nxt, prv = (k + 1) % 3, (k + 2) % 3
-            scale = np.float32(0.0) if degenerate else one / (z[k, flat] * twice_area)
-            weights[0, k, row] = np.float32(-1.0) if degenerate else coef[k] * scale
-            weights[1, k, row] = (dv[nxt] - dv[prv]) * scale
-            weights[2, k, row] = (du[prv] - du[nxt]) * scale
+            corners[0, k, row], corners[1, k, row], corners[2, k, row] = u[k, flat], v[k, flat], z[k, flat]
             tolerance[k, row] = (one / z[k, flat]) * millionth
-    return u, v, z, front, facing, ids[:count], boxes[:, :count].copy(), weights, tolerance, image_of
+    weights = planes(corners, boxes)
+    return u, v, z, front, facing, ids[:count], boxes, weights, tolerance, image_of
 
 
 @numba.njit(cache=True, nogil=True)
@@ -114,30 +102,6 @@ def _texel(textures, car, tile, uu, vv, out):
         top = textures[car, tile, y0, x0, c] * (1 - fx) + textures[car, tile, y0, x1, c] * fx
         bottom = textures[car, tile, y1, x0, c] * (1 - fx) + textures[car, tile, y1, x1, c] * fx
         out[c] = top * (1 - fy) + bottom * fy
-
-
-@numba.njit(cache=True, nogil=True)
-def _edge_point(u, v, z, flat, slot, col, row, covered, bary):
-    """The signed distance (pixels, positive where ``covered``) from pixel (col, row) to the
-    edge of face ``flat`` from corner ``slot`` to the next; for an uncovered pixel ``bary`` (3,)
-    becomes the perspective-correct barycentrics of the edge's nearest point."""
-    zero, one = np.float32(0.0), np.float32(1.0)
-    nxt = (slot + 1) % 3
-    su, sv, sz = u[slot, flat], v[slot, flat], z[slot, flat]
-    du, dv = u[nxt, flat] - su, v[nxt, flat] - sv
-    from_u, from_v = np.float32(col) - su, np.float32(row) - sv
-    t = (from_u * du + from_v * dv) / max(du * du + dv * dv, np.float32(1e-20))
-    t = min(max(t, zero), one)
-    off_u, off_v = from_u - t * du, from_v - t * dv
-    distance = np.sqrt(off_u * off_u + off_v * off_v + np.float32(1e-12))
-    if covered:
-        return distance
-    w_end = t / z[nxt, flat]
-    s = w_end / ((one - t) / sz + w_end)
-    bary[0], bary[1], bary[2] = zero, zero, zero
-    bary[slot] = one - s
-    bary[nxt] = s
-    return -distance
 
 
 @numba.njit(cache=True, nogil=True)
@@ -207,19 +171,27 @@ def _image_terms(
                     row = keys[pixel] & _LOW_BITS
                     x = np.float32(col) - boxes[0, row]
                     y = np.float32(pixel_row) - boxes[2, row]
-                    for k in range(3):
-                        bary[k] = (weights[0, k, row] + weights[1, k, row] * x) + weights[2, k, row] * y
-                    depth = one / ((bary[0] + bary[1]) + bary[2])
-                    for k in range(3):
-                        bary[k] = bary[k] * depth
+                    depth = surface_point(weights, row, x, y, bary)
                     face = ids[row] - image * num_faces
                 if edges[pixel] != _NO_KEY:
                     item = edges[pixel] & _LOW_BITS
-                    signed = _edge_point(
-                        u, v, z, edge_face[item], edge_slot[item], col, pixel_row, covered[pixel], bary
+                    flat, slot = edge_face[item], edge_slot[item]
+                    nxt = (slot + 1) % 3
+                    signed = edge_point(
+                        u[slot, flat],
+                        v[slot, flat],
+                        z[slot, flat],
+                        u[nxt, flat],
+                        v[nxt, flat],
+                        z[nxt, flat],
+                        np.float32(col),
+                        np.float32(pixel_row),
+                        covered[pixel],
+                        slot,
+                        bary,
                     )
                     if not covered[pixel]:
-                        face = edge_face[item] - image * num_faces
+                        face = flat - image * num_faces
                 alpha = one if signed == np.inf else one / (one + np.exp(-(signed / sigma)))
                 intersection += alpha * fg
                 union += alpha + fg - alpha * fg

@@ -30,24 +30,21 @@ import torch
 
 
 @numba.njit(cache=True, nogil=True)
-def _planes(proj_t, global_faces, face_ids, box):
-    """(3 c / a / b, 3 corners, Nf) weight planes of the candidate faces relative to their box
-    corners, in ``proj_t``'s dtype (``rasterize._weight_planes``, the same arithmetic)."""
-    dtype = proj_t.dtype.type
-    count = face_ids.shape[0]
-    weights = np.empty((3, 3, count), proj_t.dtype)
-    du = np.empty(3, proj_t.dtype)
-    dv = np.empty(3, proj_t.dtype)
-    z = np.empty(3, proj_t.dtype)
-    coef = np.empty(3, proj_t.dtype)
+def planes(corners, box):
+    """(3 c / a / b, 3 corners, Nf) weight planes of faces relative to their box corners, in
+    ``corners``' dtype (``rasterize._weight_planes``, the same arithmetic). corners: (3 u / v /
+    z, 3 corners, Nf); box: (4, Nf) float32 first / last column, first / last row."""
+    dtype = corners.dtype.type
+    count = corners.shape[2]
+    weights = np.empty((3, 3, count), corners.dtype)
+    du = np.empty(3, corners.dtype)
+    dv = np.empty(3, corners.dtype)
+    coef = np.empty(3, corners.dtype)
     for row in range(count):
-        flat = face_ids[row]
         origin_u, origin_v = dtype(box[0, row]), dtype(box[2, row])
         for k in range(3):
-            vertex = global_faces[k, flat]
-            du[k] = proj_t[0, vertex] - origin_u
-            dv[k] = proj_t[1, vertex] - origin_v
-            z[k] = proj_t[2, vertex]
+            du[k] = corners[0, k, row] - origin_u
+            dv[k] = corners[1, k, row] - origin_v
         for k in range(3):
             nxt, prv = (k + 1) % 3, (k + 2) % 3
             coef[k] = du[nxt] * dv[prv] - dv[nxt] * du[prv]
@@ -55,11 +52,47 @@ def _planes(proj_t, global_faces, face_ids, box):
         degenerate = abs(twice_area) <= 1e-12
         for k in range(3):
             nxt, prv = (k + 1) % 3, (k + 2) % 3
-            scale = dtype(0.0) if degenerate else dtype(1.0) / (z[k] * twice_area)
+            scale = dtype(0.0) if degenerate else dtype(1.0) / (corners[2, k, row] * twice_area)
             weights[0, k, row] = dtype(-1.0) if degenerate else coef[k] * scale
             weights[1, k, row] = (dv[nxt] - dv[prv]) * scale
             weights[2, k, row] = (du[prv] - du[nxt]) * scale
     return weights
+
+
+@numba.njit(cache=True, nogil=True)
+def surface_point(weights, row, x, y, bary):
+    """A covered pixel at (x, y) from its face's box corner: ``bary`` (3,) = its barycentrics in
+    face ``row`` of ``weights`` (``planes``); returns its depth."""
+    for k in range(3):
+        bary[k] = (weights[0, k, row] + weights[1, k, row] * x) + weights[2, k, row] * y
+    depth = bary.dtype.type(1.0) / ((bary[0] + bary[1]) + bary[2])
+    for k in range(3):
+        bary[k] = bary[k] * depth
+    return depth
+
+
+@numba.njit(cache=True, nogil=True)
+def edge_point(su, sv, sz, eu, ev, ez, px, py, covered, slot, bary):
+    """The signed distance (pixels, positive where ``covered``) from the pixel centre (px, py)
+    to the edge from corner ``slot`` (su, sv, sz: pixel position and depth) to the next (eu, ev,
+    ez); for an uncovered pixel ``bary`` (3,) becomes the perspective-correct barycentrics of
+    the edge's nearest point (``covered``: left as it is)."""
+    dtype = bary.dtype.type
+    zero, one = dtype(0.0), dtype(1.0)
+    du, dv = eu - su, ev - sv
+    from_u, from_v = px - su, py - sv
+    t = (from_u * du + from_v * dv) / max(du * du + dv * dv, dtype(1e-20))
+    t = min(max(t, zero), one)
+    off_u, off_v = from_u - t * du, from_v - t * dv
+    distance = np.sqrt(off_u * off_u + off_v * off_v + dtype(1e-12))
+    if covered:
+        return distance
+    w_end = t / ez
+    s = w_end / ((one - t) / sz + w_end)
+    bary[0], bary[1], bary[2] = zero, zero, zero
+    bary[slot] = one - s
+    bary[(slot + 1) % 3] = s
+    return -distance
 
 
 @numba.njit(cache=True, nogil=True)
@@ -88,38 +121,38 @@ def _forward(
     signed = np.empty(num_pixels, proj_t.dtype)
     for pixel in range(num_pixels):
         signed[pixel] = np.inf if covered_image[pixel] else -np.inf
-    weights = _planes(proj_t, global_faces, face_ids, box)
+    corners = np.empty((3, 3, face_ids.shape[0]), proj_t.dtype)
+    for row in range(face_ids.shape[0]):
+        for k in range(3):
+            for c in range(3):
+                corners[c, k, row] = proj_t[c, global_faces[k, face_ids[row]]]
+    weights = planes(corners, box)
+    point = np.empty(3, proj_t.dtype)
     for i in range(covered_pixel.shape[0]):
         pixel, row = covered_pixel[i], covered_row[i]
         x = dtype(pixel % width) - dtype(box[0, row])
         y = dtype((pixel // width) % height) - dtype(box[2, row])
-        w0 = (weights[0, 0, row] + weights[1, 0, row] * x) + weights[2, 0, row] * y
-        w1 = (weights[0, 1, row] + weights[1, 1, row] * x) + weights[2, 1, row] * y
-        w2 = (weights[0, 2, row] + weights[1, 2, row] * x) + weights[2, 2, row] * y
-        d = dtype(1.0) / ((w0 + w1) + w2)
-        depth[pixel] = d
+        depth[pixel] = surface_point(weights, row, x, y, point)
         face_index[pixel] = face_ids[row] % num_faces
-        bary[0, pixel], bary[1, pixel], bary[2, pixel] = w0 * d, w1 * d, w2 * d
+        bary[0, pixel], bary[1, pixel], bary[2, pixel] = point[0], point[1], point[2]
     for i in range(edge_pixel.shape[0]):
         pixel, flat, slot = edge_pixel[i], edge_face[i], edge_slot[i]
-        nxt = (slot + 1) % 3
-        start, end = global_faces[slot, flat], global_faces[nxt, flat]
-        su, sv, sz = proj_t[0, start], proj_t[1, start], proj_t[2, start]
-        eu, ev, ez = proj_t[0, end], proj_t[1, end], proj_t[2, end]
-        du, dv = eu - su, ev - sv
-        from_u = dtype(pixel % width) - su
-        from_v = dtype((pixel // width) % height) - sv
-        t = (from_u * du + from_v * dv) / max(du * du + dv * dv, dtype(1e-20))
-        t = min(max(t, dtype(0.0)), dtype(1.0))
-        off_u, off_v = from_u - t * du, from_v - t * dv
-        distance = np.sqrt(off_u * off_u + off_v * off_v + dtype(1e-12))
-        signed[pixel] = distance if edge_covered[i] else -distance
+        start, end = global_faces[slot, flat], global_faces[(slot + 1) % 3, flat]
+        signed[pixel] = edge_point(
+            proj_t[0, start],
+            proj_t[1, start],
+            proj_t[2, start],
+            proj_t[0, end],
+            proj_t[1, end],
+            proj_t[2, end],
+            dtype(pixel % width),
+            dtype((pixel // width) % height),
+            edge_covered[i],
+            slot,
+            point,
+        )
         if not edge_covered[i]:
-            w_end = t / ez
-            s = w_end / ((dtype(1.0) - t) / sz + w_end)
-            bary[0, pixel], bary[1, pixel], bary[2, pixel] = dtype(0.0), dtype(0.0), dtype(0.0)
-            bary[slot, pixel] = dtype(1.0) - s
-            bary[nxt, pixel] = s
+            bary[0, pixel], bary[1, pixel], bary[2, pixel] = point[0], point[1], point[2]
             face_index[pixel] = flat % num_faces
     return face_index, bary, depth, signed
 
