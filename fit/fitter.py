@@ -387,6 +387,11 @@ class FrameFitter:
             decoded = self.decoder(self.variables.shape, self.variables.texture)
             return normalise_extent(decoded.verts), decoded.textures
 
+    def _image_boxes(self, verts: torch.Tensor) -> torch.Tensor:
+        """(B, 4) x1 y1 x2 y2 image pixels of the projected meshes ``verts (B, V, 3)`` (camera frame)."""
+        projected = perspective(verts, self.P, min_depth=1e-6)
+        return torch.cat([projected.amin(dim=1), projected.amax(dim=1)], dim=1)
+
     def _render_and_losses(
         self,
         unit: torch.Tensor,
@@ -420,8 +425,7 @@ class FrameFitter:
                 settings=self.settings,
             )
         with self.timings("losses"):
-            projected = perspective(verts, self.P, min_depth=1e-6)
-            rendered_boxes = torch.cat([projected.amin(dim=1), projected.amax(dim=1)], dim=1)
+            rendered_boxes = self._image_boxes(verts)
             comparison = Comparison(
                 rgb=rendered.rgb,
                 alpha=rendered.alpha,
@@ -489,13 +493,11 @@ class FrameFitter:
         expand = lambda t: t.repeat_interleave(count, dim=0)  # noqa: E731
         with self.timings("render"):
             verts = place_mesh(expand(unit), expand(posed.location), expand(posed.dims), posed.ry)
-            camera = verts + self.observation.shift
-            K = expand(crops.K)
             terms = image_terms(
-                torch.cat([perspective(camera, K), camera[..., 2:3]], dim=-1),
+                verts + self.observation.shift,
+                expand(crops.K),
                 mesh.faces,
                 mesh.neighbours,
-                torch.sign(K[:, 0, 0] * K[:, 1, 1]),
                 mesh.face_uvs,
                 mesh.face_tiles,
                 textures,
@@ -508,9 +510,7 @@ class FrameFitter:
                 self.settings.radius,
             )
         with self.timings("losses"):
-            projected = perspective(verts, self.P, min_depth=1e-6)
-            rendered_boxes = torch.cat([projected.amin(dim=1), projected.amax(dim=1)], dim=1)
-            terms["box"] = box_loss(rendered_boxes, expand(crops.boxes), config.box_margin)
+            terms["box"] = box_loss(self._image_boxes(verts), expand(crops.boxes), config.box_margin)
             if config.scorer == "image":
                 return weighted_total(terms, config, SCORED_BY_IMAGE)
             dims = expand(posed.dims)
@@ -629,17 +629,11 @@ class FrameFitter:
                     "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.terms["mask"][car])},
                     "depth_ratio": float(observation.depth_ratio[car]),
                     "hypothesis": config.hypotheses[int(self.chosen[car])] if self.chosen is not None else "h",
-                    "heading_margin": _finite_or_none(self.margin[car]) if self.margin is not None else None,
+                    "heading_margin": float(self.margin[car]) if self.margin is not None else None,
                     "road_normal": list(observation.road.normal),
                 }
             )
         return FrameFit(self.inputs.frame_id, labels, cars, {**self.timings.seconds, "total": seconds})
-
-
-def _finite_or_none(value: torch.Tensor) -> float | None:
-    """A JSON-ready float, or None where it is not finite."""
-    value = float(value)
-    return value if np.isfinite(value) else None
 
 
 def warm_up(device: torch.device | str = "cpu") -> float:
@@ -654,10 +648,10 @@ def warm_up(device: torch.device | str = "cpu") -> float:
     if torch.device(device).type == "cpu":
         crop = torch.zeros(1, 16, 16)
         image_terms(
-            torch.cat([perspective(verts, K), verts[..., 2:3]], dim=-1),
+            verts,
+            K,
             cube.faces,
             face_neighbours(cube.faces),
-            torch.ones(1),
             cube.face_uvs,
             cube.face_tiles,
             torch.zeros(1, 6, 2, 2, 3),

@@ -24,6 +24,7 @@ import numba
 import numpy as np
 import torch
 
+from prior.render.camera import pixels_and_depth
 from prior.render.checks import check_tensor
 from prior.render.recompute_kernels import edge_point, planes, surface_point
 from prior.render.selection_kernels import coverage_keys, edge_keys
@@ -212,10 +213,10 @@ def _image_terms(
 
 
 def image_terms(
-    proj: torch.Tensor,
+    verts: torch.Tensor,
+    K: torch.Tensor,
     faces: torch.Tensor,
     neighbour: torch.Tensor,
-    orientation: torch.Tensor,
     face_uvs: torch.Tensor,
     face_tiles: torch.Tensor,
     textures: torch.Tensor,
@@ -229,10 +230,9 @@ def image_terms(
 ) -> dict[str, torch.Tensor]:
     """L_p, L_m and L_d of R renders of N cars, without gradients (see the module docstring).
 
-    proj: (R, V, 3) float32, each render's vertices as crop pixels (u, v) and camera depth z
-        (``rasterize``'s projection); faces (F, 3) int64, counter-clockwise seen from outside,
-        and neighbour (F, 3) int64 their ``face_neighbours``; orientation (R,) float32,
-        sign(fx * fy) of each render's intrinsics.
+    verts: (R, V, 3) float, each render's vertices, camera frame, metres; K: (R, 3, 3) its crop
+        intrinsics; faces (F, 3) int64, counter-clockwise seen from outside, and neighbour
+        (F, 3) int64 their ``face_neighbours``.
     face_uvs (F, 3, 2) float32, face_tiles (F,) int64: the template's texture layout;
     textures (N, 6, T, T, 3) float32; car_of (R,) int64: the car each render shows.
     observed_rgb (N, H, W, 3), foreground (N, H, W), observed_depth (N, H, W) float32: each
@@ -242,10 +242,10 @@ def image_terms(
     Returns {"pixel", "mask", "depth"}: (R,) float32 CPU tensors.
     """
     # The loops index without bounds checks: every size and index is checked here.
-    sizes = check_tensor(proj, "proj", ("R", "V", 3), floating=True)
+    sizes = check_tensor(verts, "verts", ("R", "V", 3), floating=True)
+    check_tensor(K, "K", ("R", 3, 3), sizes, floating=True)
     check_tensor(faces, "faces", ("F", 3), sizes, floating=False)
     check_tensor(neighbour, "neighbour", ("F", 3), sizes, floating=False)
-    check_tensor(orientation, "orientation", ("R",), sizes, floating=True)
     check_tensor(face_uvs, "face_uvs", ("F", 3, 2), sizes, floating=True)
     check_tensor(face_tiles, "face_tiles", ("F",), sizes, floating=False)
     check_tensor(textures, "textures", ("N", "tiles", "T", "T", 3), sizes, floating=True)
@@ -270,10 +270,10 @@ def image_terms(
         return t.detach().to(dtype).contiguous().numpy()
 
     pixel, mask, depth = _image_terms(
-        array(proj, torch.float32),
+        array(pixels_and_depth(verts, K), torch.float32),  # the rasteriser's u, v, z
         array(faces, torch.int64),
         array(neighbour, torch.int64),
-        array(orientation, torch.float32),
+        array(torch.sign(K[:, 0, 0] * K[:, 1, 1]), torch.float32),  # mirroring intrinsics flip the winding
         array(face_uvs, torch.float32),
         array(face_tiles, torch.int64),
         array(textures, torch.float32),

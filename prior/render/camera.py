@@ -47,6 +47,16 @@ def perspective(points: torch.Tensor, matrix: torch.Tensor, min_depth: float | N
     return homogeneous[..., :2] / depth
 
 
+def pixels_and_depth(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """(..., N, 3) camera-frame points -> (..., N, 3) of (u, v, z): ``perspective``'s pixel
+    position and the camera depth, unchecked (what the rasteriser works on).
+
+    >>> pixels_and_depth(torch.tensor([[0.1, -0.2, 2.0]]), torch.tensor([[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]]))
+    tensor([[37., 14.,  2.]])
+    """
+    return torch.cat([perspective(points, K), points[..., 2:3]], dim=-1)
+
+
 def project(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """Project camera-frame points to pixels (checked; ``perspective`` is the math).
 

@@ -50,7 +50,7 @@ from typing import Sequence
 import torch
 
 from . import recompute_kernels, selection_kernels, selection_torch
-from .camera import check_intrinsics, perspective
+from .camera import check_intrinsics, pixels_and_depth
 from .checks import check_image_size, check_tensor
 
 _SELECTIONS = ("auto", "torch", "numba")
@@ -212,11 +212,6 @@ def _face_neighbours(faces: torch.Tensor) -> torch.Tensor:
     neighbour[left] = right // 3
     neighbour[right] = left // 3
     return neighbour.reshape(num_faces, 3)
-
-
-def _project(verts: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """(B, V, 3) -> (B, V, 3) of (u, v, z): pixel position and camera depth."""
-    return torch.cat([perspective(verts, K), verts[..., 2:3]], dim=-1)
 
 
 def _gather_corners(proj_t: torch.Tensor, global_faces: torch.Tensor, face_ids: torch.Tensor) -> torch.Tensor:
@@ -433,7 +428,7 @@ def rasterize(
     faces = faces.to(device=verts.device, dtype=torch.long)
     batch, num_verts = sizes["B"], sizes["V"]
     num_faces = faces.shape[0]
-    proj = _project(verts, K)
+    proj = pixels_and_depth(verts, K)
     orientation = torch.sign(K[:, 0, 0] * K[:, 1, 1]).detach().to(torch.float32)
     global_faces = _global_faces(faces, batch, num_verts)
     proj_t = proj.reshape(-1, 3).t().contiguous()  # (3, B*V): u, v, z rows

@@ -10,7 +10,6 @@ from fit.scoring_kernels import image_terms
 from prior import render_mesh
 from prior.decoder import Decoder, DecoderConfig
 from prior.render import RasterSettings, cube_template, face_neighbours
-from prior.render.camera import perspective
 
 
 def _scene(rows=8, size=(24, 32), seed=0):
@@ -60,10 +59,8 @@ def _reference(decoder, textures, verts, K, car_of, observed, foreground, depth,
 
 def _kernel_args(decoder, textures, verts, K, car_of, observed, foreground, depth) -> list:
     """``image_terms``' positional arguments for a ``_scene``."""
-    proj = torch.cat([perspective(verts, K), verts[..., 2:3]], dim=-1)
-    orientation = torch.sign(K[:, 0, 0] * K[:, 1, 1])
-    mesh = (decoder.faces, face_neighbours(decoder.faces), orientation, decoder.face_uvs, decoder.face_tiles)
-    return [proj, *mesh, textures, car_of, observed, foreground, depth]
+    mesh = (decoder.faces, face_neighbours(decoder.faces), decoder.face_uvs, decoder.face_tiles)
+    return [verts, K, *mesh, textures, car_of, observed, foreground, depth]
 
 
 @pytest.mark.parametrize("sigma", [0.5, 1.5])
@@ -82,13 +79,12 @@ def test_a_mesh_behind_the_near_plane_draws_nothing():
     cube = cube_template(3, 8)
     verts = cube.verts[None] * 0.5 + torch.tensor([0.0, 0.0, 0.02])
     K = torch.tensor([[[20.0, 0, 7.5], [0, 20.0, 7.5], [0, 0, 1]]])
-    proj = torch.cat([perspective(verts, K), verts[..., 2:3]], dim=-1)
     observed = torch.full((1, 16, 16, 3), 0.5)
     got = image_terms(
-        proj,
+        verts,
+        K,
         cube.faces,
         face_neighbours(cube.faces),
-        torch.ones(1),
         cube.face_uvs,
         cube.face_tiles,
         torch.rand(1, 6, 8, 8, 3),
@@ -104,7 +100,7 @@ def test_mismatched_inputs_raise_instead_of_reading_out_of_bounds():
     args = _kernel_args(*_scene())
     coarse = cube_template(3, 8)
     with pytest.raises(ValueError, match=r"neighbour must be \(F, 3\) with F=192, got \(48, 3\)"):
-        image_terms(*args[:2], face_neighbours(coarse.faces), *args[3:])
+        image_terms(*args[:3], face_neighbours(coarse.faces), *args[4:])
     with pytest.raises(ValueError, match=r"car_of must be in \[0, 3\], got values in \[1, 4\]"):
         image_terms(*args[:7], args[7] + 1, *args[8:])
     with pytest.raises(ValueError, match=r"foreground must be \(N, H, W\) with H=24, got \(4, 23, 32\)"):
