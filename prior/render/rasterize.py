@@ -377,13 +377,16 @@ def _check_inputs(verts, faces, K, image_size, settings: RasterSettings) -> tupl
     return sizes, height, width
 
 
-def _compiled_fragments(proj_t, global_faces, candidates, selection, num_faces, batch, height, width, settings):
+def _compiled_fragments(
+    proj_t, global_faces, candidates, weights, selection, num_faces, batch, height, width, settings
+):
     """``Fragments`` of a selection from ``recompute_kernels`` (the CPU path)."""
     face_local, bary, depth, signed_distance = recompute_kernels.recompute(
         proj_t,
         global_faces,
         candidates.face_ids,
         candidates.box,
+        weights,
         selection,
         num_faces,
         height,
@@ -436,14 +439,14 @@ def rasterize(
     # One table a face, computed once however many pixels the face covers: the coverage test
     # uses it detached, the covered pixels' barycentrics and depth are two multiply-adds on it.
     kernels = _use_kernels(settings, verts.device)
-    # The compiled recompute evaluates the planes itself, with its own backward: there the
-    # selection's copy needs no graph.
+    # The compiled recompute takes these planes as values and differentiates them itself: there
+    # they need no graph.
     with torch.set_grad_enabled(torch.is_grad_enabled() and not kernels):
         weights = _weight_planes(proj_t, global_faces, candidates)  # (3, 3 corners, Nf)
     selection = _select(candidates, weights.detach(), faces, batch, height, width, settings)
     if kernels:
         return _compiled_fragments(
-            proj_t, global_faces, candidates, selection, num_faces, batch, height, width, settings
+            proj_t, global_faces, candidates, weights, selection, num_faces, batch, height, width, settings
         )
 
     device, dtype = verts.device, verts.dtype

@@ -107,12 +107,14 @@ def _forward(
     edge_face,
     edge_slot,
     edge_covered,
+    weights,
     covered_image,
     num_faces,
     height,
     width,
     background_depth,
 ):
+    """weights: (3, 3, Nf) the candidates' planes (``rasterize._weight_planes``), as values."""
     dtype = proj_t.dtype.type
     num_pixels = covered_image.shape[0]
     face_index = np.full(num_pixels, -1, np.int64)
@@ -121,12 +123,6 @@ def _forward(
     signed = np.empty(num_pixels, proj_t.dtype)
     for pixel in range(num_pixels):
         signed[pixel] = np.inf if covered_image[pixel] else -np.inf
-    corners = np.empty((3, 3, face_ids.shape[0]), proj_t.dtype)
-    for row in range(face_ids.shape[0]):
-        for k in range(3):
-            for c in range(3):
-                corners[c, k, row] = proj_t[c, global_faces[k, face_ids[row]]]
-    weights = planes(corners, box)
     point = np.empty(3, proj_t.dtype)
     for i in range(covered_pixel.shape[0]):
         pixel, row = covered_pixel[i], covered_row[i]
@@ -315,7 +311,9 @@ class _Recompute(torch.autograd.Function):
     (B*H*W,), signed distance (B*H*W,)."""
 
     @staticmethod
-    def forward(ctx, proj_t, global_faces, face_ids, box, selection, num_faces, height, width, background_depth):
+    def forward(
+        ctx, proj_t, global_faces, face_ids, box, weights, selection, num_faces, height, width, background_depth
+    ):
         arrays = (
             global_faces.contiguous().numpy(),
             face_ids.contiguous().numpy(),
@@ -329,8 +327,9 @@ class _Recompute(torch.autograd.Function):
         )
         values = proj_t.detach().contiguous().numpy()
         covered = selection.covered_image.contiguous().numpy()
+        planes_of = weights.detach().to(proj_t.dtype).contiguous().numpy()
         face_index, bary, depth, signed = _forward(
-            values, *arrays, covered, num_faces, height, width, values.dtype.type(background_depth)
+            values, *arrays, planes_of, covered, num_faces, height, width, values.dtype.type(background_depth)
         )
         ctx.arrays, ctx.values, ctx.size, ctx.pixels = arrays, values, (height, width), covered.shape[0]
         face_index = torch.from_numpy(face_index)
@@ -352,14 +351,18 @@ class _Recompute(torch.autograd.Function):
             array(grad_depth, (pixels,)),
             array(grad_signed, (pixels,)),
         )
-        return torch.from_numpy(grad.astype(values.dtype)), None, None, None, None, None, None, None, None
+        return torch.from_numpy(grad.astype(values.dtype)), *([None] * 9)
 
 
 def recompute(
-    proj_t, global_faces, face_ids, box, selection, num_faces: int, height: int, width: int, background_depth
+    proj_t, global_faces, face_ids, box, weights, selection, num_faces: int, height: int, width: int, background_depth
 ):
     """(face index (B*H*W,) int64 local to each mesh, -1 for none; and, differentiable, bary
     (3, B*H*W), depth (B*H*W,), signed distance (B*H*W,)) of a selection, in the dtype of
     ``proj_t`` (3, B*V) (u, v, z rows; CPU); ``global_faces`` (3, B*F), ``face_ids`` (Nf,),
-    ``box`` (4, Nf) and ``selection`` as in ``rasterize``. Gradients flow to ``proj_t`` only."""
-    return _Recompute.apply(proj_t, global_faces, face_ids, box, selection, num_faces, height, width, background_depth)
+    ``box`` (4, Nf), their planes ``weights`` (3, 3, Nf; values only, the backward differentiates
+    them from ``proj_t``) and ``selection`` as in ``rasterize``. Gradients flow to ``proj_t``
+    only."""
+    return _Recompute.apply(
+        proj_t, global_faces, face_ids, box, weights, selection, num_faces, height, width, background_depth
+    )
