@@ -28,6 +28,7 @@ from prior.render.camera import pixels_and_depth
 from prior.render.checks import check_tensor
 from prior.render.recompute_kernels import edge_point, planes, surface_point
 from prior.render.selection_kernels import coverage_keys, edge_keys
+from prior.render.threads import match_torch_threads
 
 _LOW_BITS = (1 << 32) - 1
 _NO_KEY = np.iinfo(np.int64).max
@@ -114,6 +115,104 @@ def _surface_colour(face_uvs, face_tiles, textures, car, face, bary, colour):
 
 
 @numba.njit(cache=True, nogil=True)
+def _render_terms(
+    proj,
+    faces,
+    neighbour,
+    orientation,
+    face_uvs,
+    face_tiles,
+    textures,
+    car,
+    observed_rgb,
+    foreground,
+    observed_depth,
+    height,
+    width,
+    near,
+    radius,
+    sigma,
+):
+    """One render: proj (1, V, 3) and orientation (1,) of the render, ``car`` the car it shows.
+    Returns its (L_p, L_m, L_d). Selecting one render alone keeps each pixel's winner: keys
+    break ties by candidate order, and a render's candidates keep their order."""
+    num_faces = faces.shape[0]
+    u, v, z, front, facing, ids, boxes, weights, tolerance, image_of = _candidates(
+        proj, faces, orientation, height, width, near
+    )
+    keys = coverage_keys(weights, tolerance, boxes, image_of, 1, height, width)
+    covered = keys > 0
+    edges = np.full(height * width, _NO_KEY, np.int64)
+    edge_face = np.empty(0, np.int64)
+    edge_slot = np.empty(0, np.int64)
+    if radius > 0:
+        edges, edge_face, edge_slot = edge_keys(
+            u, v, front, facing, neighbour, covered, 1, num_faces, height, width, radius, radius * radius
+        )
+    bary = np.empty(3, np.float32)
+    colour = np.empty(3, np.float32)
+    zero, one = np.float32(0.0), np.float32(1.0)
+    colour_sum = 0.0
+    intersection = 0.0
+    union = 0.0
+    depth_sum = 0.0
+    depth_count = 0
+    for pixel_row in range(height):
+        for col in range(width):
+            pixel = pixel_row * width + col
+            fg = foreground[car, pixel_row, col]
+            if not covered[pixel] and edges[pixel] == _NO_KEY:
+                union += fg  # alpha 0: the composite is the observed colour, no depth
+                continue
+            face = -1
+            depth = zero
+            signed = np.float32(np.inf) if covered[pixel] else np.float32(-np.inf)
+            if covered[pixel]:
+                row = keys[pixel] & _LOW_BITS
+                x = np.float32(col) - boxes[0, row]
+                y = np.float32(pixel_row) - boxes[2, row]
+                depth = surface_point(weights, row, x, y, bary)
+                face = ids[row]
+            if edges[pixel] != _NO_KEY:
+                item = edges[pixel] & _LOW_BITS
+                flat, slot = edge_face[item], edge_slot[item]
+                nxt = (slot + 1) % 3
+                signed = edge_point(
+                    u[slot, flat],
+                    v[slot, flat],
+                    z[slot, flat],
+                    u[nxt, flat],
+                    v[nxt, flat],
+                    z[nxt, flat],
+                    np.float32(col),
+                    np.float32(pixel_row),
+                    covered[pixel],
+                    slot,
+                    bary,
+                )
+                if not covered[pixel]:
+                    face = flat
+            alpha = one if signed == np.inf else one / (one + np.exp(-(signed / sigma)))
+            intersection += alpha * fg
+            union += alpha + fg - alpha * fg
+            colour[0], colour[1], colour[2] = zero, zero, zero
+            if face >= 0 and alpha > 0:
+                _surface_colour(face_uvs, face_tiles, textures, car, face, bary, colour)
+            for c in range(3):
+                seen = observed_rgb[car, pixel_row, col, c]
+                colour_sum += abs((colour[c] * alpha + (one - alpha) * seen) - seen)
+            seen_depth = observed_depth[car, pixel_row, col]
+            if fg > 0.5 and depth > 0 and seen_depth > 0:
+                depth_sum += abs(depth - seen_depth)
+                depth_count += 1
+    return (
+        np.float32(colour_sum / (height * width * 3)),
+        np.float32(1.0 - intersection / max(union, 1e-6)),
+        np.float32(depth_sum / max(depth_count, 1)),
+    )
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
 def _image_terms(
     proj,
     faces,
@@ -132,83 +231,30 @@ def _image_terms(
     radius,
     sigma,
 ):
-    rows, num_faces = proj.shape[0], faces.shape[0]
-    u, v, z, front, facing, ids, boxes, weights, tolerance, image_of = _candidates(
-        proj, faces, orientation, height, width, near
-    )
-    keys = coverage_keys(weights, tolerance, boxes, image_of, rows, height, width)
-    covered = keys > 0
-    edges = np.full(rows * height * width, _NO_KEY, np.int64)
-    edge_face = np.empty(0, np.int64)
-    edge_slot = np.empty(0, np.int64)
-    if radius > 0:
-        edges, edge_face, edge_slot = edge_keys(
-            u, v, front, facing, neighbour, covered, rows, num_faces, height, width, radius, radius * radius
-        )
+    """Every render's terms; the renders are independent, so they share out over the cores."""
+    rows = proj.shape[0]
     pixel_term = np.zeros(rows, np.float32)
     mask_term = np.zeros(rows, np.float32)
     depth_term = np.zeros(rows, np.float32)
-    bary = np.empty(3, np.float32)
-    colour = np.empty(3, np.float32)
-    zero, one = np.float32(0.0), np.float32(1.0)
-    for image in range(rows):
-        car = car_of[image]
-        colour_sum = 0.0
-        intersection = 0.0
-        union = 0.0
-        depth_sum = 0.0
-        depth_count = 0
-        for pixel_row in range(height):
-            for col in range(width):
-                pixel = (image * height + pixel_row) * width + col
-                fg = foreground[car, pixel_row, col]
-                if not covered[pixel] and edges[pixel] == _NO_KEY:
-                    union += fg  # alpha 0: the composite is the observed colour, no depth
-                    continue
-                face = -1
-                depth = zero
-                signed = np.float32(np.inf) if covered[pixel] else np.float32(-np.inf)
-                if covered[pixel]:
-                    row = keys[pixel] & _LOW_BITS
-                    x = np.float32(col) - boxes[0, row]
-                    y = np.float32(pixel_row) - boxes[2, row]
-                    depth = surface_point(weights, row, x, y, bary)
-                    face = ids[row] - image * num_faces
-                if edges[pixel] != _NO_KEY:
-                    item = edges[pixel] & _LOW_BITS
-                    flat, slot = edge_face[item], edge_slot[item]
-                    nxt = (slot + 1) % 3
-                    signed = edge_point(
-                        u[slot, flat],
-                        v[slot, flat],
-                        z[slot, flat],
-                        u[nxt, flat],
-                        v[nxt, flat],
-                        z[nxt, flat],
-                        np.float32(col),
-                        np.float32(pixel_row),
-                        covered[pixel],
-                        slot,
-                        bary,
-                    )
-                    if not covered[pixel]:
-                        face = flat - image * num_faces
-                alpha = one if signed == np.inf else one / (one + np.exp(-(signed / sigma)))
-                intersection += alpha * fg
-                union += alpha + fg - alpha * fg
-                colour[0], colour[1], colour[2] = zero, zero, zero
-                if face >= 0 and alpha > 0:
-                    _surface_colour(face_uvs, face_tiles, textures, car, face, bary, colour)
-                for c in range(3):
-                    seen = observed_rgb[car, pixel_row, col, c]
-                    colour_sum += abs((colour[c] * alpha + (one - alpha) * seen) - seen)
-                seen_depth = observed_depth[car, pixel_row, col]
-                if fg > 0.5 and depth > 0 and seen_depth > 0:
-                    depth_sum += abs(depth - seen_depth)
-                    depth_count += 1
-        pixel_term[image] = colour_sum / (height * width * 3)
-        mask_term[image] = 1.0 - intersection / max(union, 1e-6)
-        depth_term[image] = depth_sum / max(depth_count, 1)
+    for image in numba.prange(rows):
+        pixel_term[image], mask_term[image], depth_term[image] = _render_terms(
+            proj[image : image + 1],
+            faces,
+            neighbour,
+            orientation[image : image + 1],
+            face_uvs,
+            face_tiles,
+            textures,
+            car_of[image],
+            observed_rgb,
+            foreground,
+            observed_depth,
+            height,
+            width,
+            near,
+            radius,
+            sigma,
+        )
     return pixel_term, mask_term, depth_term
 
 
@@ -269,6 +315,7 @@ def image_terms(
     def array(t: torch.Tensor, dtype) -> np.ndarray:
         return t.detach().to(dtype).contiguous().numpy()
 
+    match_torch_threads()
     pixel, mask, depth = _image_terms(
         array(pixels_and_depth(verts, K), torch.float32),  # the rasteriser's u, v, z
         array(faces, torch.int64),

@@ -9,8 +9,10 @@ as many backward a call, and on the CPU their dispatch, not their arithmetic, is
 ``recompute`` does the same arithmetic in two loops, forward and backward, as one
 ``torch.autograd.Function``: the forward evaluates exactly the formulas of ``rasterize``'s
 PyTorch path (which stays the reference and the CUDA path), and the backward is their chain
-rule written out. ``tests/prior/test_recompute_kernels.py`` holds values and gradients against
-the PyTorch path and runs ``gradcheck`` in float64.
+rule written out. ``tests/prior/test_selection_kernels.py`` holds values and gradients against
+the PyTorch path, and ``tests/prior/test_rasterize.py`` runs ``gradcheck`` in float64 on it.
+Each image of the batch is one thread's (``threads.match_torch_threads``): an image's pixels
+reach only its own vertices, so the sums keep one thread's order and its bits.
 
 The formulas, per covered pixel (x, y) of a face with corners (u_k, v_k, z_k), k = 0, 1, 2:
 with E_k = (u_{k+1} - x)(v_{k-1} - y) - (v_{k+1} - y)(u_{k-1} - x) (twice the signed area of
@@ -27,6 +29,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 import torch
+
+from .threads import match_torch_threads
 
 
 @numba.njit(cache=True, nogil=True)
@@ -96,7 +100,7 @@ def edge_point(su, sv, sz, eu, ev, ez, px, py, covered, slot, bary):
 
 
 @numba.njit(cache=True, nogil=True)
-def _forward(
+def _forward_pixels(
     proj_t,
     global_faces,
     face_ids,
@@ -108,30 +112,28 @@ def _forward(
     edge_slot,
     edge_covered,
     weights,
-    covered_image,
     num_faces,
     height,
     width,
-    background_depth,
+    covered_range,
+    edge_range,
+    face_index,
+    bary,
+    depth,
+    signed,
 ):
-    """weights: (3, 3, Nf) the candidates' planes (``rasterize._weight_planes``), as values."""
+    """Write the covered pixels ``covered_range`` and edge pixels ``edge_range`` ((first, last)
+    positions in their lists) into the outputs."""
     dtype = proj_t.dtype.type
-    num_pixels = covered_image.shape[0]
-    face_index = np.full(num_pixels, -1, np.int64)
-    bary = np.zeros((3, num_pixels), proj_t.dtype)
-    depth = np.full(num_pixels, background_depth, proj_t.dtype)
-    signed = np.empty(num_pixels, proj_t.dtype)
-    for pixel in range(num_pixels):
-        signed[pixel] = np.inf if covered_image[pixel] else -np.inf
     point = np.empty(3, proj_t.dtype)
-    for i in range(covered_pixel.shape[0]):
+    for i in range(covered_range[0], covered_range[1]):
         pixel, row = covered_pixel[i], covered_row[i]
         x = dtype(pixel % width) - dtype(box[0, row])
         y = dtype((pixel // width) % height) - dtype(box[2, row])
         depth[pixel] = surface_point(weights, row, x, y, point)
         face_index[pixel] = face_ids[row] % num_faces
         bary[0, pixel], bary[1, pixel], bary[2, pixel] = point[0], point[1], point[2]
-    for i in range(edge_pixel.shape[0]):
+    for i in range(edge_range[0], edge_range[1]):
         pixel, flat, slot = edge_pixel[i], edge_face[i], edge_slot[i]
         start, end = global_faces[slot, flat], global_faces[(slot + 1) % 3, flat]
         signed[pixel] = edge_point(
@@ -150,10 +152,75 @@ def _forward(
         if not edge_covered[i]:
             bary[0, pixel], bary[1, pixel], bary[2, pixel] = point[0], point[1], point[2]
             face_index[pixel] = flat % num_faces
-    return face_index, bary, depth, signed
 
 
 @numba.njit(cache=True, nogil=True)
+def _image_ranges(pixels, batch, image_pixels):
+    """(B, 2) first and last (exclusive) position of each image's entries in ``pixels`` (ascending)."""
+    bounds = np.searchsorted(pixels, np.arange(batch + 1) * image_pixels)
+    ranges = np.empty((batch, 2), np.int64)
+    ranges[:, 0], ranges[:, 1] = bounds[:-1], bounds[1:]
+    return ranges
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _forward(
+    proj_t,
+    global_faces,
+    face_ids,
+    box,
+    covered_pixel,
+    covered_row,
+    edge_pixel,
+    edge_face,
+    edge_slot,
+    edge_covered,
+    weights,
+    covered_image,
+    num_faces,
+    height,
+    width,
+    background_depth,
+):
+    """weights: (3, 3, Nf) the candidates' planes (``rasterize._weight_planes``), as values.
+    Each image's pixels are written by one thread."""
+    num_pixels = covered_image.shape[0]
+    batch = num_pixels // (height * width)
+    face_index = np.full(num_pixels, -1, np.int64)
+    bary = np.zeros((3, num_pixels), proj_t.dtype)
+    depth = np.full(num_pixels, background_depth, proj_t.dtype)
+    signed = np.empty(num_pixels, proj_t.dtype)
+    for pixel in range(num_pixels):
+        signed[pixel] = np.inf if covered_image[pixel] else -np.inf
+    covered_ranges = _image_ranges(covered_pixel, batch, height * width)
+    edge_ranges = _image_ranges(edge_pixel, batch, height * width)
+    for image in numba.prange(batch):
+        _forward_pixels(
+            proj_t,
+            global_faces,
+            face_ids,
+            box,
+            covered_pixel,
+            covered_row,
+            edge_pixel,
+            edge_face,
+            edge_slot,
+            edge_covered,
+            weights,
+            num_faces,
+            height,
+            width,
+            covered_ranges[image],
+            edge_ranges[image],
+            face_index,
+            bary,
+            depth,
+            signed,
+        )
+    return face_index, bary, depth, signed
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
 def _backward(
     proj_t,
     global_faces,
@@ -171,32 +238,50 @@ def _backward(
     grad_depth,
     grad_signed,
 ):
-    """The chain rule of ``_forward`` (module docstring), accumulated in float64."""
+    """The chain rule of ``_forward`` (module docstring), accumulated in float64. An image's
+    pixels reach only its own vertices, so each image is one thread's, summed in pixel order."""
     grad = np.zeros(proj_t.shape, np.float64)
-    _covered_backward(
-        proj_t, global_faces, face_ids, box, covered_pixel, covered_row, height, width, grad_bary, grad_depth, grad
-    )
-    _edge_backward(
-        proj_t,
-        global_faces,
-        edge_pixel,
-        edge_face,
-        edge_slot,
-        edge_covered,
-        height,
-        width,
-        grad_bary,
-        grad_signed,
-        grad,
-    )
+    batch = grad_depth.shape[0] // (height * width)
+    covered_ranges = _image_ranges(covered_pixel, batch, height * width)
+    edge_ranges = _image_ranges(edge_pixel, batch, height * width)
+    for image in numba.prange(batch):
+        _covered_backward(
+            proj_t,
+            global_faces,
+            face_ids,
+            box,
+            covered_pixel,
+            covered_row,
+            covered_ranges[image],
+            height,
+            width,
+            grad_bary,
+            grad_depth,
+            grad,
+        )
+        _edge_backward(
+            proj_t,
+            global_faces,
+            edge_pixel,
+            edge_face,
+            edge_slot,
+            edge_covered,
+            edge_ranges[image],
+            height,
+            width,
+            grad_bary,
+            grad_signed,
+            grad,
+        )
     return grad
 
 
 @numba.njit(cache=True, nogil=True)
 def _covered_backward(
-    proj_t, global_faces, face_ids, box, covered_pixel, covered_row, height, width, grad_bary, grad_depth, grad
+    proj_t, global_faces, face_ids, box, covered_pixel, covered_row, span, height, width, grad_bary, grad_depth, grad
 ):
-    """Covered pixels' barycentrics and depth, back to ``grad`` (3, B*V) of their faces' corners."""
+    """Covered pixels ``span`` ((first, last) positions)' barycentrics and depth, back to
+    ``grad`` (3, B*V) of their faces' corners."""
     vertex = np.empty(3, np.int64)
     U = np.empty(3, np.float64)
     V = np.empty(3, np.float64)
@@ -205,7 +290,7 @@ def _covered_backward(
     z = np.empty(3, np.float64)
     E = np.empty(3, np.float64)
     w = np.empty(3, np.float64)
-    for i in range(covered_pixel.shape[0]):
+    for i in range(span[0], span[1]):
         pixel, row = covered_pixel[i], covered_row[i]
         flat = face_ids[row]
         x = np.float64(pixel % width)
@@ -255,10 +340,21 @@ def _covered_backward(
 
 @numba.njit(cache=True, nogil=True)
 def _edge_backward(
-    proj_t, global_faces, edge_pixel, edge_face, edge_slot, edge_covered, height, width, grad_bary, grad_signed, grad
+    proj_t,
+    global_faces,
+    edge_pixel,
+    edge_face,
+    edge_slot,
+    edge_covered,
+    span,
+    height,
+    width,
+    grad_bary,
+    grad_signed,
+    grad,
 ):
-    """Edge pixels' signed distances (and uncovered ones' barycentrics), back to ``grad``."""
-    for i in range(edge_pixel.shape[0]):
+    """Edge pixels ``span``' signed distances (and uncovered ones' barycentrics), back to ``grad``."""
+    for i in range(span[0], span[1]):
         pixel, flat, slot = edge_pixel[i], edge_face[i], edge_slot[i]
         nxt = (slot + 1) % 3
         start, end = global_faces[slot, flat], global_faces[nxt, flat]
@@ -328,6 +424,7 @@ class _Recompute(torch.autograd.Function):
         values = proj_t.detach().contiguous().numpy()
         covered = selection.covered_image.contiguous().numpy()
         planes_of = weights.detach().to(proj_t.dtype).contiguous().numpy()
+        match_torch_threads()
         face_index, bary, depth, signed = _forward(
             values, *arrays, planes_of, covered, num_faces, height, width, values.dtype.type(background_depth)
         )
@@ -343,6 +440,7 @@ class _Recompute(torch.autograd.Function):
         def array(grad, shape):
             return np.zeros(shape, values.dtype) if grad is None else grad.detach().contiguous().numpy()
 
+        match_torch_threads()
         grad = _backward(
             values,
             *ctx.arrays,

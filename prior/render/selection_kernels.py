@@ -20,18 +20,18 @@ import numba
 import numpy as np
 import torch
 
+from .threads import match_torch_threads
+
 _NO_KEY = np.iinfo(np.int64).max
 _LOW_BITS = (1 << 32) - 1
 
 
 @numba.njit(cache=True, nogil=True)
-def coverage_keys(weights, tolerance, box, image_of, batch, height, width):
-    """weights (3 c/a/b, 3 corners, Nf), tolerance (3, Nf), box (4, Nf) float32; image_of (Nf,)
-    int64. Returns the z-buffer keys (B*H*W,) int64."""
-    keys = np.zeros(batch * height * width, np.int64)
+def _cover(weights, tolerance, box, image_of, first, last, height, width, keys):
+    """Write the z-buffer keys of candidates ``first`` to ``last`` (exclusive) into ``keys``."""
     value = np.zeros(1, np.float32)
     value_bits = value.view(np.int32)
-    for face in range(weights.shape[2]):
+    for face in range(first, last):
         c0 = weights[0, 0, face] + tolerance[0, face]
         c1 = weights[0, 1, face] + tolerance[1, face]
         c2 = weights[0, 2, face] + tolerance[2, face]
@@ -53,36 +53,87 @@ def coverage_keys(weights, tolerance, box, image_of, batch, height, width):
                     pixel = base + row * width + col
                     if key > keys[pixel]:
                         keys[pixel] = key
+
+
+@numba.njit(cache=True, nogil=True)
+def coverage_keys(weights, tolerance, box, image_of, batch, height, width):
+    """weights (3 c/a/b, 3 corners, Nf), tolerance (3, Nf), box (4, Nf) float32; image_of (Nf,)
+    int64. Returns the z-buffer keys (B*H*W,) int64."""
+    keys = np.zeros(batch * height * width, np.int64)
+    _cover(weights, tolerance, box, image_of, 0, weights.shape[2], height, width, keys)
+    return keys
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def coverage_keys_by_image(weights, tolerance, box, image_of, batch, height, width):
+    """``coverage_keys`` with the images shared out over the threads; ``image_of`` ascending.
+    The same keys: each key holds its candidate row, so the largest does not depend on order."""
+    keys = np.zeros(batch * height * width, np.int64)
+    starts = np.searchsorted(image_of, np.arange(batch + 1))
+    for image in numba.prange(batch):
+        _cover(weights, tolerance, box, image_of, starts[image], starts[image + 1], height, width, keys)
     return keys
 
 
 @numba.njit(cache=True, nogil=True)
-def edge_keys(u, v, front, facing, neighbour, covered, batch, num_faces, height, width, radius, radius_sq):
-    """u, v (3 corners, B*F) float32; front, facing (B*F,) bool; neighbour (F, 3) int64;
-    covered (B*H*W,) bool. Returns the nearest-edge keys (B*H*W,) int64 and, per edge number,
-    its flat face (B*F) and slot."""
-    keys = np.full(batch * height * width, _NO_KEY, np.int64)
-    edge_face = np.empty(batch * num_faces * 3, np.int64)
-    edge_slot = np.empty(batch * num_faces * 3, np.int64)
+def _outline(front, facing, neighbour, flat, num_faces, slot):
+    """Whether edge ``slot`` of flat face ``flat`` is drawn: a front face's edge whose neighbour
+    across is not drawn from the same side."""
+    image = flat // num_faces
+    across = neighbour[flat - image * num_faces, slot]
+    if across < 0:
+        return True
+    other = image * num_faces + across
+    return not (front[other] and facing[other] == facing[flat])
+
+
+@numba.njit(cache=True, nogil=True)
+def _count_edges(front, facing, neighbour, first, last, num_faces):
+    """How many edges the flat faces ``first`` to ``last`` (exclusive) draw."""
+    count = 0
+    for flat in range(first, last):
+        if front[flat]:
+            for slot in range(3):
+                if _outline(front, facing, neighbour, flat, num_faces, slot):
+                    count += 1
+    return count
+
+
+@numba.njit(cache=True, nogil=True)
+def _edges(
+    u,
+    v,
+    front,
+    facing,
+    neighbour,
+    covered,
+    first,
+    last,
+    item,
+    num_faces,
+    height,
+    width,
+    radius,
+    radius_sq,
+    keys,
+    edge_face,
+    edge_slot,
+):
+    """Write the nearest-edge keys of the edges of flat faces ``first`` to ``last`` (exclusive),
+    numbered from ``item`` in face and slot order, into ``keys``, ``edge_face`` and ``edge_slot``;
+    returns the next number."""
     value = np.zeros(1, np.float32)
     value_bits = value.view(np.int32)
     tiny = np.float32(1e-12)
     zero, one, beyond = np.float32(0.0), np.float32(1.0), np.float32(0.75)
-    count = 0
-    for flat in range(batch * num_faces):
+    for flat in range(first, last):
         if not front[flat]:
             continue
         image = flat // num_faces
-        face = flat - image * num_faces
         for slot in range(3):
-            across = neighbour[face, slot]
-            if across >= 0:
-                other = image * num_faces + across
-                if front[other] and facing[other] == facing[flat]:
-                    continue  # an inner edge: both sides drawn from the same side
-            item = count
+            if not _outline(front, facing, neighbour, flat, num_faces, slot):
+                continue  # an inner edge: both sides drawn from the same side
             edge_face[item], edge_slot[item] = flat, slot
-            count += 1
             nxt, third = (slot + 1) % 3, (slot + 2) % 3
             start_u, start_v = u[slot, flat], v[slot, flat]
             along_u, along_v = u[nxt, flat] - start_u, v[nxt, flat] - start_v
@@ -120,7 +171,74 @@ def edge_keys(u, v, front, facing, neighbour, covered, batch, num_faces, height,
                     key = (np.int64(value_bits[0]) << 32) | item
                     if key < keys[pixel]:
                         keys[pixel] = key
+            item += 1
+    return item
+
+
+@numba.njit(cache=True, nogil=True)
+def edge_keys(u, v, front, facing, neighbour, covered, batch, num_faces, height, width, radius, radius_sq):
+    """u, v (3 corners, B*F) float32; front, facing (B*F,) bool; neighbour (F, 3) int64;
+    covered (B*H*W,) bool. Returns the nearest-edge keys (B*H*W,) int64 and, per edge number,
+    its flat face (B*F) and slot."""
+    keys = np.full(batch * height * width, _NO_KEY, np.int64)
+    edge_face = np.empty(batch * num_faces * 3, np.int64)
+    edge_slot = np.empty(batch * num_faces * 3, np.int64)
+    count = _edges(
+        u,
+        v,
+        front,
+        facing,
+        neighbour,
+        covered,
+        0,
+        batch * num_faces,
+        0,
+        num_faces,
+        height,
+        width,
+        radius,
+        radius_sq,
+        keys,
+        edge_face,
+        edge_slot,
+    )
     return keys, edge_face[:count], edge_slot[:count]
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def edge_keys_by_image(u, v, front, facing, neighbour, covered, batch, num_faces, height, width, radius, radius_sq):
+    """``edge_keys`` with the images shared out over the threads: each image's edges are counted
+    first, so every edge keeps its number, and with it every key."""
+    counts = np.zeros(batch + 1, np.int64)
+    for image in numba.prange(batch):
+        counts[image + 1] = _count_edges(
+            front, facing, neighbour, image * num_faces, (image + 1) * num_faces, num_faces
+        )
+    offsets = np.cumsum(counts)
+    keys = np.full(batch * height * width, _NO_KEY, np.int64)
+    edge_face = np.empty(offsets[batch], np.int64)
+    edge_slot = np.empty(offsets[batch], np.int64)
+    for image in numba.prange(batch):
+        _edges(
+            u,
+            v,
+            front,
+            facing,
+            neighbour,
+            covered,
+            image * num_faces,
+            (image + 1) * num_faces,
+            offsets[image],
+            num_faces,
+            height,
+            width,
+            radius,
+            radius_sq,
+            keys,
+            edge_face,
+            edge_slot,
+        )
+    return keys, edge_face, edge_slot
 
 
 def coverage(
@@ -139,8 +257,9 @@ def coverage(
     Returns covered image (B*H*W,) bool, covered pixels (Nc,) int64 ascending and their
     candidate rows (Nc,) int64.
     """
+    match_torch_threads()
     keys = torch.from_numpy(
-        coverage_keys(
+        coverage_keys_by_image(
             weights.contiguous().numpy(),
             tolerance.contiguous().numpy(),
             box.contiguous().numpy(),
@@ -175,7 +294,8 @@ def nearest_edges(
     """
     if radius <= 0:
         return None
-    keys, edge_face, edge_slot = edge_keys(
+    match_torch_threads()
+    keys, edge_face, edge_slot = edge_keys_by_image(
         u.contiguous().numpy(),
         v.contiguous().numpy(),
         front.contiguous().numpy(),

@@ -84,3 +84,65 @@ def test_numba_selection_without_blur_and_with_nothing_on_screen():
 def test_bad_selection_raises():
     with pytest.raises(ValueError, match="selection must be one of auto, torch, numba, got 'cuda'"):
         RasterSettings(selection="cuda")
+
+
+def _one_and_two_threads(run):
+    """``run()`` with torch (and so the kernels, ``match_torch_threads``) on one thread, then
+    two; checks torch keeps each count through the kernels."""
+    before = torch.get_num_threads()
+    results = []
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            results.append(run())
+            assert torch.get_num_threads() == threads
+    finally:
+        torch.set_num_threads(before)
+    return results
+
+
+@pytest.mark.parametrize("double_sided", [False, True])
+def test_kernels_shared_over_threads_give_the_same_bits(generator, double_sided):
+    # Each image goes to one thread and keeps its order of candidates, edges and pixels, so the
+    # fragments and the float64-accumulated gradients are those of one thread to the bit.
+    verts, faces = _scene(generator, 5, 9, [1.0, 3.0, 8.0, 30.0, 4.0])
+    K = intrinsics(40, 36)[None].repeat(5, 1, 1)
+
+    def run():
+        leaf = verts.clone().requires_grad_()
+        settings = RasterSettings(sigma=0.7, double_sided=double_sided, selection="numba")
+        fragments = rasterize(leaf, faces, K, (40, 36), settings)
+        finite = torch.isfinite(fragments.signed_distance)
+        loss = (
+            fragments.depth.sum()
+            + fragments.bary.square().sum()
+            + torch.where(finite, fragments.signed_distance, 0).sum()
+        )
+        return _fields(fragments), torch.autograd.grad(loss, leaf)[0]
+
+    (one, one_grad), (two, two_grad) = _one_and_two_threads(run)
+    for name in one:
+        assert torch.equal(one[name], two[name]), name
+    assert torch.equal(one_grad, two_grad) and float(one_grad.abs().sum()) > 0
+
+
+def test_the_per_image_coverage_loop_matches_the_whole_batch_loop():
+    from prior.render import selection_kernels as kernels
+
+    generator = torch.Generator().manual_seed(3)
+    batch, height, width, count = 3, 12, 10, 40
+    weights = torch.randn(3, 3, count, generator=generator).numpy()
+    tolerance = torch.rand(3, count, generator=generator).numpy() * 1e-3
+    corners = [
+        torch.zeros(count),
+        torch.full((count,), width - 1.0),
+        torch.zeros(count),
+        torch.full((count,), height - 1.0),
+    ]
+    box = torch.stack(corners).numpy()
+    image_of = torch.sort(torch.randint(0, batch, (count,), generator=generator)).values.numpy()
+    whole = kernels.coverage_keys(weights, tolerance, box, image_of, batch, height, width)
+    for shared in _one_and_two_threads(
+        lambda: kernels.coverage_keys_by_image(weights, tolerance, box, image_of, batch, height, width)
+    ):
+        assert (whole == shared).all() and (whole > 0).sum() > 20
