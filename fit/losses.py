@@ -108,8 +108,8 @@ def pixel_loss(rendered_rgb: torch.Tensor, alpha: torch.Tensor, observed_rgb: to
     sizes = check_tensor(rendered_rgb, "rendered_rgb", ("B", "H", "W", 3), floating=True)
     check_tensor(alpha, "alpha", ("B", "H", "W"), sizes, floating=True)
     check_tensor(observed_rgb, "observed_rgb", ("B", "H", "W", 3), sizes, floating=True)
-    composite = rendered_rgb + (1 - alpha[..., None]) * observed_rgb
-    return (composite - observed_rgb).abs().mean(dim=(1, 2, 3))
+    # composite - observed = rendered + (1 - alpha) observed - observed = rendered - alpha observed
+    return torch.addcmul(rendered_rgb, alpha[..., None], observed_rgb, value=-1).abs().mean(dim=(1, 2, 3))
 
 
 def dimension_loss(dims: torch.Tensor, mean_dims: torch.Tensor, std_dims: torch.Tensor | None = None) -> torch.Tensor:

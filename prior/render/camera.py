@@ -39,12 +39,16 @@ def perspective(points: torch.Tensor, matrix: torch.Tensor, min_depth: float | N
     >>> perspective(torch.tensor([[0.1, -0.2, 2.0]]), P)
     tensor([[39.5000, 14.0000]])
     """
+    # Computed as (3, N) rows, matrix @ points^T: the same three-term dot products as
+    # points @ matrix^T, but a 3-row matrix product instead of one with an inner size of 3,
+    # which the CPU's matrix kernels run several times slower.
+    rows = points.transpose(-1, -2)
     if matrix.shape[-1] == 4:
-        homogeneous = points @ matrix[:, :3].T + matrix[:, 3]
+        homogeneous = matrix[:, :3] @ rows + matrix[:, 3:]
     else:
-        homogeneous = points @ matrix.transpose(-1, -2)
-    depth = homogeneous[..., 2:3] if min_depth is None else homogeneous[..., 2:3].clamp(min=min_depth)
-    return homogeneous[..., :2] / depth
+        homogeneous = matrix @ rows
+    depth = homogeneous[..., 2:3, :] if min_depth is None else homogeneous[..., 2:3, :].clamp(min=min_depth)
+    return (homogeneous[..., :2, :] / depth).transpose(-1, -2)
 
 
 def pixels_and_depth(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:

@@ -40,15 +40,14 @@ def check_tensor(
     if not isinstance(value, torch.Tensor):
         raise ValueError(f"{name} must be a torch.Tensor {_format(shape)}, got {type(value).__name__}")
     got = tuple(value.shape)
-    expected = _format(shape)
     if len(got) != len(shape):
-        raise ValueError(f"{name} must be {expected}, got {_format(got)}")
+        raise ValueError(f"{name} must be {_format(shape)}, got {_format(got)}")
     for want, have in zip(shape, got):
         if isinstance(want, int):
             if want != have:
-                raise ValueError(f"{name} must be {expected}, got {_format(got)}")
+                raise ValueError(f"{name} must be {_format(shape)}, got {_format(got)}")
         elif want in sizes and sizes[want] != have:
-            raise ValueError(f"{name} must be {expected} with {want}={sizes[want]}, got {_format(got)}")
+            raise ValueError(f"{name} must be {_format(shape)} with {want}={sizes[want]}, got {_format(got)}")
         else:
             sizes[want] = have
     if floating is True and not value.is_floating_point():
