@@ -134,8 +134,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--threads",
         type=int,
-        help="torch threads of this process (default: the machine's cores, "
-        "divided by LOCAL_WORLD_SIZE under torchrun); with N plain --shard processes on one machine "
+        help="threads of this process, for torch's operators and the compiled kernels alike (default: the "
+        "machine's cores, divided by LOCAL_WORLD_SIZE under torchrun); with N plain --shard processes on one machine "
         "give each cores / N: threads that outnumber the cores slow every process down",
     )
     parser.add_argument("--shard", default=None, help="I/N: fit only every N-th frame starting at I (0 <= I < N)")
