@@ -115,27 +115,13 @@ def _surface_colour(face_uvs, face_tiles, textures, car, face, bary, colour):
 
 
 @numba.njit(cache=True, nogil=True)
-def _render_terms(
-    proj,
-    faces,
-    neighbour,
-    orientation,
-    face_uvs,
-    face_tiles,
-    textures,
-    car,
-    observed_rgb,
-    foreground,
-    observed_depth,
-    height,
-    width,
-    near,
-    radius,
-    sigma,
-):
-    """One render: proj (1, V, 3) and orientation (1,) of the render, ``car`` the car it shows.
-    Returns its (L_p, L_m, L_d). Selecting one render alone keeps each pixel's winner: keys
-    break ties by candidate order, and a render's candidates keep their order."""
+def _render_terms(proj, orientation, car, scene):
+    """One render: proj (1, V, 3) and orientation (1,) of the render, ``car`` the car it shows,
+    ``scene`` what every render shares (``_image_terms``). Returns its (L_p, L_m, L_d).
+    Selecting one render alone keeps each pixel's winner: keys break ties by candidate order,
+    and a render's candidates keep their order."""
+    faces, neighbour, face_uvs, face_tiles, textures, observed_rgb, foreground, observed_depth = scene[:8]
+    height, width, near, radius, sigma = scene[8:]
     num_faces = faces.shape[0]
     u, v, z, front, facing, ids, boxes, weights, tolerance, image_of = _candidates(
         proj, faces, orientation, height, width, near
@@ -213,47 +199,17 @@ def _render_terms(
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _image_terms(
-    proj,
-    faces,
-    neighbour,
-    orientation,
-    face_uvs,
-    face_tiles,
-    textures,
-    car_of,
-    observed_rgb,
-    foreground,
-    observed_depth,
-    height,
-    width,
-    near,
-    radius,
-    sigma,
-):
-    """Every render's terms; the renders are independent, so they share out over the cores."""
+def _image_terms(proj, orientation, car_of, scene):
+    """Every render's terms. ``scene``: (faces, neighbour, face_uvs, face_tiles, textures,
+    observed_rgb, foreground, observed_depth, height, width, near, radius, sigma), shared by
+    the renders; they are independent, so they share out over the threads."""
     rows = proj.shape[0]
     pixel_term = np.zeros(rows, np.float32)
     mask_term = np.zeros(rows, np.float32)
     depth_term = np.zeros(rows, np.float32)
     for image in numba.prange(rows):
         pixel_term[image], mask_term[image], depth_term[image] = _render_terms(
-            proj[image : image + 1],
-            faces,
-            neighbour,
-            orientation[image : image + 1],
-            face_uvs,
-            face_tiles,
-            textures,
-            car_of[image],
-            observed_rgb,
-            foreground,
-            observed_depth,
-            height,
-            width,
-            near,
-            radius,
-            sigma,
+            proj[image : image + 1], orientation[image : image + 1], car_of[image], scene
         )
     return pixel_term, mask_term, depth_term
 
@@ -316,15 +272,12 @@ def image_terms(
         return t.detach().to(dtype).contiguous().numpy()
 
     match_torch_threads()
-    pixel, mask, depth = _image_terms(
-        array(pixels_and_depth(verts, K), torch.float32),  # the rasteriser's u, v, z
+    scene = (
         array(faces, torch.int64),
         array(neighbour, torch.int64),
-        array(torch.sign(K[:, 0, 0] * K[:, 1, 1]), torch.float32),  # mirroring intrinsics flip the winding
         array(face_uvs, torch.float32),
         array(face_tiles, torch.int64),
         array(textures, torch.float32),
-        array(car_of, torch.int64),
         array(observed_rgb, torch.float32),
         array(foreground, torch.float32),
         array(observed_depth, torch.float32),
@@ -333,5 +286,11 @@ def image_terms(
         np.float32(near),
         np.float32(radius),
         np.float32(sigma),
+    )
+    pixel, mask, depth = _image_terms(
+        array(pixels_and_depth(verts, K), torch.float32),  # the rasteriser's u, v, z
+        array(torch.sign(K[:, 0, 0] * K[:, 1, 1]), torch.float32),  # mirroring intrinsics flip the winding
+        array(car_of, torch.int64),
+        scene,
     )
     return {"pixel": torch.from_numpy(pixel), "mask": torch.from_numpy(mask), "depth": torch.from_numpy(depth)}

@@ -100,30 +100,12 @@ def edge_point(su, sv, sz, eu, ev, ez, px, py, covered, slot, bary):
 
 
 @numba.njit(cache=True, nogil=True)
-def _forward_pixels(
-    proj_t,
-    global_faces,
-    face_ids,
-    box,
-    covered_pixel,
-    covered_row,
-    edge_pixel,
-    edge_face,
-    edge_slot,
-    edge_covered,
-    weights,
-    num_faces,
-    height,
-    width,
-    covered_range,
-    edge_range,
-    face_index,
-    bary,
-    depth,
-    signed,
-):
+def _forward_pixels(proj_t, picked, weights, num_faces, height, width, covered_range, edge_range, outputs):
     """Write the covered pixels ``covered_range`` and edge pixels ``edge_range`` ((first, last)
-    positions in their lists) into the outputs."""
+    positions in their lists) into ``outputs`` (face index, bary, depth, signed distance);
+    ``picked`` as in ``_forward``."""
+    global_faces, face_ids, box, covered_pixel, covered_row, edge_pixel, edge_face, edge_slot, edge_covered = picked
+    face_index, bary, depth, signed = outputs
     dtype = proj_t.dtype.type
     point = np.empty(3, proj_t.dtype)
     for i in range(covered_range[0], covered_range[1]):
@@ -164,26 +146,12 @@ def _image_ranges(pixels, batch, image_pixels):
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _forward(
-    proj_t,
-    global_faces,
-    face_ids,
-    box,
-    covered_pixel,
-    covered_row,
-    edge_pixel,
-    edge_face,
-    edge_slot,
-    edge_covered,
-    weights,
-    covered_image,
-    num_faces,
-    height,
-    width,
-    background_depth,
-):
-    """weights: (3, 3, Nf) the candidates' planes (``rasterize._weight_planes``), as values.
-    Each image's pixels are written by one thread."""
+def _forward(proj_t, picked, weights, covered_image, num_faces, height, width, background_depth):
+    """picked: (global_faces, face_ids, box, covered_pixel, covered_row, edge_pixel, edge_face,
+    edge_slot, edge_covered), the faces and the selection (``recompute``); weights: (3, 3, Nf)
+    the candidates' planes (``rasterize._weight_planes``), as values. Each image's pixels are
+    written by one thread."""
+    covered_pixel, edge_pixel = picked[3], picked[5]
     num_pixels = covered_image.shape[0]
     batch = num_pixels // (height * width)
     face_index = np.full(num_pixels, -1, np.int64)
@@ -194,52 +162,19 @@ def _forward(
         signed[pixel] = np.inf if covered_image[pixel] else -np.inf
     covered_ranges = _image_ranges(covered_pixel, batch, height * width)
     edge_ranges = _image_ranges(edge_pixel, batch, height * width)
+    outputs = (face_index, bary, depth, signed)
     for image in numba.prange(batch):
         _forward_pixels(
-            proj_t,
-            global_faces,
-            face_ids,
-            box,
-            covered_pixel,
-            covered_row,
-            edge_pixel,
-            edge_face,
-            edge_slot,
-            edge_covered,
-            weights,
-            num_faces,
-            height,
-            width,
-            covered_ranges[image],
-            edge_ranges[image],
-            face_index,
-            bary,
-            depth,
-            signed,
+            proj_t, picked, weights, num_faces, height, width, covered_ranges[image], edge_ranges[image], outputs
         )
     return face_index, bary, depth, signed
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _backward(
-    proj_t,
-    global_faces,
-    face_ids,
-    box,
-    covered_pixel,
-    covered_row,
-    edge_pixel,
-    edge_face,
-    edge_slot,
-    edge_covered,
-    height,
-    width,
-    grad_bary,
-    grad_depth,
-    grad_signed,
-):
+def _backward(proj_t, picked, height, width, grad_bary, grad_depth, grad_signed):
     """The chain rule of ``_forward`` (module docstring), accumulated in float64. An image's
     pixels reach only its own vertices, so each image is one thread's, summed in pixel order."""
+    global_faces, face_ids, box, covered_pixel, covered_row, edge_pixel, edge_face, edge_slot, edge_covered = picked
     grad = np.zeros(proj_t.shape, np.float64)
     batch = grad_depth.shape[0] // (height * width)
     covered_ranges = _image_ranges(covered_pixel, batch, height * width)
@@ -426,7 +361,7 @@ class _Recompute(torch.autograd.Function):
         planes_of = weights.detach().to(proj_t.dtype).contiguous().numpy()
         match_torch_threads()
         face_index, bary, depth, signed = _forward(
-            values, *arrays, planes_of, covered, num_faces, height, width, values.dtype.type(background_depth)
+            values, arrays, planes_of, covered, num_faces, height, width, values.dtype.type(background_depth)
         )
         ctx.arrays, ctx.values, ctx.size, ctx.pixels = arrays, values, (height, width), covered.shape[0]
         face_index = torch.from_numpy(face_index)
@@ -443,7 +378,7 @@ class _Recompute(torch.autograd.Function):
         match_torch_threads()
         grad = _backward(
             values,
-            *ctx.arrays,
+            ctx.arrays,
             *ctx.size,
             array(grad_bary, (3, pixels)),
             array(grad_depth, (pixels,)),

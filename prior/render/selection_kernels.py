@@ -100,28 +100,12 @@ def _count_edges(front, facing, neighbour, first, last, num_faces):
 
 
 @numba.njit(cache=True, nogil=True)
-def _edges(
-    u,
-    v,
-    front,
-    facing,
-    neighbour,
-    covered,
-    first,
-    last,
-    item,
-    num_faces,
-    height,
-    width,
-    radius,
-    radius_sq,
-    keys,
-    edge_face,
-    edge_slot,
-):
+def _edges(seen, first, last, item, num_faces, height, width, radius, radius_sq, found):
     """Write the nearest-edge keys of the edges of flat faces ``first`` to ``last`` (exclusive),
-    numbered from ``item`` in face and slot order, into ``keys``, ``edge_face`` and ``edge_slot``;
-    returns the next number."""
+    numbered from ``item`` in face and slot order, into ``found`` (keys, edge_face, edge_slot);
+    returns the next number. seen: (u, v, front, facing, neighbour, covered) as ``edge_keys``."""
+    u, v, front, facing, neighbour, covered = seen
+    keys, edge_face, edge_slot = found
     value = np.zeros(1, np.float32)
     value_bits = value.view(np.int32)
     tiny = np.float32(1e-12)
@@ -183,25 +167,8 @@ def edge_keys(u, v, front, facing, neighbour, covered, batch, num_faces, height,
     keys = np.full(batch * height * width, _NO_KEY, np.int64)
     edge_face = np.empty(batch * num_faces * 3, np.int64)
     edge_slot = np.empty(batch * num_faces * 3, np.int64)
-    count = _edges(
-        u,
-        v,
-        front,
-        facing,
-        neighbour,
-        covered,
-        0,
-        batch * num_faces,
-        0,
-        num_faces,
-        height,
-        width,
-        radius,
-        radius_sq,
-        keys,
-        edge_face,
-        edge_slot,
-    )
+    seen, found = (u, v, front, facing, neighbour, covered), (keys, edge_face, edge_slot)
+    count = _edges(seen, 0, batch * num_faces, 0, num_faces, height, width, radius, radius_sq, found)
     return keys, edge_face[:count], edge_slot[:count]
 
 
@@ -218,26 +185,10 @@ def edge_keys_by_image(u, v, front, facing, neighbour, covered, batch, num_faces
     keys = np.full(batch * height * width, _NO_KEY, np.int64)
     edge_face = np.empty(offsets[batch], np.int64)
     edge_slot = np.empty(offsets[batch], np.int64)
+    seen, found = (u, v, front, facing, neighbour, covered), (keys, edge_face, edge_slot)
     for image in numba.prange(batch):
-        _edges(
-            u,
-            v,
-            front,
-            facing,
-            neighbour,
-            covered,
-            image * num_faces,
-            (image + 1) * num_faces,
-            offsets[image],
-            num_faces,
-            height,
-            width,
-            radius,
-            radius_sq,
-            keys,
-            edge_face,
-            edge_slot,
-        )
+        first, last = image * num_faces, (image + 1) * num_faces
+        _edges(seen, first, last, offsets[image], num_faces, height, width, radius, radius_sq, found)
     return keys, edge_face, edge_slot
 
 
