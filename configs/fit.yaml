@@ -19,7 +19,8 @@ dimension_weight: 0.01        # lambda_dim, weight of the size prior L_dim
 ground_weight: 5.0            # lambda_g, L_g: distance of the box bottom from the road (not in the paper)
 dimension_prior: gaussian     # gaussian: 0.5 sum(((d - mean) / std)^2), std_dims below; l1: the paper's L1 to mean_dims
                               # (metres), whose constant pull holds any size with weaker evidence at the mean
-depth_loss: absolute          # absolute: L_d compares metres; centred: each car's depth less its own centre (shape only)
+depth_loss: absolute          # absolute: L_d compares metres; centred: each car's depth less its own centre (shape only);
+                              # both: the mean of the two
 box_margin: 0.1               # t_b
 
 # --- crops and detections
@@ -45,6 +46,8 @@ texture_init_norm: 0.0        # the same for the texture latent
 # --- rotation hypotheses, tried on the steps named below; the best sets each car's angle
 hypotheses: [h, h+15, h-15, "-h", random, h+180]   # h+180: the front / back turn (the paper has the first five)
 scorer: loss                  # loss (the fitting loss itself), image (L_p + L_m + L_b only) or ssim
+turn_scorer: loss             # loss: as scorer; image: a car turns round (> 90 deg) only if L_p + L_m + L_b prefer it
+hypothesis_depth_loss: absolute  # the L_d the hypotheses are scored with (values as depth_loss)
 hypothesis_scale: 0.5         # hypotheses are scored on the crops at this fraction of crop_size (1: full)
 hypothesis_warmup: 0          # every step below this one tries the hypotheses ...
 hypothesis_every: 1           # ... and after it every this-many-th step (0: none after the warm-up)

@@ -20,14 +20,16 @@ from .parameters import Priors
 
 HYPOTHESES = ("h", "h+15", "h-15", "-h", "random", "h+180")
 SCORERS = ("loss", "image", "ssim")
+TURN_SCORERS = ("loss", "image")
 SHAPES = ("optimise", "random", "cuboid")
 DEPTH_INITS = ("mean", "median")
 DEPTH_CALIBRATIONS = ("none", "road", "road+contact")
 ROAD_PLANES = ("level", "fitted")
 DIMENSION_PRIORS = ("l1", "gaussian")
-DEPTH_LOSSES = ("absolute", "centred")
+DEPTH_LOSSES = ("absolute", "centred", "both")
 CHOICES = {
     "scorer": SCORERS,
+    "turn_scorer": TURN_SCORERS,
     "shapes": SHAPES,
     "confidence": CONFIDENCE_MODES,
     "depth_init": DEPTH_INITS,
@@ -35,6 +37,7 @@ CHOICES = {
     "road_plane": ROAD_PLANES,
     "dimension_prior": DIMENSION_PRIORS,
     "depth_loss": DEPTH_LOSSES,
+    "hypothesis_depth_loss": DEPTH_LOSSES,
 }
 NON_NEGATIVE = (
     "learning_rate",
@@ -103,6 +106,8 @@ class FitConfig:
     # rotation hypotheses
     hypotheses: tuple[str, ...] = ("h", "h+15", "h-15", "-h", "random", "h+180")
     scorer: str = "loss"
+    turn_scorer: str = "loss"
+    hypothesis_depth_loss: str = "absolute"
     hypothesis_scale: float = 0.5
     hypothesis_warmup: int = 0
     hypothesis_every: int = 1
@@ -165,6 +170,8 @@ class FitConfig:
         for name, allowed in CHOICES.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        if self.turn_scorer != "loss" and self.scorer != "loss":
+            raise ValueError(f"turn_scorer: {self.turn_scorer} needs scorer: loss, got scorer: {self.scorer}")
 
     @property
     def priors(self) -> Priors:

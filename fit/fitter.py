@@ -50,7 +50,7 @@ from .confidence import confidence, protrusion
 from .adam import Adam
 from .config import FitConfig
 from .crops import Crops, make_crops
-from .hypotheses import heading_margin, hypothesis_angles, ssim_scores
+from .hypotheses import choose_turned, heading_margin, hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
 from .losses import TERMS, Comparison, box_loss, dimension_loss, ground_loss, weighted_total
 from .parameters import (
@@ -365,13 +365,10 @@ class FrameFitter:
     @property
     def compiled_scoring(self) -> bool:
         """Whether hypotheses are scored by ``fit.scoring_kernels`` (the CPU with the renderer's
-        compiled selection, ``RasterSettings.selection``; the loss or image scorer; absolute
-        depth) rather than through ``render_mesh``."""
+        compiled selection, ``RasterSettings.selection``; the loss or image scorer) rather than
+        through ``render_mesh``."""
         return (
-            self.settings.selection != "torch"
-            and self.device.type == "cpu"
-            and self.config.scorer in ("loss", "image")
-            and self.config.depth_loss == "absolute"
+            self.settings.selection != "torch" and self.device.type == "cpu" and self.config.scorer in ("loss", "image")
         )
 
     def boxes(self) -> Boxes3D:
@@ -401,6 +398,7 @@ class FrameFitter:
         per_car: int,
         crops: Crops | None = None,
         mesh: RenderMesh | None = None,
+        depth_loss: str | None = None,
     ) -> tuple[CarLosses, object]:
         """Render ``per_car`` poses of each car (rows car-major) into ``crops`` (default: the
         full-resolution ones) with ``mesh`` (default: the decoder's own) and compute every loss
@@ -442,7 +440,7 @@ class FrameFitter:
                 std_dims=self.std_dims,
                 camera_height=self.config.camera_height,
                 road_normal=self.observation.road_normal,
-                depth_loss=self.config.depth_loss,
+                depth_loss=self.config.depth_loss if depth_loss is None else depth_loss,
             )
             terms = {name: term(comparison) for name, term in TERMS.items()}
             total = weighted_total(terms, self.config)
@@ -458,20 +456,30 @@ class FrameFitter:
         location = boxes.location.detach().repeat_interleave(count, dim=0)
         ry = alpha_to_ry(angles.reshape(-1), location)
         posed = Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles.reshape(-1))
-        if self.compiled_scoring:
-            scores = self._compiled_scores(unit.detach(), textures.detach(), posed, count)
-        else:
-            scores = self._reference_scores(unit.detach(), textures.detach(), posed, count)
+        score = self._compiled_scores if self.compiled_scoring else self._reference_scores
+        scores, turn_scores = score(unit.detach(), textures.detach(), posed, count)
         scores = scores.reshape(self.num_cars, count)
-        best = scores.argmin(dim=1)
+        if turn_scores is None:
+            best = scores.argmin(dim=1)
+            self.margin = heading_margin(scores, angles, best)
+        else:
+            best, self.margin = choose_turned(scores, turn_scores.reshape(scores.shape), angles, boxes.alpha.detach())
         self.chosen = best
-        self.margin = heading_margin(scores, angles, best)
         self.set_alpha(angles[torch.arange(self.num_cars, device=self.device), best])
 
-    def _reference_scores(self, unit: torch.Tensor, textures: torch.Tensor, posed: Boxes3D, count: int) -> torch.Tensor:
-        """(N * count,) scores of the posed hypotheses (rows car-major), through ``render_mesh``."""
+    def _turn_scores(self, terms: dict[str, torch.Tensor]) -> torch.Tensor | None:
+        """The scores that choose a car's side (``turn_scorer``): None where the scores do."""
+        return weighted_total(terms, self.config, SCORED_BY_IMAGE) if self.config.turn_scorer == "image" else None
+
+    def _reference_scores(
+        self, unit: torch.Tensor, textures: torch.Tensor, posed: Boxes3D, count: int
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(N * count,) scores of the posed hypotheses (rows car-major), through ``render_mesh``,
+        and the scores that choose their side (``_turn_scores``)."""
         crops = self.hypothesis_crops
-        losses, rendered = self._render_and_losses(unit, textures, posed, posed.ry, count, crops, self.scoring_mesh)
+        losses, rendered = self._render_and_losses(
+            unit, textures, posed, posed.ry, count, crops, self.scoring_mesh, self.config.hypothesis_depth_loss
+        )
         with self.timings("scoring"):
             config = self.config
             if config.scorer == "ssim":
@@ -479,12 +487,14 @@ class FrameFitter:
                     crops.rgb.repeat_interleave(count, 0),
                     crops.foreground.repeat_interleave(count, 0),
                 )
-                return ssim_scores(rendered.rgb, observed, foreground)
+                return ssim_scores(rendered.rgb, observed, foreground), None
             if config.scorer == "image":  # only the terms that compare the render with the image
-                return weighted_total(losses.terms, config, SCORED_BY_IMAGE)
-            return losses.total
+                return weighted_total(losses.terms, config, SCORED_BY_IMAGE), None
+            return losses.total, self._turn_scores(losses.terms)
 
-    def _compiled_scores(self, unit: torch.Tensor, textures: torch.Tensor, posed: Boxes3D, count: int) -> torch.Tensor:
+    def _compiled_scores(
+        self, unit: torch.Tensor, textures: torch.Tensor, posed: Boxes3D, count: int
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The same scores as ``_reference_scores`` (scorer loss or image), the image terms from
         ``fit.scoring_kernels`` in one compiled call instead of a differentiable render."""
         crops, mesh, config = self.hypothesis_crops, self.scoring_mesh, self.config
@@ -508,15 +518,16 @@ class FrameFitter:
                 self.settings.near,
                 self.settings.sigma,
                 self.settings.radius,
+                config.hypothesis_depth_loss,
             )
         with self.timings("losses"):
             terms["box"] = box_loss(self._image_boxes(verts), expand(crops.boxes), config.box_margin)
             if config.scorer == "image":
-                return weighted_total(terms, config, SCORED_BY_IMAGE)
+                return weighted_total(terms, config, SCORED_BY_IMAGE), None
             dims = expand(posed.dims)
             terms["dimension"] = dimension_loss(dims, self.mean_dims, self.std_dims)
             terms["ground"] = ground_loss(expand(posed.location), config.camera_height, self.observation.road_normal)
-            return weighted_total(terms, config)
+            return weighted_total(terms, config), self._turn_scores(terms)
 
     def random_draws(self) -> torch.Tensor:
         """(N,) float32 uniform [0, 1) draws, one from each car's generator."""

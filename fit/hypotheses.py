@@ -77,6 +77,33 @@ def heading_margin(scores: torch.Tensor, angles: torch.Tensor, best: torch.Tenso
     return rival - scores[rows, best]
 
 
+def choose_turned(
+    scores: torch.Tensor, turn_scores: torch.Tensor, angles: torch.Tensor, alpha: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pick each car's hypothesis in two decisions: first its side (facing as now, or turned more
+    than 90 degrees from its angle ``alpha``) by the lowest ``turn_scores`` on each side, then the
+    lowest ``scores`` on that side (``turn_scorer: image``: the side by the image terms alone).
+    scores, turn_scores, angles: (B, K); alpha: (B,). Returns (best (B,) int64, margin (B,)
+    >= 0: the other side's lowest turn score less the chosen side's; +inf with one side only).
+
+    >>> angles = torch.tensor([[0.0, 0.2, math.pi]])
+    >>> choose_turned(torch.tensor([[0.3, 0.2, 0.1]]), torch.tensor([[0.3, 0.25, 0.4]]), angles, torch.tensor([0.0]))
+    (tensor([1]), tensor([0.1500]))
+    """
+    sizes = check_tensor(scores, "scores", ("B", "K"), floating=True)
+    check_tensor(turn_scores, "turn_scores", ("B", "K"), sizes, floating=True)
+    check_tensor(angles, "angles", ("B", "K"), sizes, floating=True)
+    check_tensor(alpha, "alpha", ("B",), sizes, floating=True)
+    turned = wrap_angle(angles - alpha[:, None]).abs() > math.pi / 2
+    inf = torch.full_like(turn_scores, math.inf)
+    best_now = torch.where(turned, inf, turn_scores).amin(dim=1)
+    best_turned = torch.where(turned, turn_scores, inf).amin(dim=1)
+    turn = best_turned < best_now
+    side = turned == turn[:, None]
+    best = torch.where(side, scores, torch.full_like(scores, math.inf)).argmin(dim=1)
+    return best, torch.where(turn, best_now - best_turned, best_turned - best_now)
+
+
 def ssim_scores(rendered_rgb: torch.Tensor, observed_rgb: torch.Tensor, foreground: torch.Tensor) -> torch.Tensor:
     """(N,) 1 - SSIM of each render (N, H, W, 3) against the observed crop masked by the foreground."""
     from skimage.metrics import structural_similarity

@@ -184,6 +184,16 @@ class Comparison:
     depth_loss: str = "absolute"
 
 
+def depth_term(c: Comparison) -> torch.Tensor:
+    """L_d as ``c.depth_loss`` asks: ``absolute``, ``centred`` (``depth_loss``) or ``both``, their
+    mean: the metres where the map is right, the car's depth profile where a per-car offset
+    of the map hides the metres."""
+    args = (c.depth, c.observed_depth, c.foreground, (c.depth > 0).to(c.depth.dtype))
+    if c.depth_loss == "both":
+        return 0.5 * (depth_loss(*args) + depth_loss(*args, centred=True))
+    return depth_loss(*args, centred=c.depth_loss == "centred")
+
+
 # The fitting loss, one entry a term: its name (the key of the per-car record and the config's
 # ``<name>_weight``) and the function computing its (N,) values. The total is the weighted sum
 # in this order.
@@ -191,9 +201,7 @@ TERMS: dict[str, Callable[[Comparison], torch.Tensor]] = {
     "pixel": lambda c: pixel_loss(c.rgb, c.alpha, c.observed_rgb),
     "box": lambda c: box_loss(c.rendered_boxes, c.detected_boxes, c.box_margin),
     "mask": lambda c: mask_loss(c.alpha, c.foreground),
-    "depth": lambda c: depth_loss(
-        c.depth, c.observed_depth, c.foreground, (c.depth > 0).to(c.depth.dtype), c.depth_loss == "centred"
-    ),
+    "depth": lambda c: depth_term(c),
     "dimension": lambda c: dimension_loss(c.dims, c.mean_dims, c.std_dims),
     "ground": lambda c: ground_loss(c.location, c.camera_height, c.road_normal),
 }

@@ -32,6 +32,7 @@ from prior.render.threads import match_torch_threads
 
 _LOW_BITS = (1 << 32) - 1
 _NO_KEY = np.iinfo(np.int64).max
+CENTRED_SHARES = {"absolute": 0.0, "centred": 1.0, "both": 0.5}  # depth_loss -> share of the centred term
 
 
 @numba.njit(cache=True, nogil=True)
@@ -121,7 +122,7 @@ def _render_terms(proj, orientation, car, scene):
     Selecting one render alone keeps each pixel's winner: keys break ties by candidate order,
     and a render's candidates keep their order."""
     faces, neighbour, face_uvs, face_tiles, textures, observed_rgb, foreground, observed_depth = scene[:8]
-    height, width, near, radius, sigma = scene[8:]
+    height, width, near, radius, sigma, centred_share = scene[8:]
     num_faces = faces.shape[0]
     u, v, z, front, facing, ids, boxes, weights, tolerance, image_of = _candidates(
         proj, faces, orientation, height, width, near
@@ -143,6 +144,7 @@ def _render_terms(proj, orientation, car, scene):
     union = 0.0
     depth_sum = 0.0
     depth_count = 0
+    compared = np.empty((2, height * width), np.float32)  # rendered and observed depth of the compared pixels
     for pixel_row in range(height):
         for col in range(width):
             pixel = pixel_row * width + col
@@ -190,18 +192,37 @@ def _render_terms(proj, orientation, car, scene):
             seen_depth = observed_depth[car, pixel_row, col]
             if fg > 0.5 and depth > 0 and seen_depth > 0:
                 depth_sum += abs(depth - seen_depth)
+                compared[0, depth_count], compared[1, depth_count] = depth, seen_depth
                 depth_count += 1
     return (
         np.float32(colour_sum / (height * width * 3)),
         np.float32(1.0 - intersection / max(union, 1e-6)),
-        np.float32(depth_sum / max(depth_count, 1)),
+        np.float32(_depth_term(depth_sum, compared[:, :depth_count], centred_share)),
     )
+
+
+@numba.njit(cache=True, nogil=True)
+def _depth_term(absolute_sum, compared, centred_share):
+    """L_d from the absolute sum and the compared pixels (2, n): (1 - share) of the absolute
+    mean plus ``centred_share`` of the mean with each side less its lower median (torch's
+    ``nanmedian``, as ``fit.losses.depth_loss(centred=True)``)."""
+    count = compared.shape[1]
+    absolute = absolute_sum / max(count, 1)
+    if centred_share == 0 or count == 0:
+        return absolute
+    middle = (count - 1) // 2
+    rendered_centre = np.sort(compared[0])[middle]
+    observed_centre = np.sort(compared[1])[middle]
+    centred_sum = 0.0
+    for i in range(count):
+        centred_sum += abs((compared[0, i] - rendered_centre) - (compared[1, i] - observed_centre))
+    return (1.0 - centred_share) * absolute + centred_share * (centred_sum / count)
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _image_terms(proj, orientation, car_of, scene):
     """Every render's terms. ``scene``: (faces, neighbour, face_uvs, face_tiles, textures,
-    observed_rgb, foreground, observed_depth, height, width, near, radius, sigma), shared by
+    observed_rgb, foreground, observed_depth, height, width, near, radius, sigma, centred_share), shared by
     the renders; they are independent, so they share out over the threads."""
     rows = proj.shape[0]
     pixel_term = np.zeros(rows, np.float32)
@@ -229,6 +250,7 @@ def image_terms(
     near: float = 0.05,
     sigma: float = 0.5,
     radius: float | None = None,
+    depth_loss: str = "absolute",
 ) -> dict[str, torch.Tensor]:
     """L_p, L_m and L_d of R renders of N cars, without gradients (see the module docstring).
 
@@ -240,7 +262,8 @@ def image_terms(
     observed_rgb (N, H, W, 3), foreground (N, H, W), observed_depth (N, H, W) float32: each
         car's crop (depth 0: invalid).
     near, sigma: ``RasterSettings``' near plane and silhouette softness; radius: its blur
-        radius (None: ``sigma * ln(99)``).
+        radius (None: ``sigma * ln(99)``). depth_loss: ``absolute``, ``centred`` or ``both``
+        (the mean of the two), as ``fit.losses``' depth term.
     Returns {"pixel", "mask", "depth"}: (R,) float32 CPU tensors.
     """
     # The loops index without bounds checks: every size and index is checked here.
@@ -266,6 +289,8 @@ def image_terms(
                 f"{name} must be in [{low}, {high - 1}], got values in [{int(value.min())}, {int(value.max())}]"
             )
     radius = sigma * math.log(99.0) if radius is None else radius
+    if depth_loss not in CENTRED_SHARES:
+        raise ValueError(f"depth_loss must be one of {', '.join(CENTRED_SHARES)}, got {depth_loss!r}")
     height, width = sizes["H"], sizes["W"]
 
     def array(t: torch.Tensor, dtype) -> np.ndarray:
@@ -286,6 +311,7 @@ def image_terms(
         np.float32(near),
         np.float32(radius),
         np.float32(sigma),
+        CENTRED_SHARES[depth_loss],
     )
     pixel, mask, depth = _image_terms(
         array(pixels_and_depth(verts, K), torch.float32),  # the rasteriser's u, v, z

@@ -290,9 +290,11 @@ def test_cars_seen_side_on_face_the_right_way(bundled):
         assert (error < math.radians(20)).all(), np.degrees(error)
 
 
-def test_compiled_scoring_gives_the_render_mesh_fit_and_a_heading_margin(decoder, frame):
+@pytest.mark.parametrize("change", [{}, {"hypothesis_depth_loss": "both"}, {"turn_scorer": "image"}])
+def test_compiled_scoring_gives_the_render_mesh_fit_and_a_heading_margin(decoder, frame, change):
     inputs, _ = frame
-    config = FitConfig(steps=6, depth_calibration="none")  # the defaults' six hypotheses, scored every step
+    # The defaults' six hypotheses, scored every step.
+    config = FitConfig(steps=6, depth_calibration="none", **change)
     compiled = FrameFitter(inputs, decoder, config)
 
     class RenderMeshScoring(FrameFitter):
@@ -309,5 +311,5 @@ def test_compiled_scoring_gives_the_render_mesh_fit_and_a_heading_margin(decoder
     assert margins == pytest.approx([car["heading_margin"] for car in b.cars], rel=1e-4, abs=1e-6)
     assert all(m is None or m >= 0 for m in margins) and any(m is not None for m in margins)
     # The reference stays the path wherever the compiled loop does not apply.
-    assert not FrameFitter(inputs, decoder, replace(config, scorer="ssim")).compiled_scoring
-    assert not FrameFitter(inputs, decoder, replace(config, depth_loss="centred")).compiled_scoring
+    assert not FrameFitter(inputs, decoder, replace(config, scorer="ssim", turn_scorer="loss")).compiled_scoring
+    assert FrameFitter(inputs, decoder, replace(config, depth_loss="centred")).compiled_scoring

@@ -75,6 +75,32 @@ def test_terms_match_render_mesh_and_the_losses(sigma):
     assert (expected["mask"] < 0.99).all() and (expected["depth"] > 0).all()  # the renders are seen
 
 
+@pytest.mark.parametrize("mode", ["centred", "both"])
+def test_the_centred_depth_terms_match_the_losses(mode):
+    decoder, textures, verts, K, car_of, observed, foreground, depth = _scene(seed=1)
+    depth = torch.where(depth > 0, depth + torch.rand(depth.shape, generator=torch.Generator().manual_seed(2)), 0.0)
+    rendered = render_mesh(
+        verts,
+        decoder.faces,
+        K,
+        observed.shape[1:3],
+        textures=textures,
+        face_uvs=decoder.face_uvs,
+        face_tiles=decoder.face_tiles,
+        texture_index=car_of,
+    )
+    args = (rendered.depth, depth[car_of], foreground[car_of], (rendered.depth > 0).float())
+    centred = depth_loss(*args, centred=True)
+    expected = centred if mode == "centred" else 0.5 * (depth_loss(*args) + centred)
+    got = image_terms(*_kernel_args(decoder, textures, verts, K, car_of, observed, foreground, depth), depth_loss=mode)
+    torch.testing.assert_close(got["depth"], expected, rtol=1e-5, atol=1e-5)
+    assert (centred > 0).all() and not torch.allclose(centred, depth_loss(*args))
+    with pytest.raises(ValueError, match="depth_loss must be one of absolute, centred, both, got 'median'"):
+        image_terms(
+            *_kernel_args(decoder, textures, verts, K, car_of, observed, foreground, depth), depth_loss="median"
+        )
+
+
 def test_a_mesh_behind_the_near_plane_draws_nothing():
     cube = cube_template(3, 8)
     verts = cube.verts[None] * 0.5 + torch.tensor([0.0, 0.0, 0.02])
