@@ -47,7 +47,8 @@ texture_init_norm: 0.0        # the same for the texture latent
 hypotheses: [h, h+15, h-15, "-h", random, h+180]   # h+180: the front / back turn (the paper has the first five)
 scorer: loss                  # loss (the fitting loss itself), image (L_p + L_m + L_b only) or ssim
 turn_scorer: loss             # loss: as scorer; image: a car turns round (> 90 deg) only if L_p + L_m + L_b prefer it
-hypothesis_depth_loss: absolute  # the L_d the hypotheses are scored with (values as depth_loss)
+hypothesis_depth_loss: both   # the L_d the hypotheses are scored with (values as depth_loss): both keeps the
+                              # car's depth profile where the map is off at the car by an offset
 hypothesis_scale: 0.5         # hypotheses are scored on the crops at this fraction of crop_size (1: full)
 hypothesis_warmup: 0          # every step below this one tries the hypotheses ...
 hypothesis_every: 1           # ... and after it every this-many-th step (0: none after the warm-up)

@@ -107,7 +107,7 @@ class FitConfig:
     hypotheses: tuple[str, ...] = ("h", "h+15", "h-15", "-h", "random", "h+180")
     scorer: str = "loss"
     turn_scorer: str = "loss"
-    hypothesis_depth_loss: str = "absolute"
+    hypothesis_depth_loss: str = "both"
     hypothesis_scale: float = 0.5
     hypothesis_warmup: int = 0
     hypothesis_every: int = 1
