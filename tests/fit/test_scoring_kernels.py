@@ -37,8 +37,8 @@ def _scene(rows=8, size=(24, 32), seed=0):
     return decoder, decoded.textures, verts, K, car_of, observed, foreground, depth
 
 
-def _reference(decoder, textures, verts, K, car_of, observed, foreground, depth, settings):
-    rendered = render_mesh(
+def _render(decoder, textures, verts, K, car_of, observed, settings=RasterSettings()):
+    return render_mesh(
         verts,
         decoder.faces,
         K,
@@ -49,6 +49,10 @@ def _reference(decoder, textures, verts, K, car_of, observed, foreground, depth,
         texture_index=car_of,
         settings=settings,
     )
+
+
+def _reference(decoder, textures, verts, K, car_of, observed, foreground, depth, settings):
+    rendered = _render(decoder, textures, verts, K, car_of, observed, settings)
     coverage = (rendered.depth > 0).float()
     return {
         "pixel": pixel_loss(rendered.rgb, rendered.alpha, observed[car_of]),
@@ -79,16 +83,7 @@ def test_terms_match_render_mesh_and_the_losses(sigma):
 def test_the_centred_depth_terms_match_the_losses(mode):
     decoder, textures, verts, K, car_of, observed, foreground, depth = _scene(seed=1)
     depth = torch.where(depth > 0, depth + torch.rand(depth.shape, generator=torch.Generator().manual_seed(2)), 0.0)
-    rendered = render_mesh(
-        verts,
-        decoder.faces,
-        K,
-        observed.shape[1:3],
-        textures=textures,
-        face_uvs=decoder.face_uvs,
-        face_tiles=decoder.face_tiles,
-        texture_index=car_of,
-    )
+    rendered = _render(decoder, textures, verts, K, car_of, observed)
     args = (rendered.depth, depth[car_of], foreground[car_of], (rendered.depth > 0).float())
     centred = depth_loss(*args, centred=True)
     expected = centred if mode == "centred" else 0.5 * (depth_loss(*args) + centred)
