@@ -15,7 +15,7 @@ from pathlib import Path
 from data_tools.config_file import load_yaml_config, require_number, strict_from_dict
 
 from .confidence import MODES as CONFIDENCE_MODES
-from .losses import WEIGHTS
+from .losses import CENTRED_SHARES, WEIGHTS
 from .parameters import Priors
 
 HYPOTHESES = ("h", "h+15", "h-15", "-h", "random", "h+180")
@@ -26,7 +26,7 @@ DEPTH_INITS = ("mean", "median")
 DEPTH_CALIBRATIONS = ("none", "road", "road+contact")
 ROAD_PLANES = ("level", "fitted")
 DIMENSION_PRIORS = ("l1", "gaussian")
-DEPTH_LOSSES = ("absolute", "centred", "both")
+DEPTH_LOSSES = tuple(CENTRED_SHARES)
 CHOICES = {
     "scorer": SCORERS,
     "turn_scorer": TURN_SCORERS,

@@ -184,14 +184,19 @@ class Comparison:
     depth_loss: str = "absolute"
 
 
+# Each ``depth_loss`` mode and the share of the centred L_d in it (the rest is L_d in metres):
+# ``both`` keeps the metres where the map is right and the car's depth profile where a per-car
+# offset of the map hides the metres. ``fit.scoring_kernels`` mixes the two by the same shares.
+CENTRED_SHARES = {"absolute": 0.0, "centred": 1.0, "both": 0.5}
+
+
 def depth_term(c: Comparison) -> torch.Tensor:
-    """L_d as ``c.depth_loss`` asks: ``absolute``, ``centred`` (``depth_loss``) or ``both``, their
-    mean: the metres where the map is right, the car's depth profile where a per-car offset
-    of the map hides the metres."""
+    """L_d as ``c.depth_loss`` asks (``CENTRED_SHARES``); each part is ``depth_loss``."""
     args = (c.depth, c.observed_depth, c.foreground, (c.depth > 0).to(c.depth.dtype))
-    if c.depth_loss == "both":
-        return 0.5 * (depth_loss(*args) + depth_loss(*args, centred=True))
-    return depth_loss(*args, centred=c.depth_loss == "centred")
+    share = CENTRED_SHARES[c.depth_loss]
+    if share in (0.0, 1.0):
+        return depth_loss(*args, centred=share == 1.0)
+    return (1.0 - share) * depth_loss(*args) + share * depth_loss(*args, centred=True)
 
 
 # The fitting loss, one entry a term: its name (the key of the per-car record and the config's

@@ -11,7 +11,7 @@ barycentrics, depth and signed edge distance with the renderer's float32 formula
 texture bilinearly, composites over black and sums the three terms per render.
 
 Its contract is ``render_mesh`` (closed, single-sided meshes, a black background) followed by
-``pixel_loss``, ``mask_loss`` and ``depth_loss`` (``depth_loss: absolute``): the differentiable
+``pixel_loss``, ``mask_loss`` and ``depth_term`` (absolute, centred or both): the differentiable
 path stays the reference, and ``tests/fit/test_scoring_kernels.py`` holds the two side by side.
 Sums run in float64, so the terms agree with the reference's float32 reductions to rounding.
 """
@@ -30,9 +30,10 @@ from prior.render.recompute_kernels import edge_point, planes, surface_point
 from prior.render.selection_kernels import coverage_keys, edge_keys
 from prior.render.threads import match_torch_threads
 
+from .losses import CENTRED_SHARES
+
 _LOW_BITS = (1 << 32) - 1
 _NO_KEY = np.iinfo(np.int64).max
-CENTRED_SHARES = {"absolute": 0.0, "centred": 1.0, "both": 0.5}  # depth_loss -> share of the centred term
 
 
 @numba.njit(cache=True, nogil=True)
