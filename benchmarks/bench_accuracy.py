@@ -12,6 +12,10 @@ tables: AP|R40, then AP|R11, at IoU 0.7 and 0.5, 3D and BEV, easy / moderate / h
 every run, so two processes (``--shard 0/2``, ``--shard 1/2``) use both cores, after one
 ``--make-sets-only`` run makes the frames; run once more without --shard to print.
 
+``--cars DIR`` places other car models (a ShapeNet-layout folder, as ``synth-kitti --cars``
+takes) instead, e.g. ``../shared/meshes/gazebo_cars``: real CAD cars of other makers than the
+project's generator; give each car set its own ``--out``.
+
 ``--depth-kinds metric inverse-relative`` adds, under ``default`` noise, a run whose depth maps
 are the same noisy metres turned into affine-invariant inverse depth, ``r = a / w + b`` with
 a random a in [0.1, 100] (log-uniform) and b in [-0.02, 0.2] a per frame (written once as
@@ -69,14 +73,17 @@ ABLATIONS = {
 }
 
 
-def make_set(out: Path, noise: str, frames: int) -> Path:
+def make_set(out: Path, noise: str, frames: int, cars: Path | None = None) -> Path:
+    """OUT/synth_<noise>, made once: ``frames`` synth-kitti frames (seed 11) of ``cars`` (a
+    ShapeNet-layout folder; default: 60 ``make-cars --seed 424242`` cars made in OUT/cars)."""
     synth = out / f"synth_{noise}"
     if (synth / "ImageSets" / "val.txt").is_file() and len(
         (synth / "ImageSets" / "val.txt").read_text().split()
     ) >= frames:
         return synth
-    cars = out / "cars"
-    if not (cars / "02958343").is_dir():
+    if cars is None:
+        cars = out / "cars"
+    if cars == out / "cars" and not (cars / "02958343").is_dir():
         subprocess.run(
             [
                 sys.executable,
@@ -253,6 +260,12 @@ def main() -> None:
     )
     parser.add_argument("--weights", type=Path)
     parser.add_argument(
+        "--cars",
+        type=Path,
+        help="car models to place (a ShapeNet-layout folder, e.g. ../shared/meshes/gazebo_cars; "
+        "default: 60 make-cars --seed 424242 cars, made in OUT/cars)",
+    )
+    parser.add_argument(
         "--config",
         type=Path,
         default=ROOT / "configs" / "fit.yaml",
@@ -298,13 +311,15 @@ def main() -> None:
         ]
     if args.make_sets_only:
         for noise in sorted({r[1] for r in runs}):
-            make_set(args.out, noise, args.frames)
+            make_set(args.out, noise, args.frames, args.cars)
         if "inverse-relative" in args.depth_kinds:
-            inverse_depth_set(make_set(args.out, "default", args.frames), [f"{i:06d}" for i in range(args.frames)])
+            inverse_depth_set(
+                make_set(args.out, "default", args.frames, args.cars), [f"{i:06d}" for i in range(args.frames)]
+            )
         return
     results = {}
     for name, noise, config, frames, depth_kind in runs:
-        synth = make_set(args.out, noise, args.frames)
+        synth = make_set(args.out, noise, args.frames, args.cars)
         frame_ids = [f"{i:06d}" for i in range(frames)]
         folder = args.out / name.replace(":", "").replace(" ", "_").replace("+", "plus")
         if (
