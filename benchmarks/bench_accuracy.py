@@ -14,7 +14,9 @@ every run, so two processes (``--shard 0/2``, ``--shard 1/2``) use both cores, a
 
 ``--cars DIR`` places other car models (a ShapeNet-layout folder, as ``synth-kitti --cars``
 takes) instead, e.g. ``../shared/meshes/gazebo_cars``: real CAD cars of other makers than the
-project's generator; give each car set its own ``--out``.
+project's generator; give each car set its own ``--out``. Sets made by synth-kitti list each
+label's car model (``training/label_models.json``), and the quality tables end with one row a
+model: matched cars, flips, and each dimension's error beside its fitted median.
 
 ``--depth-kinds metric inverse-relative`` adds, under ``default`` noise, a run whose depth maps
 are the same noisy metres turned into affine-invariant inverse depth, ``r = a / w + b`` with
@@ -34,6 +36,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -188,7 +191,35 @@ def table(synth: Path, out: Path, frame_ids: list[str]) -> dict | None:
     margins = {f: heading_margins(json.loads((out / "frames" / f"{f}.json").read_text())) for f in frame_ids}
     result = evaluate(gt, pred, frame_ids, classes=["Car"], ious=[0.7, 0.5])
     matches = collect_matches(gt, pred, frame_ids, 0.5, max_depth=40.0, margins=margins)
-    return {**result.ap["Car"], "quality": quality_table(matches)}
+    return {
+        **result.ap["Car"],
+        "quality": quality_table(matches),
+        "by_model": by_model(synth, gt, pred, frame_ids, margins),
+    }
+
+
+def by_model(synth: Path, gt: dict, pred: dict, frame_ids: list[str], margins: dict) -> dict:
+    """``{model id: quality table + "label_dims" and "fitted_dims" (h, w, l medians)}`` of the
+    true cars of each car model (synth-kitti's ``label_models.json``; empty for a set without
+    it). A model's labels share one size, so its Pearson r says nothing; the fitted median does."""
+    from fit.box_quality import collect_matches, quality_table
+
+    path = synth / "training" / "label_models.json"
+    if not path.is_file():
+        return {}
+    models = json.loads(path.read_text())
+    tables = {}
+    for model in sorted({m for f in frame_ids for m in models.get(f, []) if m is not None}):
+        only = {f: gt[f].select(np.array([m == model for m in models[f]], dtype=bool)) for f in frame_ids}
+        dims = np.concatenate([only[f].dimensions for f in frame_ids])
+        matches = collect_matches(only, pred, frame_ids, 0.5, max_depth=40.0, margins=margins)
+        fitted = np.median(matches.fit_dims, axis=0).round(2).tolist() if len(matches) else None
+        tables[model] = {
+            **quality_table(matches),
+            "label_dims": np.median(dims, axis=0).round(2).tolist(),
+            "fitted_dims": fitted,
+        }
+    return tables
 
 
 def print_quality(results: dict) -> None:
@@ -230,6 +261,21 @@ def print_quality(results: dict) -> None:
         if groups:
             cells = [f"{100 * g['flip_rate']:5.1f}% ({g['matched']:4d})" for g in groups]
             print(f"{name:34s} " + " ".join(f"{c:>16s}" for c in cells))
+    if any(ap is not None and ap.get("by_model") for ap in results.values()):
+        print(
+            f"\n{'by car model (label h, w, l m)':56s} {'matched':>7s} {'flipped':>7s}   h, w, l: err / fitted median"
+        )
+        for name, ap in results.items():
+            for model, quality in (ap or {}).get("by_model", {}).items():
+                row = f"{name[:24]} {model} {quality['label_dims']}"
+                if not quality["matched"]:
+                    print(f"{row:56s} {0:7d}")
+                    continue
+                cells = [
+                    f"{100 * quality[d]['median_rel_error']:4.1f}% / {fitted:4.2f}"
+                    for d, fitted in zip(("height", "width", "length"), quality["fitted_dims"])
+                ]
+                print(f"{row:56s} {quality['matched']:7d} {100 * quality['flip_rate']:6.1f}%   " + "   ".join(cells))
 
 
 def main() -> None:

@@ -114,7 +114,8 @@ def scene_from_dict(values: dict | None) -> SceneConfig:
 @dataclass(frozen=True)
 class Frame:
     """image (H, W, 3) uint8; depth_gt / depth (H, W) float32 metres (0 invalid); labels;
-    detections: masks (N, H, W) bool, boxes (N, 4) x1 y1 x2 y2, scores (N,); instance map."""
+    detections: masks (N, H, W) bool, boxes (N, 4) x1 y1 x2 y2, scores (N,); instance map;
+    label_models: the car model id of each label row, in the labels' order (None: DontCare)."""
 
     image: np.ndarray
     depth_gt: np.ndarray
@@ -124,6 +125,7 @@ class Frame:
     boxes: np.ndarray
     scores: np.ndarray
     instances: np.ndarray
+    label_models: tuple = ()
 
 
 def _textured_quad(corners: np.ndarray, image: np.ndarray, repeat: tuple[float, float]) -> trimesh.Trimesh:
@@ -350,7 +352,7 @@ def render_frame(
     rgb = np.where(sky[..., None], _sky(rng, IMAGE_SIZE), image.rgb)
     instances = _instance_map(renderer, scene, nodes)
 
-    rows = []
+    rows, row_models = [], []
     masks, boxes, scores = [], [], []
     scale, K_solo = _solo_camera(solo)
     solo_scene = pyrender.Scene(bg_color=np.zeros(4))
@@ -369,10 +371,12 @@ def render_frame(
         box = np.array([xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5], dtype=np.float64)
         if dont_care:
             rows.append(("DontCare", -1.0, -1, -10.0, box, -np.ones(3), -1000 * np.ones(3), -10.0))
+            row_models.append(None)
             continue
         alpha = car.ry - math.atan2(car.location[0], car.location[2])
         alpha = (alpha + math.pi) % (2 * math.pi) - math.pi
         rows.append((car.kind, truncation, occlusion, alpha, box, car.dims, car.location, car.ry))
+        row_models.append(car.model.model_id)
         # The detector's view of this car.
         det = noise.detector
         if det is not None and occlusion == 2 and rng.uniform() < det.miss_occluded:
@@ -413,6 +417,7 @@ def render_frame(
         boxes=np.array(boxes, dtype=np.float64).reshape(-1, 4),
         scores=np.array(scores, dtype=np.float64),
         instances=instances,
+        label_models=tuple(row_models),
     )
 
 

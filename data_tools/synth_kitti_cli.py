@@ -10,6 +10,7 @@ Layout under OUT:
     training/depth_gt/<id>.png       exact depth, same encoding
     training/detections/<id>.npz     masks (N, H, W) bool, boxes (N, 4) x1 y1 x2 y2, scores (N,)
     training/detections.json         the same as a COCO results list (RLE masks, category 3)
+    training/label_models.json       {frame id: the car model id of each label row (null: DontCare)}
     ImageSets/val.txt                the frame ids
     synth_summary.json               settings and the measured depth abs-rel
 
@@ -217,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "ImageSets").mkdir(parents=True, exist_ok=True)
     ids = [f"{i:06d}" for i in range(args.frames)]
     coco: list = []
+    label_models: dict = {}
     errors_rel = []
     for index, frame_id in enumerate(tqdm(ids, desc="synth-kitti", unit="frame")):
         rng = np.random.default_rng([args.seed, index])
@@ -236,8 +238,10 @@ def main(argv: list[str] | None = None) -> int:
             lambda handle: np.savez_compressed(handle, masks=frame.masks, boxes=frame.boxes, scores=frame.scores),
         )
         coco += coco_results(frame_id, frame.masks, frame.boxes, frame.scores)
+        label_models[frame_id] = list(frame.label_models)
         errors_rel.append(abs_rel(frame.depth, frame.depth_gt))
     atomic_write_bytes(training / "detections.json", json.dumps(coco).encode())
+    atomic_write_bytes(training / "label_models.json", json.dumps(label_models, indent=0).encode())
     atomic_write_bytes(args.out / "ImageSets" / "val.txt", "".join(f"{i}\n" for i in ids).encode())
     summary = {
         "frames": args.frames,

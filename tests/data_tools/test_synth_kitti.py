@@ -38,7 +38,7 @@ def _frame(out, frame_id):
 
 
 def test_layout_and_split(synth):
-    out, _, _ = synth
+    out, _, cars = synth
     ids = read_frame_ids(out / "ImageSets" / "val.txt")
     assert ids == ["000000", "000001", "000002"]
     for sub in ("image_2", "calib", "label_2", "depth", "depth_gt", "detections"):
@@ -49,6 +49,15 @@ def test_layout_and_split(synth):
     assert image.shape == (375, 1242, 3)
     coco = json.loads((out / "training" / "detections.json").read_text())
     assert {d["category_id"] for d in coco} == {3} and {d["image_id"] for d in coco} <= {0, 1, 2}
+    # One model id a label row, None exactly on the DontCare rows, every id one of the cars'.
+    models = json.loads((out / "training" / "label_models.json").read_text())
+    assert sorted(models) == ids
+    car_ids = {p.name for p in (cars / "02958343").iterdir()}
+    for frame_id in ids:
+        labels = read_labels(out / "training" / "label_2" / f"{frame_id}.txt")
+        assert len(models[frame_id]) == len(labels)
+        for kind, model in zip(labels.type, models[frame_id]):
+            assert (model is None) == (kind == "DontCare") and (model is None or model in car_ids)
 
 
 def test_labels_alpha_projection_and_visible_boxes(synth):
