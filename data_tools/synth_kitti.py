@@ -33,6 +33,13 @@ IMAGE_SIZE = (375, 1242)
 # Labels live in the rectified camera-0 frame; image_2 is seen from camera 2, whose centre is
 # at -K^-1 P2[:, 3] in that frame (about 6 cm to the left).
 CAMERA_HEIGHT = 1.65
+# A model without a body type (Gazebo, ShapeNet) is labelled Van, not Car, when it is taller or
+# longer than this (metres): KITTI's cars stand 1.53 +- 0.14 m tall and 3.88 +- 0.43 m long, and
+# its annotators put vans, ambulances and box trucks in other classes, which the Car benchmark
+# neither counts nor penalises.
+VAN_HEIGHT = 2.4
+VAN_LENGTH = 6.5
+
 # A KITTI calibration (drive 2011_09_26): cameras 0-3 share K; P2 carries camera 2's
 # 6 cm offset from camera 0, which must be honoured when projecting.
 _K = np.array([[721.5377, 0.0, 609.5593], [0.0, 721.5377, 172.854], [0.0, 0.0, 1.0]])
@@ -91,6 +98,22 @@ class SceneConfig:
             raise ValueError(f"scene.lanes_per_side must be [low, high] ints >= 1, got {list(lanes)}")
         if not isinstance(self.buildings, bool):
             raise ValueError(f"scene.buildings must be true or false, got {self.buildings!r}")
+
+
+def label_kind(body_type: str | None, dimensions_hwl) -> str:
+    """The KITTI class of a placed model: ``body_type`` as the car generator writes it
+    (``"van"`` or a car body), or, without one, by its metric size (None: unknown, a Car).
+
+    >>> label_kind("van", None), label_kind("sedan", None)
+    ('Van', 'Car')
+    >>> label_kind(None, (2.9, 3.0, 7.5)), label_kind(None, (1.6, 2.1, 4.0)), label_kind(None, None)
+    ('Van', 'Car', 'Car')
+    """
+    if body_type is not None:
+        return "Van" if body_type == "van" else "Car"
+    if dimensions_hwl is not None and (dimensions_hwl[0] > VAN_HEIGHT or dimensions_hwl[2] > VAN_LENGTH):
+        return "Van"
+    return "Car"
 
 
 def _camera2_pose() -> np.ndarray:

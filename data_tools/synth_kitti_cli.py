@@ -179,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     from .noise import abs_rel
     from .offscreen import OffscreenRenderer
     from .shapenet import CAR_SYNSET, iter_models, list_models
-    from .synth_kitti import CALIBRATION, IMAGE_SIZE, render_frame
+    from .synth_kitti import CALIBRATION, IMAGE_SIZE, label_kind, render_frame
 
     scene_config, noise = _read_config(args)
 
@@ -207,8 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     kinds = []
     for model in models:
         info = Path(cars_root) / CAR_SYNSET / model.model_id / "models" / "model_normalized.json"
-        kind = json.loads(info.read_text()).get("type") if info.is_file() else None
-        kinds.append("Van" if kind == "van" else "Car")
+        body_type = json.loads(info.read_text()).get("type") if info.is_file() else None
+        kinds.append(label_kind(body_type, model.metric_dimensions))
 
     training = args.out / "training"
     folders = {name: training / name for name in ("image_2", "calib", "label_2", "depth", "depth_gt", "detections")}

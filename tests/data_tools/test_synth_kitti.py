@@ -266,3 +266,22 @@ def test_default_depth_noise_is_unchanged():
     scene = np.linspace(5.0, 70.0, 24 * 32, dtype=np.float32).reshape(24, 32)
     out = noisy_depth(scene, PRESETS["default"].depth, np.random.default_rng(0))
     assert round(float(out.sum()), 2) == DEFAULT_SUM and int((out == 0).sum()) == DEFAULT_ZEROS
+
+
+def test_a_tall_model_without_a_body_type_is_labelled_van(tmp_path):
+    import trimesh
+
+    # A ShapeNet-layout box the size of an ambulance, its json without a "type".
+    folder = tmp_path / "cars" / "02958343" / "boxvan" / "models"
+    folder.mkdir(parents=True)
+    trimesh.creation.box(extents=(0.4, 0.4, 1.0)).export(folder / "model_normalized.obj")
+    (folder / "model_normalized.json").write_text(json.dumps({"metric_dimensions_hwl": [2.9, 2.4, 7.0]}))
+    out = tmp_path / "out"
+    assert (
+        synth_main(
+            ["--out", str(out), "--frames", "2", "--seed", "3", "--noise", "none", "--cars", str(tmp_path / "cars")]
+        )
+        == 0
+    )
+    kinds = [k for f in ("000000", "000001") for k in read_labels(out / "training" / "label_2" / f"{f}.txt").type]
+    assert kinds and set(kinds) <= {"Van", "DontCare"} and "Van" in kinds
