@@ -12,8 +12,8 @@ tables: AP|R40, then AP|R11, at IoU 0.7 and 0.5, 3D and BEV, easy / moderate / h
 every run, so two processes (``--shard 0/2``, ``--shard 1/2``) use both cores, after one
 ``--make-sets-only`` run makes the frames; run once more without --shard to print.
 
-``--cars DIR`` places other car models (a ShapeNet-layout folder, as ``synth-kitti --cars``
-takes) instead, e.g. ``../shared/meshes/gazebo_cars``: real CAD cars of other makers than the
+``--cars DIR`` places other car models (a folder of ShapeNet-layout or Gazebo models, as
+``synth-kitti --cars`` takes) instead, e.g. ``../shared/meshes/gazebo_cars``: real CAD cars of other makers than the
 project's generator; give each car set its own ``--out``. Sets made by synth-kitti list each
 label's car model (``training/label_models.json``), and the quality tables end with one row a
 model: matched cars, flips, and each dimension's error beside its fitted median.
@@ -77,8 +77,8 @@ ABLATIONS = {
 
 
 def make_set(out: Path, noise: str, frames: int, cars: Path | None = None) -> Path:
-    """OUT/synth_<noise>, made once: ``frames`` synth-kitti frames (seed 11) of ``cars`` (a
-    ShapeNet-layout folder; default: 60 ``make-cars --seed 424242`` cars made in OUT/cars)."""
+    """OUT/synth_<noise>, made once: ``frames`` synth-kitti frames (seed 11) of ``cars`` (a folder
+    of ShapeNet-layout or Gazebo models; default: 60 ``make-cars --seed 424242`` cars made in OUT/cars)."""
     synth = out / f"synth_{noise}"
     if (synth / "ImageSets" / "val.txt").is_file() and len(
         (synth / "ImageSets" / "val.txt").read_text().split()
@@ -308,7 +308,7 @@ def main() -> None:
     parser.add_argument(
         "--cars",
         type=Path,
-        help="car models to place (a ShapeNet-layout folder, e.g. ../shared/meshes/gazebo_cars; "
+        help="car models to place (ShapeNet-layout or Gazebo models, e.g. ../shared/meshes/gazebo_cars; "
         "default: 60 make-cars --seed 424242 cars, made in OUT/cars)",
     )
     parser.add_argument(
