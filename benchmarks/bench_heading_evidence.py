@@ -36,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 from data_tools.kitti import read_frame_ids, read_labels  # noqa: E402
 from fit.box_overlap import image_overlap  # noqa: E402
+from fit.box_quality import heading_error  # noqa: E402
 from fit.config import load_fit_config  # noqa: E402
 from fit.fitter import FrameFitter  # noqa: E402
 from fit.inputs import DepthSource, FrameError, load_frame  # noqa: E402
@@ -44,11 +45,6 @@ from prior.weights import load_decoder  # noqa: E402
 
 ONE_SIDE = ("h", "h+15", "h-15")  # hypotheses that cannot turn a car round
 GROUPS = {"L_p + L_m + L_b (image)": ("pixel", "mask", "box"), "L_p + L_m + weighted L_d": ("pixel", "mask", "depth")}
-
-
-def turned_by(fit_ry: float, true_ry: float) -> float:
-    """|fit_ry - true_ry| wrapped to [0, pi] radians."""
-    return abs((fit_ry - true_ry + math.pi) % (2 * math.pi) - math.pi)
 
 
 def main() -> None:
@@ -97,7 +93,7 @@ def main() -> None:
             fits.append(fitter.run())
         for car in np.flatnonzero(counted):
             own, true_side, turned_side = (fit.cars[car] for fit in fits)
-            right = turned_by(own["rotation_y"], labels.rotation_y[truth[car]]) < math.pi / 2
+            right = heading_error(own["rotation_y"], labels.rotation_y[truth[car]]) < math.pi / 2
             terms = {name: (true_side["losses"][name], turned_side["losses"][name]) for name in TERMS}
             rows.append((right, terms))
         print(f"frame {frame_id}: {len(rows)} cars so far", flush=True)
