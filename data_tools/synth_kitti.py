@@ -148,7 +148,7 @@ class Frame:
     boxes: np.ndarray
     scores: np.ndarray
     instances: np.ndarray
-    label_models: tuple = ()
+    label_models: tuple
 
 
 def _textured_quad(corners: np.ndarray, image: np.ndarray, repeat: tuple[float, float]) -> trimesh.Trimesh:
