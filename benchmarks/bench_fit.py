@@ -1,4 +1,5 @@
-"""fit-kitti speed: one 6-car synth-kitti frame at fit-kitti's defaults (``fit.config.FitConfig``).
+"""fit-kitti speed: one 6-car synth-kitti frame at fit-kitti's defaults (``fit.config.FitConfig``),
+the heading cue included.
 
     PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/bench_fit.py [--weights W] [--steps S] [--threads 2] \\
         [--repeats 3] [--frames 50 --workers 1 2]
@@ -38,6 +39,7 @@ sys.path.insert(0, str(ROOT))
 
 from fit.config import FitConfig  # noqa: E402
 from fit.fitter import TIMED, FrameFitter  # noqa: E402
+from fit.heading_cue import apply_heading_cue, cue_net  # noqa: E402
 from fit.inputs import load_frame, usable_detections  # noqa: E402
 from prior import keep_freed_memory  # noqa: E402
 from prior.weights import load_decoder  # noqa: E402
@@ -290,9 +292,14 @@ def main() -> None:
         # The fit and the fit scored through render_mesh, in turn: this machine's speed drifts
         # by tens of percent over a minute, and the ratio of medians of interleaved runs does not.
         times, reference_times = [], []
+        cue = cue_net(config.heading_cue, str(args.device))  # fit_frame's last part, timed with the fit
         for _ in range(args.repeats):
             start = time.perf_counter()
             fit = FrameFitter(inputs, decoder, config, args.device, only=list(range(cars))).run()
+            if cue is not None:
+                fit = apply_heading_cue(
+                    fit, inputs, cue, config.heading_cue_threshold, config.heading_cue_margin_weight
+                )
             times.append(time.perf_counter() - start)
             if not args.skip_baseline:
                 start = time.perf_counter()
@@ -310,10 +317,11 @@ def main() -> None:
             + ", ".join(f"{t + io_seconds:.2f}" for t in times)
             + "; the split below is the last run's)"
         )
-        for key in TIMED:
+        parts = [*TIMED, "heading_cue"] if "heading_cue" in fit.timings else list(TIMED)
+        for key in parts:
             print(f"  {key:26s}{fit.timings[key]:10.2f}")
         print(f"  {'I/O (load frame)':26s}{io_seconds:10.2f}")
-        other = times[-1] - sum(fit.timings[k] for k in TIMED)  # the last run, as the split
+        other = times[-1] - sum(fit.timings[k] for k in parts)  # the last run, as the split
         print(f"  {'other (autograd, python)':26s}{other:10.2f}")
         print(f"peak RSS {peak_gb:.2f} GB")
         print(f"{'process start-up (once)':28s}{start_up:10.2f}  (not in the frame's time: lazy imports, kernel cache)")

@@ -63,6 +63,13 @@ contact_edge_px: 1.5          # road+contact: the mask's bottom edge error, pixe
 camera_height: 1.65           # metres above the road (KITTI's rig)
 road_plane: level             # level: camera_height straight down; fitted: a plane fitted to the near road
 
+# --- heading cue (fit/heading_cue.py; not in the paper): a car turns round after the fit when
+#     log(p / (1 - p)) > heading_cue_threshold + heading_cue_margin_weight * heading_margin,
+#     p the cue's chance that it faces the other way
+heading_cue: bundled          # bundled: prior/weights/heading_cue.safetensors; none: off; or a train-heading .safetensors
+heading_cue_threshold: 0.0    # log-odds: 0 turns a car whenever the cue finds the other way more likely
+heading_cue_margin_weight: 0.0  # > 0: a car the fit's own hypotheses told apart clearly needs a surer cue
+
 # --- shapes, confidence, renderer, randomness
 shapes: optimise              # optimise; random: frozen random latents; cuboid: the undeformed box
 confidence: full              # full, silhouette, protrusion or none (fit/confidence.py)

@@ -262,6 +262,7 @@ def _open_inputs(args):
     from prior.weights import WeightsError, load_decoder
 
     from .config import load_fit_config
+    from .heading_cue import cue_net
     from .inputs import DepthSource, open_detections
 
     if args.device.startswith("cuda") and not torch.cuda.is_available():
@@ -272,6 +273,7 @@ def _open_inputs(args):
         if not frame_ids:
             raise CommandError(f"--split {args.split}: lists no frames")
         decoder = load_decoder(args.weights, device=args.device)
+        cue_net(config.heading_cue, args.device)  # a bad cue file stops the run here, not at frame 1
         detections = open_detections(args.detections, args.categories, args.images)
         depth = DepthSource(args.depth, args.depth_kind, args.depth_scale)
     except (ValueError, KittiFormatError, WeightsError) as error:
@@ -344,7 +346,8 @@ def main(argv: list[str] | None = None) -> int:
     from prior.weights import BUNDLED
 
     from .inputs import FrameError
-    from .run_folder import ManifestMismatch, claim, make_manifest, record_error
+    from .heading_cue import cue_weights
+    from .run_folder import ManifestMismatch, claim, file_digest, make_manifest, record_error
 
     threads = args.threads
     if threads is None and "LOCAL_WORLD_SIZE" in os.environ:
@@ -352,7 +355,13 @@ def main(argv: list[str] | None = None) -> int:
     if threads is not None:
         torch.set_num_threads(threads)
     config, frame_ids, decoder, detections, depth = _open_inputs(args)
-    options = {"categories": list(detections.categories), "depth_kind": depth.kind, "depth_scale": depth.scale}
+    cue = cue_weights(config.heading_cue)
+    options = {
+        "categories": list(detections.categories),
+        "depth_kind": depth.kind,
+        "depth_scale": depth.scale,
+        "heading_cue_sha256": None if cue is None else file_digest(cue),
+    }
     manifest = make_manifest(config.to_dict(), args.weights or BUNDLED, _stamps(args), options)
     out = args.out
     try:

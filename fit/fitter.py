@@ -1,6 +1,6 @@
 """``fit_frame``: all cars of one frame fitted together by render-and-compare.
 
-Three parts, in order:
+Three parts, in order, then a fourth after the loop:
 
 1. ``observe``: what the frame shows, computed once (a frozen ``Observation``): the usable
    detections, the road under the cars and each car's depth-map calibration on it, the
@@ -14,6 +14,8 @@ Three parts, in order:
    rate ``prior.schedule.cosine_decay`` gives (constant, then down over the last
    ``decay_fraction`` of the steps). The cars' variables and random streams are independent, so
    the summed loss gives each car its own gradient.
+4. ``fit.heading_cue.apply_heading_cue``: the heading cue turns round the cars whose mask and
+   depth say they face the other way (``heading_cue: none`` skips it).
 
 Rendering: each car is rendered straight into its crop (``fit.crops``); P2's translation column
 is applied as a shift of the camera-frame vertices by K^-1 P2[:, 3].
@@ -50,6 +52,7 @@ from .confidence import confidence, protrusion
 from .adam import Adam
 from .config import FitConfig
 from .crops import Crops, make_crops
+from .heading_cue import apply_heading_cue, cue_net
 from .hypotheses import choose_turned, heading_margin, hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
 from .losses import TERMS, Comparison, box_loss, dimension_loss, ground_loss, weighted_total
@@ -682,7 +685,9 @@ def fit_frame(
     inputs: the frame (image, calibration, detections, metric depth map); decoder: the prior's
     decoder, on ``device`` (its parameters are frozen here); config: the fit's settings.
     Returns a ``FrameFit`` whose labels hold one scored box a usable detection (cars whose fit
-    is not finite are left out of the labels and marked ``finite: false`` in ``cars``).
+    is not finite are left out of the labels and marked ``finite: false`` in ``cars``). The
+    heading cue (``config.heading_cue``, ``fit.heading_cue``) then turns round the cars it
+    finds facing the other way.
 
     Example:
         >>> import numpy as np, torch
@@ -703,4 +708,8 @@ def fit_frame(
     decoder.eval()
     for parameter in decoder.parameters():
         parameter.requires_grad_(False)
-    return FrameFitter(inputs, decoder, config, device).run()
+    fit = FrameFitter(inputs, decoder, config, device).run()
+    net = cue_net(config.heading_cue, str(device))
+    if net is None:
+        return fit
+    return apply_heading_cue(fit, inputs, net, config.heading_cue_threshold, config.heading_cue_margin_weight)

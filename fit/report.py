@@ -198,6 +198,13 @@ def _quality_section(quality: dict) -> str:
     )
 
 
+def _cue(car: dict) -> str:
+    """The heading cue's chance that the car faced the other way, and whether it turned it."""
+    if car.get("heading_cue") is None:
+        return "-"
+    return _number(car["heading_cue"], 2) + (" (turned)" if car.get("turned_by_cue") else "")
+
+
 def _margin_sentence(groups: list[dict]) -> str:
     if not groups:
         return ""
@@ -309,6 +316,7 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         "yaw (deg)",
         "hypothesis",
         "heading margin",
+        "heading cue",
         *LOSSES,
     ]
     if truth:
@@ -330,6 +338,7 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
                 _number(math.degrees(car["rotation_y"]), 0),
                 _e(car.get("hypothesis", "-")),
                 _number(car.get("heading_margin"), 4),
+                _cue(car),
                 *(_number(car["losses"].get(name), 3) for name in LOSSES),
             ]
             flipped = False

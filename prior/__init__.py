@@ -9,6 +9,7 @@ from .render.shading import composite, interpolate, sample_texture, silhouette
 from .decoder import Decoded, Decoder, DecoderConfig
 from .encoder import Codes, Encoder, ResNet18
 from .export import export_mesh
+from .heading import HeadingConfig, HeadingNet, heading_crop, load_heading_net, save_heading_net
 from .sphere import normalize, sample_sphere, slerp, sphere_regularizer
 from .weights import WeightsError, load_decoder, save_decoder
 
@@ -36,6 +37,11 @@ __all__ = [
     "Encoder",
     "ResNet18",
     "export_mesh",
+    "HeadingConfig",
+    "HeadingNet",
+    "heading_crop",
+    "load_heading_net",
+    "save_heading_net",
     "normalize",
     "sample_sphere",
     "slerp",

@@ -29,8 +29,11 @@ def config_path(path: Path) -> Path:
     return Path(path).with_suffix(".json")
 
 
-def save_decoder(decoder: Decoder, path: str | Path, info: dict | None = None) -> Path:
-    """Write the decoder's weights and config atomically; returns the ``.safetensors`` path."""
+def save_weights(
+    module: torch.nn.Module, path: str | Path, format: str, config: dict, info: dict | None = None
+) -> Path:
+    """Write ``module``'s tensors (float32, CPU) to ``path`` (``.safetensors``) and the JSON
+    ``{format, format_version 1, config, info}`` beside it, both atomically; returns ``path``."""
     from safetensors.torch import save
 
     from data_tools.command_line import atomic_write_bytes, atomic_write_text
@@ -39,15 +42,21 @@ def save_decoder(decoder: Decoder, path: str | Path, info: dict | None = None) -
     if path.suffix != ".safetensors":
         raise ValueError(f"path must end in .safetensors, got {path}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().to("cpu", torch.float32).contiguous() for k, v in decoder.state_dict().items()}
-    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "config": decoder.config.to_dict(), "info": info or {}}
-    atomic_write_bytes(path, save(tensors, metadata={"format": FORMAT}))
+    tensors = {k: v.detach().to("cpu", torch.float32).contiguous() for k, v in module.state_dict().items()}
+    meta = {"format": format, "format_version": FORMAT_VERSION, "config": config, "info": info or {}}
+    atomic_write_bytes(path, save(tensors, metadata={"format": format}))
     atomic_write_text(config_path(path), json.dumps(meta, indent=1))
     return path
 
 
-def read_config(path: str | Path) -> dict:
-    """The JSON beside a weights file, checked; ``WeightsError`` if missing or malformed."""
+def save_decoder(decoder: Decoder, path: str | Path, info: dict | None = None) -> Path:
+    """Write the decoder's weights and config atomically; returns the ``.safetensors`` path."""
+    return save_weights(decoder, path, FORMAT, decoder.config.to_dict(), info)
+
+
+def read_config(path: str | Path, format: str = FORMAT, version: int = FORMAT_VERSION) -> dict:
+    """The JSON beside a weights file, checked to be ``format`` at ``version``; ``WeightsError``
+    if missing or malformed."""
     meta_path = config_path(Path(path))
     if not meta_path.is_file():
         raise WeightsError(
@@ -57,16 +66,31 @@ def read_config(path: str | Path) -> dict:
         meta = json.loads(meta_path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
         raise WeightsError(f"{meta_path}: not valid JSON ({error})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+    if not isinstance(meta, dict) or meta.get("format") != format:
         raise WeightsError(
-            f"{meta_path}: not a monodr decoder config (format "
-            f"{meta.get('format') if isinstance(meta, dict) else None!r})"
+            f"{meta_path}: not a {format} config (format {meta.get('format') if isinstance(meta, dict) else None!r})"
         )
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise WeightsError(
-            f"{meta_path}: format version {meta.get('format_version')!r}, this monodr reads {FORMAT_VERSION}"
-        )
+    if meta.get("format_version") != version:
+        raise WeightsError(f"{meta_path}: format version {meta.get('format_version')!r}, this monodr reads {version}")
     return meta
+
+
+def check_safetensors(path: Path, bundled_hint: str | None = None) -> None:
+    """``WeightsError`` unless ``path`` is a file that may be safetensors: missing (with
+    ``bundled_hint`` saying how to make a missing bundled file), or a pickle / torch.save file."""
+    if not path.is_file():
+        hint = f" (the bundled file is not installed: {bundled_hint})" if bundled_hint else ""
+        raise WeightsError(f"{path}: no such weights file{hint}")
+    with open(path, "rb") as handle:
+        head = handle.read(16)
+    # A safetensors file opens with its header's length (8 bytes, little-endian) and then "{";
+    # only without that is a leading 0x80 (pickle's protocol mark) or "PK" (torch.save's zip)
+    # a sign of a foreign file: a header 896 bytes long also starts with 0x80.
+    if head[8:9] != b"{" and (head[:1] == b"\x80" or head[:2] == b"PK"):
+        raise WeightsError(
+            f"{path}: is a pickle / torch.save file, not safetensors; monodr loads released weights only from "
+            "safetensors"
+        )
 
 
 def load_decoder(path: str | Path | None = None, device: str | torch.device = "cpu") -> Decoder:
@@ -88,19 +112,7 @@ def load_decoder(path: str | Path | None = None, device: str | torch.device = "c
     from safetensors.torch import load_file
 
     path = Path(path) if path is not None else BUNDLED
-    if not path.is_file():
-        hint = " (the bundled prior is not installed: train one with train-prior)" if path == BUNDLED else ""
-        raise WeightsError(f"{path}: no such weights file{hint}")
-    with open(path, "rb") as handle:
-        head = handle.read(16)
-    # A safetensors file opens with its header's length (8 bytes, little-endian) and then "{";
-    # only without that is a leading 0x80 (pickle's protocol mark) or "PK" (torch.save's zip)
-    # a sign of a foreign file: a header 896 bytes long also starts with 0x80.
-    if head[8:9] != b"{" and (head[:1] == b"\x80" or head[:2] == b"PK"):
-        raise WeightsError(
-            f"{path}: is a pickle / torch.save file, not safetensors; monodr loads released weights only from "
-            "safetensors"
-        )
+    check_safetensors(path, "train one with train-prior" if path == BUNDLED else None)
     meta = read_config(path)
     try:
         config = DecoderConfig.from_dict(meta["config"])

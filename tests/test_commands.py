@@ -8,6 +8,7 @@ from data_tools.synth_kitti_cli import main as synth_kitti
 from data_tools.lidar_depth_cli import main as lidar_depth
 from fit.eval_cli import main as eval_kitti
 from fit.fit_cli import main as fit_kitti
+from fit.heading_train_cli import main as train_heading
 from prior.train_cli import main as train_prior
 
 
@@ -20,6 +21,7 @@ from prior.train_cli import main as train_prior
         (synth_kitti, "synth-kitti"),
         (fit_kitti, "fit-kitti"),
         (train_prior, "train-prior"),
+        (train_heading, "train-heading"),
         (lidar_depth, "lidar-depth"),
     ],
 )

@@ -1,0 +1,148 @@
+"""Training the heading cue (``prior.heading``) on synth-kitti sets: one flat loop.
+
+Examples come from every detection of a set that overlaps a ``Car`` label at 2D IoU >= 0.5:
+its ``heading_crop`` from the set's own (noisy) masks and depth map, and the label's alpha.
+Each detection gives ``jitters`` crops, the box moved and scaled a little, so the net does not
+learn one detector's exact framing. Every batch mirrors half its crops (alpha becomes
+``mirror_alpha``), which also removes the street's left / right traffic as a cue. The loss is
+the cross-entropy against a circular Gaussian over the bins, one bin wide, so neighbouring
+bins share the credit of an angle between them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from data_tools.kitti import read_frame_ids, read_labels
+from prior.heading import HeadingConfig, HeadingNet, bin_centres, heading_crop, mirror_alpha
+
+from .box_overlap import image_overlap
+from .inputs import read_depth
+
+
+@dataclass(frozen=True)
+class Examples:
+    """crops: (N, S, S, 3) float16 ``heading_crop``s; alpha: (N,) float32 the true alpha, radians."""
+
+    crops: np.ndarray
+    alpha: np.ndarray
+
+
+def set_examples(root: Path, size: int = 64, jitters: int = 1, seed: int = 0) -> Examples:
+    """The examples of one synth-kitti set (``root`` holds ``training/`` and ``ImageSets/val.txt``).
+    ``jitters`` > 1 adds crops of boxes moved by N(0, 4 %) of their side and scaled by U(0.92, 1.08)."""
+    root = Path(root)
+    training = root / "training"
+    if not (training / "detections").is_dir() or not (training / "label_2").is_dir():
+        raise ValueError(f"{root}: not a synth-kitti set (needs training/detections and training/label_2)")
+    rng = np.random.default_rng(seed)
+    crops, alphas = [], []
+    for frame in read_frame_ids(root / "ImageSets" / "val.txt"):
+        depth = read_depth(training / "depth", frame)  # FrameError: a ValueError naming the file
+        with np.load(training / "detections" / f"{frame}.npz") as detections:
+            masks, boxes = detections["masks"], detections["boxes"]
+        labels = read_labels(training / "label_2" / f"{frame}.txt")
+        cars = np.flatnonzero(labels.type == "Car")
+        if not len(cars):
+            continue
+        for index, box in enumerate(boxes):
+            overlap = image_overlap(np.asarray(box)[None], labels.bbox[cars])
+            if overlap.max() < 0.5:
+                continue
+            alpha = float(labels.alpha[cars[overlap.argmax()]])
+            for copy in range(jitters):
+                cut = np.asarray(box, dtype=np.float64)
+                if copy:
+                    side = max(cut[2] - cut[0], cut[3] - cut[1])
+                    centre = (cut[:2] + cut[2:]) / 2 + rng.normal(0, 0.04, 2) * side
+                    half = (cut[2:] - cut[:2]) / 2 * rng.uniform(0.92, 1.08)
+                    cut = np.concatenate([centre - half, centre + half])
+                crops.append(heading_crop(depth, masks[index], cut, size).astype(np.float16))
+                alphas.append(alpha)
+    if not crops:
+        return Examples(np.zeros((0, size, size, 3), np.float16), np.zeros(0, np.float32))
+    return Examples(np.stack(crops), np.array(alphas, np.float32))
+
+
+def soft_targets(alpha: torch.Tensor, bins: int) -> torch.Tensor:
+    """(N, K) a circular Gaussian over the bins around each alpha (N,), one bin's width wide.
+
+    >>> soft_targets(torch.tensor([0.0]), 4).sum().item()
+    1.0
+    """
+    centres = bin_centres(bins).to(alpha)
+    distance = torch.remainder(alpha[:, None] - centres[None] + math.pi, 2 * math.pi) - math.pi
+    weight = torch.exp(-0.5 * (distance / (2 * math.pi / bins)) ** 2)
+    return weight / weight.sum(dim=1, keepdim=True)
+
+
+def front_back_accuracy(net: HeadingNet, examples: Examples, batch: int = 512) -> float:
+    """Share of examples for which the net, told the true axis, picks the true end as the front
+    (``turn_probability`` at the true alpha below one half)."""
+    if not len(examples.alpha):
+        return float("nan")
+    net.eval()
+    device = next(net.parameters()).device
+    right = 0
+    with torch.no_grad():
+        for start in range(0, len(examples.alpha), batch):
+            crops = torch.from_numpy(examples.crops[start : start + batch]).float().to(device)
+            alpha = torch.from_numpy(examples.alpha[start : start + batch]).to(device)
+            right += int((net.turn_probability(crops, alpha) < 0.5).sum())
+    return right / len(examples.alpha)
+
+
+def train_heading(
+    examples: Examples,
+    config: HeadingConfig = HeadingConfig(),
+    epochs: int = 10,
+    batch: int = 128,
+    learning_rate: float = 2e-3,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    report=None,
+) -> HeadingNet:
+    """A ``HeadingNet`` trained on ``examples``: AdamW (weight decay 1e-4) with a one-cycle rate
+    peaking at ``learning_rate``, batches of ``batch`` crops (all of them if fewer);
+    ``report(epoch, mean loss, net)`` after each epoch."""
+    count = len(examples.alpha)
+    if count < 2:
+        raise ValueError(f"examples must hold at least 2 crops, got {count}")
+    batch = min(batch, count)
+    if examples.crops.shape[1:] != (config.crop_size, config.crop_size, 3):
+        raise ValueError(
+            f"examples.crops must be (N, {config.crop_size}, {config.crop_size}, 3), got {examples.crops.shape}"
+        )
+    torch.manual_seed(seed)
+    net = HeadingNet(config).to(device)
+    optimizer = torch.optim.AdamW(net.parameters(), learning_rate / 2, weight_decay=1e-4)
+    steps_per_epoch = count // batch
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimizer, learning_rate, total_steps=epochs * steps_per_epoch)
+    crops_all = torch.from_numpy(examples.crops)
+    alpha_all = torch.from_numpy(examples.alpha)
+    for epoch in range(epochs):
+        net.train()
+        order = torch.randperm(count)
+        total = 0.0
+        for step in range(steps_per_epoch):
+            pick = order[step * batch : (step + 1) * batch]
+            crops, alpha = crops_all[pick].float(), alpha_all[pick].clone()
+            mirrored = torch.rand(batch) < 0.5
+            crops[mirrored] = crops[mirrored].flip(2)
+            alpha[mirrored] = mirror_alpha(alpha[mirrored])
+            crops, alpha = crops.to(device), alpha.to(device)
+            loss = -(soft_targets(alpha, config.bins) * F.log_softmax(net(crops), dim=1)).sum(dim=1).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            schedule.step()
+            total += loss.item()
+        if report is not None:
+            report(epoch, total / steps_per_epoch, net)
+    return net.eval()
