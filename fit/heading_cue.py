@@ -10,7 +10,8 @@ pi; its box is the same box) when
 
 so the fit's own evidence (``heading_margin``: how much worse its best turned hypothesis
 scored) raises the bar. A car whose fit tried no turned hypothesis (no margin) is not turned.
-Each car's record gets ``heading_cue`` (p) and ``turned_by_cue``.
+Each car's record gets ``heading_cue`` (p, for the heading the fit ended with) and
+``turned_by_cue``.
 """
 
 from __future__ import annotations
