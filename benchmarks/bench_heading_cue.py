@@ -8,10 +8,12 @@ runs) and scores both versions with ``bench_accuracy.table``. Rows:
 - ``fit alone``: the folder's boxes as they are (the baseline);
 - ``fit + cue (t, k)``: turned by the rule at threshold t and margin weight k, the config's
   values first, then each ``--sweep`` pair (for tuning on a tuning set only);
-- the cue's own front / back accuracy on the matched cars when told their true axis.
+- the cue's own front / back accuracy on the matched cars when told their true axis;
+- with ``--sheet PNG``, a picture of the cars the config's rule turned: each crop's depth inside
+  its mask, framed green where the turn made the heading right, red where it made it wrong.
 
     .venv/bin/python benchmarks/bench_heading_cue.py --fits OUT --synth SYNTH_DIR [--frames 100] \\
-        [--config configs/fit.yaml] [--weights W.safetensors] [--sweep 0 0 1 0 1 20]
+        [--config configs/fit.yaml] [--weights W.safetensors] [--sweep 0 0 1 0 1 20] [--sheet turned.png]
 """
 
 from __future__ import annotations
@@ -71,6 +73,46 @@ def row(name: str, result: dict, turned: int | None) -> str:
     )
 
 
+def turned_tiles(inputs, result: FrameFit, truth, size: int) -> list[tuple[np.ndarray, bool | None]]:
+    """(crop (S, S, 3), whether the turned heading is right, None without a matching label) of
+    each car the cue turned."""
+    from fit.box_quality import heading_error
+
+    tiles = []
+    cars = np.flatnonzero(truth.type == "Car")
+    for car in result.cars:
+        if not car.get("turned_by_cue"):
+            continue
+        box = inputs.detections.boxes[car["detection"]]
+        crop = cue_crops(inputs, [car["detection"]], size)[0].numpy()
+        overlap = image_overlap(np.asarray(box)[None], truth.bbox[cars]) if len(cars) else np.zeros(0)
+        right = None
+        if len(overlap) and overlap.max() >= 0.5:
+            right = bool(heading_error(car["rotation_y"], truth.rotation_y[cars[overlap.argmax()]]) < math.pi / 2)
+        tiles.append((crop, right))
+    return tiles
+
+
+def write_sheet(path: Path, tiles: list, columns: int = 12, limit: int = 96) -> None:
+    """Each tile: the depth offset in grey inside the mask, framed green (right), red (wrong) or
+    grey (no label)."""
+    import cv2
+
+    size = tiles[0][0].shape[0] if tiles else 64
+    rows = max(1, math.ceil(min(len(tiles), limit) / columns))
+    sheet = np.full((rows * (size + 4), columns * (size + 4), 3), 255, np.uint8)
+    for k, (crop, right) in enumerate(tiles[:limit]):
+        grey = np.clip(0.5 + crop[..., 1] / 3, 0, 1) * (crop[..., 0] > 0.5)
+        tile = np.repeat((grey * 255).astype(np.uint8)[..., None], 3, axis=2)
+        colour = (200, 200, 200) if right is None else ((0, 170, 0) if right else (0, 0, 220))
+        r, c = divmod(k, columns)
+        y, x = r * (size + 4), c * (size + 4)
+        sheet[y : y + size + 4, x : x + size + 4] = colour
+        sheet[y + 2 : y + 2 + size, x + 2 : x + 2 + size] = tile
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), sheet)
+
+
 def percent(quality: dict) -> str:
     rate = quality.get("flip_rate")
     return f"{100 * rate:5.1f} %" if rate is not None else "    - "
@@ -85,6 +127,7 @@ def main() -> None:
     parser.add_argument("--weights", type=str, help="a train-heading .safetensors instead of the config's cue")
     parser.add_argument("--sweep", type=float, nargs="*", default=[], help="further (threshold, margin weight) pairs")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--sheet", type=Path, help="PNG: the crops of the cars the config's rule turned")
     args = parser.parse_args()
     if len(args.sweep) % 2:
         parser.error("--sweep takes pairs: threshold margin_weight ...")
@@ -97,6 +140,7 @@ def main() -> None:
     rules = [(config.heading_cue_threshold, config.heading_cue_margin_weight)]
     rules += list(zip(args.sweep[::2], args.sweep[1::2]))
     turned = {rule: {} for rule in rules}
+    tiles = []
     counts = dict.fromkeys(rules, 0)
     right = total = 0
     for frame, inputs, fit, truth in frames_of(args.fits, args.synth, frame_ids):
@@ -106,6 +150,8 @@ def main() -> None:
             result = apply_heading_cue(fit, inputs, net, *rule)
             turned[rule][frame] = result.labels
             counts[rule] += sum(c.get("turned_by_cue", False) for c in result.cars)
+            if args.sheet and rule == rules[0]:
+                tiles += turned_tiles(inputs, result, truth, net.config.crop_size)
         cars = np.flatnonzero(truth.type == "Car")
         for index, box in enumerate(inputs.detections.boxes):
             overlap = image_overlap(np.asarray(box)[None], truth.bbox[cars]) if len(cars) else np.zeros(0)
@@ -132,6 +178,9 @@ def main() -> None:
         for model, quality in alone["by_model"].items():
             after = with_cue[model]
             print(f"  {model:36s} {quality['matched']:4d} cars {percent(quality)} -> {percent(after)}")
+    if args.sheet:
+        write_sheet(args.sheet, tiles)
+        print(f"contact sheet of the cars the cue turned: {args.sheet} (green: now right, red: now wrong)")
     share = 100 * right / total if total else math.nan
     print(f"cue alone, told the true axis: the right front for {share:.1f} % of {total} detected cars under 40 m")
 
