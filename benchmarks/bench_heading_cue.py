@@ -19,7 +19,6 @@ runs) and scores both versions with ``bench_accuracy.table``. Rows:
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import tempfile
@@ -34,22 +33,21 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_accuracy import table  # noqa: E402
 from data_tools.kitti import format_labels, read_frame_ids, read_labels  # noqa: E402
-from fit.box_overlap import image_overlap  # noqa: E402
 from fit.config import load_fit_config  # noqa: E402
 from fit.fitter import FrameFit  # noqa: E402
+from fit.heading_train import matched_car  # noqa: E402
 from fit.heading_cue import apply_heading_cue, cue_crops, cue_net  # noqa: E402
 from fit.inputs import DepthSource, load_frame  # noqa: E402
+from fit.run_folder import read_frame_fit  # noqa: E402
 
 
 def frames_of(fits: Path, synth: Path, frame_ids: list[str]):
     """(frame id, inputs, FrameFit rebuilt from the folder, truth) for each frame."""
     training = synth / "training"
     for frame in frame_ids:
-        record = json.loads((fits / "frames" / f"{frame}.json").read_text())
-        labels = read_labels(fits / "data" / f"{frame}.txt")
         inputs = load_frame(training, frame, training / "detections", DepthSource(training / "depth"))
         truth = read_labels(training / "label_2" / f"{frame}.txt")
-        yield frame, inputs, FrameFit(frame, labels, record["cars"], {}), truth
+        yield frame, inputs, read_frame_fit(fits, frame), truth
 
 
 def score(fits: Path, synth: Path, frame_ids: list[str], turned: dict | None) -> dict:
@@ -79,16 +77,12 @@ def turned_tiles(inputs, result: FrameFit, truth, size: int) -> list[tuple[np.nd
     from fit.box_quality import heading_error
 
     tiles = []
-    cars = np.flatnonzero(truth.type == "Car")
     for car in result.cars:
         if not car.get("turned_by_cue"):
             continue
-        box = inputs.detections.boxes[car["detection"]]
         crop = cue_crops(inputs, [car["detection"]], size)[0].numpy()
-        overlap = image_overlap(np.asarray(box)[None], truth.bbox[cars]) if len(cars) else np.zeros(0)
-        right = None
-        if len(overlap) and overlap.max() >= 0.5:
-            right = bool(heading_error(car["rotation_y"], truth.rotation_y[cars[overlap.argmax()]]) < math.pi / 2)
+        label = matched_car(inputs.detections.boxes[car["detection"]], truth)
+        right = None if label is None else bool(heading_error(car["rotation_y"], truth.rotation_y[label]) < math.pi / 2)
         tiles.append((crop, right))
     return tiles
 
@@ -152,12 +146,11 @@ def main() -> None:
             counts[rule] += sum(c.get("turned_by_cue", False) for c in result.cars)
             if args.sheet and rule == rules[0]:
                 tiles += turned_tiles(inputs, result, truth, net.config.crop_size)
-        cars = np.flatnonzero(truth.type == "Car")
         for index, box in enumerate(inputs.detections.boxes):
-            overlap = image_overlap(np.asarray(box)[None], truth.bbox[cars]) if len(cars) else np.zeros(0)
-            if not len(overlap) or overlap.max() < 0.5 or truth.location[cars[overlap.argmax()], 2] > 40:
+            label = matched_car(box, truth)
+            if label is None or truth.location[label, 2] > 40:
                 continue
-            alpha = torch.tensor([truth.alpha[cars[overlap.argmax()]]], dtype=torch.float32)
+            alpha = torch.tensor([truth.alpha[label]], dtype=torch.float32)
             right += int(net.turn_probability(cue_crops(inputs, [index], net.config.crop_size), alpha)[0] < 0.5)
             total += 1
     print(f"{args.fits} on {args.synth.name}, {len(frame_ids)} frames; cars under 40 m matched at BEV IoU 0.5")

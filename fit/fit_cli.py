@@ -69,7 +69,6 @@ and WORLD_SIZE set) each process takes its share by rank, e.g. on two machines w
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -86,7 +85,7 @@ from data_tools.command_line import (
     existing_folder,
 )
 
-from .run_folder import frame_done, write_frame  # noqa: F401  (benchmarks import them from here)
+from .run_folder import frame_done, read_frame_fit, write_frame  # noqa: F401  (benchmarks import them from here)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -206,16 +205,6 @@ def _stamps(args) -> dict:
     return stamps
 
 
-def _redraw(out: Path, frame_id: str):
-    """A done frame's ``FrameFit`` rebuilt from its files, for drawing the pictures a run lacks."""
-    from data_tools.kitti import read_labels
-
-    from .fitter import FrameFit
-
-    record = json.loads((out / "frames" / f"{frame_id}.json").read_text())
-    return FrameFit(frame_id, read_labels(out / "data" / f"{frame_id}.txt"), record["cars"], record.get("timings", {}))
-
-
 def _version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -299,7 +288,7 @@ def _fit_one(args, out: Path, frame_id: str, refit: bool, config, decoder, detec
         dropped = dropped_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
         write_frame(out, fit, time.perf_counter() - start, dropped)
     else:
-        fit = _redraw(out, frame_id)
+        fit = read_frame_fit(out, frame_id)
     if args.viz:
         from .viz import write_visuals
 

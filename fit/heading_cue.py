@@ -89,8 +89,8 @@ def apply_heading_cue(fit, inputs: FrameInputs, net: HeadingNet, threshold: floa
     for car, p, flag in zip(fit.cars, p_turn, turn):
         car = {**car, "heading_cue": float(p), "turned_by_cue": bool(flag)}
         if flag:
-            car["rotation_y"] = float(wrap_angle(torch.tensor(car["rotation_y"] + math.pi)))
-            car["alpha"] = float(wrap_angle(torch.tensor(car["alpha"] + math.pi)))
+            car["rotation_y"] = float(_wrap(car["rotation_y"] + math.pi))
+            car["alpha"] = float(_wrap(car["alpha"] + math.pi))
         cars.append(car)
     rows = turn[[c["finite"] for c in fit.cars]]
     labels = fit.labels
@@ -105,5 +105,6 @@ def apply_heading_cue(fit, inputs: FrameInputs, net: HeadingNet, threshold: floa
     return replace(fit, labels=labels, cars=cars, timings=timings)
 
 
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return np.asarray(wrap_angle(torch.as_tensor(angle, dtype=torch.float64)).numpy())
+def _wrap(angle) -> np.ndarray:
+    """``fit.parameters.wrap_angle`` of a float or an array, in float64."""
+    return wrap_angle(torch.as_tensor(angle, dtype=torch.float64)).numpy()

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from data_tools.kitti import read_frame_ids, read_labels
+from data_tools.kitti import Labels, read_frame_ids, read_labels
 from prior.heading import HeadingConfig, HeadingNet, bin_centres, heading_crop, mirror_alpha
 
 from .box_overlap import image_overlap
@@ -32,6 +32,21 @@ class Examples:
 
     crops: np.ndarray
     alpha: np.ndarray
+
+
+def matched_car(box, labels: Labels, min_overlap: float = 0.5) -> int | None:
+    """The row of the ``Car`` label whose 2D box overlaps detection ``box`` (x1 y1 x2 y2) most,
+    at IoU >= ``min_overlap``; None without one.
+
+    >>> labels = Labels(type=np.array(["Van", "Car"], dtype=object), bbox=np.array([[0.0, 0, 10, 10], [0, 0, 9, 10]]))
+    >>> matched_car([0, 0, 10, 10], labels), matched_car([20, 0, 30, 10], labels)
+    (1, None)
+    """
+    cars = np.flatnonzero(labels.type == "Car")
+    if not len(cars):
+        return None
+    overlap = image_overlap(np.asarray(box, dtype=np.float64)[None], labels.bbox[cars])
+    return int(cars[overlap.argmax()]) if overlap.max() >= min_overlap else None
 
 
 def set_examples(root: Path, size: int = 64, jitters: int = 1, seed: int = 0) -> Examples:
@@ -48,14 +63,11 @@ def set_examples(root: Path, size: int = 64, jitters: int = 1, seed: int = 0) ->
         with np.load(training / "detections" / f"{frame}.npz") as detections:
             masks, boxes = detections["masks"], detections["boxes"]
         labels = read_labels(training / "label_2" / f"{frame}.txt")
-        cars = np.flatnonzero(labels.type == "Car")
-        if not len(cars):
-            continue
         for index, box in enumerate(boxes):
-            overlap = image_overlap(np.asarray(box)[None], labels.bbox[cars])
-            if overlap.max() < 0.5:
+            row = matched_car(box, labels)
+            if row is None:
                 continue
-            alpha = float(labels.alpha[cars[overlap.argmax()]])
+            alpha = float(labels.alpha[row])
             for copy in range(jitters):
                 cut = np.asarray(box, dtype=np.float64)
                 if copy:

@@ -171,6 +171,16 @@ def write_frame(out: Path, fit, seconds: float, dropped: list | None = None) -> 
         stale.unlink()
 
 
+def read_frame_fit(out: Path, frame_id: str):
+    """A done frame's ``fit.fitter.FrameFit`` rebuilt from its files (labels, records, timings)."""
+    from data_tools.kitti import read_labels
+
+    from .fitter import FrameFit
+
+    record = json.loads((out / "frames" / f"{frame_id}.json").read_text())
+    return FrameFit(frame_id, read_labels(out / "data" / f"{frame_id}.txt"), record["cars"], record.get("timings", {}))
+
+
 def heading_margins(record: dict) -> np.ndarray:
     """(M,) float64 the ``heading_margin`` of each labelled (finite) car of a frame record, in
     label order: inf where no hypothesis turned the car round, NaN where the record has none."""
