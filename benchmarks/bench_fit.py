@@ -1,5 +1,5 @@
 """fit-kitti speed: one 6-car synth-kitti frame at fit-kitti's defaults (``fit.config.FitConfig``),
-the heading cue included.
+the size and heading cues included.
 
     PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/bench_fit.py [--weights W] [--steps S] [--threads 2] \\
         [--repeats 3] [--frames 50 --workers 1 2]
@@ -317,7 +317,7 @@ def main() -> None:
             + ", ".join(f"{t + io_seconds:.2f}" for t in times)
             + "; the split below is the last run's)"
         )
-        parts = [*TIMED, "heading_cue"] if "heading_cue" in fit.timings else list(TIMED)
+        parts = [*TIMED, *(key for key in ("size_cue", "heading_cue") if key in fit.timings)]
         for key in parts:
             print(f"  {key:26s}{fit.timings[key]:10.2f}")
         print(f"  {'I/O (load frame)':26s}{io_seconds:10.2f}")

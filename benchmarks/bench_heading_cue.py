@@ -35,7 +35,7 @@ from bench_accuracy import table  # noqa: E402
 from data_tools.kitti import format_labels, read_frame_ids, read_labels  # noqa: E402
 from fit.config import load_fit_config  # noqa: E402
 from fit.fitter import FrameFit  # noqa: E402
-from fit.heading_train import matched_car  # noqa: E402
+from fit.cue_train import matched_car  # noqa: E402
 from fit.heading_cue import apply_heading_cue, cue_crops, cue_net  # noqa: E402
 from fit.inputs import DepthSource, load_frame  # noqa: E402
 from fit.run_folder import read_frame_fit  # noqa: E402

@@ -26,7 +26,7 @@ DEPTH_INITS = ("mean", "median")
 DEPTH_CALIBRATIONS = ("none", "road", "road+contact")
 ROAD_PLANES = ("level", "fitted")
 DIMENSION_PRIORS = ("l1", "gaussian")
-HEADING_CUES = ("bundled", "none")  # or a train-heading .safetensors path
+CUES = ("bundled", "none")  # heading_cue and size_cue: or a train-heading / train-size .safetensors path
 DEPTH_LOSSES = tuple(CENTRED_SHARES)
 CHOICES = {
     "scorer": SCORERS,
@@ -119,6 +119,8 @@ class FitConfig:
     contact_edge_px: float = 1.5
     camera_height: float = 1.65
     road_plane: str = "level"
+    # size cue (fit/size_cue.py): each car's starting length
+    size_cue: str = "bundled"
     # heading cue (fit/heading_cue.py): turns cars round after the fit
     heading_cue: str = "bundled"
     heading_cue_threshold: float = 0.0
@@ -177,9 +179,10 @@ class FitConfig:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         require_number(self.heading_cue_threshold, "heading_cue_threshold", -20, 20)
         require_number(self.heading_cue_margin_weight, "heading_cue_margin_weight", 0)
-        cue = self.heading_cue
-        if not (isinstance(cue, str) and (cue in HEADING_CUES or cue.endswith(".safetensors"))):
-            raise ValueError(f"heading_cue must be bundled, none or a .safetensors path, got {self.heading_cue!r}")
+        for key in ("heading_cue", "size_cue"):
+            cue = getattr(self, key)
+            if not (isinstance(cue, str) and (cue in CUES or cue.endswith(".safetensors"))):
+                raise ValueError(f"{key} must be bundled, none or a .safetensors path, got {cue!r}")
         if self.turn_scorer != "loss" and self.scorer != "loss":
             raise ValueError(f"turn_scorer: {self.turn_scorer} needs scorer: loss, got scorer: {self.scorer}")
 

@@ -253,6 +253,7 @@ def _open_inputs(args):
     from .config import load_fit_config
     from .heading_cue import cue_net
     from .inputs import DepthSource, open_detections
+    from .size_cue import size_net
 
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise CommandError("--device cuda: no CUDA device is available to this torch")
@@ -263,6 +264,7 @@ def _open_inputs(args):
             raise CommandError(f"--split {args.split}: lists no frames")
         decoder = load_decoder(args.weights, device=args.device)
         cue_net(config.heading_cue, args.device)  # a bad cue file stops the run here, not at frame 1
+        size_net(config.size_cue, args.device)
         detections = open_detections(args.detections, args.categories, args.images)
         depth = DepthSource(args.depth, args.depth_kind, args.depth_scale)
     except (ValueError, KittiFormatError, WeightsError) as error:
@@ -336,6 +338,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from .inputs import FrameError
     from .heading_cue import cue_weights
+    from .size_cue import size_weights
     from .run_folder import ManifestMismatch, claim, file_digest, make_manifest, record_error
 
     threads = args.threads
@@ -344,12 +347,13 @@ def main(argv: list[str] | None = None) -> int:
     if threads is not None:
         torch.set_num_threads(threads)
     config, frame_ids, decoder, detections, depth = _open_inputs(args)
-    cue = cue_weights(config.heading_cue)
+    cue, sizes = cue_weights(config.heading_cue), size_weights(config.size_cue)
     options = {
         "categories": list(detections.categories),
         "depth_kind": depth.kind,
         "depth_scale": depth.scale,
         "heading_cue_sha256": None if cue is None else file_digest(cue),
+        "size_cue_sha256": None if sizes is None else file_digest(sizes),
     }
     manifest = make_manifest(config.to_dict(), args.weights or BUNDLED, _stamps(args), options)
     out = args.out

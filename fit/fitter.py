@@ -5,7 +5,8 @@ Three parts, in order, then a fourth after the loop:
 1. ``observe``: what the frame shows, computed once (a frozen ``Observation``): the usable
    detections, the road under the cars and each car's depth-map calibration on it, the
    observed crops at full and at hypothesis scale.
-2. ``init_variables``: each car's optimised variables (``Variables``) and their Adam.
+2. ``init_variables``: each car's optimised variables (``Variables``) and their Adam; the
+   size cue (``fit.size_cue``; ``size_cue: none`` skips it) gives each car's starting length.
 3. ``FrameFitter.run``: one flat loop a step: decode every car's latents once; on the steps
    ``scores_hypotheses`` names, render every rotation hypothesis of every car in one renderer
    call without gradients (on the decoder's mesh thinned to every ``hypothesis_mesh_step``-th
@@ -55,6 +56,7 @@ from .crops import Crops, make_crops
 from .heading_cue import apply_heading_cue, cue_net
 from .hypotheses import choose_turned, heading_margin, hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
+from .size_cue import cue_sizes, size_net, start_dims
 from .losses import TERMS, Comparison, box_loss, dimension_loss, ground_loss, weighted_total
 from .parameters import (
     Boxes3D,
@@ -135,7 +137,8 @@ def subgrid_mesh(decoder: Decoder, step: int) -> RenderMesh:
 
 
 class Timings:
-    """Seconds spent in each part of the fit, added up by ``with timings("render"): ...``."""
+    """Seconds spent in each part of the fit, added up by ``with timings("render"): ...``
+    (``TIMED`` always, other parts such as "size_cue" once timed)."""
 
     def __init__(self) -> None:
         self.seconds = dict.fromkeys(TIMED, 0.0)
@@ -146,7 +149,7 @@ class Timings:
         try:
             yield
         finally:
-            self.seconds[part] += time.perf_counter() - start
+            self.seconds[part] = self.seconds.get(part, 0.0) + time.perf_counter() - start
 
 
 @dataclass(frozen=True)
@@ -276,9 +279,12 @@ def init_variables(
     decoder: Decoder,
     config: FitConfig,
     generators: list[torch.Generator],
+    sizes: np.ndarray | None = None,
 ) -> Variables:
     """Every car's starting variables (each car's draws from its own generator, in a fixed
-    order: yaw, shape, texture, then a random shape for ``shapes: random``) and Adam."""
+    order: yaw, shape, texture, then a random shape for ``shapes: random``) and Adam.
+    ``sizes``: (N, 3) h, w, l metres to start at (``fit.size_cue.start_dims``), NaN where the
+    prior's mean size is the start; None starts every car at the mean."""
     count, dim, device = observation.num_cars, decoder.config.latent_size, observation.P.device
 
     def randn(size: int, std: float = 1.0) -> torch.Tensor:
@@ -296,7 +302,11 @@ def init_variables(
                 z = float(np.median(values)) / observation.depth_ratio[car] + config.depth_init_offset
                 depth[car] = (z - config.mean_depth) / config.std_depth
     depth.requires_grad_(True)
-    dims = torch.zeros(count, 3, device=device, requires_grad=True)
+    dims = torch.zeros(count, 3, device=device)
+    if sizes is not None:
+        standard = (np.asarray(sizes, dtype=np.float64) - np.array(config.mean_dims)) / np.array(config.std_dims)
+        dims = torch.as_tensor(np.nan_to_num(standard, nan=0.0), dtype=torch.float32, device=device)
+    dims.requires_grad_(True)
     yaw = randn(2, config.yaw_init_std).requires_grad_(True)
     shape = randn(dim, config.latent_init_std)
     if config.shape_init_norm > 0:
@@ -346,7 +356,14 @@ class FrameFitter:
         self.std_dims = None
         if config.dimension_prior == "gaussian":
             self.std_dims = torch.tensor(config.std_dims, dtype=torch.float32, device=self.device)
-        self.variables = init_variables(self.observation, inputs, decoder, config, self.generators)
+        net = size_net(config.size_cue, str(self.device))
+        self.sizes = None  # the size cue's SizeEstimate of each car (fit.size_cue), None without it
+        if net is not None and self.num_cars:
+            with self.timings("size_cue"):
+                self.sizes = cue_sizes(inputs, [int(d) for d in self.observation.keep], net)
+        self.variables = init_variables(
+            self.observation, inputs, decoder, config, self.generators, start_dims(self.sizes, self.num_cars)
+        )
         if config.shapes == "cuboid":
             template = cube_template(decoder.config.grid_size).verts.to(self.device)
             self.cuboid = normalise_extent(template.expand(self.num_cars, -1, -1))
@@ -645,6 +662,8 @@ class FrameFitter:
                     "hypothesis": config.hypotheses[int(self.chosen[car])] if self.chosen is not None else "h",
                     "heading_margin": float(self.margin[car]) if self.margin is not None else None,
                     "road_normal": list(observation.road.normal),
+                    "size_cue": None if self.sizes is None else as_np(self.sizes.dims[car]).tolist(),
+                    "size_cue_sigma": None if self.sizes is None else as_np(self.sizes.sigma[car]).tolist(),
                 }
             )
         return FrameFit(self.inputs.frame_id, labels, cars, {**self.timings.seconds, "total": seconds})

@@ -205,6 +205,13 @@ def _cue(car: dict) -> str:
     return _number(car["heading_cue"], 2) + (" (turned)" if car.get("turned_by_cue") else "")
 
 
+def _size_cue(car: dict) -> str:
+    """The size cue's length (where the fit started it) and its relative uncertainty."""
+    if car.get("size_cue") is None:
+        return "-"
+    return f"{_number(car['size_cue'][2])} +- {100 * car['size_cue_sigma'][2]:.0f} %"
+
+
 def _margin_sentence(groups: list[dict]) -> str:
     if not groups:
         return ""
@@ -317,6 +324,7 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         "hypothesis",
         "heading margin",
         "heading cue",
+        "size cue l",
         *LOSSES,
     ]
     if truth:
@@ -339,6 +347,7 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
                 _e(car.get("hypothesis", "-")),
                 _number(car.get("heading_margin"), 4),
                 _cue(car),
+                _size_cue(car),
                 *(_number(car["losses"].get(name), 3) for name in LOSSES),
             ]
             flipped = False

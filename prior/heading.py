@@ -85,14 +85,7 @@ def heading_crop(image_depth: np.ndarray, mask: np.ndarray, box, size: int = 64)
     if not (all(math.isfinite(v) for v in (x1, y1, x2, y2)) and x2 > x1 and y2 > y1):
         raise ValueError(f"box must be finite x1 y1 x2 y2 with x2 > x1 and y2 > y1, got {tuple(box)}")
     valid = depth > 0
-    inside = mask & valid
-    if inside.sum() < 5:
-        rows = slice(max(int(y1), 0), max(int(y2) + 1, 0))
-        cols = slice(max(int(x1), 0), max(int(x2) + 1, 0))
-        values = depth[rows, cols][valid[rows, cols]]
-    else:
-        values = depth[inside]
-    median = float(np.median(values)) if values.size else 0.0
+    median = car_depth(depth, mask, box)
     offset = np.where(valid, np.clip((depth - median) / DEPTH_SPAN, -1.5, 1.5), 0.0).astype(np.float32)
     side = max(x2 - x1, y2 - y1) * MARGIN
     scale = size / side
@@ -104,6 +97,27 @@ def heading_crop(image_depth: np.ndarray, mask: np.ndarray, box, size: int = 64)
         cv2.warpAffine(valid.astype(np.float32), warp, (size, size), flags=cv2.INTER_NEAREST),
     ]
     return np.stack(channels, axis=-1)
+
+
+def car_depth(image_depth: np.ndarray, mask: np.ndarray, box) -> float:
+    """The median valid depth (> 0) inside ``mask``, metres; inside ``box`` (x1 y1 x2 y2) when
+    the mask holds fewer than 5 valid pixels; 0 when the box holds none either.
+
+    >>> depth = np.zeros((20, 20), np.float32); depth[5:10, 5:10] = 8.0
+    >>> car_depth(depth, depth > 0, (0, 0, 19, 19)), car_depth(depth, np.zeros((20, 20), bool), (0, 0, 19, 19))
+    (8.0, 8.0)
+    """
+    depth = np.asarray(image_depth)
+    x1, y1, x2, y2 = (float(v) for v in box)
+    valid = depth > 0
+    inside = mask & valid
+    if inside.sum() < 5:
+        rows = slice(max(int(y1), 0), max(int(y2) + 1, 0))
+        cols = slice(max(int(x1), 0), max(int(x2) + 1, 0))
+        values = depth[rows, cols][valid[rows, cols]]
+    else:
+        values = depth[inside]
+    return float(np.median(values)) if values.size else 0.0
 
 
 def bin_centres(bins: int) -> torch.Tensor:
@@ -141,6 +155,30 @@ def turn_probability(probabilities: torch.Tensor, alpha: torch.Tensor) -> torch.
     return (probabilities * away).sum(dim=1)
 
 
+def crop_features(width: int) -> nn.Sequential:
+    """The convolution stages that read a ``heading_crop`` (channels first): four stages of
+    width, 2 width, 4 width and 4 width channels, each two 3x3 convolutions with batch norm and
+    ReLU, the second of stride 2; an (N, 3, S, S) input gives (N, 4 width, S / 16, S / 16).
+    The heading cue and the size cue (``prior.size_cue``) share it."""
+    layers, channels = [], CHANNELS
+    for out in (width, 2 * width, 4 * width, 4 * width):
+        layers += [
+            nn.Conv2d(channels, out, 3, padding=1),
+            nn.BatchNorm2d(out),
+            nn.ReLU(),
+            nn.Conv2d(out, out, 3, padding=1, stride=2),
+            nn.BatchNorm2d(out),
+            nn.ReLU(),
+        ]
+        channels = out
+    return nn.Sequential(*layers)
+
+
+def feature_size(crop_size: int, width: int) -> int:
+    """The length of ``crop_features(width)``'s output for one crop of side ``crop_size``, flattened."""
+    return 4 * width * (crop_size // 16) ** 2
+
+
 class HeadingNet(nn.Module):
     """(N, S, S, 3) crops (``heading_crop``) -> (N, K) logits over ``bin_centres(K)``.
 
@@ -153,21 +191,13 @@ class HeadingNet(nn.Module):
     def __init__(self, config: HeadingConfig = HeadingConfig()):
         super().__init__()
         self.config = config
-        layers, channels = [], CHANNELS
-        for out in (config.width, 2 * config.width, 4 * config.width, 4 * config.width):
-            layers += [
-                nn.Conv2d(channels, out, 3, padding=1),
-                nn.BatchNorm2d(out),
-                nn.ReLU(),
-                nn.Conv2d(out, out, 3, padding=1, stride=2),
-                nn.BatchNorm2d(out),
-                nn.ReLU(),
-            ]
-            channels = out
-        self.features = nn.Sequential(*layers)
-        cells = (config.crop_size // 16) ** 2
+        self.features = crop_features(config.width)
         self.head = nn.Sequential(
-            nn.Flatten(), nn.Linear(channels * cells, 256), nn.ReLU(), nn.Dropout(0.3), nn.Linear(256, config.bins)
+            nn.Flatten(),
+            nn.Linear(feature_size(config.crop_size, config.width), 256),
+            nn.ReLU(),
+            nn.Dropout(0.3),
+            nn.Linear(256, config.bins),
         )
 
     def forward(self, crops: torch.Tensor) -> torch.Tensor:

@@ -8,7 +8,8 @@ from data_tools.synth_kitti_cli import main as synth_kitti
 from data_tools.lidar_depth_cli import main as lidar_depth
 from fit.eval_cli import main as eval_kitti
 from fit.fit_cli import main as fit_kitti
-from fit.heading_train_cli import main as train_heading
+from fit.cue_train_cli import main as train_heading
+from fit.cue_train_cli import size_main as train_size
 from prior.train_cli import main as train_prior
 
 
@@ -22,6 +23,7 @@ from prior.train_cli import main as train_prior
         (fit_kitti, "fit-kitti"),
         (train_prior, "train-prior"),
         (train_heading, "train-heading"),
+        (train_size, "train-size"),
         (lidar_depth, "lidar-depth"),
     ],
 )

@@ -1,11 +1,13 @@
-"""``train-heading``: train the heading cue (``prior.heading``) on synth-kitti sets.
+"""``train-heading`` and ``train-size``: train the crop cues (``prior.heading``,
+``prior.size_cue``) on synth-kitti sets.
 
-Writes OUT (``.safetensors``) and its JSON config beside it, what ``fit-kitti --set
-heading_cue=OUT`` and ``prior.load_heading_net`` read. Each epoch prints the mean loss and,
-for every ``--val`` set, the share of its cars whose front the net tells from their back when
-told the true axis.
+Each writes OUT (``.safetensors``) and its JSON config beside it: what ``fit-kitti --set
+heading_cue=OUT`` (``size_cue=OUT``) and ``prior.load_heading_net`` (``load_size_net``) read.
+Each epoch prints the mean loss and, for every ``--val`` set, the share of its cars whose front
+the net tells from their back when told the true axis (heading), or the median relative error
+of h, w and l (size).
 
-The bundled cue (prior/weights/README.md says it in full) was made from procedural cars the
+The bundled cues (prior/weights/README.md says it in full) were made from procedural cars the
 prior trained on:
 
   make-cars --out cars --count 560 --seed 1
@@ -16,6 +18,7 @@ prior trained on:
   synth-kitti --out s5 --frames 140 --seed 105 --cars cars --config configs/synth_dense.yaml --noise depth-lidar
   synth-kitti --out s6 --frames 140 --seed 106 --cars cars --config configs/synth_dense.yaml --noise depth-objects
   train-heading --sets s1 s2 s3 s4 s5 s6 --out heading_cue.safetensors
+  train-size --sets s1 s2 s3 s4 s5 s6 --out size_cue.safetensors
 """
 
 from __future__ import annotations
@@ -28,14 +31,19 @@ from pathlib import Path
 from data_tools.command_line import CommandError, CommandParser, command
 
 
-def _parser() -> argparse.ArgumentParser:
+EPOCHS = {"heading": 10, "size": 8}  # the bundled cues' training lengths
+
+
+def _parser(cue: str) -> argparse.ArgumentParser:
     parser = CommandParser(
-        prog="train-heading", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog=f"train-{cue}", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--sets", type=Path, nargs="+", required=True, help="synth-kitti output folders to train on")
     parser.add_argument("--val", type=Path, nargs="*", default=[], help="synth-kitti folders to report accuracy on")
     parser.add_argument("--out", type=Path, required=True, help="weights file to write (.safetensors)")
-    parser.add_argument("--epochs", type=int, default=10, help="passes over the examples (default 10)")
+    parser.add_argument(
+        "--epochs", type=int, default=EPOCHS[cue], help=f"passes over the examples (default {EPOCHS[cue]})"
+    )
     parser.add_argument("--jitters", type=int, default=2, help="crops a detection, all but one jittered (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
@@ -45,13 +53,22 @@ def _parser() -> argparse.ArgumentParser:
 
 @command("train-heading")
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    import numpy as np
+    return _train("heading", argv)
+
+
+@command("train-size")
+def size_main(argv: list[str] | None = None) -> int:
+    return _train("size", argv)
+
+
+def _train(cue: str, argv: list[str] | None) -> int:
+    args = _parser(cue).parse_args(argv)
     import torch
 
     from prior.heading import save_heading_net
+    from prior.size_cue import save_size_net
 
-    from .heading_train import Examples, front_back_accuracy, set_examples, train_heading
+    from .cue_train import Examples, front_back_accuracy, set_examples, size_errors, train_heading, train_size
 
     if args.out.suffix != ".safetensors":
         raise CommandError(f"--out must end in .safetensors, got {args.out}")
@@ -68,22 +85,29 @@ def main(argv: list[str] | None = None) -> int:
         val = {root.name: set_examples(root) for root in args.val}
     except ValueError as error:
         raise CommandError(str(error)) from None
-    examples = Examples(np.concatenate([p.crops for p in parts]), np.concatenate([p.alpha for p in parts]))
+    examples = Examples.joined(parts)
     print(
         f"{len(examples.alpha)} crops from {len(args.sets)} sets in {time.perf_counter() - started:.0f} s", flush=True
     )
 
+    def score(net, part: Examples) -> str:
+        if cue == "heading":
+            return f"{100 * front_back_accuracy(net, part):.1f} %"
+        errors = 100 * size_errors(net, part)
+        return "h {:.1f} / w {:.1f} / l {:.1f} %".format(*errors)
+
     def report(epoch: int, loss: float, net) -> None:
-        scores = " ".join(f"{name} {100 * front_back_accuracy(net, part):.1f} %" for name, part in val.items())
+        scores = " ".join(f"{name} {score(net, part)}" for name, part in val.items())
         print(f"epoch {epoch + 1}/{args.epochs}: loss {loss:.3f} {scores}".rstrip(), flush=True)
 
+    train, save = (train_heading, save_heading_net) if cue == "heading" else (train_size, save_size_net)
     try:
-        net = train_heading(examples, epochs=args.epochs, seed=args.seed, device=args.device, report=report)
+        net = train(examples, epochs=args.epochs, seed=args.seed, device=args.device, report=report)
     except ValueError as error:
         raise CommandError(str(error)) from None
     info = {"sets": [str(s) for s in args.sets], "crops": len(examples.alpha), "epochs": args.epochs, "seed": args.seed}
-    path = save_heading_net(net.cpu(), args.out, info)
-    print(f"heading cue written to {path} ({time.perf_counter() - started:.0f} s)")
+    path = save(net.cpu(), args.out, info)
+    print(f"{cue} cue written to {path} ({time.perf_counter() - started:.0f} s)")
     return 0
 
 
