@@ -31,11 +31,17 @@ from .inputs import FrameInputs
 from .parameters import wrap_angle
 
 
-def cue_weights(setting: str) -> Path | None:
-    """The weights file a ``heading_cue`` setting names: ``bundled``, ``none`` (None) or a path."""
+def setting_weights(setting: str, bundled: Path) -> Path | None:
+    """The weights file a cue setting (``heading_cue``, ``size_cue``) names: ``bundled`` (that
+    file), ``none`` (None) or a path."""
     if setting == "none":
         return None
-    return BUNDLED_HEADING if setting == "bundled" else Path(setting)
+    return bundled if setting == "bundled" else Path(setting)
+
+
+def cue_weights(setting: str) -> Path | None:
+    """The weights file a ``heading_cue`` setting names (``setting_weights``)."""
+    return setting_weights(setting, BUNDLED_HEADING)
 
 
 @lru_cache(maxsize=4)

@@ -21,17 +21,15 @@ import torch
 
 from prior.size_cue import BUNDLED_SIZE, SizeEstimate, SizeNet, load_size_net, size_scalars
 
-from .heading_cue import cue_crops
+from .heading_cue import cue_crops, setting_weights
 from .inputs import FrameInputs
 
 STARTED = (2,)  # the columns of (h, w, l) started at the cue's estimate
 
 
 def size_weights(setting: str) -> Path | None:
-    """The weights file a ``size_cue`` setting names: ``bundled``, ``none`` (None) or a path."""
-    if setting == "none":
-        return None
-    return BUNDLED_SIZE if setting == "bundled" else Path(setting)
+    """The weights file a ``size_cue`` setting names (``fit.heading_cue.setting_weights``)."""
+    return setting_weights(setting, BUNDLED_SIZE)
 
 
 @lru_cache(maxsize=4)

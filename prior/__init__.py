@@ -10,6 +10,7 @@ from .decoder import Decoded, Decoder, DecoderConfig
 from .encoder import Codes, Encoder, ResNet18
 from .export import export_mesh
 from .heading import HeadingConfig, HeadingNet, heading_crop, load_heading_net, save_heading_net
+from .size_cue import SizeConfig, SizeEstimate, SizeNet, load_size_net, save_size_net, size_scalars
 from .sphere import normalize, sample_sphere, slerp, sphere_regularizer
 from .weights import WeightsError, load_decoder, save_decoder
 
@@ -42,6 +43,12 @@ __all__ = [
     "heading_crop",
     "load_heading_net",
     "save_heading_net",
+    "SizeConfig",
+    "SizeEstimate",
+    "SizeNet",
+    "load_size_net",
+    "save_size_net",
+    "size_scalars",
     "normalize",
     "sample_sphere",
     "slerp",

@@ -32,7 +32,7 @@ import torch
 from torch import nn
 
 from .render.checks import check_tensor
-from .weights import FORMAT_VERSION, WeightsError, check_safetensors, read_config, save_weights
+from .weights import load_net, save_weights
 
 FORMAT = "monodr-heading"
 BUNDLED_HEADING = Path(__file__).resolve().parent / "weights" / "heading_cue.safetensors"
@@ -233,24 +233,6 @@ def load_heading_net(path: str | Path | None = None, device: str | torch.device 
     ...
     prior.weights.WeightsError: no/such.safetensors: no such weights file
     """
-    from safetensors.torch import load_file
-
     path = Path(path) if path is not None else BUNDLED_HEADING
-    check_safetensors(path, "train one with train-heading" if path == BUNDLED_HEADING else None)
-    meta = read_config(path, FORMAT, FORMAT_VERSION)
-    try:
-        config = HeadingConfig(**meta["config"])
-    except (KeyError, TypeError, ValueError) as error:
-        raise WeightsError(f"{path.with_suffix('.json')}: bad heading-net config ({error})") from None
-    try:
-        tensors = load_file(str(path))
-    except Exception as error:  # safetensors' own errors and OSError: an unreadable file
-        raise WeightsError(f"{path}: not a readable safetensors file ({str(error).splitlines()[0]})") from None
-    net = HeadingNet(config)
-    try:
-        net.load_state_dict(tensors)
-    except RuntimeError as error:
-        raise WeightsError(
-            f"{path}: tensors do not match the heading-net architecture ({str(error).splitlines()[0]})"
-        ) from None
-    return net.to(device).eval()
+    hint = "train one with train-heading" if path == BUNDLED_HEADING else None
+    return load_net(path, FORMAT, lambda config: HeadingNet(HeadingConfig(**config)), "heading-net", hint, device)

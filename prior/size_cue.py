@@ -30,7 +30,7 @@ from torch import nn
 
 from .heading import CHANNELS, MARGIN, car_depth, crop_features, feature_size
 from .render.checks import check_tensor
-from .weights import FORMAT_VERSION, WeightsError, check_safetensors, read_config, save_weights
+from .weights import load_net, save_weights
 
 FORMAT = "monodr-size"
 BUNDLED_SIZE = Path(__file__).resolve().parent / "weights" / "size_cue.safetensors"
@@ -67,7 +67,7 @@ def size_scalars(image_depth: np.ndarray, mask: np.ndarray, box, fx: float) -> n
     pixels; ``fx`` the camera's focal length in pixels. A car without valid depth is taken at 1 m.
 
     >>> depth = np.zeros((40, 80), np.float32); depth[10:30, 20:60] = 20.0
-    >>> size_scalars(depth, depth > 0, (20, 10, 60, 30), 48.0).round(4).tolist()  # side 48 px at 20 m: 20 m
+    >>> [round(float(v), 4) for v in size_scalars(depth, depth > 0, (20, 10, 60, 30), 48.0)]  # 48 px at 20 m: 20 m
     [0.0, 1.3863]
     """
     if not (math.isfinite(fx) and fx > 0):
@@ -136,24 +136,6 @@ def load_size_net(path: str | Path | None = None, device: str | torch.device = "
     ...
     prior.weights.WeightsError: no/such.safetensors: no such weights file
     """
-    from safetensors.torch import load_file
-
     path = Path(path) if path is not None else BUNDLED_SIZE
-    check_safetensors(path, "train one with train-size" if path == BUNDLED_SIZE else None)
-    meta = read_config(path, FORMAT, FORMAT_VERSION)
-    try:
-        config = SizeConfig(**meta["config"])
-    except (KeyError, TypeError, ValueError) as error:
-        raise WeightsError(f"{path.with_suffix('.json')}: bad size-net config ({error})") from None
-    try:
-        tensors = load_file(str(path))
-    except Exception as error:  # safetensors' own errors and OSError: an unreadable file
-        raise WeightsError(f"{path}: not a readable safetensors file ({str(error).splitlines()[0]})") from None
-    net = SizeNet(config)
-    try:
-        net.load_state_dict(tensors)
-    except RuntimeError as error:
-        raise WeightsError(
-            f"{path}: tensors do not match the size-net architecture ({str(error).splitlines()[0]})"
-        ) from None
-    return net.to(device).eval()
+    hint = "train one with train-size" if path == BUNDLED_SIZE else None
+    return load_net(path, FORMAT, lambda config: SizeNet(SizeConfig(**config)), "size-net", hint, device)

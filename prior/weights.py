@@ -93,6 +93,35 @@ def check_safetensors(path: Path, bundled_hint: str | None = None) -> None:
         )
 
 
+def load_net(
+    path: Path, format: str, make, label: str, hint: str | None, device: str | torch.device
+) -> torch.nn.Module:
+    """A small net from a weights file written by ``save_weights``: ``make(config dict)`` builds
+    it (raising ``KeyError``, ``TypeError`` or ``ValueError`` for a bad config), its tensors are
+    loaded, and it is returned in eval mode on ``device``. ``WeightsError`` (one line, naming the
+    file and ``label``, e.g. "heading-net") for a missing, foreign or mismatched file; ``hint``
+    says how to make a missing bundled file."""
+    from safetensors.torch import load_file
+
+    check_safetensors(path, hint)
+    meta = read_config(path, format, FORMAT_VERSION)
+    try:
+        net = make(meta["config"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise WeightsError(f"{config_path(path)}: bad {label} config ({error})") from None
+    try:
+        tensors = load_file(str(path))
+    except Exception as error:  # safetensors' own errors and OSError: an unreadable file
+        raise WeightsError(f"{path}: not a readable safetensors file ({str(error).splitlines()[0]})") from None
+    try:
+        net.load_state_dict(tensors)
+    except RuntimeError as error:
+        raise WeightsError(
+            f"{path}: tensors do not match the {label} architecture ({str(error).splitlines()[0]})"
+        ) from None
+    return net.to(device).eval()
+
+
 def load_decoder(path: str | Path | None = None, device: str | torch.device = "cpu") -> Decoder:
     """Build a ``Decoder`` from a released weights file (default: the bundled CPU-size prior).
 
