@@ -5,7 +5,7 @@ car seen end-on shows it only through the depth map), Adam moves it little, so f
 cluster near the mean and follow the truth weakly. The size cue reads the length from the car's
 mask and depth directly; starting the length there lets the fit begin near the right length and
 still move it where the silhouette and depth disagree. Height and width keep the mean start:
-the fit's own heights and widths are at least as good as the cue's.
+the fit's own heights are far better than the cue's and its widths about as good.
 
 Each car's record gets ``size_cue``: the cue's (h, w, l) metres and ``size_cue_sigma``, its
 relative uncertainty of each.

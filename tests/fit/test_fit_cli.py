@@ -180,6 +180,16 @@ def test_command_line_errors_are_one_line(dataset, tmp_path, capsys, change, mes
     assert message.format(value) in err
 
 
+@pytest.mark.parametrize("key", ["heading_cue", "size_cue"])
+def test_a_missing_cue_file_stops_the_run_before_any_frame(dataset, tmp_path, capsys, key):
+    root, weights = dataset
+    missing = tmp_path / "missing.safetensors"
+    assert main([*argv(root, weights, tmp_path / "out"), "--set", f"{key}={missing}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"fit-kitti: error: {missing}: no such weights file"
+    assert not (tmp_path / "out" / "data").exists()
+
+
 def _coco(root, image_id=lambda frame: int(frame), category=3) -> list:
     """The dataset's npz detections as COCO results, ``image_id`` written by the given rule."""
     from data_tools.synth_kitti_cli import coco_results
