@@ -1,8 +1,8 @@
 """Starting each car's length at the size cue's estimate (``prior.size_cue``), before the fit.
 
-The fit starts every car at the prior's mean size. Where the evidence for the length is weak (a
-car seen end-on shows it only through the depth map), Adam moves it little, so fitted lengths
-cluster near the mean and follow the truth weakly. The size cue reads the length from the car's
+Started at the prior's mean size, a car whose length has weak evidence (a car seen end-on shows
+it only through the depth map) keeps a length near the mean: Adam moves it little, so fitted
+lengths cluster there and follow the truth weakly. The size cue reads the length from the car's
 mask and depth directly; starting the length there lets the fit begin near the right length and
 still move it where the silhouette and depth disagree. Height and width keep the mean start:
 the fit's own heights are far better than the cue's and its widths about as good.
