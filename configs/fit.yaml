@@ -64,7 +64,7 @@ camera_height: 1.65           # metres above the road (KITTI's rig)
 road_plane: level             # level: camera_height straight down; fitted: a plane fitted to the near road
 
 # --- size cue (fit/size_cue.py; not in the paper): each car's length starts at what a small net
-#     reads from its mask and depth, not at mean_dims' length; the fit then moves it as before
+#     reads from its mask and depth, not at mean_dims' length; the fit's terms move it from there
 size_cue: bundled             # bundled: prior/weights/size_cue.safetensors; none: start at the mean; or a train-size .safetensors
 
 # --- heading cue (fit/heading_cue.py; not in the paper): a car turns round after the fit when
