@@ -51,12 +51,18 @@ class HeadingConfig:
     width: int = 32
 
     def __post_init__(self):
-        if not (isinstance(self.crop_size, int) and self.crop_size >= 16 and self.crop_size % 16 == 0):
-            raise ValueError(f"crop_size must be a multiple of 16, at least 16, got {self.crop_size!r}")
+        check_crop_net(self.crop_size, self.width)
         if not (isinstance(self.bins, int) and self.bins >= 4 and self.bins % 2 == 0):
             raise ValueError(f"bins must be an even int >= 4, got {self.bins!r}")
-        if not (isinstance(self.width, int) and self.width >= 1):
-            raise ValueError(f"width must be a positive int, got {self.width!r}")
+
+
+def check_crop_net(crop_size, width) -> None:
+    """``ValueError`` unless ``crop_size`` is a multiple of 16 (``crop_features`` halves it four
+    times), at least 16, and ``width`` a positive int: the checks of both crop cues' configs."""
+    if not (isinstance(crop_size, int) and crop_size >= 16 and crop_size % 16 == 0):
+        raise ValueError(f"crop_size must be a multiple of 16, at least 16, got {crop_size!r}")
+    if not (isinstance(width, int) and width >= 1):
+        raise ValueError(f"width must be a positive int, got {width!r}")
 
 
 def heading_crop(image_depth: np.ndarray, mask: np.ndarray, box, size: int = 64) -> np.ndarray:

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .heading import CHANNELS, MARGIN, car_depth, crop_features, feature_size
+from .heading import CHANNELS, MARGIN, car_depth, check_crop_net, crop_features, feature_size
 from .render.checks import check_tensor
 from .weights import load_net, save_weights
 
@@ -46,10 +46,7 @@ class SizeConfig:
     width: int = 32
 
     def __post_init__(self):
-        if not (isinstance(self.crop_size, int) and self.crop_size >= 16 and self.crop_size % 16 == 0):
-            raise ValueError(f"crop_size must be a multiple of 16, at least 16, got {self.crop_size!r}")
-        if not (isinstance(self.width, int) and self.width >= 1):
-            raise ValueError(f"width must be a positive int, got {self.width!r}")
+        check_crop_net(self.crop_size, self.width)
 
 
 @dataclass(frozen=True)
