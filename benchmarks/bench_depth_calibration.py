@@ -2,15 +2,17 @@
 
 For every unoccluded, untruncated car of a ``synth-kitti`` set: the median of the observed depth
 (``training/depth``) over the car's visible pixels (from ``depth_gt``), against the same median
-of the exact depth, raw, after dividing by the car's road ratio (``fit.road.road_ratios``, with
-the frame's detections as the masks, as fit-kitti calls it), from the car's road contact alone
-(``fit.road.contact_depths``, no depth map), blended with the contact at fixed weights a (log
-average), and blended by reliability (``fit.road.blend_contacts``) with a fixed map error, and as
-``depth_calibration: road+contact`` blends (the map's error ``hypot(contact_map_sigma,
-band_spreads)``) at two floors. Prints the median and 80th percentile
-relative error, the median error in metres, the share of cars within 0.5 m and 1 m, the signed
-median (bias), plus the bound it puts on 3D AP: the ground-truth boxes moved along their rays
-to each depth estimate (everything else exact) and evaluated with eval-kitti's code.
+of the exact depth: raw; divided by the car's road ratio (``fit.road.road_ratios``, with the
+frame's detections as the masks, as fit-kitti calls it); from the car's mask alone, its road
+contact (``fit.road.contact_depths``) and that blended with its silhouette depth
+(``fit.road.ground_depths`` with the size cue's heights); and as ``depth_calibration:
+road+contact`` blends the road ratio with the mask's depth (``fit.road.blend_contacts``, the
+map's error ``hypot(contact_map_sigma, band_spreads)``): the contact only, the silhouette with
+the mean height, and the silhouette with the size cue's heights (the fitter's). Prints the
+median and 80th percentile relative error, the median error in metres, the share of cars within
+0.5 m and 1 m, the signed median (bias), plus the bound it puts on 3D AP: the ground-truth boxes
+moved along their rays to each depth estimate (everything else exact) and evaluated with
+eval-kitti's code.
 
     .venv/bin/python benchmarks/bench_depth_calibration.py --synth SYNTH_DIR [--frames 40]
 """
@@ -32,11 +34,11 @@ from data_tools.synth_kitti_cli import png_to_depth  # noqa: E402
 from fit.box_overlap import image_overlap  # noqa: E402
 from fit.inputs import load_frame  # noqa: E402
 from fit.kitti_eval import evaluate  # noqa: E402
-from fit.road import band_spreads, blend_contacts, contact_depths, road_ratios  # noqa: E402
+from fit.road import band_spreads, blend_contacts, ground_depths, road_ratios  # noqa: E402
+from fit.size_cue import cue_sizes, size_net  # noqa: E402
+from prior.size_cue import MEAN_SIZE  # noqa: E402
 
-WEIGHTS = (0.25, 0.5, 0.75)
-MAP_SIGMAS = (0.02, 0.03)
-FLOORS = (0.01, 0.02)
+FLOOR = 0.01  # contact_map_sigma
 
 
 def _matches(boxes: np.ndarray, detections: np.ndarray) -> np.ndarray:
@@ -59,14 +61,16 @@ def main() -> None:
         "median in the car",
         "divided by the road ratio",
         "the contact alone",
-        *(f"road and contact, a = {a}" for a in WEIGHTS),
-        *(f"road+contact, map sigma {s}" for s in MAP_SIGMAS),
-        *(f"road+contact, floor {f}" for f in FLOORS),
+        "contact and silhouette",
+        "road+contact, contact only",
+        "road+contact, mean height",
+        "road+contact, size cue heights",
     ]
     errors = {name: [] for name in names}
     distances = []
     gt_all = {}
     moved = {name: {} for name in errors}
+    net = size_net("bundled", "cpu")
 
     for frame_id in ids:
         inputs = load_frame(training, frame_id, training / "detections.json", training / "depth")
@@ -79,24 +83,24 @@ def main() -> None:
         ratios = road_ratios(inputs.depth, masks, cars.bbox, P2, args.camera_height)
         matched = _matches(cars.bbox, inputs.detections.boxes)
         found = np.flatnonzero(matched >= 0)
-        contact = np.full(len(cars), np.nan)
-        spreads = band_spreads(inputs.depth, masks, cars.bbox, P2, args.camera_height)
-        sigmas = {**{s: s for s in MAP_SIGMAS}, **{("floor", f): np.hypot(f, spreads) for f in FLOORS}}
-        blended = {key: ratios.copy() for key in sigmas}
+        map_sigma = np.hypot(FLOOR, band_spreads(inputs.depth, masks, cars.bbox, P2, args.camera_height))
+        grounds, blended = {}, {}
         if found.size:
-            contact[found] = contact_depths(masks, matched[found], P2, args.camera_height)
-            for key, sigma in sigmas.items():
+            own = matched[found]
+            cue = cue_sizes(inputs, [int(d) for d in own], net)
+            heights = {
+                "contact only": (None, 0.09),
+                "mean height": (np.full(len(own), MEAN_SIZE[0]), 0.14 / MEAN_SIZE[0]),
+                "size cue heights": (cue.dims[:, 0].numpy(), cue.sigma[:, 0].numpy()),
+            }
+            for key, (height, sigma) in heights.items():
+                grounds[key] = ground_depths(masks, own, P2, height, sigma, args.camera_height)
+                blended[key] = ratios.copy()
                 blended[key][found] = blend_contacts(
-                    ratios[found],
-                    inputs.depth,
-                    masks,
-                    matched[found],
-                    P2,
-                    np.broadcast_to(sigma, ratios.shape)[found],
-                    args.camera_height,
+                    ratios[found], inputs.depth, masks, own, grounds[key], map_sigma[found]
                 )
         locations = {name: cars.location.copy() for name in errors}
-        for k in found:
+        for j, k in enumerate(found):
             x0, y0, x1, y1 = np.round(cars.bbox[k]).astype(int)
             window = (slice(max(y0, 0), y1), slice(max(x0, 0), x1))
             visible = (
@@ -107,13 +111,17 @@ def main() -> None:
             truth = float(np.median(exact[window][visible]))
             observed = float(np.median(inputs.depth[window][visible]))
             road = observed / ratios[k]
-            ground = contact[k] if np.isfinite(contact[k]) else road
+
+            def on_ground(key):
+                value = grounds[key].depth[j]
+                return value if np.isfinite(value) else road
+
             estimates = [
                 observed,
                 road,
-                ground,
-                *(road ** (1 - a) * ground**a for a in WEIGHTS),
-                *(observed / blended[key][k] for key in sigmas),
+                on_ground("contact only"),
+                on_ground("size cue heights"),
+                *(observed / blended[key][k] for key in ("contact only", "mean height", "size cue heights")),
             ]
             for name, estimate in zip(names, estimates):
                 locations[name][k] *= estimate / truth

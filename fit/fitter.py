@@ -46,6 +46,7 @@ from prior import render_mesh
 from prior.render.camera import perspective
 from prior.decoder import Decoder
 from prior.schedule import cosine_decay
+from prior.size_cue import SizeEstimate
 from prior.render.mesh_template import cube_template, subgrid_index
 from prior.render.rasterize import RasterSettings, face_neighbours
 
@@ -67,7 +68,7 @@ from .parameters import (
     translation_shift,
     turned,
 )
-from .road import RoadPlane, band_spreads, blend_contacts, fit_road_plane, road_ratios
+from .road import RoadPlane, band_spreads, blend_contacts, fit_road_plane, ground_depths, road_ratios
 from .scoring_kernels import image_terms
 
 TIMED = ("decoder", "render", "losses", "scoring", "optimiser")
@@ -189,15 +190,27 @@ def _calibrated(crops: Crops, depth_ratio: np.ndarray, config: FitConfig) -> Cro
     return replace(crops, depth=crops.depth / ratio[:, None, None])
 
 
+def kept_detections(inputs: FrameInputs, config: FitConfig, only: list[int] | None = None) -> np.ndarray:
+    """(N,) int64 positions in ``inputs.detections`` of the cars the fit takes: the usable
+    detections, or just those of them at the positions ``only`` lists."""
+    keep = usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
+    return keep if only is None else keep[list(only)]
+
+
 def observe(
-    inputs: FrameInputs, config: FitConfig, device: torch.device | str = "cpu", only: list[int] | None = None
+    inputs: FrameInputs,
+    config: FitConfig,
+    device: torch.device | str = "cpu",
+    only: list[int] | None = None,
+    sizes: SizeEstimate | None = None,
 ) -> Observation:
     """The frame's ``Observation``; ``only`` keeps just these usable detections (by position
-    among them), e.g. one car at a time. A frame without usable cars gives N = 0 and no crops."""
+    among them), e.g. one car at a time. A frame without usable cars gives N = 0 and no crops.
+    ``sizes``: the size cue's estimate of the kept cars (``kept_detections``), whose heights
+    ``road+contact`` uses for each car's silhouette depth; without it, ``mean_dims``' height
+    and ``std_dims``' spread."""
     device = torch.device(device)
-    keep = usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
-    if only is not None:
-        keep = keep[list(only)]
+    keep = kept_detections(inputs, config, only)
     P = torch.tensor(inputs.calib.P2, dtype=torch.float32, device=device)
     road = RoadPlane(height=config.camera_height)
     road_used = config.depth_calibration != "none" or config.ground_weight > 0
@@ -212,16 +225,27 @@ def observe(
         # The band's ratio errs at the car by what the band cannot see (contact_map_sigma) and by
         # how much the map's error changes along the band (band_spreads).
         spreads = band_spreads(*band, normal=road.normal)
+        heights = np.full(len(keep), config.mean_dims[0])
+        height_sigmas = np.full(len(keep), config.std_dims[0] / config.mean_dims[0])
+        if sizes is not None:
+            heights, height_sigmas = sizes.dims[:, 0].cpu().double().numpy(), sizes.sigma[:, 0].cpu().double().numpy()
+        ground = ground_depths(
+            inputs.detections.masks,
+            keep,
+            inputs.calib.P2,
+            np.clip(heights, 0.5, 1.9 * config.camera_height),  # silhouette_depths takes heights under 2 H
+            height_sigmas,
+            config.camera_height,
+            config.contact_edge_px,
+            road.normal,
+        )
         depth_ratio = blend_contacts(
             depth_ratio,
             inputs.depth,
             inputs.detections.masks,
             keep,
-            inputs.calib.P2,
+            ground,
             np.hypot(config.contact_map_sigma, spreads),
-            config.camera_height,
-            config.contact_edge_px,
-            normal=road.normal,
         )
     crops = hypothesis_crops = None
     if len(keep):
@@ -346,21 +370,22 @@ class FrameFitter:
         """only: fit just these usable detections (by position among them), e.g. one car at a time."""
         self.inputs, self.decoder, self.config = inputs, decoder, config
         self.device = torch.device(device)
-        self.observation = observe(inputs, config, self.device, only)
+        net = size_net(config.size_cue, str(self.device))
+        self.timings = Timings()
+        self.sizes = None  # the size cue's SizeEstimate of each car (fit.size_cue), None without it
+        keep = kept_detections(inputs, config, only)
+        if net is not None and len(keep):
+            with self.timings("size_cue"):
+                self.sizes = cue_sizes(inputs, [int(d) for d in keep], net)
+        self.observation = observe(inputs, config, self.device, only, self.sizes)
         self.generators = car_generators(inputs.frame_id, self.observation.keep, config)
         self.settings = RasterSettings(sigma=config.sigma)
-        self.timings = Timings()
         self.chosen = None  # (N,) index into config.hypotheses of each car's last winner
         self.margin = None  # (N,) its heading_margin on that step
         self.mean_dims = torch.tensor(config.mean_dims, dtype=torch.float32, device=self.device)
         self.std_dims = None
         if config.dimension_prior == "gaussian":
             self.std_dims = torch.tensor(config.std_dims, dtype=torch.float32, device=self.device)
-        net = size_net(config.size_cue, str(self.device))
-        self.sizes = None  # the size cue's SizeEstimate of each car (fit.size_cue), None without it
-        if net is not None and self.num_cars:
-            with self.timings("size_cue"):
-                self.sizes = cue_sizes(inputs, [int(d) for d in self.observation.keep], net)
         self.variables = init_variables(
             self.observation, inputs, decoder, config, self.generators, start_dims(self.sizes, self.num_cars)
         )

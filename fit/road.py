@@ -268,6 +268,31 @@ def band_spreads(
     return out
 
 
+def _mask_rows(mask: np.ndarray) -> tuple[int, int] | None:
+    """The (top, bottom) rows of a mask that hold at least 2 pixels, None for an empty one."""
+    rows = np.nonzero(mask.sum(axis=1) >= 2)[0]
+    return None if rows.size == 0 else (int(rows.min()), int(rows.max()))
+
+
+def _edge_hidden(masks: np.ndarray, position: int, row: int, columns: np.ndarray, step: int) -> bool:
+    """Whether another mask covers over a fifth of ``columns`` on the 3 rows beyond ``row``
+    (below it for ``step`` 1, above for -1): an occluder hides that edge of the car."""
+    rows = slice(row + 1, row + 4) if step > 0 else slice(max(row - 3, 0), row)
+    beyond = masks[:, rows][:, :, columns]  # a copy: the car's own rows go
+    beyond[position] = False
+    return bool(beyond.size) and beyond.any(axis=(0, 1)).mean() > 0.2
+
+
+def _own(masks: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    masks = np.asarray(masks, dtype=bool)
+    if masks.ndim != 3:
+        raise ValueError(f"masks must be (M, H, W), got {masks.shape}")
+    own = np.asarray(own, dtype=np.int64)
+    if own.ndim != 1 or (own.size and (own.min() < 0 or own.max() >= len(masks))):
+        raise ValueError(f"own must be (N,) positions in masks (0..{len(masks) - 1}), got {own.tolist()}")
+    return masks, own
+
+
 def contact_depths(
     masks: np.ndarray, own: np.ndarray, P2: np.ndarray, camera_height: float = 1.65, normal=LEVEL
 ) -> np.ndarray:
@@ -291,27 +316,17 @@ def contact_depths(
     >>> np.round(contact_depths(masks, np.array([0, 1]), P2), 3).tolist()
     [20.087, nan]
     """
-    masks = np.asarray(masks, dtype=bool)
-    if masks.ndim != 3:
-        raise ValueError(f"masks must be (M, H, W), got {masks.shape}")
-    own = np.asarray(own, dtype=np.int64)
-    if own.ndim != 1 or (own.size and (own.min() < 0 or own.max() >= len(masks))):
-        raise ValueError(f"own must be (N,) positions in masks (0..{len(masks) - 1}), got {own.tolist()}")
+    masks, own = _own(masks, own)
     P2 = _checked_camera(P2, camera_height)
     height = masks.shape[1]
     out = np.full(len(own), np.nan)
     for index, position in enumerate(own):
-        mask = masks[position]
-        rows = np.nonzero(mask.sum(axis=1) >= 2)[0]
-        if rows.size == 0:
+        rows = _mask_rows(masks[position])
+        if rows is None or rows[1] >= height - 2:
             continue
-        bottom = int(rows.max())
-        if bottom >= height - 2:
-            continue
-        columns = np.nonzero(mask[bottom])[0]
-        below = masks[:, bottom + 1 : bottom + 4][:, :, columns]  # a copy: the car's own rows go
-        below[position] = False
-        if below.any(axis=(0, 1)).mean() > 0.2:
+        bottom = rows[1]
+        columns = np.nonzero(masks[position, bottom])[0]
+        if _edge_hidden(masks, position, bottom, columns, 1):
             continue
         depth = float(_plane_depth(P2, float(np.median(columns)), bottom + 0.5, camera_height, normal))
         if depth > 0:
@@ -319,72 +334,195 @@ def contact_depths(
     return out
 
 
+def silhouette_depths(
+    masks: np.ndarray,
+    own: np.ndarray,
+    P2: np.ndarray,
+    heights: np.ndarray,
+    camera_height: float = 1.65,
+    normal=LEVEL,
+) -> np.ndarray:
+    """(N,) float64 depth in metres of each car from its mask's top and bottom rows and its
+    height; NaN where either edge is not seen.
+
+    The bottom row is on the road and the top row ``heights`` metres above it. At one depth z
+    both lie on planes parallel to the road, ``n . X = camera_height`` and ``camera_height -
+    height``, so with ``a(v) = n . K^-1 (u, v, 1)`` (affine in v) ``z (a_bottom + a_top) = 2 H
+    - height``, H the road plane's distance from the camera centre. A mask grown or shrunk by k
+    pixels moves its two rows by k in opposite directions, which leaves ``a_bottom + a_top``
+    unchanged: this depth is free of that error, which the contact (``contact_depths``) has in
+    full, and errs instead by the height's error over ``2 H - height``. An edge is not seen at
+    the image's border or where another mask covers the 3 rows beyond it.
+
+    heights: (N,) metres, e.g. the size cue's; masks, own, P2, normal: as ``contact_depths``.
+
+    >>> import numpy as np
+    >>> P2 = np.array([[700.0, 0, 600, 0], [0, 700, 170, 0], [0, 0, 1, 0]])
+    >>> masks = np.zeros((2, 300, 1200), bool)
+    >>> masks[0, 175:228, 560:640] = True  # a car 1.5 m high about 20 m away: edges 174.5 and 227.5
+    >>> masks[1, 177:226, 702:778] = True  # the same car beside it, its mask 2 px smaller
+    >>> np.round(silhouette_depths(masks, np.array([0, 1]), P2, np.array([1.5, 1.5])), 2).tolist()
+    [20.32, 20.32]
+    """
+    masks, own = _own(masks, own)
+    P2 = _checked_camera(P2, camera_height)
+    heights = np.asarray(heights, dtype=np.float64)
+    if heights.shape != own.shape or not ((heights > 0) & (heights < 2 * camera_height)).all():
+        raise ValueError(
+            f"heights must be {own.shape} metres in (0, 2 camera_height = {2 * camera_height}), got {heights.tolist()}"
+        )
+    rays = _unit_normal(normal) @ np.linalg.inv(P2[:, :3])
+    plane = camera_height + _unit_normal(normal) @ translation_shift(torch.from_numpy(P2)).numpy()
+    out = np.full(len(own), np.nan)
+    for index, position in enumerate(own):
+        rows = _mask_rows(masks[position])
+        if rows is None or rows[0] <= 1 or rows[1] >= masks.shape[1] - 2:
+            continue
+        across = 0.0  # a(bottom edge) + a(top edge)
+        for row, step in ((rows[1], 1), (rows[0], -1)):
+            columns = np.nonzero(masks[position, row])[0]
+            if _edge_hidden(masks, position, row, columns, step):
+                break
+            across += rays[0] * np.median(columns) + rays[1] * (row + 0.5 * step) + rays[2]
+        else:
+            depth = (2 * plane - heights[index]) / across if across > 0 else 0.0
+            if depth > 0:
+                out[index] = depth
+    return out
+
+
+@dataclass(frozen=True)
+class GroundDepths:
+    """Each car's depth from where its mask meets the road, with no depth map.
+
+    depth: (N,) float64 metres, NaN where no edge of the car is seen; sigma: (N,) float64 its
+    relative error (standard deviation of log depth), inf where depth is NaN."""
+
+    depth: np.ndarray
+    sigma: np.ndarray
+
+
+def ground_depths(
+    masks: np.ndarray,
+    own: np.ndarray,
+    P2: np.ndarray,
+    heights: np.ndarray | None = None,
+    height_sigmas: np.ndarray | float = 0.09,
+    camera_height: float = 1.65,
+    edge_px: float = 1.5,
+    normal=LEVEL,
+) -> GroundDepths:
+    """Each car's ``GroundDepths``: its contact (``contact_depths``) and, given ``heights``, its
+    silhouette depth (``silhouette_depths``), log-averaged by inverse variance.
+
+    The contact errs by the bottom edge, ``edge_px`` pixels over the ``fy H / z`` rows between
+    it and the horizon. The silhouette errs by the height's relative error ``height_sigmas``
+    (one number, or (N,) one a car) times ``height / (2 H - height)``, and by one edge's worth
+    of the rows' own error over the ``fy (2 H - height) / z`` rows they span together (a mask
+    grown or shrunk evenly cancels; edges that err apart do not). The two errors are taken as
+    independent. Without ``heights`` the depth is the contact's alone.
+
+    >>> import numpy as np
+    >>> P2 = np.array([[700.0, 0, 600, 0], [0, 700, 170, 0], [0, 0, 1, 0]])
+    >>> masks = np.zeros((1, 300, 1200), bool)
+    >>> masks[0, 177:226, 562:638] = True  # a 1.5 m car 20.3 m away, its mask 2 px smaller
+    >>> contact = ground_depths(masks, np.array([0]), P2)
+    >>> both = ground_depths(masks, np.array([0]), P2, np.array([1.5]), 0.03)
+    >>> round(float(contact.depth[0]), 2), round(float(both.depth[0]), 2), bool(both.sigma[0] < contact.sigma[0])
+    (20.81, 20.63, True)
+    """
+    masks, own = _own(masks, own)
+    if not edge_px > 0:
+        raise ValueError(f"edge_px must be positive, got {edge_px}")
+    fy = float(_checked_camera(P2, camera_height)[1, 1])
+    contact = contact_depths(masks, own, P2, camera_height, normal)
+    sigma = np.where(np.isfinite(contact), edge_px * contact / (fy * camera_height), np.inf)
+    if heights is None:
+        return GroundDepths(contact, sigma)
+    heights = np.asarray(heights, dtype=np.float64)
+    height_sigmas = np.broadcast_to(np.asarray(height_sigmas, dtype=np.float64), own.shape)
+    if not (height_sigmas > 0).all():
+        raise ValueError(f"height_sigmas must be positive, got {height_sigmas.tolist()}")
+    silhouette = silhouette_depths(masks, own, P2, heights, camera_height, normal)
+    span = 2 * camera_height - heights
+    spread = np.hypot(height_sigmas * heights / span, edge_px * silhouette / (fy * span))
+    spread = np.where(np.isfinite(silhouette), spread, np.inf)
+    # Inverse-variance weights; an estimate not seen (sigma inf) weighs 0.
+    weights = np.stack([1 / sigma**2, 1 / spread**2])
+    logs = np.log(np.where(weights > 0, np.stack([contact, silhouette]), 1.0))
+    total = weights.sum(axis=0)
+    seen = total > 0
+    total = np.where(seen, total, 1.0)
+    depth = np.where(seen, np.exp((weights * logs).sum(axis=0) / total), np.nan)
+    return GroundDepths(depth, np.where(seen, 1 / np.sqrt(total), np.inf))
+
+
 def blend_contacts(
     ratios: np.ndarray,
     depth: np.ndarray,
     masks: np.ndarray,
     own: np.ndarray,
-    P2: np.ndarray,
+    ground: GroundDepths,
     map_sigma: float | np.ndarray,
-    camera_height: float = 1.65,
-    edge_px: float = 1.5,
-    normal=LEVEL,
 ) -> np.ndarray:
     """(N,) float64 depth ratios (observed / true, as ``road_ratios`` gives) moved towards what
-    each car's road contact says, by the two estimates' reliability.
+    each car's road contact says (``ground_depths``), by the two estimates' reliability.
 
-    The road-calibrated depth of a car (its map median over ``ratios``) and its contact depth
-    (``contact_depths``, from the mask alone) err independently: the first by what the map gets
-    wrong between the road band and the car (``map_sigma``, relative: one number, or (N,) one a
-    car; the fitter passes ``hypot(contact_map_sigma, band_spreads)``), the second by the
-    mask's edge, ``edge_px`` pixels over the contact's ``fy camera_height / z`` rows below the
-    horizon, so it grows with distance. Their log-average with inverse-variance
-    weights, ``w = map_sigma^2 / (map_sigma^2 + sigma_contact^2)`` on the contact, is the
-    car's depth; the returned ratio turns the map's median into it. A car whose contact is not
-    seen, or without valid depth in its mask, keeps its ratio.
+    The road-calibrated depth of a car (its map median over ``ratios``) and its ground depth
+    err independently: the first by what the map gets wrong between the road band and the car
+    (``map_sigma``, relative: one number, or (N,) one a car; the fitter passes
+    ``hypot(contact_map_sigma, band_spreads)``), the second by ``ground.sigma``. Their
+    log-average with inverse-variance weights, ``w = map_sigma^2 / (map_sigma^2 +
+    ground.sigma^2)`` on the ground, is the car's depth; the returned ratio turns the map's
+    median into it. A car without a ground depth, or without valid depth in its mask, keeps its
+    ratio.
 
     masks: (M, H, W) bool, every detection; own: (N,) positions in masks of the cars whose
-    ``ratios`` (N,) these are; depth: (H, W) float32 metres, 0 invalid; P2: (3, 4).
+    ``ratios`` (N,) these are; depth: (H, W) float32 metres, 0 invalid.
 
     >>> import numpy as np
     >>> P2 = np.array([[700.0, 0, 600, 0], [0, 700, 170, 0], [0, 0, 1, 0]])
     >>> masks = np.zeros((1, 300, 1200), bool)
     >>> masks[0, 180:228, 560:640] = True  # contact 20.087 m; the map says 22 m, its road 1.0
-    >>> out = blend_contacts(np.array([1.0]), np.full((300, 1200), 22.0, np.float32), masks, np.array([0]), P2, 0.03)
+    >>> ground = ground_depths(masks, np.array([0]), P2)
+    >>> depth = np.full((300, 1200), 22.0, np.float32)
+    >>> out = blend_contacts(np.array([1.0]), depth, masks, np.array([0]), ground, 0.03)
     >>> w = 0.03**2 / (0.03**2 + (1.5 * 20.087 / (700 * 1.65)) ** 2)
     >>> bool(np.isclose(22.0 / out[0], 22.0 ** (1 - w) * 20.087 ** w, rtol=1e-4)), round(w, 3)
     (True, 0.569)
     """
+    masks, own = _own(masks, own)
     ratios = np.asarray(ratios, dtype=np.float64)
-    own = np.asarray(own, dtype=np.int64)
-    if ratios.shape != own.shape:
-        raise ValueError(f"ratios must be one per car of own {own.shape}, got {ratios.shape}")
+    if ratios.shape != own.shape or ground.depth.shape != own.shape:
+        raise ValueError(
+            f"ratios and ground must be one per car of own {own.shape}, got {ratios.shape} and {ground.depth.shape}"
+        )
     map_sigma = np.broadcast_to(np.asarray(map_sigma, dtype=np.float64), own.shape)
-    if not ((map_sigma > 0).all() and edge_px > 0):
-        raise ValueError(f"map_sigma and edge_px must be positive, got {map_sigma.tolist()} and {edge_px}")
+    if not (map_sigma > 0).all():
+        raise ValueError(f"map_sigma must be positive, got {map_sigma.tolist()}")
     depth = np.asarray(depth)
     if depth.shape != masks.shape[1:]:
         raise ValueError(f"depth must be {masks.shape[1:]}, got {depth.shape}")
-    contacts = contact_depths(masks, own, P2, camera_height, normal)
-    fy = float(np.asarray(P2, dtype=np.float64)[1, 1])
     out = ratios.copy()
     for index, position in enumerate(own):
         values = depth[masks[position] & (depth > 0)]
-        if not np.isfinite(contacts[index]) or values.size == 0:
+        if not np.isfinite(ground.depth[index]) or values.size == 0:
             continue
-        sigma_contact = edge_px * contacts[index] / (fy * camera_height)
-        weight = map_sigma[index] ** 2 / (map_sigma[index] ** 2 + sigma_contact**2)
-        out[index] = ratios[index] ** (1 - weight) * (float(np.median(values)) / contacts[index]) ** weight
+        weight = map_sigma[index] ** 2 / (map_sigma[index] ** 2 + ground.sigma[index] ** 2)
+        out[index] = ratios[index] ** (1 - weight) * (float(np.median(values)) / ground.depth[index]) ** weight
     return out
 
 
 __all__ = [
+    "GroundDepths",
     "LEVEL",
     "RoadPlane",
     "band_spreads",
     "blend_contacts",
     "contact_depths",
     "fit_road_plane",
+    "ground_depths",
     "road_depth",
     "road_ratios",
+    "silhouette_depths",
 ]

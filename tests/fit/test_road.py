@@ -1,13 +1,25 @@
+import cv2
 import numpy as np
 import pytest
 import torch
 
 from fit.config import FitConfig
-from fit.fitter import FrameFitter
+from fit.fitter import FrameFitter, observe
 from fit.inputs import FrameInputs
 from fit.losses import ground_loss
-from fit.road import LEVEL, band_spreads, blend_contacts, contact_depths, fit_road_plane, road_depth, road_ratios
+from fit.road import (
+    LEVEL,
+    band_spreads,
+    blend_contacts,
+    contact_depths,
+    fit_road_plane,
+    ground_depths,
+    road_depth,
+    road_ratios,
+    silhouette_depths,
+)
 from prior.decoder import Decoder
+from prior.size_cue import SizeEstimate
 
 from .synthetic_frame import P2, make_frame, two_cars
 from .test_fitter import SMALL
@@ -184,13 +196,15 @@ def test_blend_trusts_a_near_cars_contact_more_than_a_far_ones():
     depth[masks[1]] = 1.1 * contacts[1]
     ratios = road_ratios(depth, masks, np.array([[40.0, 110, 120, 151], [300, 88, 330, 97]]), P2)
     assert ratios == pytest.approx([1.0, 1.0], abs=1e-3)
-    blended = blend_contacts(ratios, depth, masks, np.array([0, 1]), P2, 0.03)
+    ground = ground_depths(masks, np.array([0, 1]), P2)
+    assert ground.depth == pytest.approx(contacts)
+    blended = blend_contacts(ratios, depth, masks, np.array([0, 1]), ground, 0.03)
     weight = np.log(blended) / np.log(1.1)  # the share of the contact in the car's depth
     rows = 360.0 * 1.65 / contacts  # below the horizon: the contact's error is 1.5 px of these
     expected = 0.03**2 / (0.03**2 + (1.5 / rows) ** 2)
     assert weight == pytest.approx(expected, abs=1e-3)
     assert weight[0] > 0.6 and weight[1] < 0.15
-    assert blend_contacts(ratios, depth, masks, np.array([0, 1]), P2, 1e-6) == pytest.approx(ratios)
+    assert blend_contacts(ratios, depth, masks, np.array([0, 1]), ground, 1e-6) == pytest.approx(ratios)
 
 
 def test_contact_bad_inputs():
@@ -200,10 +214,17 @@ def test_contact_bad_inputs():
         contact_depths(masks, np.array([1]), P2)
     with pytest.raises(ValueError, match=r"masks must be \(M, H, W\), got \(160, 480\)"):
         contact_depths(masks[0], np.array([0]), P2)
-    with pytest.raises(ValueError, match=r"ratios must be one per car of own \(1,\), got \(2,\)"):
-        blend_contacts(np.ones(2), np.ones(size, np.float32), masks, np.array([0]), P2, 0.03)
-    with pytest.raises(ValueError, match=r"map_sigma and edge_px must be positive, got \[0.0\] and 1.5"):
-        blend_contacts(np.ones(1), np.ones(size, np.float32), masks, np.array([0]), P2, 0.0)
+    ground = ground_depths(masks, np.array([0]), P2)
+    with pytest.raises(ValueError, match=r"ratios and ground must be one per car of own \(1,\), got \(2,\) and \(1,\)"):
+        blend_contacts(np.ones(2), np.ones(size, np.float32), masks, np.array([0]), ground, 0.03)
+    with pytest.raises(ValueError, match=r"map_sigma must be positive, got \[0.0\]"):
+        blend_contacts(np.ones(1), np.ones(size, np.float32), masks, np.array([0]), ground, 0.0)
+    with pytest.raises(ValueError, match="edge_px must be positive, got 0.0"):
+        ground_depths(masks, np.array([0]), P2, edge_px=0.0)
+    with pytest.raises(ValueError, match="height_sigmas must be positive"):
+        ground_depths(masks, np.array([0]), P2, np.array([1.5]), 0.0)
+    with pytest.raises(ValueError, match=r"heights must be \(1,\) metres in \(0, 2 camera_height = 3.3\), got \[3.5\]"):
+        silhouette_depths(masks, np.array([0]), P2, np.array([3.5]))
     with pytest.raises(ValueError, match="parts must be an integer >= 2, got 1"):
         band_spreads(np.ones(size, np.float32), masks, np.zeros((0, 4)), P2, parts=1)
     with pytest.raises(ValueError, match=r"boxes must be \(N, 4\), got \(4,\)"):
@@ -244,3 +265,70 @@ def test_band_spread_sees_an_error_that_changes_under_a_car_not_one_scale():
     steps = truth * 1.03 ** (np.arange(size[1]) // 30)[None]
     spread = band_spreads(steps, none, boxes, P2)
     assert ((spread > 1.0 * np.log(1.03)) & (spread < 2.5 * np.log(1.03))).all()
+
+
+def board_mask(size, P2, depth, height, x=(-0.8, 0.8), grow=0):
+    """(H, W) mask of a flat board facing the camera ``depth`` m away, standing ``height`` m high
+    on the level road 1.65 m below the camera, its pixels those whose centres it covers; grown
+    (or shrunk, grow < 0) by ``grow`` pixels as a detector's mask would be."""
+    corners = np.array([[x[0], 1.65 - height, depth, 1.0], [x[1], 1.65, depth, 1.0]])
+    projected = corners @ P2.T
+    (u0, v0), (u1, v1) = projected[:, :2] / projected[:, 2:]
+    rows, columns = np.arange(size[0])[:, None], np.arange(size[1])[None, :]
+    mask = (rows >= v0) & (rows <= v1) & (columns >= u0) & (columns <= u1)
+    kernel = np.ones((2 * abs(grow) + 1,) * 2, np.uint8)
+    if grow:
+        mask = (cv2.dilate if grow > 0 else cv2.erode)(mask.astype(np.uint8), kernel).astype(bool)
+    return mask
+
+
+def test_silhouette_depth_known_answer_and_blind_to_a_grown_mask():
+    size = (160, 480)
+    depth = 9.0
+    masks = [board_mask(size, P2, depth, 1.5, grow=g)[None] for g in (0, 2, -2)]  # one frame each
+    truth = depth + P2[2, 3]  # the camera's z of the board
+    silhouette = np.concatenate([silhouette_depths(m, np.array([0]), P2, np.array([1.5])) for m in masks])
+    contact = np.concatenate([contact_depths(m, np.array([0]), P2) for m in masks])
+    assert silhouette == pytest.approx(truth, rel=0.015)  # edges within a pixel
+    assert np.ptp(silhouette) < 0.005 * truth  # growing or shrinking the mask moves neither sum
+    assert np.ptp(contact) > 0.05 * truth  # ... while the contact moves with the bottom edge
+    # A height off by 10 % moves the depth by 10 % of height / (2 H - height).
+    taller = silhouette_depths(masks[0], np.array([0]), P2, np.array([1.65]))
+    plane = 1.65 + np.linalg.solve(P2[:, :3], P2[:, 3])[1]  # the road's distance from the camera centre
+    assert taller[0] / silhouette[0] == pytest.approx((2 * plane - 1.65) / (2 * plane - 1.5), rel=1e-6)
+
+
+def test_silhouette_needs_both_edges_and_ground_falls_back_to_the_contact():
+    size = (160, 480)
+    masks = np.stack([board_mask(size, P2, 9.0, 1.5, x=(-3.0, -1.4)), board_mask(size, P2, 9.0, 1.5, x=(1.4, 3.0))])
+    rows = np.nonzero(masks[1].any(axis=1))[0]
+    top_hider = np.zeros(size, bool)
+    top_hider[rows.min() - 3 : rows.min(), 200:480] = True  # hides car 1's top edge, not its contact
+    masks = np.concatenate([masks, top_hider[None]])
+    silhouette = silhouette_depths(masks, np.array([0, 1]), P2, np.array([1.5, 1.5]))
+    assert np.isfinite(silhouette[0]) and np.isnan(silhouette[1])
+    ground = ground_depths(masks, np.array([0, 1]), P2, np.array([1.5, 1.5]), 0.03)
+    contact = ground_depths(masks, np.array([0, 1]), P2)
+    assert ground.depth[1] == pytest.approx(contact.depth[1]) and ground.sigma[1] == pytest.approx(contact.sigma[1])
+    assert ground.sigma[0] < contact.sigma[0]  # two independent estimates beat one
+    assert min(silhouette[0], contact.depth[0]) <= ground.depth[0] <= max(silhouette[0], contact.depth[0])
+    empty = ground_depths(np.zeros((1, *size), bool), np.array([0]), P2, np.array([1.5]))
+    assert np.isnan(empty.depth[0]) and empty.sigma[0] == np.inf
+
+
+def test_road_and_contact_takes_each_cars_height_from_the_size_cue():
+    torch.manual_seed(0)
+    decoder = Decoder(SMALL).eval()
+    inputs, _ = make_frame(decoder, two_cars(decoder))
+    config = FitConfig(steps=0, depth_calibration="road+contact")
+    fitter = FrameFitter(inputs, decoder, config)
+    assert fitter.sizes is not None  # the bundled size cue is on by default
+    assert fitter.depth_ratio == pytest.approx(observe(inputs, config, sizes=fitter.sizes).depth_ratio)
+    count = fitter.num_cars
+    tall = SizeEstimate(torch.full((count, 3), 1.9), torch.full((count, 3), 0.01))
+    short = SizeEstimate(torch.full((count, 3), 1.2), torch.full((count, 3), 0.01))
+    # A taller car whose mask spans the same rows stands nearer: its ground depth falls, so the
+    # map's depth over it (the ratio) rises.
+    assert (observe(inputs, config, sizes=tall).depth_ratio > observe(inputs, config, sizes=short).depth_ratio).all()
+    mean = observe(inputs, config).depth_ratio  # without a cue: mean_dims' height
+    assert not np.allclose(mean, observe(inputs, config, sizes=tall).depth_ratio)
