@@ -56,9 +56,10 @@ hypothesis_mesh_step: 2       # hypotheses are rendered with every this-many-th 
                               # (1, or a step that does not divide the decoder's grid_size - 1: the full mesh)
 
 # --- road and depth map
-depth_calibration: road       # none; road: divide each car's depth by the map's error on the road below it;
+depth_calibration: road+contact  # none; road: divide each car's depth by the map's error on the road below it;
                               # road+contact: then blend with the depth the car's mask gives on the road plane
-                              # (its bottom row; its top and bottom rows with the size cue's height)
+                              # (its bottom row; its top and bottom rows with the size cue's height), each by
+                              # its reliability. A map known to be exact at the cars (LiDAR): road
 contact_map_sigma: 0.01       # road+contact: the map's relative error at a car that its band cannot see
 contact_edge_px: 1.5          # road+contact: the mask's edge error, pixels
 camera_height: 1.65           # metres above the road (KITTI's rig)

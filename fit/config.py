@@ -114,7 +114,7 @@ class FitConfig:
     hypothesis_every: int = 1
     hypothesis_mesh_step: int = 2
     # road and depth map
-    depth_calibration: str = "road"
+    depth_calibration: str = "road+contact"
     contact_map_sigma: float = 0.01
     contact_edge_px: float = 1.5
     camera_height: float = 1.65
