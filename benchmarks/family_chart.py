@@ -25,6 +25,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_accuracy import table  # noqa: E402
 from data_tools.noise import DEPTH_FAMILY  # noqa: E402
+from length_sheet import pyplot, save_sheet  # noqa: E402
 
 TARGET = 55.0  # issue 19: 3D AP40 moderate @0.5 on every member
 
@@ -42,14 +43,9 @@ def family_ap(folder: Path, frames: int) -> dict[str, tuple[float, float]]:
 
 
 def draw(runs: list[tuple[str, dict]], out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     members = list(DEPTH_FAMILY)
     width = 0.8 / len(runs)
-    figure, axes = plt.subplots(1, 2, figsize=(13.0, 4.2), sharey=True)
+    figure, axes = pyplot().subplots(1, 2, figsize=(13.0, 4.2), sharey=True)
     for panel, (axis, iou) in enumerate(zip(axes, ("0.5", "0.7"))):
         for index, (name, aps) in enumerate(runs):
             heights = [aps[m][panel] for m in members]
@@ -61,10 +57,7 @@ def draw(runs: list[tuple[str, dict]], out: Path) -> None:
         axis.set_title(f"3D AP40 moderate @{iou}" + ("  (dashed: issue 19's 55)" if iou == "0.5" else ""), fontsize=9)
         axis.set_ylim(0, 100)
     axes[0].legend(fontsize=8, loc="upper left")
-    figure.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(out, dpi=90, bbox_inches="tight")
-    plt.close(figure)
+    save_sheet(figure, out)
 
 
 def main() -> None:

@@ -40,12 +40,26 @@ def lengths(fits: Path, synth: Path, frames: int) -> tuple[np.ndarray, np.ndarra
     return matches.true_dims[:, 2], matches.fit_dims[:, 2], quality_table(matches)
 
 
-def draw(panels: list[tuple[str, np.ndarray, np.ndarray, dict]], out: Path) -> None:
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def save_sheet(figure, out: Path) -> None:
+    """Write ``figure`` to ``out`` (its folder made if needed) and close it."""
+    figure.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out, dpi=90, bbox_inches="tight")
+    pyplot().close(figure)
+
+
+def draw(panels: list[tuple[str, np.ndarray, np.ndarray, dict]], out: Path) -> None:
+    plt = pyplot()
     mean = FitConfig().mean_dims[2]
     every = np.concatenate([np.concatenate([t, f]) for _, t, f, _ in panels])
     low, high = float(every.min()) - 0.1, float(every.max()) + 0.1
@@ -65,10 +79,7 @@ def draw(panels: list[tuple[str, np.ndarray, np.ndarray, dict]], out: Path) -> N
             fontsize=9,
         )
     axes[0][0].set_ylabel("fitted length (m)")
-    figure.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(out, dpi=90, bbox_inches="tight")
-    plt.close(figure)
+    save_sheet(figure, out)
 
 
 def main() -> None:
