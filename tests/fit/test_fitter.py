@@ -163,7 +163,9 @@ def test_fit_config_strict(tmp_path):
         load_fit_config(ROOT / "configs" / "fit.yaml") == FitConfig() == load_fit_config()
     )  # the base documents the defaults
     assert PAPER.ground_weight == 0 and PAPER.depth_init == "mean" and PAPER.steps == FitConfig().steps
-    assert load_fit_config(config_path("fit_kitti.yaml")).road_plane == "fitted"
+    real = load_fit_config(config_path("fit_kitti.yaml"))
+    assert real.road_plane == "fitted" and real.depth_calibration == "road"  # real roads are not one plane
+    assert FitConfig().depth_calibration == "road+contact"
     assert load_fit_config(None, {"steps": 7}).steps == 7
     bad = tmp_path / "bad.yaml"
     for text, message in (
