@@ -32,13 +32,8 @@ from data_tools.lidar_depth_cli import lidar_depth  # noqa: E402
 from fit.inputs import read_image  # noqa: E402
 from fit.road import LEVEL, contact_depths, fit_road_plane, road_ratios, silhouette_depths  # noqa: E402
 
-
-def box_masks(boxes: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """(N, H, W) bool: each box's pixels, as a detector's mask of it."""
-    masks = np.zeros((len(boxes), *size), bool)
-    for k, (x0, y0, x1, y1) in enumerate(boxes):
-        masks[k, int(np.ceil(y0)) : int(np.floor(y1)) + 1, int(np.ceil(x0)) : int(np.floor(x1)) + 1] = True
-    return masks
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from bench_road_plane import box_masks  # noqa: E402
 
 
 def main() -> None:

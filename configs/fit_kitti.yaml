@@ -4,6 +4,6 @@
 # images and a depth network's or LiDAR's maps; synth-kitti roads are level, so fit.yaml.
 road_plane: fitted
 # Even the fitted plane is not the real road far off: on the real sample the mask rows' depths
-# miss the labels by 11.5-14.7 % (median) where the road band's ratio misses by 1.7 %
+# miss the labels by 11.7-14.7 % (median) where the road band's ratio misses by 2.3 %
 # (benchmarks/bench_real_depths.py), so real frames calibrate by the band alone.
 depth_calibration: road
