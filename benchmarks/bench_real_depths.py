@@ -56,7 +56,8 @@ def main() -> None:
         masks = box_masks(cars.bbox, size)
         depth = lidar_depth(np.fromfile(velodyne, np.float32).reshape(-1, 4), calib, size)
         own = np.arange(len(cars.bbox))
-        for road, normal in (("level", LEVEL), ("fitted", fit_road_plane(depth, masks, calib.P2).normal)):
+        fitted = fit_road_plane(depth, masks, calib.P2, args.camera_height).normal
+        for road, normal in (("level", LEVEL), ("fitted", fitted)):
             ratios = road_ratios(depth, masks, cars.bbox, calib.P2, args.camera_height, normal=normal)
             contact = contact_depths(masks, own, calib.P2, args.camera_height, normal)
             silhouette = silhouette_depths(masks, own, calib.P2, cars.dimensions[:, 0], args.camera_height, normal)
@@ -64,10 +65,10 @@ def main() -> None:
                 values = depth[masks[k] & (depth > 0)]
                 if cars.occluded[k] or cars.truncated[k] or values.size == 0:
                     continue
-                z = cars.location[k, 2]
+                z, median = cars.location[k, 2], float(np.median(values))
                 row = {
-                    "map": np.median(values) / z - 1,
-                    "band": np.median(values) / ratios[k] / z - 1,
+                    "map": median / z - 1,
+                    "band": median / ratios[k] / z - 1,
                     "contact": contact[k] / z - 1,
                     "silhouette": silhouette[k] / z - 1,
                 }

@@ -3,7 +3,7 @@
 # level camera_height below (benchmarks/bench_road_plane.py, docs/method.md). Use it with real
 # images and a depth network's or LiDAR's maps; synth-kitti roads are level, so fit.yaml.
 road_plane: fitted
-# Even the fitted plane is not the real road far off: on the real sample the mask rows' depths
-# miss the labels by 11.7-14.7 % (median) where the road band's ratio misses by 2.3 %
-# (benchmarks/bench_real_depths.py), so real frames calibrate by the band alone.
+# Even the fitted plane is not the real road far off, and a mask's rows read their depth off
+# that plane while the road band beside a car reads the map's own road there; so real frames
+# calibrate by the band alone (figures: benchmarks/bench_real_depths.py, RESULTS.md).
 depth_calibration: road
