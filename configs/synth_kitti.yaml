@@ -9,6 +9,7 @@ scene:
   far_cars: 1.0              # Poisson mean of cars beyond max_distance (labelled DontCare)
   lanes_per_side: [1, 2]
   buildings: true
+  length_scale: [1.0, 1.0]   # each car's length times a log-uniform factor in [low, high] (size-cue training)
 noise:
   depth:                     # a monocular depth estimate (abs-rel about 0.09)
     scale_sigma: 0.07        # per-frame log-scale bias

@@ -77,6 +77,10 @@ class SceneConfig:
     far_cars: float = 1.0  # mean number of cars beyond max_distance (DontCare)
     lanes_per_side: tuple = (1, 2)
     buildings: bool = True
+    # Each placed car's length times a factor drawn log-uniformly in [low, high]: cars longer and
+    # shorter than their models, so that a net trained on the frames (train-size) reads a length
+    # from the pixels instead of recalling the models' few; [1, 1] (the default) draws nothing.
+    length_scale: tuple = (1.0, 1.0)
 
     def __post_init__(self) -> None:
         require_number(self.cars_per_frame, "scene.cars_per_frame", 0, 100)
@@ -98,6 +102,13 @@ class SceneConfig:
             raise ValueError(f"scene.lanes_per_side must be [low, high] ints >= 1, got {list(lanes)}")
         if not isinstance(self.buildings, bool):
             raise ValueError(f"scene.buildings must be true or false, got {self.buildings!r}")
+        scale = self.length_scale
+        if (
+            len(scale) != 2
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and 0.5 <= v <= 2 for v in scale)
+            or scale[0] > scale[1]
+        ):
+            raise ValueError(f"scene.length_scale must be [low, high] with 0.5 <= low <= high <= 2, got {list(scale)}")
 
 
 def label_kind(body_type: str | None, dimensions_hwl) -> str:
@@ -126,11 +137,12 @@ def _camera2_pose() -> np.ndarray:
 
 def scene_from_dict(values: dict | None) -> SceneConfig:
     values = check_keys(values or {}, SceneConfig, "scene")
-    if "lanes_per_side" in values:
-        lanes = values["lanes_per_side"]
-        if not isinstance(lanes, (list, tuple)):
-            raise ValueError(f"scene.lanes_per_side must be [low, high], got {lanes!r}")
-        values = {**values, "lanes_per_side": tuple(lanes)}
+    for key in ("lanes_per_side", "length_scale"):
+        if key in values:
+            pair = values[key]
+            if not isinstance(pair, (list, tuple)):
+                raise ValueError(f"scene.{key} must be [low, high], got {pair!r}")
+            values = {**values, key: tuple(pair)}
     return SceneConfig(**values)
 
 
@@ -256,6 +268,9 @@ def _place_cars(
         attempts += 1
         index = int(rng.integers(len(models)))
         dims = _metric_dims(models[index], rng)
+        low, high = config.length_scale
+        if (low, high) != (1.0, 1.0):
+            dims = dims * np.array([1.0, 1.0, math.exp(rng.uniform(math.log(low), math.log(high)))])
         far = len(placed) >= count
         z = (
             rng.uniform(config.max_distance + 5, config.max_distance + 25)

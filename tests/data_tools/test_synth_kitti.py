@@ -285,3 +285,28 @@ def test_a_tall_model_without_a_body_type_is_labelled_van(tmp_path):
     )
     kinds = [k for f in ("000000", "000001") for k in read_labels(out / "training" / "label_2" / f"{f}.txt").type]
     assert kinds and set(kinds) <= {"Van", "DontCare"} and "Van" in kinds
+
+
+def test_length_scale_stretches_each_car_along_its_length_only():
+    import trimesh
+
+    from data_tools.shapenet import CarModel
+    from data_tools.synth_kitti import SceneConfig, _place_cars, scene_from_dict
+
+    model = CarModel("box", "gazebo", (trimesh.creation.box(extents=(1.0, 0.4, 0.4)),), np.array([1.5, 1.6, 4.0]))
+
+    def dims(scale):
+        config = SceneConfig(cars_per_frame=6.0, far_cars=0.0, length_scale=scale)
+        placed = _place_cars(np.random.default_rng(3), [model], ["Car"], config, 9.0, 2)
+        return np.array([p.dims for p in placed])
+
+    assert np.allclose(dims((1.0, 1.0)), [1.5, 1.6, 4.0])  # the default: the model's own size
+    assert np.allclose(dims((1.25, 1.25)), [1.5, 1.6, 5.0])
+    spread = dims((0.8, 1.25))
+    assert np.allclose(spread[:, :2], [1.5, 1.6]) and spread[:, 2].min() >= 3.2 and spread[:, 2].max() <= 5.0
+    assert spread[:, 2].std() > 0.1
+    assert scene_from_dict({"length_scale": [0.9, 1.1]}).length_scale == (0.9, 1.1)
+    with pytest.raises(ValueError, match=r"scene.length_scale must be \[low, high\].*got \[1.2, 0.9\]"):
+        SceneConfig(length_scale=(1.2, 0.9))
+    with pytest.raises(ValueError, match="scene.length_scale must be"):
+        scene_from_dict({"length_scale": 1.1})
