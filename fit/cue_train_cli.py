@@ -18,7 +18,11 @@ prior trained on:
   synth-kitti --out s5 --frames 140 --seed 105 --cars cars --config configs/synth_dense.yaml --noise depth-lidar
   synth-kitti --out s6 --frames 140 --seed 106 --cars cars --config configs/synth_dense.yaml --noise depth-objects
   train-heading --sets s1 s2 s3 s4 s5 s6 --out heading_cue.safetensors
-  train-size --sets s1 s2 s3 s4 s5 s6 --out size_cue.safetensors
+
+and the size cue from the same six sets made again with ``--config configs/synth_size_cue.yaml``
+(each car stretched or shrunk along its length) into z1 ... z6:
+
+  train-size --sets z1 z2 z3 z4 z5 z6 --out size_cue.safetensors
 """
 
 from __future__ import annotations
