@@ -1,6 +1,6 @@
 # synth-kitti scenes for train-size (fit/cue_train_cli.py): dense like configs/synth_dense.yaml,
 # and each car stretched or shrunk along its length, so that the cue learns to read a length
-# over KITTI's range of cars (about 2.6-6 m here) rather than the generator's few body lengths.
+# from the pixels over a wider range than the generator's, instead of recalling its body types.
 # Only what differs from configs/synth_kitti.yaml.
 scene:
   cars_per_frame: 11.0
