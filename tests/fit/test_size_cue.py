@@ -86,3 +86,29 @@ def test_the_fitter_starts_each_length_at_the_cues_and_records_it():
     off = FrameFitter(inputs, decoder, FitConfig(steps=1, depth_calibration="none", size_cue="none"))
     assert off.sizes is None and torch.allclose(off.boxes().dims[:, 2].detach(), torch.full((2,), 3.88))
     assert off.run().cars[0]["size_cue"] is None
+
+
+def test_the_bundled_cue_tells_a_long_car_from_a_short_one():
+    # Exact mask and depth of a 5.4 m and a 3.4 m car rendered from the bundled decoder (a shape
+    # the cue never trained on), turned alike: the cue must read the long one clearly longer.
+    # A cue trained on the generator's own lengths reads both within 0.15 m of each other.
+    from prior.weights import load_decoder
+
+    from .synthetic_frame import make_frame
+
+    decoder = load_decoder()
+    generator = torch.Generator().manual_seed(7)
+    dim = decoder.config.latent_size
+    cars = [
+        {
+            "location": location,
+            "dims": [1.5, 1.7, length],
+            "alpha": 0.3,
+            "shape": torch.randn(dim, generator=generator),
+            "texture": torch.randn(dim, generator=generator),
+        }
+        for location, length in (([-3.0, 1.6, 15.0], 5.4), ([4.0, 1.6, 18.0], 3.4))
+    ]
+    inputs, _ = make_frame(decoder, cars)
+    long, short = cue_sizes(inputs, [0, 1], size_net("bundled", "cpu")).dims[:, 2].tolist()
+    assert long - short > 0.3, (long, short)
