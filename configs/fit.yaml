@@ -17,8 +17,10 @@ mask_weight: 1.0              # lambda_m, L_m = 1 - soft IoU with the union of t
 depth_weight: 0.2             # lambda_d, L_d: depth L1 on foreground x rendered pixels
 dimension_weight: 0.01        # lambda_dim, weight of the size prior L_dim
 ground_weight: 5.0            # lambda_g, L_g: distance of the box bottom from the road (not in the paper)
-dimension_prior: gaussian     # gaussian: 0.5 sum(((d - mean) / std)^2), std_dims below; l1: the paper's L1 to mean_dims
-                              # (metres), whose constant pull holds any size with weaker evidence at the mean
+dimension_prior: student      # gaussian: 0.5 sum(((d - mean) / std)^2), std_dims below; l1: the paper's L1 to mean_dims
+                              # (metres), whose constant pull holds any size with weaker evidence at the mean;
+                              # student: Student's t (2 dof) on the same standardised sizes, the Gaussian near
+                              # the mean but with a pull that fades beyond 1.4 std, so a long car can stay long
 depth_loss: absolute          # absolute: L_d compares metres; centred: each car's depth less its own centre (shape only);
                               # both: the mean of the two
 box_margin: 0.1               # t_b

@@ -25,7 +25,7 @@ SHAPES = ("optimise", "random", "cuboid")
 DEPTH_INITS = ("mean", "median")
 DEPTH_CALIBRATIONS = ("none", "road", "road+contact")
 ROAD_PLANES = ("level", "fitted")
-DIMENSION_PRIORS = ("l1", "gaussian")
+DIMENSION_PRIORS = ("l1", "gaussian", "student")
 CUES = ("bundled", "none")  # heading_cue and size_cue: or a train-heading / train-size .safetensors path
 DEPTH_LOSSES = tuple(CENTRED_SHARES)
 CHOICES = {
@@ -84,7 +84,7 @@ class FitConfig:
     depth_weight: float = 0.2
     dimension_weight: float = 0.01
     ground_weight: float = 5.0
-    dimension_prior: str = "gaussian"
+    dimension_prior: str = "student"
     depth_loss: str = "absolute"
     box_margin: float = 0.1
     # crops and detections

@@ -58,7 +58,7 @@ from .heading_cue import apply_heading_cue, cue_net
 from .hypotheses import choose_turned, heading_margin, hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
 from .size_cue import cue_sizes, size_net, start_dims
-from .losses import TERMS, Comparison, box_loss, dimension_loss, ground_loss, weighted_total
+from .losses import STUDENT_DOF, TERMS, Comparison, box_loss, dimension_loss, ground_loss, weighted_total
 from .parameters import (
     Boxes3D,
     alpha_to_ry,
@@ -384,7 +384,8 @@ class FrameFitter:
         self.margin = None  # (N,) its heading_margin on that step
         self.mean_dims = torch.tensor(config.mean_dims, dtype=torch.float32, device=self.device)
         self.std_dims = None
-        if config.dimension_prior == "gaussian":
+        self.dimension_dof = STUDENT_DOF if config.dimension_prior == "student" else None
+        if config.dimension_prior in ("gaussian", "student"):
             self.std_dims = torch.tensor(config.std_dims, dtype=torch.float32, device=self.device)
         self.variables = init_variables(
             self.observation, inputs, decoder, config, self.generators, start_dims(self.sizes, self.num_cars)
@@ -486,6 +487,7 @@ class FrameFitter:
                 camera_height=self.config.camera_height,
                 road_normal=self.observation.road_normal,
                 depth_loss=self.config.depth_loss if depth_loss is None else depth_loss,
+                dimension_dof=self.dimension_dof,
             )
             terms = {name: term(comparison) for name, term in TERMS.items()}
             total = weighted_total(terms, self.config)
@@ -570,7 +572,7 @@ class FrameFitter:
             if config.scorer == "image":
                 return weighted_total(terms, config, SCORED_BY_IMAGE), None
             dims = expand(posed.dims)
-            terms["dimension"] = dimension_loss(dims, self.mean_dims, self.std_dims)
+            terms["dimension"] = dimension_loss(dims, self.mean_dims, self.std_dims, self.dimension_dof)
             terms["ground"] = ground_loss(expand(posed.location), config.camera_height, self.observation.road_normal)
             return weighted_total(terms, config), self._turn_scores(terms)
 

@@ -112,25 +112,43 @@ def pixel_loss(rendered_rgb: torch.Tensor, alpha: torch.Tensor, observed_rgb: to
     return torch.addcmul(rendered_rgb, alpha[..., None], observed_rgb, value=-1).abs().mean(dim=(1, 2, 3))
 
 
-def dimension_loss(dims: torch.Tensor, mean_dims: torch.Tensor, std_dims: torch.Tensor | None = None) -> torch.Tensor:
+# The degrees of freedom of ``dimension_prior: student`` (``dimension_loss``): its pull on a
+# size peaks at sqrt(2) standard deviations from the mean, at 0.71 of the Gaussian's there.
+STUDENT_DOF = 2.0
+
+
+def dimension_loss(
+    dims: torch.Tensor, mean_dims: torch.Tensor, std_dims: torch.Tensor | None = None, dof: float | None = None
+) -> torch.Tensor:
     """L_dim, the prior on a car's size; ``dims (B, 3)`` h, w, l metres, ``mean_dims (3,)``.
 
     Without ``std_dims``: the paper's L1 distance in metres, summed over h, w, l. Its gradient
     has the same size however near the mean, so it pins every dimension whose evidence pulls
     more weakly than the prior's weight at exactly the mean. With ``std_dims (3,)``: a Gaussian,
     half the squared distance in standard deviations, ``0.5 sum(((d - mean) / std)^2)``, whose
-    pull fades at the mean, so weak evidence still moves the size.
+    pull fades at the mean, so weak evidence still moves the size. With ``dof`` too: Student's t
+    on the same standardised distance z, ``sum(dof / 2 * log(1 + z^2 / dof))``: the Gaussian
+    near the mean, but its pull ``z / (1 + z^2 / dof)`` peaks at z = sqrt(dof) and fades beyond,
+    so a car far from the mean that its evidence says is far (a 5.5 m pickup, 4 sd long) is not
+    dragged back to it.
 
     >>> mean, std = torch.tensor([1.5, 1.6, 3.9]), torch.tensor([0.1, 0.1, 0.4])
     >>> dims = torch.tensor([[1.5, 1.6, 4.3]])
     >>> dimension_loss(dims, mean), dimension_loss(dims, mean, std)
     (tensor([0.4000]), tensor([0.5000]))
+    >>> dimension_loss(dims, mean, std, dof=STUDENT_DOF)  # log(1.5)
+    tensor([0.4055])
     """
     check_tensor(dims, "dims", ("B", 3), floating=True)
     if std_dims is None:
         return (dims - mean_dims).abs().sum(dim=1)
     check_tensor(std_dims, "std_dims", (3,), floating=True)
-    return 0.5 * ((dims - mean_dims) / std_dims).square().sum(dim=1)
+    square = ((dims - mean_dims) / std_dims).square()
+    if dof is not None:
+        if not dof > 0:
+            raise ValueError(f"dof must be > 0, got {dof}")
+        return (0.5 * dof * torch.log1p(square / dof)).sum(dim=1)
+    return 0.5 * square.sum(dim=1)
 
 
 def ground_loss(location: torch.Tensor, camera_height: float, normal: torch.Tensor | None = None) -> torch.Tensor:
@@ -182,6 +200,7 @@ class Comparison:
     camera_height: float
     road_normal: torch.Tensor
     depth_loss: str = "absolute"
+    dimension_dof: float | None = None
 
 
 # Each ``depth_loss`` mode and the share of the centred L_d in it (the rest is L_d in metres):
@@ -207,7 +226,7 @@ TERMS: dict[str, Callable[[Comparison], torch.Tensor]] = {
     "box": lambda c: box_loss(c.rendered_boxes, c.detected_boxes, c.box_margin),
     "mask": lambda c: mask_loss(c.alpha, c.foreground),
     "depth": lambda c: depth_term(c),
-    "dimension": lambda c: dimension_loss(c.dims, c.mean_dims, c.std_dims),
+    "dimension": lambda c: dimension_loss(c.dims, c.mean_dims, c.std_dims, c.dimension_dof),
     "ground": lambda c: ground_loss(c.location, c.camera_height, c.road_normal),
 }
 WEIGHTS = tuple(f"{name}_weight" for name in TERMS)

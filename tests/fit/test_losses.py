@@ -109,3 +109,24 @@ def test_gaussian_dimension_prior_fades_at_the_mean():
     assert torch.autograd.gradcheck(lambda d: dimension_loss(d, mean.double(), std.double()), (dims,))
     with pytest.raises(ValueError, match=r"std_dims must be \(3\), got \(2\)"):
         dimension_loss(dims.detach(), mean.double(), std[:2].double())
+
+
+def test_student_dimension_prior_is_the_gaussian_near_the_mean_and_lets_go_far_from_it():
+    from fit.losses import STUDENT_DOF
+
+    mean, std = torch.tensor([1.53, 1.63, 3.88], dtype=torch.float64), torch.tensor([0.14, 0.10, 0.43]).double()
+    z = torch.tensor([0.01, 1.0, 2.0**0.5, 4.0], dtype=torch.float64)
+    dims = (mean + torch.zeros(4, 3, dtype=torch.float64)).clone()
+    dims[:, 2] = mean[2] + z * std[2]
+    dims.requires_grad_(True)
+    loss = dimension_loss(dims, mean, std, dof=STUDENT_DOF)
+    assert torch.allclose(loss, torch.log1p(z**2 / 2))  # the known answer, dof 2
+    loss.sum().backward()
+    pull = dims.grad[:, 2] * std[2]  # d loss / d z
+    gaussian = z
+    assert torch.allclose(pull, z / (1 + z**2 / 2))
+    assert float(pull[0]) == pytest.approx(float(gaussian[0]), rel=1e-3)  # the Gaussian near the mean
+    assert float(pull.max()) == pytest.approx(2.0**0.5 / 2) and pull[3] < 0.25 * gaussian[3]  # lets a 4-sd car go
+    assert torch.autograd.gradcheck(lambda d: dimension_loss(d, mean, std, dof=STUDENT_DOF), (dims,))
+    with pytest.raises(ValueError, match="dof must be > 0, got 0.0"):
+        dimension_loss(dims.detach(), mean, std, dof=0.0)
