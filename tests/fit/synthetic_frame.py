@@ -22,6 +22,15 @@ def calibration() -> Calibration:
     return Calibration(P0=P2, P1=P2, P2=P2, P3=P2, R0_rect=np.eye(3), Tr_velo_to_cam=eye)
 
 
+def decoder_car(decoder, seed: int, **box) -> dict:
+    """A ``make_frame`` car: ``box`` (location, dims, alpha) with shape and texture latents
+    drawn from ``seed``."""
+    generator = torch.Generator().manual_seed(seed)
+    dim = decoder.config.latent_size
+    latents = {"shape": torch.randn(dim, generator=generator), "texture": torch.randn(dim, generator=generator)}
+    return {**box, **latents}
+
+
 def make_frame(decoder, cars: list[dict], frame_id: str = "000007", seed: int = 0) -> tuple[FrameInputs, Labels]:
     """cars: dicts with location (3,), dims (h, w, l), alpha, shape (D,), texture (D,)."""
     generator = torch.Generator().manual_seed(seed)

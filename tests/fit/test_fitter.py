@@ -14,7 +14,7 @@ from fit.losses import TERMS
 from fit.inputs import Detections, FrameInputs
 from prior.decoder import Decoder, DecoderConfig
 
-from .synthetic_frame import make_frame, two_cars
+from .synthetic_frame import decoder_car, make_frame, two_cars
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
 PAPER = load_fit_config(config_path("fit_paper.yaml"))
@@ -254,13 +254,6 @@ def bundled():
     return load_decoder()
 
 
-def bundled_car(decoder, seed: int, **box) -> dict:
-    generator = torch.Generator().manual_seed(seed)
-    dim = decoder.config.latent_size
-    latents = {"shape": torch.randn(dim, generator=generator), "texture": torch.randn(dim, generator=generator)}
-    return {**box, **latents}
-
-
 # The synthetic frames have no road in their depth maps, so the fits here use no road calibration.
 EXACT = {"depth_calibration": "none"}
 
@@ -269,7 +262,7 @@ def test_a_long_car_comes_out_long(bundled):
     # A 4.7 m car (the prior's mean is 3.88 m, sigma 0.43 m) turned 57 degrees from side-on,
     # exact mask and depth: the data terms prefer its true length, and the default size prior
     # lets them have it, where the paper's L1 pull holds it at the mean.
-    car = bundled_car(bundled, 7, location=[-2.0, 1.6, 14.0], dims=[1.5, 1.75, 4.7], alpha=1.0)
+    car = decoder_car(bundled, 7, location=[-2.0, 1.6, 14.0], dims=[1.5, 1.75, 4.7], alpha=1.0)
     inputs, truth = make_frame(bundled, [car])
     fitted = fit_frame(inputs, bundled, FitConfig(**EXACT)).labels.dimensions[0]
     assert fitted[2] > 4.35 and abs(fitted[1] - 1.75) < 0.08
@@ -283,8 +276,8 @@ def test_cars_seen_side_on_face_the_right_way(bundled):
     for seed in (100, 101):
         turn = 0.0 if seed % 2 else math.pi
         cars = [
-            bundled_car(bundled, seed, location=[-3.0, 1.6, 13.0], dims=[1.45, 1.7, 4.6], alpha=turn - 0.25),
-            bundled_car(bundled, seed + 50, location=[3.5, 1.6, 18.0], dims=[1.5, 1.6, 3.5], alpha=turn + 0.3),
+            decoder_car(bundled, seed, location=[-3.0, 1.6, 13.0], dims=[1.45, 1.7, 4.6], alpha=turn - 0.25),
+            decoder_car(bundled, seed + 50, location=[3.5, 1.6, 18.0], dims=[1.5, 1.6, 3.5], alpha=turn + 0.3),
         ]
         inputs, truth = make_frame(bundled, cars, frame_id=f"{seed:06d}", seed=seed)
         fit = fit_frame(inputs, bundled, FitConfig(**EXACT))

@@ -90,24 +90,16 @@ def test_the_fitter_starts_each_length_at_the_cues_and_records_it():
 
 def test_the_bundled_cue_tells_a_long_car_from_a_short_one():
     # Exact mask and depth of a 5.4 m and a 3.4 m car rendered from the bundled decoder (a shape
-    # the cue never trained on), turned alike: the cue must read the long one clearly longer.
-    # A cue trained on the generator's own lengths reads both within 0.15 m of each other.
+    # the cue never trained on), turned alike: the cue must read the long one clearly longer, as
+    # a cue that recalls body types instead of reading lengths would not.
     from prior.weights import load_decoder
 
-    from .synthetic_frame import make_frame
+    from .synthetic_frame import decoder_car, make_frame
 
     decoder = load_decoder()
-    generator = torch.Generator().manual_seed(7)
-    dim = decoder.config.latent_size
     cars = [
-        {
-            "location": location,
-            "dims": [1.5, 1.7, length],
-            "alpha": 0.3,
-            "shape": torch.randn(dim, generator=generator),
-            "texture": torch.randn(dim, generator=generator),
-        }
-        for location, length in (([-3.0, 1.6, 15.0], 5.4), ([4.0, 1.6, 18.0], 3.4))
+        decoder_car(decoder, 7, location=[-3.0, 1.6, 15.0], dims=[1.5, 1.7, 5.4], alpha=0.3),
+        decoder_car(decoder, 8, location=[4.0, 1.6, 18.0], dims=[1.5, 1.7, 3.4], alpha=0.3),
     ]
     inputs, _ = make_frame(decoder, cars)
     long, short = cue_sizes(inputs, [0, 1], size_net("bundled", "cpu")).dims[:, 2].tolist()
