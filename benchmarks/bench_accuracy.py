@@ -223,7 +223,8 @@ def by_model(synth: Path, gt: dict, pred: dict, frame_ids: list[str], margins: d
 
 
 def print_quality(results: dict) -> None:
-    """What AP cannot see, a row a run: matched cars, AOS, flips, size errors; then flips by view."""
+    """What AP cannot see, a row a run: matched cars, AOS, flips, size errors; then flips and size
+    errors by view, and flips by heading margin."""
     print(
         f"\n{'run (cars < 40 m, BEV IoU >= 0.5)':34s} {'matched':>7s} {'AOS@0.7 m':>9s} {'flipped':>7s} "
         f"{'yaw med':>7s} " + " ".join(f"{d + ' err/r/pin':>22s}" for d in ("h", "w", "l"))
@@ -254,6 +255,18 @@ def print_quality(results: dict) -> None:
             for v in VIEWS
         ]
         print(f"{name:34s} " + " ".join(f"{c:>16s}" for c in cells))
+    print(f"\n{'size error by view (h / w / l, cars)':34s} " + " ".join(f"{v:>24s}" for v in VIEWS))
+    for name, ap in results.items():
+        views = ap["quality"].get("size_by_view") if ap is not None and ap["quality"]["matched"] else None
+        if views:
+            cells = [
+                "/".join(f"{100 * views[v][d]:.1f}" for d in ("height", "width", "length"))
+                + f" % ({views[v]['matched']:4d})"
+                if views[v]["matched"]
+                else "-"
+                for v in VIEWS
+            ]
+            print(f"{name:34s} " + " ".join(f"{c:>24s}" for c in cells))
     quarters = ("least sure", "2nd", "3rd", "surest")
     print(f"\n{'flipped by heading margin (quarters)':34s} " + " ".join(f"{q:>16s}" for q in quarters))
     for name, ap in results.items():

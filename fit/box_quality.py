@@ -11,7 +11,10 @@ module reports
   (``fit.hypotheses.heading_margin``), which tells a user which headings to doubt;
 - for each of height, width and length: the relative error, the Pearson correlation of
   fitted with true values over the matches, and how pinned the fitted values are: the largest
-  fraction of matches whose fitted value lies within ``pin_tolerance`` (1 cm) of one value.
+  fraction of matches whose fitted value lies within ``pin_tolerance`` (1 cm) of one value;
+  and each dimension's median relative error by view, since a car seen end-on shows its length
+  only through the depth along its top, which a few pixels hold: its length is mostly the size
+  cue's reading of its body.
 """
 
 from __future__ import annotations
@@ -195,7 +198,9 @@ def pinned_fraction(values: np.ndarray, tolerance: float = 0.01) -> float:
 def quality_table(matches: Matches, pin_tolerance: float = 0.01) -> dict:
     """The figures of the module docstring: ``{"matched", "flip_rate", "median_heading_deg",
     "flip_by_view": {view: {"matched", "flip_rate"}} for each of ``VIEWS`` (flip_rate None
-    without cars), "height" | "width" | "length": {"median_rel_error", "pearson", "pinned"}}``."""
+    without cars), "flip_by_margin" (``flips_by_margin``), "size_by_view": {view: {"matched",
+    "height", "width", "length"}} (each a median relative error, None without cars), "height" |
+    "width" | "length": {"median_rel_error", "pearson", "pinned"}}``."""
     table: dict = {"matched": len(matches)}
     if not len(matches):
         return table
@@ -212,6 +217,17 @@ def quality_table(matches: Matches, pin_tolerance: float = 0.01) -> dict:
         for k, name in enumerate(VIEWS)
     }
     table["flip_by_margin"] = flips_by_margin(matches.margin, flipped)
+    relative = np.abs(matches.fit_dims - matches.true_dims) / matches.true_dims
+    table["size_by_view"] = {
+        name: {
+            "matched": int((views == k).sum()),
+            **{
+                dim: float(np.median(relative[views == k, d])) if (views == k).any() else None
+                for d, dim in enumerate(DIMENSIONS)
+            },
+        }
+        for k, name in enumerate(VIEWS)
+    }
     for k, name in enumerate(DIMENSIONS):
         fit, true = matches.fit_dims[:, k], matches.true_dims[:, k]
         spread = fit.std() * true.std()

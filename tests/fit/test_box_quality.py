@@ -77,6 +77,18 @@ def test_flips_are_counted_by_view():
     assert only_end_on["flip_by_view"]["side-on"] == {"matched": 0, "flip_rate": None}
 
 
+def test_size_errors_are_given_by_view():
+    # The end-on car's length is 10 % off, the oblique one's 5 %, the side-on one's exact.
+    truth = labels([(0, 10, math.pi / 2, 4.0), (0, 20, math.pi / 4, 4.0), (0, 30, 0.1, 4.0)])
+    fitted = labels([(0, 10, math.pi / 2, 4.4), (0, 20, math.pi / 4, 4.2), (0, 30, 0.1, 4.0)])
+    views = quality_table(collect_matches({"a": truth}, {"a": fitted}, ["a"]))["size_by_view"]
+    assert views["end-on"] == {"matched": 1, "height": 0.0, "width": 0.0, "length": pytest.approx(0.1)}
+    assert views["oblique"]["length"] == pytest.approx(0.05) and views["side-on"]["length"] == 0.0
+    first = np.array([0])
+    only_end_on = quality_table(collect_matches({"a": truth.select(first)}, {"a": fitted.select(first)}, ["a"]))
+    assert only_end_on["size_by_view"]["side-on"] == {"matched": 0, "height": None, "width": None, "length": None}
+
+
 def test_flips_by_margin_groups_the_least_sure_first():
     from fit.box_quality import flips_by_margin
 
