@@ -23,6 +23,10 @@ dimension_prior: student      # gaussian: 0.5 sum(((d - mean) / std)^2), std_dim
                               # the mean but with a pull that fades beyond 1.4 std, so a long car can stay long
 depth_loss: absolute          # absolute: L_d compares metres; centred: each car's depth less its own centre (shape only);
                               # both: the mean of the two
+depth_tilt_spread: 0.0        # road+contact: L_d lets s^2 / (s^2 + this^2) of the left-right tilt of a car's depth
+                              # residual go unpaid, s how much the map's error changes along the road under the car
+                              # (fit.road.band_spreads): where the map's error changes across a car, its tilt would
+                              # turn the car. 0: every tilt counts
 box_margin: 0.1               # t_b
 
 # --- crops and detections

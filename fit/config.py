@@ -45,6 +45,7 @@ NON_NEGATIVE = (
     "final_learning_rate",
     *WEIGHTS,
     "box_margin",
+    "depth_tilt_spread",
     "crop_margin",
     "min_height",
     "border",
@@ -86,6 +87,7 @@ class FitConfig:
     ground_weight: float = 5.0
     dimension_prior: str = "student"
     depth_loss: str = "absolute"
+    depth_tilt_spread: float = 0.0
     box_margin: float = 0.1
     # crops and detections
     crop_size: tuple[int, int] = (64, 64)

@@ -164,6 +164,8 @@ class Observation:
     score_2d: (N,) float32 detection scores.
     road: the road plane (level, or fitted); road_normal: (3,) float32 its unit normal.
     depth_ratio: (N,) float64 observed / analytic road depth under each car (1 uncalibrated).
+    tilt_share: (N,) float64 in [0, 1], the share of each car's depth tilt that L_d leaves
+        unpaid (``fit.losses.depth_loss``; 0 unless ``road+contact`` and ``depth_tilt_spread``).
     P: (3, 4) float32 the camera's projection; shift: (3,) float32 K^-1 P[:, 3], metres.
     """
 
@@ -176,6 +178,7 @@ class Observation:
     depth_ratio: np.ndarray
     P: torch.Tensor
     shift: torch.Tensor
+    tilt_share: np.ndarray
 
     @property
     def num_cars(self) -> int:
@@ -217,6 +220,7 @@ def observe(
     if len(keep) and config.road_plane == "fitted" and road_used:
         road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
     depth_ratio = np.ones(len(keep))
+    tilt_share = np.zeros(len(keep))
     # The road band under each car: its depth ratio, and for road+contact how far it can be trusted.
     band = (inputs.depth, inputs.detections.masks, inputs.detections.boxes[keep], inputs.calib.P2, config.camera_height)
     if len(keep) and config.depth_calibration != "none":
@@ -225,6 +229,8 @@ def observe(
         # The band's ratio errs at the car by what the band cannot see (contact_map_sigma) and by
         # how much the map's error changes along the band (band_spreads).
         spreads = band_spreads(*band, normal=road.normal)
+        if config.depth_tilt_spread > 0:
+            tilt_share = spreads**2 / (spreads**2 + config.depth_tilt_spread**2)
         heights = np.full(len(keep), config.mean_dims[0])
         height_sigmas = np.full(len(keep), config.std_dims[0] / config.mean_dims[0])
         if sizes is not None:
@@ -266,6 +272,7 @@ def observe(
         depth_ratio=depth_ratio,
         P=P,
         shift=translation_shift(P),
+        tilt_share=tilt_share,
     )
 
 
@@ -385,6 +392,9 @@ class FrameFitter:
         self.mean_dims = torch.tensor(config.mean_dims, dtype=torch.float32, device=self.device)
         self.std_dims = None
         self.dimension_dof = STUDENT_DOF if config.dimension_prior == "student" else None
+        tilt = self.observation.tilt_share
+        # (N,) float32 on the device; None where no car's tilt goes unpaid (L_d then skips the sums)
+        self.tilt_share = torch.tensor(tilt, dtype=torch.float32, device=self.device) if tilt.any() else None
         if config.dimension_prior in ("gaussian", "student"):
             self.std_dims = torch.tensor(config.std_dims, dtype=torch.float32, device=self.device)
         self.variables = init_variables(
@@ -488,6 +498,9 @@ class FrameFitter:
                 road_normal=self.observation.road_normal,
                 depth_loss=self.config.depth_loss if depth_loss is None else depth_loss,
                 dimension_dof=self.dimension_dof,
+                # The fit's own L_d only: the hypotheses' scores (fit.scoring_kernels and this
+                # path's reference of it) count every tilt.
+                tilt_share=expand(self.tilt_share) if depth_loss is None and self.tilt_share is not None else None,
             )
             terms = {name: term(comparison) for name, term in TERMS.items()}
             total = weighted_total(terms, self.config)
@@ -686,6 +699,7 @@ class FrameFitter:
                     "losses": {**losses, "total": float(final.total[car])},
                     "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.terms["mask"][car])},
                     "depth_ratio": float(observation.depth_ratio[car]),
+                    "depth_tilt_share": float(observation.tilt_share[car]),
                     "hypothesis": config.hypotheses[int(self.chosen[car])] if self.chosen is not None else "h",
                     "heading_margin": float(self.margin[car]) if self.margin is not None else None,
                     "road_normal": list(observation.road.normal),

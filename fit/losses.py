@@ -59,10 +59,18 @@ def depth_loss(
     foreground: torch.Tensor,
     coverage: torch.Tensor,
     centred: bool = False,
+    tilt_share: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """L_d: mean |rendered - observed| depth (metres) over pixels that are foreground, covered by
     the render and valid in the depth map (observed > 0). The mask carries no gradient; a car
     with no such pixel contributes 0.
+
+    ``tilt_share``: (B,) in [0, 1], the share of the residual's left-right tilt across each car
+    (its least-squares slope over the compared pixels' columns; its mean, the offset, is kept)
+    that costs nothing. A car seen end-on turns by showing its side, and the map's depth across
+    it says how far; a map whose error changes across the car says so too, and turns it wrongly.
+    The fitter sets the share from how much the map's error changes along the road under the
+    car (``FitConfig.depth_tilt_spread``).
 
     ``centred``: compare each car's surface shape only: the rendered and the observed depth each
     less its own median over those pixels. A depth map that is off by
@@ -79,10 +87,18 @@ def depth_loss(
         tensor([3.])
         >>> depth_loss(rendered, observed, ones, (rendered > 0).float(), centred=True)
         tensor([0.])
+        >>> tilted = torch.full((1, 2, 2), 10.0) + torch.tensor([-0.5, 0.5])  # 1 m deeper on the right
+        >>> plain = torch.full((1, 2, 2), 10.0)
+        >>> depth_loss(plain, tilted, ones, ones), depth_loss(plain, tilted, ones, ones, tilt_share=torch.tensor([0.5]))
+        (tensor([0.5000]), tensor([0.2500]))
     """
     sizes = check_tensor(rendered_depth, "rendered_depth", ("B", "H", "W"), floating=True)
     for value, name in ((observed_depth, "observed_depth"), (foreground, "foreground"), (coverage, "coverage")):
         check_tensor(value, name, ("B", "H", "W"), sizes, floating=True)
+    if tilt_share is not None:
+        check_tensor(tilt_share, "tilt_share", ("B",), sizes, floating=True)
+        if not ((tilt_share >= 0) & (tilt_share <= 1)).all():
+            raise ValueError(f"tilt_share must lie in [0, 1], got {tilt_share.tolist()}")
     mask = ((foreground > 0.5) & (coverage > 0.5) & (observed_depth > 0)).to(rendered_depth.dtype).detach()
     count = mask.sum(dim=(1, 2)).clamp(min=1)
     if centred:
@@ -94,7 +110,15 @@ def depth_loss(
 
         rendered_depth = rendered_depth - centre(rendered_depth)
         observed_depth = observed_depth - centre(observed_depth)
-    return ((rendered_depth - observed_depth).abs() * mask).sum(dim=(1, 2)) / count
+    residual = (rendered_depth - observed_depth) * mask
+    if tilt_share is not None:
+        columns = torch.arange(mask.shape[2], dtype=mask.dtype, device=mask.device)[None, None, :]
+        across = (columns - (mask * columns).sum(dim=(1, 2), keepdim=True) / count[:, None, None]) * mask
+        slope = (residual * across).sum(dim=(1, 2), keepdim=True) / (across**2).sum(dim=(1, 2), keepdim=True).clamp(
+            min=1e-6
+        )
+        residual = residual - tilt_share[:, None, None] * slope * across
+    return residual.abs().sum(dim=(1, 2)) / count
 
 
 def pixel_loss(rendered_rgb: torch.Tensor, alpha: torch.Tensor, observed_rgb: torch.Tensor) -> torch.Tensor:
@@ -181,7 +205,8 @@ class Comparison:
     camera depth (0 off the mesh); rendered_boxes: (N, 4) x1 y1 x2 y2 image pixels of the
     projected mesh; observed_rgb (N, H, W, 3), foreground (N, H, W), observed_depth (N, H, W)
     metres (0: invalid) and detected_boxes (N, 4): the crops; location (N, 3) bottom centres and
-    dims (N, 3) h, w, l, camera frame, metres. The rest are the priors and modes the terms use.
+    dims (N, 3) h, w, l, camera frame, metres; tilt_share: (N,) or None, ``depth_loss``'s. The
+    rest are the priors and modes the terms use.
     """
 
     rgb: torch.Tensor
@@ -201,6 +226,7 @@ class Comparison:
     road_normal: torch.Tensor
     depth_loss: str = "absolute"
     dimension_dof: float | None = None
+    tilt_share: torch.Tensor | None = None
 
 
 # Each ``depth_loss`` mode and the share of the centred L_d in it (the rest is L_d in metres):
@@ -210,12 +236,15 @@ CENTRED_SHARES = {"absolute": 0.0, "centred": 1.0, "both": 0.5}
 
 
 def depth_term(c: Comparison) -> torch.Tensor:
-    """L_d as ``c.depth_loss`` asks (``CENTRED_SHARES``); each part is ``depth_loss``."""
+    """L_d as ``c.depth_loss`` asks (``CENTRED_SHARES``); each part is ``depth_loss``, with
+    ``c.tilt_share`` (None: every tilt counts)."""
     args = (c.depth, c.observed_depth, c.foreground, (c.depth > 0).to(c.depth.dtype))
     share = CENTRED_SHARES[c.depth_loss]
     if share in (0.0, 1.0):
-        return depth_loss(*args, centred=share == 1.0)
-    return (1.0 - share) * depth_loss(*args) + share * depth_loss(*args, centred=True)
+        return depth_loss(*args, centred=share == 1.0, tilt_share=c.tilt_share)
+    return (1.0 - share) * depth_loss(*args, tilt_share=c.tilt_share) + share * depth_loss(
+        *args, centred=True, tilt_share=c.tilt_share
+    )
 
 
 # The fitting loss, one entry a term: its name (the key of the per-car record and the config's

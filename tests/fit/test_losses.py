@@ -68,6 +68,34 @@ def test_centred_depth_loss_ignores_a_per_car_offset_but_not_shape():
     )
 
 
+def test_depth_loss_leaves_its_share_of_a_tilt_unpaid_and_keeps_the_offset():
+    rendered = torch.full((3, 2, 4), 20.0)
+    columns = torch.arange(4.0) - 1.5
+    tilted = rendered + 0.4 * columns  # deeper to the right: the map's error changes across the car
+    ones = torch.ones(3, 2, 4)
+    plain = depth_loss(rendered, tilted, ones, ones)
+    share = torch.tensor([0.0, 0.5, 1.0])
+    # a zero-mean tilt costs (1 - share) of itself; all of it unpaid costs nothing
+    assert torch.allclose(depth_loss(rendered, tilted, ones, ones, tilt_share=share), plain * (1 - share), atol=1e-6)
+    # the offset always costs: 2 m too far is 2 m, tilted or not
+    far = depth_loss(rendered, tilted + 2.0, ones, ones, tilt_share=torch.ones(3))
+    assert torch.allclose(far, torch.full((3,), 2.0), atol=1e-5)
+    # slope and offset are the compared pixels': without the invalid first column (observed 0)
+    # the residual is 0.2, -0.2, -0.6 m, whose tilt goes and whose mean, -0.2 m, stays
+    holed = tilted.clone()
+    holed[:, :, 0] = 0.0
+    unpaid = depth_loss(rendered, holed, ones, ones, tilt_share=torch.ones(3))
+    assert torch.allclose(unpaid, torch.full((3,), 0.2), atol=1e-5)
+    depth = (20 + torch.rand(3, 2, 4, dtype=torch.float64)).requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda d: depth_loss(d, tilted.double(), ones.double(), ones.double(), tilt_share=share.double()), (depth,)
+    )
+    with pytest.raises(ValueError, match=r"tilt_share must lie in \[0, 1\]"):
+        depth_loss(rendered, tilted, ones, ones, tilt_share=torch.tensor([0.0, 0.5, 1.5]))
+    with pytest.raises(ValueError, match="tilt_share"):
+        depth_loss(rendered, tilted, ones, ones, tilt_share=torch.ones(2))
+
+
 def test_pixel_loss_background_costs_nothing():
     observed = torch.rand(1, 3, 3, 3)
     assert torch.allclose(pixel_loss(torch.zeros(1, 3, 3, 3), torch.zeros(1, 3, 3), observed), torch.zeros(1))

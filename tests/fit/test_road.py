@@ -255,6 +255,30 @@ def test_fitter_road_and_contact_sees_a_car_off_its_road():
     )
 
 
+def test_fitter_leaves_a_cars_depth_tilt_unpaid_where_the_road_shows_the_map_changing():
+    torch.manual_seed(0)
+    decoder = Decoder(SMALL).eval()
+    inputs, _ = make_frame(decoder, two_cars(decoder))
+    road = road_depth(inputs.calib.P2, inputs.depth.shape, 1.65)
+    true_depth = np.where(inputs.detections.masks.any(axis=0), inputs.depth, road).astype(np.float32)
+    # the map's error swings by 8 % over 40 columns: across each car and along the road under it
+    swing = np.exp(0.08 * np.sin(np.arange(true_depth.shape[1]) * 2 * np.pi / 80))[None].astype(np.float32)
+
+    def fitter(depth, **change):
+        frame = FrameInputs(inputs.frame_id, inputs.image, inputs.calib, inputs.detections, depth)
+        settings = {"steps": 1, "depth_calibration": "road+contact", "depth_tilt_spread": 0.02, **change}
+        return FrameFitter(frame, decoder, FitConfig(**settings))
+
+    exact, swinging = fitter(true_depth), fitter(true_depth * swing)
+    assert exact.observation.tilt_share == pytest.approx([0, 0], abs=1e-6) and exact.tilt_share is None
+    assert (swinging.observation.tilt_share > 0.5).all()
+    assert torch.allclose(swinging.tilt_share, torch.tensor(swinging.observation.tilt_share, dtype=torch.float32))
+    assert [car["depth_tilt_share"] for car in swinging.run().cars] == pytest.approx(swinging.observation.tilt_share)
+    assert (fitter(true_depth * swing, depth_tilt_spread=0.0).observation.tilt_share == 0).all()
+    with pytest.raises(ValueError, match="depth_tilt_spread"):
+        FitConfig(depth_tilt_spread=-0.01)
+
+
 def test_band_spread_sees_an_error_that_changes_under_a_car_not_one_scale():
     size = (160, 480)
     truth = road_depth(P2, size, 1.65)
