@@ -26,7 +26,7 @@ depth_loss: absolute          # absolute: L_d compares metres; centred: each car
 depth_tilt_spread: 0.0        # road+contact: L_d lets s^2 / (s^2 + this^2) of the left-right tilt of a car's depth
                               # residual go unpaid, s how much the map's error changes along the road under the car
                               # (fit.road.band_spreads): where the map's error changes across a car, its tilt would
-                              # turn the car. 0: every tilt counts
+                              # turn the car. 0: every tilt counts (the default; docs/method.md, "Losses", says why)
 box_margin: 0.1               # t_b
 
 # --- crops and detections

@@ -1,0 +1,117 @@
+"""Which part of a fitted box costs it its 3D IoU: each part put right in turn.
+
+    .venv/bin/python benchmarks/box_errors.py --synth SET --fits RUN [RUN ...] [--max-depth 40]
+
+SET is a synth-kitti set (``SET/training/label_2``), RUN a fit-kitti output folder of its
+frames (``RUN/data/<id>.txt``, as ``bench_accuracy.py`` writes them under ``OUT/noise_<preset>``).
+Every ground-truth car nearer than ``--max-depth`` is paired with the fitted car whose image
+box overlaps its own most (one to one, 2D IoU at least 0.5), and each pair's 3D IoU with the
+truth is measured as fitted and with one part of the fitted box put right:
+
+- depth: the box slid along its bearing to the true distance, at its own height;
+- heading: the true ``rotation_y``;
+- length: the true length;
+- heading + depth: both.
+
+The table gives, a run a row, the pairs, the share of them at 3D IoU >= 0.5 each way, and the
+median relative depth error. The part whose truth lifts the share most is what the fit lacks;
+3D AP cannot say which.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from data_tools.kitti import read_labels  # noqa: E402
+from fit.box_overlap import box3d_overlap, image_overlap  # noqa: E402
+
+PARTS = ("as fitted", "depth", "heading", "length", "heading + depth")
+
+
+def pairs(truth, fitted, max_depth: float) -> list[tuple[int, int]]:
+    """One-to-one (truth row, fitted row) pairs, greedily by 2D IoU (at least 0.5), of the
+    truth's cars nearer than ``max_depth``."""
+    near = np.nonzero((truth.type == "Car") & (truth.location[:, 2] > 0) & (truth.location[:, 2] < max_depth))[0]
+    if not len(near) or not len(fitted.type):
+        return []
+    overlap = image_overlap(truth.bbox[near][:, None], fitted.bbox[None])
+    out, used_truth, used_fit = [], set(), set()
+    for flat in np.argsort(-overlap, axis=None):
+        i, j = np.unravel_index(flat, overlap.shape)
+        if overlap[i, j] < 0.5:
+            break
+        if i not in used_truth and j not in used_fit:
+            used_truth.add(i)
+            used_fit.add(j)
+            out.append((int(near[i]), int(j)))
+    return out
+
+
+def part_overlaps(truth, fitted, i: int, j: int) -> tuple[list[float], float]:
+    """The pair's 3D IoU for each of ``PARTS`` and its relative depth error."""
+    location, dims, ry = fitted.location[j : j + 1], fitted.dimensions[j : j + 1].copy(), fitted.rotation_y[j : j + 1]
+    true_z = truth.location[i, 2]
+    slid = location.copy()
+    slid[0, [0, 2]] *= true_z / location[0, 2]  # along its bearing, on the road: its height kept
+    long = dims.copy()
+    long[0, 2] = truth.dimensions[i, 2]
+    true_ry = truth.rotation_y[i : i + 1]
+    boxes = [
+        (location, dims, ry),
+        (slid, dims, ry),
+        (location, dims, true_ry),
+        (location, long, ry),
+        (slid, dims, true_ry),
+    ]
+    reference = (truth.location[i : i + 1], truth.dimensions[i : i + 1], truth.rotation_y[i : i + 1])
+    ious = [float(box3d_overlap(*reference, *box)[0, 0]) for box in boxes]
+    return ious, float(location[0, 2] / true_z - 1)
+
+
+def run_table(synth: Path, fits: Path, max_depth: float) -> dict:
+    ious, depth_errors = [], []
+    for path in sorted((fits / "data").glob("*.txt")):
+        truth = read_labels(synth / "training" / "label_2" / path.name)
+        fitted = read_labels(path)
+        for i, j in pairs(truth, fitted, max_depth):
+            overlaps, error = part_overlaps(truth, fitted, i, j)
+            ious.append(overlaps)
+            depth_errors.append(error)
+    ious = np.array(ious).reshape(-1, len(PARTS))
+    return {
+        "pairs": len(ious),
+        "share": (ious >= 0.5).mean(axis=0) if len(ious) else np.full(len(PARTS), np.nan),
+        "depth_error": float(np.median(np.abs(depth_errors))) if depth_errors else float("nan"),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description="The share of fitted cars at 3D IoU >= 0.5 as fitted and with each part of the box put right.",
+        epilog="example: box_errors.py --synth outputs/accuracy/synth_default --fits outputs/accuracy/noise_default",
+    )
+    parser.add_argument("--synth", type=Path, required=True, help="the synth-kitti set the runs fitted")
+    parser.add_argument("--fits", type=Path, nargs="+", required=True, help="fit-kitti output folders")
+    parser.add_argument("--max-depth", type=float, default=40.0, help="only true cars nearer than this (metres)")
+    args = parser.parse_args()
+    if not (args.synth / "training" / "label_2").is_dir():
+        parser.error(f"--synth {args.synth}: no training/label_2 folder")
+    for fits in args.fits:
+        if not (fits / "data").is_dir():
+            parser.error(f"--fits {fits}: no data folder of fitted labels")
+    print(f"{'run':34s} {'pairs':>5s} " + " ".join(f"{p:>15s}" for p in PARTS) + f" {'|dz| / z':>9s}")
+    for fits in args.fits:
+        table = run_table(args.synth, fits, args.max_depth)
+        cells = " ".join(f"{100 * share:14.0f}%" for share in table["share"])
+        print(f"{str(fits)[-34:]:34s} {table['pairs']:5d} {cells} {100 * table['depth_error']:8.1f}%")
+
+
+if __name__ == "__main__":
+    main()
