@@ -13,9 +13,9 @@ truth is measured as fitted and with one part of the fitted box put right:
 - length: the true length;
 - heading + depth: both.
 
-The table gives, a run a row, the pairs, the share of them at 3D IoU >= 0.5 each way, and the
-median relative depth error. The part whose truth lifts the share most is what the fit lacks;
-3D AP cannot say which.
+The table gives, a run a row, the pairs, the share of them at 3D IoU >= 0.5 each way, the
+median relative depth error and the share within 5 % of the true depth. The part whose truth
+lifts the share most is what the fit lacks; 3D AP cannot say which.
 """
 
 from __future__ import annotations
@@ -89,6 +89,7 @@ def run_table(synth: Path, fits: Path, max_depth: float) -> dict:
         "pairs": len(ious),
         "share": (ious >= 0.5).mean(axis=0) if len(ious) else np.full(len(PARTS), np.nan),
         "depth_error": float(np.median(np.abs(depth_errors))) if depth_errors else float("nan"),
+        "depth_within_5": float(np.mean(np.abs(depth_errors) <= 0.05)) if depth_errors else float("nan"),
     }
 
 
@@ -106,11 +107,12 @@ def main() -> None:
     for fits in args.fits:
         if not (fits / "data").is_dir():
             parser.error(f"--fits {fits}: no data folder of fitted labels")
-    print(f"{'run':34s} {'pairs':>5s} " + " ".join(f"{p:>15s}" for p in PARTS) + f" {'|dz| / z':>9s}")
+    print(f"{'run':34s} {'pairs':>5s} " + " ".join(f"{p:>15s}" for p in PARTS) + f" {'|dz| / z':>9s} {'<= 5 %':>7s}")
     for fits in args.fits:
         table = run_table(args.synth, fits, args.max_depth)
         cells = " ".join(f"{100 * share:14.0f}%" for share in table["share"])
-        print(f"{str(fits)[-34:]:34s} {table['pairs']:5d} {cells} {100 * table['depth_error']:8.1f}%")
+        depth = f"{100 * table['depth_error']:8.1f}% {100 * table['depth_within_5']:6.0f}%"
+        print(f"{str(fits)[-34:]:34s} {table['pairs']:5d} {cells} {depth}")
 
 
 if __name__ == "__main__":

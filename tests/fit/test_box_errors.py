@@ -45,4 +45,4 @@ def test_each_part_put_right_lifts_the_box_it_spoils(tmp_path):
     (tmp_path / "fits" / "data" / "000000.txt").write_text(format_labels(fitted))
     table = run_table(tmp_path / "synth", tmp_path / "fits", 40.0)
     assert table["pairs"] == 2 and table["share"].tolist() == [0.0, 0.5, 0.5, 0.0, 1.0]
-    assert np.isclose(table["depth_error"], 0.0625)  # the median of 0 and 0.125
+    assert np.isclose(table["depth_error"], 0.0625) and table["depth_within_5"] == 0.5  # 0 and 0.125
