@@ -68,6 +68,9 @@ depth_calibration: road+contact  # none; road: divide each car's depth by the ma
                               # its reliability. A map known to be exact at the cars (LiDAR): road
 contact_map_sigma: 0.01       # road+contact: the map's relative error at a car that its band cannot see
 contact_edge_px: 1.5          # road+contact: the mask's edge error, pixels
+ground_sigma: stated          # road+contact: stated: the mask's depth errs by contact_edge_px and the size cue's height
+                              # error; checked: grown where its contact and silhouette depths disagree beyond those,
+                              # as a mask drawn too big or too small makes them (fit.road.ground_depths)
 camera_height: 1.65           # metres above the road (KITTI's rig)
 road_plane: level             # level: camera_height straight down; fitted: a plane fitted to the near road
 

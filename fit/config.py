@@ -25,6 +25,7 @@ SHAPES = ("optimise", "random", "cuboid")
 DEPTH_INITS = ("mean", "median")
 DEPTH_CALIBRATIONS = ("none", "road", "road+contact")
 ROAD_PLANES = ("level", "fitted")
+GROUND_SIGMAS = ("stated", "checked")
 DIMENSION_PRIORS = ("l1", "gaussian", "student")
 CUES = ("bundled", "none")  # heading_cue and size_cue: or a train-heading / train-size .safetensors path
 DEPTH_LOSSES = tuple(CENTRED_SHARES)
@@ -36,6 +37,7 @@ CHOICES = {
     "depth_init": DEPTH_INITS,
     "depth_calibration": DEPTH_CALIBRATIONS,
     "road_plane": ROAD_PLANES,
+    "ground_sigma": GROUND_SIGMAS,
     "dimension_prior": DIMENSION_PRIORS,
     "depth_loss": DEPTH_LOSSES,
     "hypothesis_depth_loss": DEPTH_LOSSES,
@@ -119,6 +121,7 @@ class FitConfig:
     depth_calibration: str = "road+contact"
     contact_map_sigma: float = 0.01
     contact_edge_px: float = 1.5
+    ground_sigma: str = "stated"
     camera_height: float = 1.65
     road_plane: str = "level"
     # size cue (fit/size_cue.py): each car's starting length

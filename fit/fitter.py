@@ -244,6 +244,7 @@ def observe(
             config.camera_height,
             config.contact_edge_px,
             road.normal,
+            checked=config.ground_sigma == "checked",
         )
         depth_ratio = blend_contacts(
             depth_ratio,

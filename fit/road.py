@@ -411,9 +411,15 @@ def ground_depths(
     camera_height: float = 1.65,
     edge_px: float = 1.5,
     normal=LEVEL,
+    checked: bool = False,
 ) -> GroundDepths:
     """Each car's ``GroundDepths``: its contact (``contact_depths``) and, given ``heights``, its
     silhouette depth (``silhouette_depths``), log-averaged by inverse variance.
+
+    ``checked``: a car whose two depths lie further apart than their sigmas allow (chi-square
+    of one degree above 1) gets its sigma grown by the square root of that chi-square. A mask
+    grown or shrunk by more than ``edge_px`` moves the contact in full and the silhouette depth
+    not at all, so their disagreement measures the edges this car's mask really has.
 
     The contact errs by the bottom edge, ``edge_px`` pixels over the ``fy H / z`` rows between
     it and the horizon. The silhouette errs by the height's relative error ``height_sigmas``
@@ -430,6 +436,14 @@ def ground_depths(
     >>> both = ground_depths(masks, np.array([0]), P2, np.array([1.5]), 0.03)
     >>> round(float(contact.depth[0]), 2), round(float(both.depth[0]), 2), bool(both.sigma[0] < contact.sigma[0])
     (20.81, 20.63, True)
+    >>> bool(ground_depths(masks, np.array([0]), P2, np.array([1.5]), 0.03, checked=True).sigma[0] == both.sigma[0])
+    True
+    >>> masks[0] = False
+    >>> masks[0, 181:222, 566:634] = True  # 6 px smaller: the two depths disagree beyond their sigmas
+    >>> plain = ground_depths(masks, np.array([0]), P2, np.array([1.5]), 0.03)
+    >>> checked = ground_depths(masks, np.array([0]), P2, np.array([1.5]), 0.03, checked=True)
+    >>> bool(checked.depth[0] == plain.depth[0]), round(float(checked.sigma[0] / plain.sigma[0]), 2)
+    (True, 2.17)
     """
     masks, own = _own(masks, own)
     if not edge_px > 0:
@@ -454,7 +468,13 @@ def ground_depths(
     seen = total > 0
     total = np.where(seen, total, 1.0)
     depth = np.where(seen, np.exp((weights * logs).sum(axis=0) / total), np.nan)
-    return GroundDepths(depth, np.where(seen, 1 / np.sqrt(total), np.inf))
+    sigma_out = 1 / np.sqrt(total)
+    if checked:
+        both = np.isfinite(contact) & np.isfinite(silhouette)
+        apart = np.log(np.where(both, contact, 1.0) / np.where(both, silhouette, 1.0))
+        chi2 = apart**2 / (np.where(both, sigma, 1.0) ** 2 + np.where(both, spread, 1.0) ** 2)
+        sigma_out = sigma_out * np.sqrt(np.maximum(1.0, chi2))
+    return GroundDepths(depth, np.where(seen, sigma_out, np.inf))
 
 
 def blend_contacts(

@@ -340,6 +340,23 @@ def test_silhouette_needs_both_edges_and_ground_falls_back_to_the_contact():
     assert np.isnan(empty.depth[0]) and empty.sigma[0] == np.inf
 
 
+def test_checked_ground_sigma_grows_where_contact_and_silhouette_disagree():
+    size = (160, 480)
+    # side by side: one mask right, one 6 px too small all round
+    masks = np.stack(
+        [board_mask(size, P2, 9.0, 1.5, x=(-3.0, -1.4)), board_mask(size, P2, 9.0, 1.5, x=(1.4, 3.0), grow=-6)]
+    )
+    own = np.array([0, 1])
+    stated = ground_depths(masks, own, P2, np.array([1.5, 1.5]), 0.03)
+    checked = ground_depths(masks, own, P2, np.array([1.5, 1.5]), 0.03, checked=True)
+    assert checked.depth == pytest.approx(stated.depth)  # the depth itself is unchanged
+    assert checked.sigma[0] == pytest.approx(stated.sigma[0])  # a right mask agrees with itself
+    assert checked.sigma[1] > 1.5 * stated.sigma[1]  # a shrunk one's contact is 6 px off, its silhouette not
+    # one estimate alone has nothing to disagree with
+    contact_only = ground_depths(masks, own, P2, checked=True)
+    assert contact_only.sigma == pytest.approx(ground_depths(masks, own, P2).sigma)
+
+
 def test_road_and_contact_takes_each_cars_height_from_the_size_cue():
     torch.manual_seed(0)
     decoder = Decoder(SMALL).eval()
