@@ -70,7 +70,8 @@ contact_map_sigma: 0.01       # road+contact: the map's relative error at a car 
 contact_edge_px: 1.5          # road+contact: the mask's edge error, pixels
 ground_sigma: stated          # road+contact: stated: the mask's depth errs by contact_edge_px and the size cue's height
                               # error; checked: grown where its contact and silhouette depths disagree beyond those,
-                              # as a mask drawn too big or too small makes them (fit.road.ground_depths)
+                              # as a mask drawn too big or too small makes them (fit.road.ground_depths; measured,
+                              # not the default: docs/method.md says why)
 camera_height: 1.65           # metres above the road (KITTI's rig)
 road_plane: level             # level: camera_height straight down; fitted: a plane fitted to the near road
 
