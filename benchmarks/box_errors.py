@@ -30,7 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from data_tools.kitti import read_labels  # noqa: E402
-from fit.box_overlap import box3d_overlap, image_overlap  # noqa: E402
+from fit.box_overlap import box3d_overlap  # noqa: E402
+from fit.box_quality import match_cars  # noqa: E402
 
 PARTS = ("as fitted", "depth", "heading", "length", "heading + depth")
 
@@ -38,25 +39,12 @@ PARTS = ("as fitted", "depth", "heading", "length", "heading + depth")
 def pairs(truth, fitted, max_depth: float) -> list[tuple[int, int]]:
     """One-to-one (truth row, fitted row) pairs, greedily by 2D IoU (at least 0.5), of the
     truth's cars nearer than ``max_depth``."""
-    near = np.nonzero((truth.type == "Car") & (truth.location[:, 2] > 0) & (truth.location[:, 2] < max_depth))[0]
-    if not len(near) or not len(fitted.type):
-        return []
-    overlap = image_overlap(truth.bbox[near][:, None], fitted.bbox[None])
-    out, used_truth, used_fit = [], set(), set()
-    for flat in np.argsort(-overlap, axis=None):
-        i, j = np.unravel_index(flat, overlap.shape)
-        if overlap[i, j] < 0.5:
-            break
-        if i not in used_truth and j not in used_fit:
-            used_truth.add(i)
-            used_fit.add(j)
-            out.append((int(near[i]), int(j)))
-    return out
+    return [(i, j) for i, j, _ in match_cars(truth, fitted, 0.5, max_depth, by="image")]
 
 
 def part_overlaps(truth, fitted, i: int, j: int) -> tuple[list[float], float]:
     """The pair's 3D IoU for each of ``PARTS`` and its relative depth error."""
-    location, dims, ry = fitted.location[j : j + 1], fitted.dimensions[j : j + 1].copy(), fitted.rotation_y[j : j + 1]
+    location, dims, ry = fitted.location[j : j + 1], fitted.dimensions[j : j + 1], fitted.rotation_y[j : j + 1]
     true_z = truth.location[i, 2]
     slid = location.copy()
     slid[0, [0, 2]] *= true_z / location[0, 2]  # along its bearing, on the road: its height kept

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .box_overlap import ground_overlap
+from .box_overlap import ground_overlap, image_overlap
 
 DIMENSIONS = ("height", "width", "length")
 # The angle between the line of sight and the car's length axis, from its true alpha: under 30
@@ -74,22 +74,31 @@ class Matches:
         return heading_error(self.fit_ry, self.true_ry)
 
 
-def match_cars(truth, fitted, min_overlap: float = 0.5, max_depth: float | None = None) -> list[tuple[int, int, float]]:
-    """Greedy one-to-one matches ``(true index, fitted index, BEV IoU)`` between the ``Car`` rows
-    of two ``Labels`` of one frame, best IoU first; ``max_depth`` keeps true cars nearer than it."""
+def match_cars(
+    truth, fitted, min_overlap: float = 0.5, max_depth: float | None = None, by: str = "bev"
+) -> list[tuple[int, int, float]]:
+    """Greedy one-to-one matches ``(true index, fitted index, IoU)`` between the ``Car`` rows of
+    two ``Labels`` of one frame, best IoU first; ``max_depth`` keeps true cars nearer than it.
+    ``by``: ``bev``, the boxes' IoU on the ground, or ``image``, their 2D boxes' (which pairs a
+    car with its fit however far off in 3D the fit is)."""
+    if by not in ("bev", "image"):
+        raise ValueError(f"by must be bev or image, got {by!r}")
     cars = np.flatnonzero(truth.type == "Car") if len(truth) else np.zeros(0, int)
     if max_depth is not None and len(cars):
         cars = cars[truth.location[cars, 2] < max_depth]
     if not len(cars) or not len(fitted):
         return []
-    overlap = ground_overlap(
-        truth.location[cars],
-        truth.dimensions[cars],
-        truth.rotation_y[cars],
-        fitted.location,
-        fitted.dimensions,
-        fitted.rotation_y,
-    )
+    if by == "image":
+        overlap = image_overlap(truth.bbox[cars][:, None], fitted.bbox[None])
+    else:
+        overlap = ground_overlap(
+            truth.location[cars],
+            truth.dimensions[cars],
+            truth.rotation_y[cars],
+            fitted.location,
+            fitted.dimensions,
+            fitted.rotation_y,
+        )
     pairs = []
     used_true, used_fit = set(), set()
     for flat in np.argsort(-overlap, axis=None):

@@ -39,6 +39,8 @@ def test_only_cars_and_near_cars_count():
     )
     fitted = labels([(0, 10, 0.0, 4.0), (3, 50, 0.0, 4.0), (-3, 10, 0.0, 5.0)])
     assert [(i, j) for i, j, _ in match_cars(truth, fitted, max_depth=40)] == [(0, 0)]
+    with pytest.raises(ValueError, match="by must be bev or image"):
+        match_cars(truth, fitted, by="3d")
 
 
 def test_pinned_lengths_are_seen_and_correlation_is_measured():
