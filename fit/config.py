@@ -96,6 +96,7 @@ class FitConfig:
     crop_margin: float = 0.15
     min_height: float = 20.0
     border: float = 1.0
+    mask_snap_px: int = 0
     # priors of the parameterisation
     mean_depth: float = 28.01
     std_depth: float = 16.32
@@ -144,7 +145,7 @@ class FitConfig:
             if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
                 raise ValueError(f"{name} must be a list, got {value!r}")
             object.__setattr__(self, name, tuple(value))
-        for name in ("steps", "seed", "hypothesis_warmup", "hypothesis_every"):
+        for name in ("steps", "seed", "hypothesis_warmup", "hypothesis_every", "mask_snap_px"):
             require_number(getattr(self, name), name, 0, integer=True)
         for name in NON_NEGATIVE:
             require_number(getattr(self, name), name, 0)

@@ -57,6 +57,7 @@ from .crops import Crops, make_crops
 from .heading_cue import apply_heading_cue, cue_net
 from .hypotheses import choose_turned, heading_margin, hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
+from .mask_edges import snap_masks
 from .size_cue import cue_sizes, size_net, start_dims
 from .losses import STUDENT_DOF, TERMS, Comparison, box_loss, dimension_loss, ground_loss, weighted_total
 from .parameters import (
@@ -376,6 +377,10 @@ class FrameFitter:
         only: list[int] | None = None,
     ):
         """only: fit just these usable detections (by position among them), e.g. one car at a time."""
+        # Every later reading of the masks (size cue, road contact, mask loss) takes them snapped.
+        snapped = snap_masks(inputs.image, inputs.detections.masks, config.mask_snap_px)
+        inputs = replace(inputs, detections=replace(inputs.detections, masks=snapped.masks))
+        self.mask_offsets = snapped.offsets  # (M,) int64 pixels, one a detection (fit.mask_edges)
         self.inputs, self.decoder, self.config = inputs, decoder, config
         self.device = torch.device(device)
         net = size_net(config.size_cue, str(self.device))
@@ -701,6 +706,7 @@ class FrameFitter:
                     "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.terms["mask"][car])},
                     "depth_ratio": float(observation.depth_ratio[car]),
                     "depth_tilt_share": float(observation.tilt_share[car]),
+                    "mask_offset_px": int(self.mask_offsets[observation.keep[car]]),
                     "hypothesis": config.hypotheses[int(self.chosen[car])] if self.chosen is not None else "h",
                     "heading_margin": float(self.margin[car]) if self.margin is not None else None,
                     "road_normal": list(observation.road.normal),
@@ -769,8 +775,9 @@ def fit_frame(
     decoder.eval()
     for parameter in decoder.parameters():
         parameter.requires_grad_(False)
-    fit = FrameFitter(inputs, decoder, config, device).run()
+    fitter = FrameFitter(inputs, decoder, config, device)
+    fit = fitter.run()
     net = cue_net(config.heading_cue, str(device))
     if net is None:
         return fit
-    return apply_heading_cue(fit, inputs, net, config.heading_cue_threshold, config.heading_cue_margin_weight)
+    return apply_heading_cue(fit, fitter.inputs, net, config.heading_cue_threshold, config.heading_cue_margin_weight)
