@@ -25,6 +25,8 @@ noise:
     sparse_fraction: 1.0     # < 1: only this random share of the pixels keeps depth (LiDAR-like)
   detector:                  # an instance segmenter
     mask_px: 2               # erosion / dilation
+    mask_grid: 0             # > 0: masks drawn on this many cells across their box first (28: Mask R-CNN's head)
+    mask_wobble_px: 0.0      # > 0: then each outline moved by a smooth random displacement of this sigma, pixels
     box_jitter: 0.03         # of the box size
     miss_occluded: 0.4       # chance to miss a largely occluded car
     false_positives: 0.5     # Poisson mean per frame

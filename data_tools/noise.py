@@ -55,9 +55,16 @@ class DepthNoise:
 class DetectorNoise:
     """Mask erosion / dilation up to ``mask_px``; box jitter (fraction of the box size);
     ``miss_occluded``: chance to miss a car that is largely occluded (level 2); false
-    positives per frame (Poisson mean); scores fall with visibility."""
+    positives per frame (Poisson mean); scores fall with visibility. ``mask_grid`` > 0: each
+    mask is first drawn on a grid of that many cells across its box and resampled to the
+    image, as a Mask R-CNN head predicts masks on 28 x 28 cells: rounded corners, wheels and
+    mirrors smoothed away (0: off). ``mask_wobble_px`` > 0: the outline is then moved by a
+    smooth random displacement of that standard deviation (pixels, changing every ~8 px along
+    the contour), so that its error varies around the car instead of being one offset."""
 
     mask_px: int = 2
+    mask_grid: int = 0
+    mask_wobble_px: float = 0.0
     box_jitter: float = 0.03
     miss_occluded: float = 0.4
     false_positives: float = 0.5
@@ -65,6 +72,10 @@ class DetectorNoise:
 
     def __post_init__(self) -> None:
         require_number(self.mask_px, "detector.mask_px", 0, integer=True)
+        require_number(self.mask_grid, "detector.mask_grid", 0, integer=True)
+        require_number(self.mask_wobble_px, "detector.mask_wobble_px", 0, 10)
+        if 0 < self.mask_grid < 4:
+            raise ValueError(f"detector.mask_grid must be 0 (off) or at least 4 cells, got {self.mask_grid}")
         for name in ("box_jitter", "false_positives", "score_noise"):
             require_number(getattr(self, name), f"detector.{name}", 0)
         require_number(self.miss_occluded, "detector.miss_occluded", 0, 1)
@@ -103,6 +114,8 @@ PRESETS = {
         detector=DetectorNoise(mask_px=4, box_jitter=0.08, miss_occluded=0.7, false_positives=2.0, score_noise=0.15),
     ),
     **{name: NoiseConfig(depth=depth) for name, depth in DEPTH_FAMILY.items()},
+    # default's depth and detector, with the masks of a detector that predicts them on coarse cells
+    "rough-masks": NoiseConfig(detector=DetectorNoise(mask_grid=28, mask_wobble_px=1.5)),
 }
 
 
@@ -197,8 +210,61 @@ def abs_rel(estimate: np.ndarray, truth: np.ndarray) -> float:
     return float(np.mean(np.abs(estimate[both] - truth[both]) / truth[both])) if both.any() else 0.0
 
 
+def coarse_mask(mask: np.ndarray, cells: int) -> np.ndarray:
+    """(H, W) bool ``mask`` as a head with ``cells`` x ``cells`` outputs over its box draws it:
+    averaged onto the cells, resampled bilinearly to the box's pixels, kept where >= 0.5.
+
+    >>> import numpy as np
+    >>> mask = np.zeros((60, 80), bool); mask[10:50, 10:70] = True; mask[10:14, 10:14] = False  # a notch
+    >>> coarse = coarse_mask(mask, 4)
+    >>> bool(coarse[30, 40]), bool(coarse[0, 0]), int((coarse != mask).sum()) > 0
+    (True, False, True)
+    """
+    rows, columns = np.nonzero(mask)
+    if rows.size == 0:
+        return mask.copy()
+    top, bottom, left, right = rows.min(), rows.max() + 1, columns.min(), columns.max() + 1
+    box = mask[top:bottom, left:right].astype(np.float32)
+    cells_image = cv2.resize(box, (cells, cells), interpolation=cv2.INTER_AREA)
+    back = cv2.resize(cells_image, (right - left, bottom - top), interpolation=cv2.INTER_LINEAR)
+    out = np.zeros_like(mask)
+    out[top:bottom, left:right] = back >= 0.5
+    return out if out.any() else mask.copy()
+
+
+def wobbly_mask(mask: np.ndarray, sigma_px: float, rng: np.random.Generator, cell_px: int = 8) -> np.ndarray:
+    """(H, W) bool ``mask`` resampled through a smooth random displacement field: each pixel
+    reads the mask ``(dx, dy)`` away, both N(0, sigma_px) on a grid of ``cell_px`` cells,
+    interpolated bicubically between them. Draws from ``rng`` only for a non-empty mask."""
+    rows, columns = np.nonzero(mask)
+    if rows.size == 0 or sigma_px <= 0:
+        return mask.copy()
+    height, width = mask.shape
+    pad = int(np.ceil(4 * sigma_px)) + 2
+    top, bottom = max(rows.min() - pad, 0), min(rows.max() + pad + 1, height)
+    left, right = max(columns.min() - pad, 0), min(columns.max() + pad + 1, width)
+    crop_h, crop_w = bottom - top, right - left
+    cells = (max(2, crop_h // cell_px + 1), max(2, crop_w // cell_px + 1))
+    dx, dy = (
+        cv2.resize((sigma_px * rng.standard_normal(cells)).astype(np.float32), (crop_w, crop_h), cv2.INTER_CUBIC)
+        for _ in range(2)
+    )
+    grid_y, grid_x = np.mgrid[0:crop_h, 0:crop_w].astype(np.float32)
+    crop = mask[top:bottom, left:right].astype(np.float32)
+    moved = cv2.remap(crop, grid_x + dx, grid_y + dy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    out = np.zeros_like(mask)
+    out[top:bottom, left:right] = moved >= 0.5
+    return out if out.any() else mask.copy()
+
+
 def noisy_mask(mask: np.ndarray, config: DetectorNoise | None, rng: np.random.Generator) -> np.ndarray:
-    if config is None or config.mask_px <= 0:
+    if config is None:
+        return mask.copy()
+    if config.mask_grid > 0:
+        mask = coarse_mask(mask, config.mask_grid)
+    if config.mask_wobble_px > 0:
+        mask = wobbly_mask(mask, config.mask_wobble_px, rng)
+    if config.mask_px <= 0:
         return mask.copy()
     amount = int(rng.integers(-config.mask_px, config.mask_px + 1))
     if amount == 0:

@@ -310,3 +310,31 @@ def test_length_scale_stretches_each_car_along_its_length_only():
         SceneConfig(length_scale=(1.2, 0.9))
     with pytest.raises(ValueError, match="scene.length_scale must be"):
         scene_from_dict({"length_scale": 1.1})
+
+
+def test_rough_masks_keep_the_car_but_move_its_outline():
+    from data_tools.noise import DetectorNoise, coarse_mask, noisy_mask, wobbly_mask
+
+    mask = np.zeros((80, 120), bool)
+    mask[20:60, 20:100] = True
+    mask[52:60, 35:45] = False  # the gap between a wheel and the body's bottom
+    coarse = coarse_mask(mask, 4)
+    assert coarse[40, 60] and not coarse[5, 5]
+    assert coarse[55, 40]  # four cells across an 80 px box cannot draw a 10 px gap
+    assert np.array_equal(coarse_mask(mask, 80), mask)  # a cell a pixel: the mask itself
+    wobbly = wobbly_mask(mask, 1.5, np.random.default_rng(0))
+    changed = wobbly != mask
+    assert 0 < changed.sum() < 0.15 * mask.sum()
+    inner = mask.copy()
+    inner[:26], inner[46:], inner[:, :26], inner[:, 94:] = False, False, False, False
+    assert wobbly[inner].all() and not wobbly[:10].any()  # only pixels near the outline move
+    assert np.array_equal(wobbly, wobbly_mask(mask, 1.5, np.random.default_rng(0)))  # seeded
+    # Off by default: the default detector's masks draw from the random stream as they did.
+    plain = noisy_mask(mask, DetectorNoise(), np.random.default_rng(4))
+    assert np.array_equal(plain, noisy_mask(mask, PRESETS["default"].detector, np.random.default_rng(4)))
+    rough = PRESETS["rough-masks"].detector
+    assert rough.mask_grid == 28 and rough.mask_wobble_px == 1.5 and rough.mask_px == 2
+    with pytest.raises(ValueError, match="detector.mask_grid must be 0 \\(off\\) or at least 4 cells, got 2"):
+        DetectorNoise(mask_grid=2)
+    with pytest.raises(ValueError, match="detector.mask_wobble_px"):
+        DetectorNoise(mask_wobble_px=-1.0)
