@@ -12,3 +12,4 @@ hypotheses: [h, h+15, h-15, "-h", random]   # no front / back turn
 hypothesis_depth_loss: absolute  # hypotheses scored with the fit's own L_d
 heading_cue: none              # no heading cue
 size_cue: none                 # every car starts at the mean size
+mask_snap_px: 0                # the detector's masks as they are

@@ -143,7 +143,8 @@ def _parser() -> argparse.ArgumentParser:
         choices=sorted(PRESETS),
         metavar="PRESET",
         help="imperfection preset: none, default (the default), harsh, rough-masks (default, with masks drawn "
-        "on 28 x 28 cells across their box, as a Mask R-CNN head draws them, and outlines that wobble by 1.5 px), or one of the depth-robustness family "
+        "on 28 x 28 cells across their box, as a Mask R-CNN head draws them, and outlines that wobble by 1.5 px), "
+        "or one of the depth-robustness family "
         f"({', '.join(DEPTH_FAMILY)}: other depth error structures at about default's abs-rel, default detector)",
     )
     return parser

@@ -1,5 +1,5 @@
 import math
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -161,7 +161,11 @@ def test_sample_crops_matches_integer_crops():
 def test_fit_config_strict(tmp_path):
     assert (
         load_fit_config(ROOT / "configs" / "fit.yaml") == FitConfig() == load_fit_config()
-    )  # the base documents the defaults
+    )  # the base documents the defaults ...
+    import yaml
+
+    documented = yaml.safe_load((ROOT / "configs" / "fit.yaml").read_text())
+    assert set(documented) == {f.name for f in fields(FitConfig)}  # ... every key of them
     assert PAPER.ground_weight == 0 and PAPER.depth_init == "mean" and PAPER.steps == FitConfig().steps
     real = load_fit_config(config_path("fit_kitti.yaml"))
     assert real.road_plane == "fitted" and real.depth_calibration == "road"  # real roads are not one plane
@@ -194,7 +198,6 @@ def test_ground_weight_holds_cars_on_the_road(decoder, frame):
 
 
 def test_each_loss_term_is_named_once_and_drives_config_record_and_total(decoder, frame):
-    from dataclasses import fields
 
     inputs, _ = frame
     assert {f"{name}_weight" for name in TERMS} <= {f.name for f in fields(FitConfig)}
