@@ -317,7 +317,7 @@ def main() -> None:
             + ", ".join(f"{t + io_seconds:.2f}" for t in times)
             + "; the split below is the last run's)"
         )
-        parts = [*TIMED, *(key for key in ("size_cue", "heading_cue") if key in fit.timings)]
+        parts = [*TIMED, *(key for key in ("mask_snap", "size_cue", "heading_cue") if key in fit.timings)]
         for key in parts:
             print(f"  {key:26s}{fit.timings[key]:10.2f}")
         print(f"  {'I/O (load frame)':26s}{io_seconds:10.2f}")

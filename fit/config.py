@@ -96,7 +96,7 @@ class FitConfig:
     crop_margin: float = 0.15
     min_height: float = 20.0
     border: float = 1.0
-    mask_snap_px: int = 0
+    mask_snap_px: int = 3
     # priors of the parameterisation
     mean_depth: float = 28.01
     std_depth: float = 16.32

@@ -36,11 +36,13 @@ Writes into OUT:
   manifest.json      what the results were made from (config, weights digest, inputs); a
                      rerun with other inputs stops and names the difference, unless --overwrite
   data/<id>.txt      KITTI labels with scores (eval-ready); empty when no usable detection;
-  frames/<id>.json   every fitted variable, the final losses, the confidence terms and the
+  frames/<id>.json   every fitted variable, the final losses, the confidence terms, the
                      heading_margin per car (small: the car might face the other way; no IoU
-                     can tell), and the dropped detections with their reasons;
+                     can tell) and the pixels its mask was moved by onto the image's edges
+                     (mask_offset_px), and the dropped detections with their reasons;
   errors.jsonl       one {"frame", "error"} line per frame that could not be fitted (all shards);
-  summary.json       frames, cars, seconds per frame, failures (every frame under OUT);
+  summary.json       frames, cars, seconds per frame, failures, how many cars' masks moved
+                     by each offset onto the image's edges (every frame under OUT);
   report.html        the run for a person: failures, pictures, every car in a sortable table, and
                      with KITTI_ROOT/label_2 the KITTI table, flips and size errors (fit-report
                      rebuilds it);
@@ -297,10 +299,10 @@ def _fit_one(args, out: Path, frame_id: str, refit: bool, config, decoder, detec
         write_visuals(out / "viz", inputs, fit, decoder, config, args.kitti_root)
 
 
-def _finish(args, out: Path, frame_ids: list[str], failed: int, start_up: float) -> int:
+def _finish(args, out: Path, frame_ids: list[str], failed: int, start_up: float, mask_reach: int = 0) -> int:
     """The summary and report over every shard's frames; the exit status."""
     from .report import build_report
-    from .run_folder import write_summary
+    from .run_folder import mask_offset_line, write_summary
 
     run = {"device": args.device, "version": _version(), "start_up_seconds": round(start_up, 2)}
     summary = write_summary(out, frame_ids, run)
@@ -311,6 +313,9 @@ def _finish(args, out: Path, frame_ids: list[str], failed: int, start_up: float)
         f"{start_up:.1f} s of start-up, {summary['failures']} failed; "
         f"labels in {out / 'data'}"
     )
+    moved = mask_offset_line(summary["mask_offsets"], mask_reach)
+    if moved:
+        print(moved)
     try:
         print(f"report: {build_report(out, truth if truth.is_dir() else None)}")
     except Exception as error:  # the labels are written; a report that fails must not hide them
@@ -402,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
         dist.barrier()
         if shard_index != 0:
             return 1 if failed else 0
-    return _finish(args, out, frame_ids, failed, start_up)
+    return _finish(args, out, frame_ids, failed, start_up, config.mask_snap_px)
 
 
 if __name__ == "__main__":

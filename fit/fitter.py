@@ -377,14 +377,17 @@ class FrameFitter:
         only: list[int] | None = None,
     ):
         """only: fit just these usable detections (by position among them), e.g. one car at a time."""
+        self.timings = Timings()
         # Every later reading of the masks (size cue, road contact, mask loss) takes them snapped.
-        snapped = snap_masks(inputs.image, inputs.detections.masks, config.mask_snap_px)
-        inputs = replace(inputs, detections=replace(inputs.detections, masks=snapped.masks))
-        self.mask_offsets = snapped.offsets  # (M,) int64 pixels, one a detection (fit.mask_edges)
+        self.mask_offsets = np.zeros(len(inputs.detections), np.int64)  # (M,) pixels, one a detection
+        if config.mask_snap_px > 0:
+            with self.timings("mask_snap"):
+                snapped = snap_masks(inputs.image, inputs.detections.masks, config.mask_snap_px)
+            inputs = replace(inputs, detections=replace(inputs.detections, masks=snapped.masks))
+            self.mask_offsets = snapped.offsets
         self.inputs, self.decoder, self.config = inputs, decoder, config
         self.device = torch.device(device)
         net = size_net(config.size_cue, str(self.device))
-        self.timings = Timings()
         self.sizes = None  # the size cue's SizeEstimate of each car (fit.size_cue), None without it
         keep = kept_detections(inputs, config, only)
         if net is not None and len(keep):

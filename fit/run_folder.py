@@ -20,6 +20,8 @@ leaves only whole files.
 
 from __future__ import annotations
 
+from collections import Counter
+
 import hashlib
 import json
 import math
@@ -223,6 +225,46 @@ def done_frames(out: Path) -> list[str]:
     return sorted(p.stem for p in (out / "frames").glob("*.json") if frame_done(out, p.stem))
 
 
+def mask_offsets(records: list[dict]) -> dict[str, int]:
+    """How many of the records' cars had their mask moved by each offset onto the image's edges
+    (``fit.mask_edges``; "-2": shrunk by 2 px), offsets in increasing order; cars recorded
+    without one are left out.
+
+    >>> mask_offsets([{"cars": [{"mask_offset_px": 1}, {"mask_offset_px": -2}, {"mask_offset_px": 1}]}, {"cars": []}])
+    {'-2': 1, '1': 2}
+    """
+    counts = Counter(car["mask_offset_px"] for r in records for car in r["cars"] if "mask_offset_px" in car)
+    return {str(offset): counts[offset] for offset in sorted(counts)}
+
+
+def mask_offset_line(offsets: dict[str, int], reach: int) -> str | None:
+    """One line on how the run's masks were moved (``mask_offsets``), None where none were;
+    it warns where a quarter of the cars moved as far as ``reach`` allows, as masks that err
+    by more than that would.
+
+    >>> line = mask_offset_line({"-3": 30, "0": 50, "1": 20}, 3)
+    >>> line.split("; ")[0]
+    'masks moved onto the image edges: 50 % of 100 cars (20 % grown, 30 % shrunk)'
+    >>> line.split("; ")[1]
+    '30 % by the full 3 px: the masks may err by more (mask_snap_px)'
+    >>> mask_offset_line({"0": 5}, 3) is None
+    True
+    """
+    total = sum(offsets.values())
+    grown = sum(n for offset, n in offsets.items() if int(offset) > 0)
+    shrunk = sum(n for offset, n in offsets.items() if int(offset) < 0)
+    if not total or not grown + shrunk:
+        return None
+    line = (
+        f"masks moved onto the image edges: {100 * (grown + shrunk) / total:.0f} % of {total} cars "
+        f"({100 * grown / total:.0f} % grown, {100 * shrunk / total:.0f} % shrunk)"
+    )
+    at_reach = sum(n for offset, n in offsets.items() if abs(int(offset)) >= reach > 0)
+    if at_reach >= 0.25 * total:
+        line += f"; {100 * at_reach / total:.0f} % by the full {reach} px: the masks may err by more (mask_snap_px)"
+    return line
+
+
 def write_summary(out: Path, split: list[str], run: dict | None = None) -> dict:
     """Rewrite ``errors.jsonl`` and ``summary.json`` from everything under ``out`` (all shards);
     ``run`` (e.g. device, version) is written into the summary as it is."""
@@ -240,6 +282,7 @@ def write_summary(out: Path, split: list[str], run: dict | None = None) -> dict:
         "cars": sum(len(r["cars"]) for r in records),
         "dropped_detections": sum(len(r.get("dropped", [])) for r in records),
         "seconds_per_frame": sum(seconds) / len(seconds) if seconds else None,
+        "mask_offsets": mask_offsets(records),
         "failures": len(failed),
         "failed_frames": {f: failed[f]["error"] for f in sorted(failed)},
         **(run or {}),

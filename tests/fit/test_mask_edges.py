@@ -92,9 +92,10 @@ def test_the_fitter_reads_snapped_masks_and_records_each_offset(decoder):  # noq
     drawn = np.stack([grown(exact[0], 2), grown(exact[1], -1)])
     noisy = replace(inputs, detections=replace(inputs.detections, masks=drawn))
     fitter = FrameFitter(noisy, decoder, FitConfig(steps=1, mask_snap_px=3, size_cue="none", heading_cue="none"))
-    assert fitter.mask_offsets.tolist() == [-2, 1]
+    assert fitter.mask_offsets.tolist() == [-2, 1] and "mask_snap" in fitter.timings.seconds
     assert (fitter.inputs.detections.masks == exact).mean() > 0.9999
     fit = fitter.run()
     assert [car["mask_offset_px"] for car in fit.cars] == [-2, 1]
-    off = FrameFitter(noisy, decoder, FitConfig(steps=1, size_cue="none", heading_cue="none"))
+    off = FrameFitter(noisy, decoder, FitConfig(steps=1, mask_snap_px=0, size_cue="none", heading_cue="none"))
     assert off.mask_offsets.tolist() == [0, 0] and (off.inputs.detections.masks == drawn).all()
+    assert "mask_snap" not in off.timings.seconds
