@@ -71,7 +71,10 @@ def test_fits_a_split_and_resumes(dataset, tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 4 and summary["cars"] == 6 and summary["failures"] == 0
     assert 0 < summary["start_up_seconds"] < 120  # reported apart from the seconds a frame
+    assert sum(summary["mask_offsets"].values()) == 6  # exact masks: each kept, or moved by a pixel at most
+    assert set(summary["mask_offsets"]) <= {"-1", "0", "1"}
     record = json.loads((out / "frames" / "000001.json").read_text())
+    assert record["cars"][0]["mask_offset_px"] in (-1, 0, 1)
     assert len(record["cars"][0]["variables"]["shape"]) == 8
     assert (out / "viz" / "000003.png").is_file() and (out / "viz" / "000003_bev.png").is_file()
     assert (out / "viz" / "000003.glb").is_file()
