@@ -20,12 +20,11 @@ leaves only whole files.
 
 from __future__ import annotations
 
-from collections import Counter
-
 import hashlib
 import json
 import math
 import shutil
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
