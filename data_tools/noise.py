@@ -210,6 +210,21 @@ def abs_rel(estimate: np.ndarray, truth: np.ndarray) -> float:
     return float(np.mean(np.abs(estimate[both] - truth[both]) / truth[both])) if both.any() else 0.0
 
 
+def grown(mask: np.ndarray, pixels: int) -> np.ndarray:
+    """(H, W) bool ``mask`` dilated (``pixels`` > 0) or eroded (< 0) by a square of that radius.
+
+    >>> import numpy as np
+    >>> mask = np.zeros((9, 9), bool); mask[3:6, 3:6] = True
+    >>> int(grown(mask, 1).sum()), int(grown(mask, -1).sum()), int(grown(mask, 0).sum())
+    (25, 1, 9)
+    """
+    if pixels == 0:
+        return mask.copy()
+    kernel = np.ones((2 * abs(pixels) + 1,) * 2, np.uint8)
+    operation = cv2.dilate if pixels > 0 else cv2.erode
+    return operation(mask.astype(np.uint8), kernel).astype(bool)
+
+
 def coarse_mask(mask: np.ndarray, cells: int) -> np.ndarray:
     """(H, W) bool ``mask`` as a head with ``cells`` x ``cells`` outputs over its box draws it:
     averaged onto the cells, resampled bilinearly to the box's pixels, kept where >= 0.5.
@@ -266,10 +281,5 @@ def noisy_mask(mask: np.ndarray, config: DetectorNoise | None, rng: np.random.Ge
         mask = wobbly_mask(mask, config.mask_wobble_px, rng)
     if config.mask_px <= 0:
         return mask.copy()
-    amount = int(rng.integers(-config.mask_px, config.mask_px + 1))
-    if amount == 0:
-        return mask.copy()
-    kernel = np.ones((2 * abs(amount) + 1, 2 * abs(amount) + 1), np.uint8)
-    op = cv2.dilate if amount > 0 else cv2.erode
-    out = op(mask.astype(np.uint8), kernel).astype(bool)
+    out = grown(mask, int(rng.integers(-config.mask_px, config.mask_px + 1)))
     return out if out.any() else mask.copy()

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
+
+from data_tools.noise import grown
 
 # An offset other than 0 must beat the mask as given by this factor of its contour contrast:
 # on a blurred or textureless edge the contrasts of nearby offsets differ by noise only.
@@ -31,15 +32,6 @@ class SnappedMasks:
 
     masks: np.ndarray
     offsets: np.ndarray
-
-
-def grown(mask: np.ndarray, pixels: int) -> np.ndarray:
-    """(H, W) bool ``mask`` dilated (``pixels`` > 0) or eroded (< 0) by a square of that radius."""
-    if pixels == 0:
-        return mask.copy()
-    kernel = np.ones((2 * abs(pixels) + 1,) * 2, np.uint8)
-    operation = cv2.dilate if pixels > 0 else cv2.erode
-    return operation(mask.astype(np.uint8), kernel).astype(bool)
 
 
 def contour_contrast(image: np.ndarray, mask: np.ndarray) -> float:
@@ -105,15 +97,13 @@ def snap_masks(image: np.ndarray, masks: np.ndarray, reach: int = 3) -> SnappedM
         left, right = max(columns.min() - pad, 0), min(columns.max() + pad + 1, width)
         crop, pixels = mask[top:bottom, left:right], image[top:bottom, left:right]
         candidates = sorted(range(-reach, reach + 1), key=abs)  # ties go to the smaller offset
-        contrasts = {}
-        for offset in candidates:
-            candidate = grown(crop, offset)
-            contrasts[offset] = contour_contrast(pixels, candidate) if candidate.any() else 0.0
+        grown_crops = {offset: grown(crop, offset) for offset in candidates}
+        contrasts = {o: contour_contrast(pixels, c) if c.any() else 0.0 for o, c in grown_crops.items()}
         best = max(candidates, key=lambda offset: contrasts[offset])
         if best != 0 and contrasts[best] > MIN_GAIN * contrasts[0]:
             offsets[index] = best
-            out[index, top:bottom, left:right] = grown(crop, best)
+            out[index, top:bottom, left:right] = grown_crops[best]
     return SnappedMasks(out, offsets)
 
 
-__all__ = ["SnappedMasks", "contour_contrast", "grown", "snap_masks"]
+__all__ = ["SnappedMasks", "contour_contrast", "snap_masks"]

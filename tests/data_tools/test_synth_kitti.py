@@ -329,7 +329,7 @@ def test_rough_masks_keep_the_car_but_move_its_outline():
     inner[:26], inner[46:], inner[:, :26], inner[:, 94:] = False, False, False, False
     assert wobbly[inner].all() and not wobbly[:10].any()  # only pixels near the outline move
     assert np.array_equal(wobbly, wobbly_mask(mask, 1.5, np.random.default_rng(0)))  # seeded
-    # Off by default: the default detector's masks draw from the random stream as they did.
+    # Off by default: the default detector's masks draw only their offset from the random stream.
     plain = noisy_mask(mask, DetectorNoise(), np.random.default_rng(4))
     assert np.array_equal(plain, noisy_mask(mask, PRESETS["default"].detector, np.random.default_rng(4)))
     rough = PRESETS["rough-masks"].detector
@@ -338,3 +338,12 @@ def test_rough_masks_keep_the_car_but_move_its_outline():
         DetectorNoise(mask_grid=2)
     with pytest.raises(ValueError, match="detector.mask_wobble_px"):
         DetectorNoise(mask_wobble_px=-1.0)
+
+
+def test_grown_known_answers():
+    from data_tools.noise import grown
+
+    mask = np.zeros((9, 9), bool)
+    mask[3:6, 3:6] = True
+    assert grown(mask, 1).sum() == 25 and grown(mask, -1).sum() == 1 and grown(mask, 0).sum() == 9
+    assert grown(mask, -2).sum() == 0

@@ -5,7 +5,8 @@ import pytest
 
 from fit.config import FitConfig
 from fit.fitter import FrameFitter
-from fit.mask_edges import contour_contrast, grown, snap_masks
+from data_tools.noise import grown
+from fit.mask_edges import contour_contrast, snap_masks
 
 from .synthetic_frame import make_frame, two_cars
 from .test_fitter import decoder  # noqa: F401  (the module's small decoder fixture)
@@ -33,13 +34,6 @@ def test_contour_contrast_matches_the_pair_by_pair_reference():
     assert contour_contrast(image, np.zeros((20, 30), bool)) == 0.0
     with pytest.raises(ValueError, match=r"image must be \(H, W, C\) with \(H, W\) = mask's \(20, 30\)"):
         contour_contrast(image[:10], mask)
-
-
-def test_grown_known_answers():
-    mask = np.zeros((9, 9), bool)
-    mask[3:6, 3:6] = True
-    assert grown(mask, 1).sum() == 25 and grown(mask, -1).sum() == 1 and grown(mask, 0).sum() == 9
-    assert grown(mask, -2).sum() == 0
 
 
 def square_scene(offset: int):
