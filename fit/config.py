@@ -87,6 +87,7 @@ class FitConfig:
     depth_weight: float = 0.2
     dimension_weight: float = 0.01
     ground_weight: float = 5.0
+    hull_weight: float = 0.0
     dimension_prior: str = "student"
     depth_loss: str = "absolute"
     depth_tilt_spread: float = 0.0
@@ -125,6 +126,8 @@ class FitConfig:
     ground_sigma: str = "stated"
     camera_height: float = 1.65
     road_plane: str = "level"
+    hull_trust_sigma: float = 0.005
+    hull_cap: float = 0.5
     # size cue (fit/size_cue.py): each car's starting length
     size_cue: str = "bundled"
     # heading cue (fit/heading_cue.py): turns cars round after the fit
@@ -149,7 +152,16 @@ class FitConfig:
             require_number(getattr(self, name), name, 0, integer=True)
         for name in NON_NEGATIVE:
             require_number(getattr(self, name), name, 0)
-        for name in ("std_depth", "sigma", "learning_rate", "camera_height", "contact_map_sigma", "contact_edge_px"):
+        for name in (
+            "std_depth",
+            "sigma",
+            "learning_rate",
+            "camera_height",
+            "contact_map_sigma",
+            "contact_edge_px",
+            "hull_trust_sigma",
+            "hull_cap",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         require_number(self.hypothesis_scale, "hypothesis_scale", 0.125, 1)

@@ -55,6 +55,7 @@ from .adam import Adam
 from .config import FitConfig
 from .crops import Crops, make_crops
 from .heading_cue import apply_heading_cue, cue_net
+from .hull import HullPoints, hull_loss, hull_points, map_trust
 from .hypotheses import choose_turned, heading_margin, hypothesis_angles, ssim_scores
 from .inputs import FrameInputs, usable_detections
 from .mask_edges import snap_masks
@@ -168,6 +169,8 @@ class Observation:
     tilt_share: (N,) float64 in [0, 1], the share of each car's depth tilt that L_d leaves
         unpaid (``fit.losses.depth_loss``; 0 unless ``road+contact`` and ``depth_tilt_spread``).
     P: (3, 4) float32 the camera's projection; shift: (3,) float32 K^-1 P[:, 3], metres.
+    hull: each car's visible surface points and their trust (``fit.hull``); None unless
+        ``hull_weight > 0``.
     """
 
     keep: np.ndarray
@@ -180,6 +183,7 @@ class Observation:
     P: torch.Tensor
     shift: torch.Tensor
     tilt_share: np.ndarray
+    hull: HullPoints | None = None
 
     @property
     def num_cars(self) -> int:
@@ -222,6 +226,7 @@ def observe(
         road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
     depth_ratio = np.ones(len(keep))
     tilt_share = np.zeros(len(keep))
+    spreads = None
     # The road band under each car: its depth ratio, and for road+contact how far it can be trusted.
     band = (inputs.depth, inputs.detections.masks, inputs.detections.boxes[keep], inputs.calib.P2, config.camera_height)
     if len(keep) and config.depth_calibration != "none":
@@ -255,6 +260,14 @@ def observe(
             ground,
             np.hypot(config.contact_map_sigma, spreads),
         )
+    hull = None
+    if len(keep) and config.hull_weight > 0:
+        # The hull's trust reads the map against the road under each car before any blending.
+        if spreads is None:
+            spreads = band_spreads(*band, normal=road.normal)
+        trust = map_trust(road_ratios(*band, normal=road.normal), spreads, config.hull_trust_sigma)
+        ratio = depth_ratio if config.depth_calibration != "none" else np.ones(len(keep))
+        hull = hull_points(inputs.depth, inputs.detections.masks, keep, inputs.calib.P2, ratio, trust, device=device)
     crops = hypothesis_crops = None
     if len(keep):
         crops = _calibrated(make_crops(inputs, keep, config, device), depth_ratio, config)
@@ -275,6 +288,7 @@ def observe(
         P=P,
         shift=translation_shift(P),
         tilt_share=tilt_share,
+        hull=hull,
     )
 
 
@@ -510,6 +524,9 @@ class FrameFitter:
                 # The fit's own L_d only: the hypotheses' scores (fit.scoring_kernels and this
                 # path's reference of it) count every tilt.
                 tilt_share=expand(self.tilt_share) if depth_loss is None and self.tilt_share is not None else None,
+                ry=ry,
+                hull=None if self.observation.hull is None else self.observation.hull.expand(per_car),
+                hull_cap=self.config.hull_cap,
             )
             terms = {name: term(comparison) for name, term in TERMS.items()}
             total = weighted_total(terms, self.config)
@@ -596,6 +613,12 @@ class FrameFitter:
             dims = expand(posed.dims)
             terms["dimension"] = dimension_loss(dims, self.mean_dims, self.std_dims, self.dimension_dof)
             terms["ground"] = ground_loss(expand(posed.location), config.camera_height, self.observation.road_normal)
+            hull = self.observation.hull
+            terms["hull"] = (
+                dims.new_zeros(dims.shape[0])
+                if hull is None
+                else hull_loss(expand(posed.location), dims, posed.ry, hull.expand(count), config.hull_cap)
+            )
             return weighted_total(terms, config), self._turn_scores(terms)
 
     def random_draws(self) -> torch.Tensor:
@@ -709,6 +732,7 @@ class FrameFitter:
                     "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.terms["mask"][car])},
                     "depth_ratio": float(observation.depth_ratio[car]),
                     "depth_tilt_share": float(observation.tilt_share[car]),
+                    "hull_trust": None if observation.hull is None else float(observation.hull.trust[car]),
                     "mask_offset_px": int(self.mask_offsets[observation.keep[car]]),
                     "hypothesis": config.hypotheses[int(self.chosen[car])] if self.chosen is not None else "h",
                     "heading_margin": float(self.margin[car]) if self.margin is not None else None,

@@ -16,6 +16,8 @@ import torch
 from prior.losses import soft_iou
 from prior.render.checks import check_tensor
 
+from .hull import HullPoints, hull_loss
+
 
 def mask_loss(alpha: torch.Tensor, foreground: torch.Tensor) -> torch.Tensor:
     """L_m = 1 - soft IoU of the rendered silhouette ``alpha (B, H, W)`` and ``foreground (B, H, W)``.
@@ -205,8 +207,9 @@ class Comparison:
     camera depth (0 off the mesh); rendered_boxes: (N, 4) x1 y1 x2 y2 image pixels of the
     projected mesh; observed_rgb (N, H, W, 3), foreground (N, H, W), observed_depth (N, H, W)
     metres (0: invalid) and detected_boxes (N, 4): the crops; location (N, 3) bottom centres and
-    dims (N, 3) h, w, l, camera frame, metres; tilt_share: (N,) or None, ``depth_loss``'s. The
-    rest are the priors and modes the terms use.
+    dims (N, 3) h, w, l, camera frame, metres; tilt_share: (N,) or None, ``depth_loss``'s; ry
+    (N,) radians and hull (N rows) or None: L_hull's box angle and points (``fit.hull``), capped
+    at hull_cap metres. The rest are the priors and modes the terms use.
     """
 
     rgb: torch.Tensor
@@ -227,6 +230,16 @@ class Comparison:
     depth_loss: str = "absolute"
     dimension_dof: float | None = None
     tilt_share: torch.Tensor | None = None
+    ry: torch.Tensor | None = None
+    hull: HullPoints | None = None
+    hull_cap: float = 0.5
+
+
+def hull_term(c: Comparison) -> torch.Tensor:
+    """L_hull (``fit.hull.hull_loss``) of the rows, 0 where the comparison has no hull points."""
+    if c.hull is None or c.ry is None:
+        return c.location.new_zeros(c.location.shape[0])
+    return hull_loss(c.location, c.dims, c.ry, c.hull, c.hull_cap)
 
 
 # Each ``depth_loss`` mode and the share of the centred L_d in it (the rest is L_d in metres):
@@ -257,6 +270,7 @@ TERMS: dict[str, Callable[[Comparison], torch.Tensor]] = {
     "depth": lambda c: depth_term(c),
     "dimension": lambda c: dimension_loss(c.dims, c.mean_dims, c.std_dims, c.dimension_dof),
     "ground": lambda c: ground_loss(c.location, c.camera_height, c.road_normal),
+    "hull": hull_term,
 }
 WEIGHTS = tuple(f"{name}_weight" for name in TERMS)
 
