@@ -17,7 +17,7 @@ mask_weight: 1.0              # lambda_m, L_m = 1 - soft IoU with the union of t
 depth_weight: 0.2             # lambda_d, L_d: depth L1 on foreground x rendered pixels
 dimension_weight: 0.01        # lambda_dim, weight of the size prior L_dim
 ground_weight: 5.0            # lambda_g, L_g: distance of the box bottom from the road (not in the paper)
-hull_weight: 0.0              # L_hull (fit/hull.py; not in the paper): mean distance of the car's mask pixels, lifted
+hull_weight: 5.0              # L_hull (fit/hull.py; not in the paper): mean distance of the car's mask pixels, lifted
                               # by the depth map, outside the box's footprint, times the map's trust at the car
 dimension_prior: student      # gaussian: 0.5 sum(((d - mean) / std)^2), std_dims below; l1: the paper's L1 to mean_dims
                               # (metres), whose constant pull holds any size with weaker evidence at the mean;
@@ -81,7 +81,7 @@ camera_height: 1.65           # metres above the road (KITTI's rig)
 road_plane: level             # level: camera_height straight down; fitted: a plane fitted to the near road
 hull_trust_sigma: 0.005       # L_hull's trust of a car: 1 / (1 + (e / this)^2), e the map's relative error on the road
                               # under it (offset and change along the road, fit.road): exact and LiDAR maps read ~0
-hull_cap: 0.5                 # metres: a point further outside the box pulls no more (bleeding edges, other objects)
+hull_cap: 1.5                 # metres: a point further outside the box pulls no more (bleeding edges, other objects)
 
 # --- size cue (fit/size_cue.py; not in the paper): each car's length starts at what a small net
 #     reads from its mask and depth, not at mean_dims' length; the fit's terms move it from there

@@ -13,3 +13,4 @@ hypothesis_depth_loss: absolute  # hypotheses scored with the fit's own L_d
 heading_cue: none              # no heading cue
 size_cue: none                 # every car starts at the mean size
 mask_snap_px: 0                # the detector's masks as they are
+hull_weight: 0.0               # the box need not hold the depth map's points of the car

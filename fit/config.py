@@ -87,7 +87,7 @@ class FitConfig:
     depth_weight: float = 0.2
     dimension_weight: float = 0.01
     ground_weight: float = 5.0
-    hull_weight: float = 0.0
+    hull_weight: float = 5.0
     dimension_prior: str = "student"
     depth_loss: str = "absolute"
     depth_tilt_spread: float = 0.0
@@ -127,7 +127,7 @@ class FitConfig:
     camera_height: float = 1.65
     road_plane: str = "level"
     hull_trust_sigma: float = 0.005
-    hull_cap: float = 0.5
+    hull_cap: float = 1.5
     # size cue (fit/size_cue.py): each car's starting length
     size_cue: str = "bundled"
     # heading cue (fit/heading_cue.py): turns cars round after the fit

@@ -226,15 +226,19 @@ def observe(
         road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
     depth_ratio = np.ones(len(keep))
     tilt_share = np.zeros(len(keep))
-    spreads = None
-    # The road band under each car: its depth ratio, and for road+contact how far it can be trusted.
+    # The road band under each car: its depth ratio, and for road+contact and the hull how far
+    # the map can be trusted there: the band's ratio errs at the car by what the band cannot see
+    # (contact_map_sigma) and by how much the map's error changes along the band (band_spreads).
     band = (inputs.depth, inputs.detections.masks, inputs.detections.boxes[keep], inputs.calib.P2, config.camera_height)
-    if len(keep) and config.depth_calibration != "none":
-        depth_ratio = road_ratios(*band, normal=road.normal)
-    if len(keep) and config.depth_calibration == "road+contact":
-        # The band's ratio errs at the car by what the band cannot see (contact_map_sigma) and by
-        # how much the map's error changes along the band (band_spreads).
+    hull_used = len(keep) > 0 and config.hull_weight > 0
+    band_ratio = spreads = None
+    if len(keep) and (config.depth_calibration != "none" or hull_used):
+        band_ratio = road_ratios(*band, normal=road.normal)
+    if len(keep) and (config.depth_calibration == "road+contact" or hull_used):
         spreads = band_spreads(*band, normal=road.normal)
+    if len(keep) and config.depth_calibration != "none":
+        depth_ratio = band_ratio
+    if len(keep) and config.depth_calibration == "road+contact":
         if config.depth_tilt_spread > 0:
             tilt_share = spreads**2 / (spreads**2 + config.depth_tilt_spread**2)
         heights = np.full(len(keep), config.mean_dims[0])
@@ -261,13 +265,10 @@ def observe(
             np.hypot(config.contact_map_sigma, spreads),
         )
     hull = None
-    if len(keep) and config.hull_weight > 0:
-        # The hull's trust reads the map against the road under each car before any blending.
-        if spreads is None:
-            spreads = band_spreads(*band, normal=road.normal)
-        trust = map_trust(road_ratios(*band, normal=road.normal), spreads, config.hull_trust_sigma)
-        ratio = depth_ratio if config.depth_calibration != "none" else np.ones(len(keep))
-        hull = hull_points(inputs.depth, inputs.detections.masks, keep, inputs.calib.P2, ratio, trust, device=device)
+    if hull_used:  # the trust reads the map against the road alone, before the blend
+        trust = map_trust(band_ratio, spreads, config.hull_trust_sigma)
+        masks, P2 = inputs.detections.masks, inputs.calib.P2
+        hull = hull_points(inputs.depth, masks, keep, P2, depth_ratio, trust, device=device)
     crops = hypothesis_crops = None
     if len(keep):
         crops = _calibrated(make_crops(inputs, keep, config, device), depth_ratio, config)
