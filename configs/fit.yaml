@@ -79,7 +79,7 @@ ground_sigma: stated          # road+contact: stated: the mask's depth errs by c
                               # not the default: docs/method.md says why)
 camera_height: 1.65           # metres above the road (KITTI's rig)
 road_plane: level             # level: camera_height straight down; fitted: a plane fitted to the near road
-hull_trust_sigma: 0.005       # L_hull's trust of a car: 1 / (1 + (e / this)^2), e the map's relative error on the road
+hull_trust_sigma: 0.005       # L_hull's trust of a car: exp(-e^2 / (2 this^2)), e the map's relative error on the road
                               # under it (offset and change along the road, fit.road): exact and LiDAR maps read ~0
 hull_cap: 1.5                 # metres: a point further outside the box pulls no more (bleeding edges, other objects)
 

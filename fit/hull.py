@@ -10,7 +10,7 @@ a point far outside (a bleeding edge, a pixel of another object) pulls no more t
 cap, and one beyond it not at all.
 
 Where the map is wrong at a car the points are too, and a box stretched to hold them is wrong.
-Each car's term is weighed by its ``hull_trust``: 1 / (1 + (e / sigma)^2), e the map's
+Each car's term is weighed by its ``hull_trust``: exp(-e^2 / (2 sigma^2)), e the map's
 measured error at the car, the hypotenuse of two road readings of ``fit.road``: how far the
 map's depth of the road under the car is off the road plane (``road_ratios``, log) and how much
 that changes along the road under it (``band_spreads``). An exact or LiDAR map reads about 0 on
@@ -51,10 +51,13 @@ class HullPoints:
 
 
 def map_trust(road_ratio: np.ndarray, spread: np.ndarray, sigma: float) -> np.ndarray:
-    """(N,) float64 in (0, 1]: 1 / (1 + (hypot(log road_ratio, spread) / sigma)^2).
+    """(N,) float64 in [0, 1]: exp(-e^2 / (2 sigma^2)), e = hypot(log road_ratio, spread).
 
-    >>> map_trust(np.array([1.0, 1.0, 1.02]), np.array([0.0, 0.005, 0.0]), 0.005).round(3).tolist()
-    [1.0, 0.5, 0.06]
+    A Gaussian, not a heavier tail: a map off by a few sigma at a car scatters its points by
+    metres, so even a small share of L_hull there moves the box.
+
+    >>> map_trust(np.array([1.0, 1.0, 1.02]), np.array([0.0, 0.005, 0.0]), 0.005).round(4).tolist()
+    [1.0, 0.6065, 0.0004]
     """
     road_ratio, spread = np.asarray(road_ratio, np.float64), np.asarray(spread, np.float64)
     if road_ratio.shape != spread.shape:
@@ -64,7 +67,7 @@ def map_trust(road_ratio: np.ndarray, spread: np.ndarray, sigma: float) -> np.nd
     if not sigma > 0:
         raise ValueError(f"sigma must be > 0, got {sigma}")
     error = np.hypot(np.log(road_ratio), spread)
-    return 1.0 / (1.0 + (error / sigma) ** 2)
+    return np.exp(-0.5 * (error / sigma) ** 2)
 
 
 def hull_points(
