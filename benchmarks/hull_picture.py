@@ -24,6 +24,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from data_tools.kitti import box_corners, read_calibration, read_labels  # noqa: E402
+from fit.box_overlap import image_overlap  # noqa: E402
 from fit.box_quality import match_cars  # noqa: E402
 from fit.hull import hull_points  # noqa: E402
 from fit.inputs import read_depth, read_npz_detections  # noqa: E402
@@ -54,7 +55,7 @@ def panels(synth: Path, runs: list[tuple[str, Path]], models: list[str], per_mod
             calib = read_calibration(root / "calib" / f"{frame}.txt")
             depth = read_depth(root / "depth_gt", frame)
             detections = read_npz_detections(root / "detections", frame, depth.shape)
-            overlap = [_box_iou(truth.bbox[i], box) for box in detections.boxes]
+            overlap = image_overlap(truth.bbox[i][None], detections.boxes)
             hull = hull_points(
                 depth,
                 detections.masks,
@@ -76,13 +77,6 @@ def panels(synth: Path, runs: list[tuple[str, Path]], models: list[str], per_mod
             )
             counts[model] += 1
     return found
-
-
-def _box_iou(a: np.ndarray, b: np.ndarray) -> float:
-    w = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    h = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - w * h
-    return w * h / union if union > 0 else 0.0
 
 
 def main() -> None:

@@ -95,7 +95,8 @@ def test_hull_loss_rejects_bad_inputs():
 
 
 def test_map_trust_known_answers_and_bad_inputs():
-    assert map_trust(np.array([1.0, np.exp(0.005)]), np.array([0.0, 0.0]), 0.005).tolist() == pytest.approx([1.0, np.exp(-0.5)])
+    trust = map_trust(np.array([1.0, np.exp(0.005)]), np.array([0.0, 0.0]), 0.005)
+    assert trust.tolist() == pytest.approx([1.0, np.exp(-0.5)])
     assert map_trust(np.array([0.9]), np.array([0.05]), 0.005)[0] < 1e-20  # a monocular map, off by 10 %
     with pytest.raises(ValueError, match="road_ratio and spread must have one shape"):
         map_trust(np.ones(2), np.zeros(3), 0.005)
