@@ -798,7 +798,7 @@ def fit_frame(
         >>> image = np.full((240, 640, 3), 0.5, np.float32)
         >>> fit = fit_frame(FrameInputs("000001", image, calib, detections, depth), decoder, FitConfig(steps=2))
         >>> len(fit.labels), sorted(fit.cars[0]["losses"])
-        (1, ['box', 'depth', 'dimension', 'ground', 'mask', 'pixel', 'total'])
+        (1, ['box', 'depth', 'dimension', 'ground', 'hull', 'mask', 'pixel', 'total'])
     """
     decoder.eval()
     for parameter in decoder.parameters():
