@@ -6,8 +6,8 @@ covers few pixels, so the silhouette and L_d (which compares depth only where th
 covers) move the length little; a render too short leaves those pixels uncompared. Here each
 car's mask pixels are lifted to camera-frame points by the (calibrated) depth map, and L_hull
 is their mean distance outside the box's footprint on the road, each point's distance capped:
-a point far outside (a bleeding edge, a pixel of another object) pulls no more than one at the
-cap, and one beyond it not at all.
+a point outside pulls the box with the same force up to the cap, and one beyond it (a bleeding
+edge, a pixel of another object) not at all.
 
 Where the map is wrong at a car the points are too, and a box stretched to hold them is wrong.
 Each car's term is weighed by its ``hull_trust``: exp(-e^2 / (2 sigma^2)), e the map's
@@ -15,7 +15,8 @@ measured error at the car, the hypotenuse of two road readings of ``fit.road``: 
 map's depth of the road under the car is off the road plane (``road_ratios``, log) and how much
 that changes along the road under it (``band_spreads``). An exact or LiDAR map reads about 0 on
 both, so its cars get the term whole; a monocular map's errors of a few per cent give it
-almost nothing.
+none. The road's median cannot see noise of each point, which only pulls a box out: a map whose
+points scatter (LiDAR-like) is trusted, and its boxes grow to hold the scatter.
 """
 
 from __future__ import annotations

@@ -232,7 +232,7 @@ class Comparison:
     tilt_share: torch.Tensor | None = None
     ry: torch.Tensor | None = None
     hull: HullPoints | None = None
-    hull_cap: float = 0.5
+    hull_cap: float = 1.5
 
 
 def hull_term(c: Comparison) -> torch.Tensor:
