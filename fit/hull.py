@@ -23,10 +23,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import torch
 
+from data_tools.noise import grown
 from prior.render.checks import check_tensor
 
 from .parameters import back_project
@@ -100,13 +100,9 @@ def hull_points(
         raise ValueError(f"count must be >= 1 and erode_px >= 0, got {count} and {erode_px}")
     points = np.zeros((len(keep), count, 3), np.float32)
     valid = np.zeros((len(keep), count), np.float32)
-    kernel = np.ones((2 * erode_px + 1,) * 2, np.uint8)
     P = torch.as_tensor(P2, dtype=torch.float64)
     for n, index in enumerate(keep):
-        mask = masks[index]
-        if erode_px:
-            mask = cv2.erode(mask.astype(np.uint8), kernel).astype(bool)
-        v, u = np.nonzero(mask & (depth > 0))
+        v, u = np.nonzero(grown(masks[index], -erode_px) & (depth > 0))
         if not len(v):
             continue
         pick = np.unique(np.linspace(0, len(v) - 1, min(count, len(v))).round().astype(np.int64))
