@@ -82,6 +82,9 @@ road_plane: level             # level: camera_height straight down; fitted: a pl
 hull_trust_sigma: 0.005       # L_hull's trust of a car: exp(-e^2 / (2 this^2)), e the map's relative error on the road
                               # under it (offset and change along the road, fit.road): exact and LiDAR maps read ~0
 hull_cap: 1.5                 # metres: a point further outside the box pulls no more (bleeding edges, other objects)
+hull_scatter_margin: 1.0      # a point pulls only by how far it lies outside the box beyond this many sigmas of the
+                              # map's scatter from pixel to pixel on the road beside the car, times its range
+                              # (fit.road.band_scatters): 0 for an exact map; per-point noise otherwise stretches boxes
 
 # --- size cue (fit/size_cue.py; not in the paper): each car's length starts at what a small net
 #     reads from its mask and depth, not at mean_dims' length; the fit's terms move it from there

@@ -48,6 +48,7 @@ NON_NEGATIVE = (
     *WEIGHTS,
     "box_margin",
     "depth_tilt_spread",
+    "hull_scatter_margin",
     "crop_margin",
     "min_height",
     "border",
@@ -128,6 +129,7 @@ class FitConfig:
     road_plane: str = "level"
     hull_trust_sigma: float = 0.005
     hull_cap: float = 1.5
+    hull_scatter_margin: float = 1.0
     # size cue (fit/size_cue.py): each car's starting length
     size_cue: str = "bundled"
     # heading cue (fit/heading_cue.py): turns cars round after the fit

@@ -70,7 +70,7 @@ from .parameters import (
     translation_shift,
     turned,
 )
-from .road import RoadPlane, band_spreads, blend_contacts, fit_road_plane, ground_depths, road_ratios
+from .road import RoadPlane, band_scatters, band_spreads, blend_contacts, fit_road_plane, ground_depths, road_ratios
 from .scoring_kernels import image_terms
 
 TIMED = ("decoder", "render", "losses", "scoring", "optimiser")
@@ -169,7 +169,7 @@ class Observation:
     tilt_share: (N,) float64 in [0, 1], the share of each car's depth tilt that L_d leaves
         unpaid (``fit.losses.depth_loss``; 0 unless ``road+contact`` and ``depth_tilt_spread``).
     P: (3, 4) float32 the camera's projection; shift: (3,) float32 K^-1 P[:, 3], metres.
-    hull: each car's visible surface points and their trust (``fit.hull``); None unless
+    hull: each car's visible surface points, their trust and slack (``fit.hull``); None unless
         ``hull_weight > 0``.
     """
 
@@ -267,8 +267,9 @@ def observe(
     hull = None
     if hull_used:  # the trust reads the map against the road alone, before the blend
         trust = map_trust(band_ratio, spreads, config.hull_trust_sigma)
+        slack = config.hull_scatter_margin * band_scatters(*band, normal=road.normal)
         masks, P2 = inputs.detections.masks, inputs.calib.P2
-        hull = hull_points(inputs.depth, masks, keep, P2, depth_ratio, trust, device=device)
+        hull = hull_points(inputs.depth, masks, keep, P2, depth_ratio, trust, slack, device=device)
     crops = hypothesis_crops = None
     if len(keep):
         crops = _calibrated(make_crops(inputs, keep, config, device), depth_ratio, config)
@@ -734,6 +735,7 @@ class FrameFitter:
                     "depth_ratio": float(observation.depth_ratio[car]),
                     "depth_tilt_share": float(observation.tilt_share[car]),
                     "hull_trust": None if observation.hull is None else float(observation.hull.trust[car]),
+                    "hull_slack": None if observation.hull is None else float(observation.hull.slack[car]),
                     "mask_offset_px": int(self.mask_offsets[observation.keep[car]]),
                     "hypothesis": config.hypotheses[int(self.chosen[car])] if self.chosen is not None else "h",
                     "heading_margin": float(self.margin[car]) if self.margin is not None else None,

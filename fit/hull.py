@@ -15,8 +15,14 @@ measured error at the car, the hypotenuse of two road readings of ``fit.road``: 
 map's depth of the road under the car is off the road plane (``road_ratios``, log) and how much
 that changes along the road under it (``band_spreads``). An exact or LiDAR map reads about 0 on
 both, so its cars get the term whole; a monocular map's errors of a few per cent give it
-none. The road's median cannot see noise of each point, which only pulls a box out: a map whose
-points scatter (LiDAR-like) is trusted, and its boxes grow to hold the scatter.
+none.
+
+The road's median cannot see noise of each point, and such noise only pulls a box out: points
+scattered along their rays lie outside the true box as often as inside, and a box made to hold
+them all is too long. So each point has a slack: it pulls only by how far it lies outside the
+box beyond ``slack`` times its range, the slack a sigma of the map's scatter from pixel to
+pixel on the road band beside the car (``fit.road.band_scatters``): 0 for an exact map, about
+1 per cent for a sparse LiDAR-like map with 1 per cent of noise a point.
 """
 
 from __future__ import annotations
@@ -37,18 +43,22 @@ class HullPoints:
     """Each of N cars' visible surface points, padded to K.
 
     points: (N, K, 3) float32, camera frame, metres; valid: (N, K) float32, 1 for a point, 0 for
-    padding; trust: (N,) float32 in [0, 1], the weight of each car's L_hull (module docstring).
+    padding; trust: (N,) float32 in [0, 1], the weight of each car's L_hull (module docstring);
+    slack: (N,) float32 >= 0 or None (0): a point pulls only by how far it lies outside the box
+    beyond ``slack`` times its range (module docstring).
     """
 
     points: torch.Tensor
     valid: torch.Tensor
     trust: torch.Tensor
+    slack: torch.Tensor | None = None
 
     def expand(self, count: int) -> "HullPoints":
         """The same points repeated ``count`` times a car, rows car-major (hypothesis scoring)."""
         if count == 1:
             return self
-        return HullPoints(*(t.repeat_interleave(count, dim=0) for t in (self.points, self.valid, self.trust)))
+        fields = (self.points, self.valid, self.trust, self.slack)
+        return HullPoints(*(None if t is None else t.repeat_interleave(count, dim=0) for t in fields))
 
 
 def map_trust(road_ratio: np.ndarray, spread: np.ndarray, sigma: float) -> np.ndarray:
@@ -78,16 +88,18 @@ def hull_points(
     P2: np.ndarray,
     depth_ratio: np.ndarray,
     trust: np.ndarray,
+    slack: np.ndarray | None = None,
     count: int = 256,
     erode_px: int = 1,
     device: torch.device | str = "cpu",
 ) -> HullPoints:
     """``HullPoints`` of the kept cars: each mask ``masks[keep[n]]`` eroded by ``erode_px`` (its
     edge pixels are where a map bleeds), its pixels with valid depth, at most ``count`` of them
-    evenly spaced in raster order, lifted by ``depth / depth_ratio[n]``.
+    evenly spaced in raster order, lifted by ``depth / depth_ratio[n]``; ``slack`` is passed on
+    (None: none).
 
     depth: (H, W) metres, 0 invalid; masks: (M, H, W) bool; keep: (N,) int indices into masks;
-    P2: (3, 4); depth_ratio, trust: (N,).
+    P2: (3, 4); depth_ratio, trust, slack: (N,), slack >= 0 relative.
     """
     if depth.ndim != 2 or masks.ndim != 3 or masks.shape[1:] != depth.shape:
         raise ValueError(f"masks must be (M, H, W) over depth's (H, W), got {masks.shape} and {depth.shape}")
@@ -96,6 +108,8 @@ def hull_points(
         raise ValueError(
             f"depth_ratio and trust must be ({len(keep)},), got {np.shape(depth_ratio)}, {np.shape(trust)}"
         )
+    if slack is not None and (np.shape(slack) != keep.shape or not (np.asarray(slack) >= 0).all()):
+        raise ValueError(f"slack must be ({len(keep)},) and >= 0, got {np.asarray(slack)!r}")
     if count < 1 or erode_px < 0:
         raise ValueError(f"count must be >= 1 and erode_px >= 0, got {count} and {erode_px}")
     points = np.zeros((len(keep), count, 3), np.float32)
@@ -114,6 +128,7 @@ def hull_points(
         torch.from_numpy(points).to(device),
         torch.from_numpy(valid).to(device),
         torch.as_tensor(np.asarray(trust), dtype=torch.float32).to(device),
+        None if slack is None else torch.as_tensor(np.asarray(slack), dtype=torch.float32).to(device),
     )
 
 
@@ -121,8 +136,9 @@ def hull_loss(
     location: torch.Tensor, dims: torch.Tensor, ry: torch.Tensor, hull: HullPoints, cap: float
 ) -> torch.Tensor:
     """(B,) L_hull: ``hull.trust`` times the mean over each car's valid points of their distance
-    (metres) outside the box's footprint, along its length plus across its width, each capped at
-    ``cap``; 0 for a car without points.
+    (metres) outside the box's footprint, along its length plus across its width, less
+    ``hull.slack`` times the point's range (at least 0), each capped at ``cap``; 0 for a car
+    without points.
 
     location: (B, 3) bottom centres, dims: (B, 3) h, w, l, ry: (B,), camera frame, metres.
 
@@ -139,6 +155,8 @@ def hull_loss(
     check_tensor(hull.points, "hull.points", ("B", "K", 3), sizes, floating=True)
     check_tensor(hull.valid, "hull.valid", ("B", "K"), sizes, floating=True)
     check_tensor(hull.trust, "hull.trust", ("B",), sizes, floating=True)
+    if hull.slack is not None:
+        check_tensor(hull.slack, "hull.slack", ("B",), sizes, floating=True)
     if not cap > 0:
         raise ValueError(f"cap must be > 0, got {cap}")
     dx = hull.points[..., 0] - location[:, None, 0]
@@ -146,6 +164,8 @@ def hull_loss(
     c, s = torch.cos(ry)[:, None], torch.sin(ry)[:, None]
     along, across = c * dx - s * dz, s * dx + c * dz
     outside = (along.abs() - 0.5 * dims[:, None, 2]).clamp(min=0) + (across.abs() - 0.5 * dims[:, None, 1]).clamp(min=0)
+    if hull.slack is not None:
+        outside = (outside - hull.slack[:, None] * hull.points.norm(dim=2)).clamp(min=0)
     # Capped: the gradient of a point's distance is the same up to the cap and 0 beyond it.
     capped = torch.minimum(outside, torch.full_like(outside, cap))
     count = hull.valid.sum(dim=1).clamp(min=1)

@@ -268,6 +268,55 @@ def band_spreads(
     return out
 
 
+def band_scatters(
+    depth: np.ndarray,
+    masks: np.ndarray,
+    boxes: np.ndarray,
+    P2: np.ndarray,
+    camera_height: float = 1.65,
+    band: float = 0.33,
+    max_ratio: float = 1.6,
+    normal=LEVEL,
+    parts: int = 4,
+) -> np.ndarray:
+    """(N,) float64: the map's scatter from pixel to pixel on the road band under each car (the
+    band of ``road_ratios``), a relative sigma: 1.4826 times the median absolute deviation of
+    log(observed / analytic depth) from its own section's median (``parts`` equal sections, left
+    to right, as ``band_spreads``), so a slow change along the band is not counted. The road's
+    median (``road_ratios``) cannot see noise of each point; this can. A car whose band holds
+    fewer than ``MIN_PIXELS`` road pixels gets the median of the other cars' (0 if none has one).
+
+    >>> import numpy as np
+    >>> P2 = np.array([[700.0, 0, 600, 0], [0, 700, 170, 0], [0, 0, 1, 0]])
+    >>> truth = road_depth(P2, (300, 1200), 1.65)
+    >>> noisy = truth * np.exp(np.random.default_rng(0).normal(0, 0.01, truth.shape))  # 1 % a pixel
+    >>> none, box = np.zeros((0, 300, 1200), bool), np.array([[500.0, 200, 700, 250]])
+    >>> band_scatters(1.1 * truth, none, box, P2).round(6).tolist()
+    [0.0]
+    >>> band_scatters(noisy, none, box, P2).round(2).tolist()
+    [0.01]
+    """
+    depth, ratio, road = _road_pixels(depth, masks, P2, camera_height, max_ratio, normal)
+    boxes = _checked_boxes(boxes)
+    if not (isinstance(parts, int) and parts >= 2):
+        raise ValueError(f"parts must be an integer >= 2, got {parts!r}")
+    height, width = depth.shape
+    out = np.full(len(boxes), np.nan)
+    for index, box in enumerate(boxes):
+        top, bottom, left, right = _band(box, band, height, width)
+        deviations = []
+        edges = np.linspace(left, right, parts + 1).astype(int)
+        for first, last in zip(edges[:-1], edges[1:]):
+            pixels = road[top:bottom, first:last]
+            if pixels.any():
+                logs = np.log(ratio[top:bottom, first:last][pixels])
+                deviations.append(np.abs(logs - np.median(logs)))
+        if deviations and sum(len(d) for d in deviations) >= MIN_PIXELS:
+            out[index] = 1.4826 * float(np.median(np.concatenate(deviations)))
+    known = np.isfinite(out)
+    return np.where(known, out, float(np.median(out[known])) if known.any() else 0.0)
+
+
 def _mask_rows(mask: np.ndarray) -> tuple[int, int] | None:
     """The (top, bottom) rows of a mask that hold at least 2 pixels, None for an empty one."""
     rows = np.nonzero(mask.sum(axis=1) >= 2)[0]
@@ -537,6 +586,7 @@ __all__ = [
     "GroundDepths",
     "LEVEL",
     "RoadPlane",
+    "band_scatters",
     "band_spreads",
     "blend_contacts",
     "contact_depths",

@@ -14,7 +14,7 @@ from .synthetic_frame import make_frame, two_cars
 from .test_fitter import decoder  # noqa: F401  (the module's small decoder fixture)
 
 
-def slow_hull(location, dims, ry, points, valid, trust, cap):
+def slow_hull(location, dims, ry, points, valid, trust, cap, slack=None):
     """Point by point: each point taken into the box's own frame by the inverse rotation."""
     out = []
     for b in range(location.shape[0]):
@@ -26,6 +26,8 @@ def slow_hull(location, dims, ry, points, valid, trust, cap):
                 continue
             local = inverse @ (points[b, k] - location[b])
             outside = max(abs(local[0]) - dims[b, 2] / 2, 0) + max(abs(local[2]) - dims[b, 1] / 2, 0)
+            if slack is not None:
+                outside = max(outside - slack[b] * np.linalg.norm(points[b, k]), 0)
             total += min(outside, cap)
             count += 1
         out.append(trust[b] * total / max(count, 1))
@@ -49,6 +51,25 @@ def test_hull_loss_matches_the_point_by_point_reference():
     slow = slow_hull(*(t.numpy() for t in (location, dims, ry, hull.points, hull.valid, hull.trust)), cap=0.4)
     assert fast.numpy() == pytest.approx(slow, abs=1e-5)
     assert (fast > 0).all()
+
+
+def test_hull_loss_with_margins_matches_the_reference_and_a_point_within_its_margin_pulls_not():
+    location, dims, ry, hull = random_case(seed=3)
+    slack = torch.tensor([0.01, 0.005])  # 15 and 12.5 cm at 15 and 25 m
+    fast = hull_loss(location, dims, ry, replace(hull, slack=slack), cap=0.4)
+    slow = slow_hull(*(t.numpy() for t in (location, dims, ry, hull.points, hull.valid, hull.trust)), 0.4, slack)
+    assert fast.numpy() == pytest.approx(slow, abs=1e-5)
+    assert (fast < hull_loss(location, dims, ry, hull, cap=0.4)).all()
+    # 0.5 m past the front, 10.3 m away: a slack of 0.03 m / m leaves 0.19 m of pull, 0.05 none.
+    box = torch.tensor([[0.0, 1.6, 10.0]]), torch.tensor([[1.5, 1.6, 4.0]]), torch.zeros(1)
+    point = HullPoints(torch.tensor([[[2.5, 1.0, 10.0]]]), torch.ones(1, 1), torch.ones(1))
+    reach = float(np.linalg.norm([2.5, 1.0, 10.0]))
+    pull = hull_loss(*box, replace(point, slack=torch.tensor([0.03])), cap=1.0).item()
+    assert pull == pytest.approx(0.5 - 0.03 * reach, abs=1e-6)
+    assert hull_loss(*box, replace(point, slack=torch.tensor([0.05])), cap=1.0).item() == 0.0
+    with pytest.raises(ValueError, match="hull.slack"):
+        hull_loss(*box, replace(point, slack=torch.zeros(2)), cap=1.0)
+    assert replace(point, slack=torch.tensor([0.5])).expand(3).slack.tolist() == [0.5] * 3
 
 
 def test_a_box_holding_its_own_mesh_costs_nothing_and_a_short_one_pays():
@@ -82,6 +103,8 @@ def test_hull_loss_gradcheck_in_float64():
     location, dims, ry, hull = random_case(torch.float64, seed=2)
     inputs = [t.clone().requires_grad_(True) for t in (location, dims, ry)]
     assert torch.autograd.gradcheck(lambda a, b, c: hull_loss(a, b, c, hull, cap=10.0), inputs)
+    slack = replace(hull, slack=torch.tensor([0.01, 0.002], dtype=torch.float64))
+    assert torch.autograd.gradcheck(lambda a, b, c: hull_loss(a, b, c, slack, cap=10.0), inputs)
 
 
 def test_hull_loss_rejects_bad_inputs():
@@ -119,6 +142,11 @@ def test_hull_points_lift_the_eroded_mask_through_the_calibrated_depth():
     assert hull.trust.tolist() == pytest.approx([0.7, 1.0])
     thin = hull_points(depth, masks, np.array([1]), P, np.ones(1), np.ones(1), count=5, erode_px=0)
     assert thin.valid.sum().item() == 5  # 50 pixels, 5 kept evenly
+    assert thin.slack is None
+    slack = hull_points(depth, masks, np.array([1]), P, np.ones(1), np.ones(1), np.array([0.02]), count=5)
+    assert slack.slack.tolist() == pytest.approx([0.02])
+    with pytest.raises(ValueError, match=r"slack must be \(1,\) and >= 0"):
+        hull_points(depth, masks, np.array([1]), P, np.ones(1), np.ones(1), np.array([-0.1]))
     with pytest.raises(ValueError, match=r"depth_ratio and trust must be \(1,\)"):
         hull_points(depth, masks, np.array([1]), P, np.ones(2), np.ones(1))
     with pytest.raises(ValueError, match="masks must be"):

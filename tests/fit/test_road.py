@@ -9,6 +9,7 @@ from fit.inputs import FrameInputs
 from fit.losses import ground_loss
 from fit.road import (
     LEVEL,
+    band_scatters,
     band_spreads,
     blend_contacts,
     contact_depths,
@@ -289,6 +290,24 @@ def test_band_spread_sees_an_error_that_changes_under_a_car_not_one_scale():
     steps = truth * 1.03 ** (np.arange(size[1]) // 30)[None]
     spread = band_spreads(steps, none, boxes, P2)
     assert ((spread > 1.0 * np.log(1.03)) & (spread < 2.5 * np.log(1.03))).all()
+
+
+def test_band_scatter_sees_noise_of_each_pixel_not_a_slow_change_along_the_band():
+    size = (160, 480)
+    truth = road_depth(P2, size, 1.65)
+    boxes = np.array([[100.0, 100, 180, 120], [300, 100, 380, 120], [200, 0, 220, 10]])  # the last: no road under it
+    none = np.zeros((0, *size), bool)
+    ramp = truth * np.exp(np.linspace(0, 0.1, size[1]))[None]  # 10 % across the frame, under 1 % a section
+    noise = np.exp(np.random.default_rng(1).normal(0, 0.02, size))
+    assert band_scatters(1.2 * truth, none, boxes, P2) == pytest.approx([0, 0, 0], abs=1e-6)
+    assert (band_scatters(ramp, none, boxes, P2) < 0.004).all()
+    scatter = band_scatters(ramp * noise, none, boxes, P2)
+    assert scatter[:2] == pytest.approx([0.02, 0.02], rel=0.15)
+    assert scatter[2] == pytest.approx(np.median(scatter[:2]))  # the others' median
+    masked = np.ones((1, *size), bool)  # every pixel a detection's: no road anywhere
+    assert band_scatters(ramp * noise, masked, boxes, P2).tolist() == [0.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match="parts must be an integer >= 2, got 1"):
+        band_scatters(truth, none, boxes, P2, parts=1)
 
 
 def board_mask(size, P2, depth, height, x=(-0.8, 0.8), grow=0):
