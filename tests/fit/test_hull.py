@@ -168,6 +168,10 @@ def test_the_fitter_weighs_the_hull_by_the_maps_trust(decoder):  # noqa: F811
         inputs, depth=(inputs.depth * np.exp(np.linspace(0, 0.2, inputs.depth.shape[1]))[None]).astype(np.float32)
     )
     assert FrameFitter(bent, decoder, config).observation.hull.trust.max().item() < 0.5
+    noise = np.exp(np.random.default_rng(0).normal(0, 0.01, inputs.depth.shape))  # 1 % a pixel: a slack of 1 %
+    noisy = FrameFitter(replace(inputs, depth=(inputs.depth * noise).astype(np.float32)), decoder, config)
+    assert noisy.observation.hull.slack.numpy() == pytest.approx([0.01, 0.01], rel=0.2)
     fit = exact.run()
     assert all(car["hull_trust"] == pytest.approx(1.0, abs=1e-3) and "hull" in car["losses"] for car in fit.cars)
+    assert all(car["hull_slack"] == pytest.approx(0.0, abs=1e-4) for car in fit.cars)
     assert FrameFitter(inputs, decoder, replace(config, hull_weight=0.0)).observation.hull is None
