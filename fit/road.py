@@ -222,6 +222,24 @@ def _band(box: np.ndarray, band: float, height: int, width: int) -> tuple[int, i
     return top, bottom, left, right
 
 
+def _band_sections(
+    depth, masks, boxes, P2, camera_height: float, band: float, max_ratio: float, normal, parts: int
+) -> list[list[np.ndarray]]:
+    """For each box, its road band (``_band``) cut into ``parts`` equal sections left to right:
+    each section's road pixels' ratios of observed to analytic depth, (P,) float64 (P may be 0)."""
+    depth, ratio, road = _road_pixels(depth, masks, P2, camera_height, max_ratio, normal)
+    boxes = _checked_boxes(boxes)
+    if not (isinstance(parts, int) and parts >= 2):
+        raise ValueError(f"parts must be an integer >= 2, got {parts!r}")
+    height, width = depth.shape
+    out = []
+    for box in boxes:
+        top, bottom, left, right = _band(box, band, height, width)
+        edges = np.linspace(left, right, parts + 1).astype(int)
+        out.append([ratio[top:bottom, a:b][road[top:bottom, a:b]] for a, b in zip(edges[:-1], edges[1:])])
+    return out
+
+
 def band_spreads(
     depth: np.ndarray,
     masks: np.ndarray,
@@ -249,20 +267,11 @@ def band_spreads(
     >>> band_spreads(1.1 * truth, none, box, P2).round(6).tolist(), band_spreads(ramp, none, box, P2).round(3).tolist()
     ([0.0], [0.05])
     """
-    depth, ratio, road = _road_pixels(depth, masks, P2, camera_height, max_ratio, normal)
-    boxes = _checked_boxes(boxes)
-    if not (isinstance(parts, int) and parts >= 2):
-        raise ValueError(f"parts must be an integer >= 2, got {parts!r}")
-    height, width = depth.shape
     out = np.zeros(len(boxes))
-    for index, box in enumerate(boxes):
-        top, bottom, left, right = _band(box, band, height, width)
-        logs = []
-        edges = np.linspace(left, right, parts + 1).astype(int)
-        for first, last in zip(edges[:-1], edges[1:]):
-            pixels = road[top:bottom, first:last]
-            if pixels.sum() >= 5:
-                logs.append(np.log(np.median(ratio[top:bottom, first:last][pixels])))
+    for index, sections in enumerate(
+        _band_sections(depth, masks, boxes, P2, camera_height, band, max_ratio, normal, parts)
+    ):
+        logs = [np.log(np.median(ratios)) for ratios in sections if len(ratios) >= 5]
         if len(logs) >= 2:
             out[index] = (max(logs) - min(logs)) / 2
     return out
@@ -296,23 +305,13 @@ def band_scatters(
     >>> band_scatters(noisy, none, box, P2).round(2).tolist()
     [0.01]
     """
-    depth, ratio, road = _road_pixels(depth, masks, P2, camera_height, max_ratio, normal)
-    boxes = _checked_boxes(boxes)
-    if not (isinstance(parts, int) and parts >= 2):
-        raise ValueError(f"parts must be an integer >= 2, got {parts!r}")
-    height, width = depth.shape
     out = np.full(len(boxes), np.nan)
-    for index, box in enumerate(boxes):
-        top, bottom, left, right = _band(box, band, height, width)
-        deviations = []
-        edges = np.linspace(left, right, parts + 1).astype(int)
-        for first, last in zip(edges[:-1], edges[1:]):
-            pixels = road[top:bottom, first:last]
-            if pixels.any():
-                logs = np.log(ratio[top:bottom, first:last][pixels])
-                deviations.append(np.abs(logs - np.median(logs)))
-        if deviations and sum(len(d) for d in deviations) >= MIN_PIXELS:
-            out[index] = 1.4826 * float(np.median(np.concatenate(deviations)))
+    for index, sections in enumerate(
+        _band_sections(depth, masks, boxes, P2, camera_height, band, max_ratio, normal, parts)
+    ):
+        logs = [np.log(ratios) for ratios in sections if len(ratios)]
+        if sum(len(section) for section in logs) >= MIN_PIXELS:
+            out[index] = 1.4826 * float(np.median(np.concatenate([np.abs(v - np.median(v)) for v in logs])))
     known = np.isfinite(out)
     return np.where(known, out, float(np.median(out[known])) if known.any() else 0.0)
 
