@@ -7,11 +7,11 @@ STAMP := $(VENV)/.monodr-installed
 # Root installs apt packages directly; other users go through sudo.
 SUDO := $(shell [ "$$(id -u)" = "0" ] || echo sudo)
 APT_PACKAGES := libosmesa6 libgl1 libglu1-mesa
-# A headless browser: the tests load fit-kitti's report.html in it (tests/fit/test_report.py).
+# A headless browser: the tests load fit-kitti's report.html in it (tests/fit/report/test_page.py).
 BROWSER_PACKAGE := chromium-headless-shell
 OUT ?= outputs
 
-.PHONY: setup system-deps demo test bench clean
+.PHONY: setup system-deps demo test test-fast bench clean
 
 setup: $(STAMP)
 
@@ -64,6 +64,10 @@ demo: setup
 test: setup
 	$(VENV)/bin/ruff check .
 	PYOPENGL_PLATFORM=osmesa $(PY) -m pytest -q -n 2 tests
+
+# The quick part of the suite (no test marked slow): for the edit-run loop, not for CI.
+test-fast: setup
+	PYOPENGL_PLATFORM=osmesa $(PY) -m pytest -q -n 2 -m "not slow" tests
 
 bench: setup
 	PYOPENGL_PLATFORM=osmesa $(PY) benchmarks/bench_render.py --out $(OUT)/bench

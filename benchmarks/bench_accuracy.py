@@ -22,7 +22,7 @@ model: matched cars, flips, and each dimension's error beside its fitted median.
 are the same noisy metres turned into affine-invariant inverse depth, ``r = a / w + b`` with
 a random a in [0.1, 100] (log-uniform) and b in [-0.02, 0.2] a per frame (written once as
 ``synth_default/training/depth_inverse/<id>.npy``), read back by fit-kitti's own
-``--depth-kind inverse-relative`` path (``fit.inputs.load_frame``); pixels without depth (the
+``--depth-kind inverse-relative`` path (``fit.evidence.inputs.load_frame``); pixels without depth (the
 sky) get r = b, as if infinitely far. A frame that path refuses (too little road) keeps no
 labels and counts as missed.
 """
@@ -44,12 +44,12 @@ sys.path.insert(0, str(ROOT))
 
 from data_tools.kitti import read_labels  # noqa: E402
 from fit.config import FitConfig  # noqa: E402
-from fit.fit_cli import frame_done, write_frame  # noqa: E402
-from fit.run_folder import heading_margins  # noqa: E402
+from fit.report.run_folder import frame_done, write_frame  # noqa: E402
+from fit.report.run_folder import heading_margins  # noqa: E402
 from fit.fitter import fit_frame  # noqa: E402
-from fit.inputs import DepthSource, FrameError, load_frame, read_depth  # noqa: E402
-from fit.box_quality import VIEWS  # noqa: E402
-from fit.kitti_eval import evaluate  # noqa: E402
+from fit.evidence.inputs import DepthSource, FrameError, load_frame, read_depth  # noqa: E402
+from fit.evaluation.box_quality import VIEWS  # noqa: E402
+from fit.evaluation.kitti_eval import evaluate  # noqa: E402
 from prior import keep_freed_memory  # noqa: E402
 from prior.weights import load_decoder  # noqa: E402
 
@@ -157,7 +157,7 @@ def run(
 ) -> None:
     from data_tools.kitti import Labels
 
-    from fit.fitter import FrameFit
+    from fit.records import FrameFit
 
     training = synth / "training"
     (out / "data").mkdir(parents=True, exist_ok=True)
@@ -181,8 +181,8 @@ def run(
 
 def table(synth: Path, out: Path, frame_ids: list[str]) -> dict | None:
     """The run's KITTI AP table, plus (under "quality") the flip rate and dimension errors of
-    cars under 40 m matched at BEV IoU 0.5 (``fit.box_quality``); None until every frame is fitted."""
-    from fit.box_quality import collect_matches, quality_table
+    cars under 40 m matched at BEV IoU 0.5 (``fit.evaluation.box_quality``); None until every frame is fitted."""
+    from fit.evaluation.box_quality import collect_matches, quality_table
 
     if not all(frame_done(out, f) for f in frame_ids):
         return None
@@ -202,7 +202,7 @@ def by_model(synth: Path, gt: dict, pred: dict, frame_ids: list[str], margins: d
     """``{model id: quality table + "label_dims" and "fitted_dims" (h, w, l medians)}`` of the
     true cars of each car model (synth-kitti's ``label_models.json``; empty for a set without
     it). A model's labels share one size, so its Pearson r says nothing; the fitted median does."""
-    from fit.box_quality import collect_matches, quality_table
+    from fit.evaluation.box_quality import collect_matches, quality_table
 
     path = synth / "training" / "label_models.json"
     if not path.is_file():

@@ -2,11 +2,11 @@
 
 For every unoccluded, untruncated car of a ``synth-kitti`` set: the median of the observed depth
 (``training/depth``) over the car's visible pixels (from ``depth_gt``), against the same median
-of the exact depth: raw; divided by the car's road ratio (``fit.road.road_ratios``, with the
+of the exact depth: raw; divided by the car's road ratio (``fit.evidence.road.road_ratios``, with the
 frame's detections as the masks, as fit-kitti calls it); from the car's mask alone, its road
-contact (``fit.road.contact_depths``) and that blended with its silhouette depth
-(``fit.road.ground_depths`` with the size cue's heights); and as ``depth_calibration:
-road+contact`` blends the road ratio with the mask's depth (``fit.road.blend_contacts``, the
+contact (``fit.evidence.road.contact_depths``) and that blended with its silhouette depth
+(``fit.evidence.road.ground_depths`` with the size cue's heights); and as ``depth_calibration:
+road+contact`` blends the road ratio with the mask's depth (``fit.evidence.road.blend_contacts``, the
 map's error ``hypot(contact_map_sigma, band_spreads)``): the contact only, the silhouette with
 the mean height, and the silhouette with the size cue's heights (the fitter's). Prints the
 median and 80th percentile relative error, the median error in metres, the share of cars within
@@ -31,12 +31,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from data_tools.kitti import read_calibration, read_frame_ids, read_labels  # noqa: E402
 from data_tools.synth_kitti_cli import png_to_depth  # noqa: E402
-from fit.box_overlap import image_overlap  # noqa: E402
-from fit.inputs import load_frame  # noqa: E402
-from fit.kitti_eval import evaluate  # noqa: E402
-from fit.road import band_spreads, blend_contacts, ground_depths, road_ratios  # noqa: E402
-from fit.size_cue import cue_sizes, size_net  # noqa: E402
-from prior.size_cue import MEAN_SIZE  # noqa: E402
+from fit.evaluation.box_overlap import image_overlap  # noqa: E402
+from fit.evidence.inputs import load_frame  # noqa: E402
+from fit.evaluation.kitti_eval import evaluate  # noqa: E402
+from fit.evidence.road import band_spreads, blend_contacts, ground_depths, road_ratios  # noqa: E402
+from fit.cues.size import cue_sizes, size_net  # noqa: E402
+from fit.cues.size_net import MEAN_SIZE  # noqa: E402
 
 FLOOR = 0.01  # contact_map_sigma
 

@@ -2,7 +2,7 @@
 false positives), bbox / BEV / 3D / AOS, easy / moderate / hard, IoU 0.7 / 0.5 / 0.3.
 
 Baseline in the same run: the literal pure-Python transcription of the devkit loops used by the
-tests (``tests/fit/reference_eval.py``, shapely for rotated boxes), timed on a subset and
+tests (``fit/evaluation/reference.py``, shapely for rotated boxes), timed on a subset and
 scaled to the full job (its cost is linear in frames and in metric x level x threshold runs).
 
     python benchmarks/bench_eval.py [--frames 3769] [--baseline-frames 40]
@@ -17,7 +17,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
 def main() -> None:
@@ -25,10 +24,9 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=3769)
     parser.add_argument("--baseline-frames", type=int, default=40)
     args = parser.parse_args()
-    from kitti_random import random_split
-
     from fit import evaluate
-    from tests.fit.reference_eval import reference_ap
+    from fit.evaluation.random_labels import random_split
+    from fit.evaluation.reference import reference_ap
 
     gt, pred = random_split(args.frames, seed=0)
     evaluate(dict(list(gt.items())[:5]), pred, ious=(0.7,))  # numba compile / cache load

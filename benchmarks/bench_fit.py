@@ -8,7 +8,7 @@ Prints a frame's wall time in a warm process (the once-a-process start-up is tim
 line), peak RSS and the time split (decoder, render, losses, scoring, optimiser,
 I/O) of the batched fitter, and in the same run four baselines: the hypotheses rendered with
 the decoder's full mesh (``hypothesis_mesh_step: 1``), the hypotheses scored through
-``render_mesh`` instead of ``fit.scoring_kernels``, the batched fitter with the PyTorch
+``render_mesh`` instead of ``fit.objective.scoring_kernels``, the batched fitter with the PyTorch
 selection step (the CUDA path; it scores through ``render_mesh`` too) instead of the compiled
 CPU kernels, and the paper's way, the
 same frame fitted one car at a time with one hypothesis per renderer call. With
@@ -39,8 +39,8 @@ sys.path.insert(0, str(ROOT))
 
 from fit.config import FitConfig  # noqa: E402
 from fit.fitter import TIMED, FrameFitter  # noqa: E402
-from fit.heading_cue import apply_heading_cue, cue_net  # noqa: E402
-from fit.inputs import load_frame, usable_detections  # noqa: E402
+from fit.cues.heading import apply_heading_cue, cue_net  # noqa: E402
+from fit.evidence.inputs import load_frame, usable_detections  # noqa: E402
 from prior import keep_freed_memory  # noqa: E402
 from prior.weights import load_decoder  # noqa: E402
 
@@ -49,7 +49,7 @@ class OneHypothesisPerCall(FrameFitter):
     """The paper's way: each hypothesis rendered (and scored) in its own call."""
 
     def _choose_hypotheses(self, unit, textures, boxes):
-        from fit.hypotheses import hypothesis_angles
+        from fit.objective.hypotheses import hypothesis_angles
         from fit.parameters import Boxes3D, alpha_to_ry
 
         with torch.no_grad():
@@ -71,7 +71,7 @@ class OneHypothesisPerCall(FrameFitter):
 
 class ReferenceScoring(FrameFitter):
     """The fit with its hypotheses scored through ``render_mesh`` and the loss functions (the
-    reference of ``fit.scoring_kernels``)."""
+    reference of ``fit.objective.scoring_kernels``)."""
 
     compiled_scoring = False
 
@@ -170,7 +170,7 @@ def throughput(training: Path, frames: int, workers: list[int], folder: Path, we
         command = [
             sys.executable,
             "-m",
-            "fit.fit_cli",
+            "fit.commands.fit_kitti",
             "--kitti-root",
             str(training),
             "--split",

@@ -1,6 +1,6 @@
 """The heading cue on finished fits: flips and AOS without it and with it, on the same boxes.
 
-The cue acts after the fit and changes only which way a box faces (``fit.heading_cue``), so a
+The cue acts after the fit and changes only which way a box faces (``fit.cues.heading``), so a
 ``fit-kitti`` folder fitted with ``heading_cue: none`` holds everything needed to measure it:
 this reruns the cue on each frame's fitted cars (``apply_heading_cue``, the code ``fit-kitti``
 runs) and scores both versions with ``bench_accuracy.table``. Rows:
@@ -34,11 +34,11 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from bench_accuracy import table  # noqa: E402
 from data_tools.kitti import format_labels, read_frame_ids, read_labels  # noqa: E402
 from fit.config import load_fit_config  # noqa: E402
-from fit.fitter import FrameFit  # noqa: E402
-from fit.cue_train import matched_car  # noqa: E402
-from fit.heading_cue import apply_heading_cue, cue_crops, cue_net  # noqa: E402
-from fit.inputs import DepthSource, load_frame  # noqa: E402
-from fit.run_folder import read_frame_fit  # noqa: E402
+from fit.records import FrameFit  # noqa: E402
+from fit.cues.training import matched_car  # noqa: E402
+from fit.cues.heading import apply_heading_cue, cue_crops, cue_net  # noqa: E402
+from fit.evidence.inputs import DepthSource, load_frame  # noqa: E402
+from fit.report.run_folder import read_frame_fit  # noqa: E402
 
 
 def frames_of(fits: Path, synth: Path, frame_ids: list[str]):
@@ -74,15 +74,15 @@ def row(name: str, result: dict, turned: int | None) -> str:
 def turned_tiles(inputs, result: FrameFit, truth, size: int) -> list[tuple[np.ndarray, bool | None]]:
     """(crop (S, S, 3), whether the turned heading is right, None without a matching label) of
     each car the cue turned."""
-    from fit.box_quality import heading_error
+    from fit.evaluation.box_quality import heading_error
 
     tiles = []
     for car in result.cars:
-        if not car.get("turned_by_cue"):
+        if not car.turned_by_cue:
             continue
-        crop = cue_crops(inputs, [car["detection"]], size)[0].numpy()
-        label = matched_car(inputs.detections.boxes[car["detection"]], truth)
-        right = None if label is None else bool(heading_error(car["rotation_y"], truth.rotation_y[label]) < math.pi / 2)
+        crop = cue_crops(inputs, [car.detection], size)[0].numpy()
+        label = matched_car(inputs.detections.boxes[car.detection], truth)
+        right = None if label is None else bool(heading_error(car.rotation_y, truth.rotation_y[label]) < math.pi / 2)
         tiles.append((crop, right))
     return tiles
 
@@ -138,12 +138,12 @@ def main() -> None:
     counts = dict.fromkeys(rules, 0)
     right = total = 0
     for frame, inputs, fit, truth in frames_of(args.fits, args.synth, frame_ids):
-        if any(c.get("turned_by_cue") is not None for c in fit.cars):
+        if any(c.turned_by_cue is not None for c in fit.cars):
             parser.error(f"{args.fits}: fitted with a heading cue already; refit with --set heading_cue=none")
         for rule in rules:
             result = apply_heading_cue(fit, inputs, net, *rule)
             turned[rule][frame] = result.labels
-            counts[rule] += sum(c.get("turned_by_cue", False) for c in result.cars)
+            counts[rule] += sum(bool(c.turned_by_cue) for c in result.cars)
             if args.sheet and rule == rules[0]:
                 tiles += turned_tiles(inputs, result, truth, net.config.crop_size)
         for index, box in enumerate(inputs.detections.boxes):

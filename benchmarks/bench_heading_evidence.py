@@ -35,12 +35,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from data_tools.kitti import read_frame_ids, read_labels  # noqa: E402
-from fit.box_overlap import image_overlap  # noqa: E402
-from fit.box_quality import heading_error  # noqa: E402
+from fit.evaluation.box_overlap import image_overlap  # noqa: E402
+from fit.evaluation.box_quality import heading_error  # noqa: E402
 from fit.config import load_fit_config  # noqa: E402
 from fit.fitter import FrameFitter  # noqa: E402
-from fit.inputs import DepthSource, FrameError, load_frame  # noqa: E402
-from fit.losses import TERMS  # noqa: E402
+from fit.evidence.inputs import DepthSource, FrameError, load_frame  # noqa: E402
+from fit.objective.losses import TERMS  # noqa: E402
 from prior.weights import load_decoder  # noqa: E402
 
 ONE_SIDE = ("h", "h+15", "h-15")  # hypotheses that cannot turn a car round
@@ -93,8 +93,8 @@ def main() -> None:
             fits.append(fitter.run())
         for car in np.flatnonzero(counted):
             own, true_side, turned_side = (fit.cars[car] for fit in fits)
-            right = heading_error(own["rotation_y"], labels.rotation_y[truth[car]]) < math.pi / 2
-            terms = {name: (true_side["losses"][name], turned_side["losses"][name]) for name in TERMS}
+            right = heading_error(own.rotation_y, labels.rotation_y[truth[car]]) < math.pi / 2
+            terms = {name: (true_side.losses[name], turned_side.losses[name]) for name in TERMS}
             rows.append((right, terms))
         print(f"frame {frame_id}: {len(rows)} cars so far", flush=True)
     if not rows:

@@ -7,8 +7,8 @@ untruncated labelled car of real KITTI frames (``--kitti``, default
 masks, this prints each depth's error against the label's (the box centre's z):
 
 - the LiDAR map's median in the box (no road at all), and that divided by the band's road ratio
-  (``fit.road.road_ratios``, what ``road`` does);
-- the contact and the silhouette depth (``fit.road.contact_depths``, ``silhouette_depths`` with
+  (``fit.evidence.road.road_ratios``, what ``road`` does);
+- the contact and the silhouette depth (``fit.evidence.road.contact_depths``, ``silhouette_depths`` with
   the label's own height), what ``road+contact`` weighs against the map;
 
 each on the level road ``camera_height`` down and on ``fit_road_plane``'s fitted plane.
@@ -29,8 +29,8 @@ sys.path.insert(0, str(ROOT))
 
 from data_tools.kitti import read_calibration, read_labels  # noqa: E402
 from data_tools.lidar_depth_cli import lidar_depth  # noqa: E402
-from fit.inputs import read_image  # noqa: E402
-from fit.road import LEVEL, contact_depths, fit_road_plane, road_ratios, silhouette_depths  # noqa: E402
+from fit.evidence.inputs import read_image  # noqa: E402
+from fit.evidence.road import LEVEL, contact_depths, fit_road_plane, road_ratios, silhouette_depths  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from bench_road_plane import box_masks  # noqa: E402

@@ -28,9 +28,9 @@ sys.path.insert(0, str(ROOT))
 
 from data_tools.kitti import read_calibration, read_frame_ids, read_labels  # noqa: E402
 from data_tools.lidar_depth_cli import lidar_depth  # noqa: E402
-from fit.inputs import load_frame, read_image  # noqa: E402
-from fit.losses import ground_loss  # noqa: E402
-from fit.road import LEVEL, fit_road_plane  # noqa: E402
+from fit.evidence.inputs import load_frame, read_image  # noqa: E402
+from fit.objective.losses import ground_loss  # noqa: E402
+from fit.evidence.road import LEVEL, fit_road_plane  # noqa: E402
 
 
 def distances(location: np.ndarray, normal, camera_height: float) -> np.ndarray:

@@ -24,62 +24,10 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from data_tools.kitti import read_labels  # noqa: E402
-from fit.box_overlap import box3d_overlap  # noqa: E402
-from fit.box_quality import match_cars  # noqa: E402
-
-PARTS = ("as fitted", "depth", "heading", "length", "heading + depth")
-
-
-def pairs(truth, fitted, max_depth: float) -> list[tuple[int, int]]:
-    """One-to-one (truth row, fitted row) pairs, greedily by 2D IoU (at least 0.5), of the
-    truth's cars nearer than ``max_depth``."""
-    return [(i, j) for i, j, _ in match_cars(truth, fitted, 0.5, max_depth, by="image")]
-
-
-def part_overlaps(truth, fitted, i: int, j: int) -> tuple[list[float], float]:
-    """The pair's 3D IoU for each of ``PARTS`` and its relative depth error."""
-    location, dims, ry = fitted.location[j : j + 1], fitted.dimensions[j : j + 1], fitted.rotation_y[j : j + 1]
-    true_z = truth.location[i, 2]
-    slid = location.copy()
-    slid[0, [0, 2]] *= true_z / location[0, 2]  # along its bearing, on the road: its height kept
-    long = dims.copy()
-    long[0, 2] = truth.dimensions[i, 2]
-    true_ry = truth.rotation_y[i : i + 1]
-    boxes = [
-        (location, dims, ry),
-        (slid, dims, ry),
-        (location, dims, true_ry),
-        (location, long, ry),
-        (slid, dims, true_ry),
-    ]
-    reference = (truth.location[i : i + 1], truth.dimensions[i : i + 1], truth.rotation_y[i : i + 1])
-    ious = [float(box3d_overlap(*reference, *box)[0, 0]) for box in boxes]
-    return ious, float(location[0, 2] / true_z - 1)
-
-
-def run_table(synth: Path, fits: Path, max_depth: float) -> dict:
-    ious, depth_errors = [], []
-    for path in sorted((fits / "data").glob("*.txt")):
-        truth = read_labels(synth / "training" / "label_2" / path.name)
-        fitted = read_labels(path)
-        for i, j in pairs(truth, fitted, max_depth):
-            overlaps, error = part_overlaps(truth, fitted, i, j)
-            ious.append(overlaps)
-            depth_errors.append(error)
-    ious = np.array(ious).reshape(-1, len(PARTS))
-    return {
-        "pairs": len(ious),
-        "share": (ious >= 0.5).mean(axis=0) if len(ious) else np.full(len(PARTS), np.nan),
-        "depth_error": float(np.median(np.abs(depth_errors))) if depth_errors else float("nan"),
-        "depth_within_5": float(np.mean(np.abs(depth_errors) <= 0.05)) if depth_errors else float("nan"),
-    }
-
+from fit.evaluation.box_errors import PARTS, run_table  # noqa: E402
 
 def main() -> None:
     parser = argparse.ArgumentParser(

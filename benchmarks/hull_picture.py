@@ -1,4 +1,4 @@
-"""Bird's-eye panels of single cars: the mask pixels the depth map lifts (``fit.hull``), the true
+"""Bird's-eye panels of single cars: the mask pixels the depth map lifts (``fit.objective.hull``), the true
 box and the boxes two runs fitted, so that a box too short or too narrow for what the map shows
 of the car can be seen rather than read from a median.
 
@@ -24,10 +24,10 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from data_tools.kitti import box_corners, read_calibration, read_labels  # noqa: E402
-from fit.box_overlap import image_overlap  # noqa: E402
-from fit.box_quality import match_cars  # noqa: E402
-from fit.hull import hull_points  # noqa: E402
-from fit.inputs import read_depth, read_npz_detections  # noqa: E402
+from fit.evaluation.box_overlap import image_overlap  # noqa: E402
+from fit.evaluation.box_quality import match_cars  # noqa: E402
+from fit.evidence.lifted_points import hull_points  # noqa: E402
+from fit.evidence.inputs import read_depth, read_npz_detections  # noqa: E402
 from length_sheet import pyplot, save_sheet  # noqa: E402
 
 COLOURS = ("tab:red", "tab:blue", "tab:orange", "tab:purple")

@@ -58,7 +58,7 @@ def main() -> None:
     from data_tools.kitti import format_labels
     from fit.config import load_fit_config
     from fit.fitter import fit_frame
-    from fit.inputs import load_frame
+    from fit.evidence.inputs import load_frame
     from prior.weights import load_decoder
 
     torch.set_num_threads(1)

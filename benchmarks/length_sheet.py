@@ -1,7 +1,7 @@
 """Fitted against true car lengths, one panel a fit folder: where the lengths cluster, which a
 median error hides.
 
-Each panel plots every matched car under 40 m (BEV IoU >= 0.5, ``fit.box_quality``) of one
+Each panel plots every matched car under 40 m (BEV IoU >= 0.5, ``fit.evaluation.box_quality``) of one
 fit folder against its ground truth, with the line fitted = true, the prior's mean length and
 the panel's median error, r and pinned share in its title.
 
@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from data_tools.kitti import read_labels  # noqa: E402
-from fit.box_quality import collect_matches, quality_table  # noqa: E402
+from fit.evaluation.box_quality import collect_matches, quality_table  # noqa: E402
 from fit.config import FitConfig  # noqa: E402
 
 

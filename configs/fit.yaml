@@ -10,14 +10,14 @@ decay_fraction: 0.5           # the last this fraction of the steps lowers the r
 final_learning_rate: 0.0      # (Adam's steps never shrink on their own: a constant rate ends the fit jittering)
 betas: [0.5, 0.9]
 
-# --- losses: total = sum of weight * term per car (fit/losses.py); a weight of 0 turns a term off
+# --- losses: total = sum of weight * term per car (fit/objective/losses.py); a weight of 0 turns a term off
 pixel_weight: 1.0             # lambda_p, L_p: colour L1, the render composited over the observed crop
 box_weight: 1.0               # lambda_b, L_b = max(1 - IoU(rendered box, detection box) - box_margin, 0)
 mask_weight: 1.0              # lambda_m, L_m = 1 - soft IoU with the union of the frame's masks
 depth_weight: 0.2             # lambda_d, L_d: depth L1 on foreground x rendered pixels
 dimension_weight: 0.01        # lambda_dim, weight of the size prior L_dim
 ground_weight: 5.0            # lambda_g, L_g: distance of the box bottom from the road (not in the paper)
-hull_weight: 5.0              # L_hull (fit/hull.py; not in the paper): mean distance of the car's mask pixels, lifted
+hull_weight: 5.0              # L_hull (fit/objective/hull.py; not in the paper): mean distance of the car's mask pixels, lifted
                               # by the depth map, outside the box's footprint, times the map's trust at the car
 dimension_prior: student      # gaussian: 0.5 sum(((d - mean) / std)^2), std_dims below; l1: the paper's L1 to mean_dims
                               # (metres), whose constant pull holds any size with weaker evidence at the mean;
@@ -27,7 +27,7 @@ depth_loss: absolute          # absolute: L_d compares metres; centred: each car
                               # both: the mean of the two
 depth_tilt_spread: 0.0        # road+contact: L_d lets s^2 / (s^2 + this^2) of the left-right tilt of a car's depth
                               # residual go unpaid, s how much the map's error changes along the road under the car
-                              # (fit.road.band_spreads): where the map's error changes across a car, its tilt would
+                              # (fit.evidence.road.band_spreads): where the map's error changes across a car, its tilt would
                               # turn the car. 0: every tilt counts (the default; docs/method.md, "Losses", says why)
 box_margin: 0.1               # t_b
 
@@ -37,7 +37,7 @@ crop_margin: 0.15             # the crop is the detection box grown by this frac
 min_height: 20.0              # detections shorter than this (px) are dropped
 border: 1.0                   # detections within this many px of the image border are dropped
 mask_snap_px: 3               # each mask is grown or shrunk by up to this many px to where the image's colour steps
-                              # most across its outline (fit/mask_edges.py), before the size cue, the road contact
+                              # most across its outline (fit/evidence/mask_edges.py), before the size cue, the road contact
                               # and the mask loss read it; 0 keeps the detector's masks as they are
 
 # --- priors of the parameterisation (KITTI train cars)
@@ -75,31 +75,31 @@ contact_map_sigma: 0.01       # road+contact: the map's relative error at a car 
 contact_edge_px: 1.5          # road+contact: the mask's edge error, pixels
 ground_sigma: stated          # road+contact: stated: the mask's depth errs by contact_edge_px and the size cue's height
                               # error; checked: grown where its contact and silhouette depths disagree beyond those,
-                              # as a mask drawn too big or too small makes them (fit.road.ground_depths; measured,
+                              # as a mask drawn too big or too small makes them (fit.evidence.road.ground_depths; measured,
                               # not the default: docs/method.md says why)
 camera_height: 1.65           # metres above the road (KITTI's rig)
 road_plane: level             # level: camera_height straight down; fitted: a plane fitted to the near road
 hull_trust_sigma: 0.005       # L_hull's trust of a car: exp(-e^2 / (2 this^2)), e the map's relative error on the road
-                              # under it (offset and change along the road, fit.road): exact and LiDAR maps read ~0
+                              # under it (offset and change along the road, fit.evidence.road): exact and LiDAR maps read ~0
 hull_cap: 1.5                 # metres: a point further outside the box pulls no more (bleeding edges, other objects)
 hull_scatter_margin: 1.0      # a point pulls only by how far it lies outside the box beyond this many sigmas of the
                               # map's scatter from pixel to pixel on the road beside the car, times its range
-                              # (fit.road.band_scatters): 0 for an exact map; per-point noise otherwise stretches boxes
+                              # (fit.evidence.road.band_scatters): 0 for an exact map; per-point noise otherwise stretches boxes
 
-# --- size cue (fit/size_cue.py; not in the paper): each car's length starts at what a small net
+# --- size cue (fit/cues/size.py; not in the paper): each car's length starts at what a small net
 #     reads from its mask and depth, not at mean_dims' length; the fit's terms move it from there
-size_cue: bundled             # bundled: prior/weights/size_cue.safetensors; none: start at the mean; or a train-size .safetensors
+size_cue: bundled             # bundled: fit/cues/weights/size_cue.safetensors; none: start at the mean; or a train-size .safetensors
 
-# --- heading cue (fit/heading_cue.py; not in the paper): a car turns round after the fit when
+# --- heading cue (fit/cues/heading.py; not in the paper): a car turns round after the fit when
 #     log(p / (1 - p)) > heading_cue_threshold + heading_cue_margin_weight * heading_margin,
 #     p the cue's chance that it faces the other way
-heading_cue: bundled          # bundled: prior/weights/heading_cue.safetensors; none: off; or a train-heading .safetensors
+heading_cue: bundled          # bundled: fit/cues/weights/heading_cue.safetensors; none: off; or a train-heading .safetensors
 heading_cue_threshold: 0.0    # log-odds: 0 turns a car whenever the cue finds the other way more likely
 heading_cue_margin_weight: 0.0  # > 0: a car the fit's own hypotheses told apart clearly needs a surer cue
 
 # --- shapes, confidence, renderer, randomness
 shapes: optimise              # optimise; random: frozen random latents; cuboid: the undeformed box
-confidence: full              # full, silhouette, protrusion or none (fit/confidence.py)
+confidence: full              # full, silhouette, protrusion or none (fit/objective/confidence.py)
 confidence_mask: 0.1          # alpha_m
 confidence_protrusion: 0.03   # alpha_b
 sigma: 0.5                    # silhouette softness, pixels of the crop

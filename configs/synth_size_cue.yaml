@@ -1,4 +1,4 @@
-# synth-kitti scenes for train-size (fit/cue_train_cli.py): dense like configs/synth_dense.yaml,
+# synth-kitti scenes for train-size (fit/commands/train_cues.py): dense like configs/synth_dense.yaml,
 # and each car stretched or shrunk along its length, so that the cue learns to read a length
 # from the pixels over a wider range than the generator's, instead of recalling its body types.
 # Only what differs from configs/synth_kitti.yaml.

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from .config_file import check_keys, require_number
+from .masks import grown
 
 
 @dataclass(frozen=True)
@@ -208,21 +209,6 @@ def abs_rel(estimate: np.ndarray, truth: np.ndarray) -> float:
     """Mean |d - d*| / d* over pixels valid in both."""
     both = (estimate > 0) & (truth > 0)
     return float(np.mean(np.abs(estimate[both] - truth[both]) / truth[both])) if both.any() else 0.0
-
-
-def grown(mask: np.ndarray, pixels: int) -> np.ndarray:
-    """(H, W) bool ``mask`` dilated (``pixels`` > 0) or eroded (< 0) by a square of that radius.
-
-    >>> import numpy as np
-    >>> mask = np.zeros((9, 9), bool); mask[3:6, 3:6] = True
-    >>> int(grown(mask, 1).sum()), int(grown(mask, -1).sum()), int(grown(mask, 0).sum())
-    (25, 1, 9)
-    """
-    if pixels == 0:
-        return mask.copy()
-    kernel = np.ones((2 * abs(pixels) + 1,) * 2, np.uint8)
-    operation = cv2.dilate if pixels > 0 else cv2.erode
-    return operation(mask.astype(np.uint8), kernel).astype(bool)
 
 
 def coarse_mask(mask: np.ndarray, cells: int) -> np.ndarray:

@@ -1,12 +1,18 @@
-"""monodr.fit: fitting cars in KITTI frames by render-and-compare, and KITTI evaluation."""
+"""monodr.fit: cars fitted in KITTI frames by render-and-compare, and their evaluation.
 
-from .box_overlap import box3d_overlap, ground_overlap, image_overlap
-from .config import FitConfig, load_fit_config
-from .fitter import FrameFit, FrameFitter, fit_frame
-from .heading_cue import apply_heading_cue
-from .inputs import Detections, FrameError, FrameInputs, load_frame
-from .kitti_eval import EvalResult, evaluate
-from .road import RoadPlane, fit_road_plane, road_depth, road_ratios
+``observe`` prepares a frame, ``FrameFitter`` / ``fit_frame`` fit it, ``records`` holds the results;
+sub-packages: evidence, objective, cues, evaluation, report, commands (``docs/layout.md``).
+May import prior and data_tools; nothing imports fit.
+"""
+
+from fit.evaluation.box_overlap import box3d_overlap, ground_overlap, image_overlap
+from fit.config import FitConfig, load_fit_config
+from fit.fitter import FrameFitter, fit_frame
+from fit.records import CarFit, FrameFit
+from fit.cues.heading import apply_heading_cue
+from fit.evidence.inputs import Detections, FrameError, FrameInputs, load_frame
+from fit.evaluation.kitti_eval import EvalResult, evaluate
+from fit.evidence.road import RoadPlane, fit_road_plane, road_depth, road_ratios
 
 __all__ = [
     "EvalResult",
@@ -16,6 +22,7 @@ __all__ = [
     "image_overlap",
     "FitConfig",
     "load_fit_config",
+    "CarFit",
     "FrameFit",
     "FrameFitter",
     "fit_frame",

@@ -14,9 +14,9 @@ from pathlib import Path
 
 from data_tools.config_file import load_yaml_config, require_number, strict_from_dict
 
-from .confidence import MODES as CONFIDENCE_MODES
-from .losses import CENTRED_SHARES, WEIGHTS
-from .parameters import Priors
+from fit.objective.confidence import MODES as CONFIDENCE_MODES
+from fit.objective.losses import CENTRED_SHARES, WEIGHTS
+from fit.parameters import Priors
 
 HYPOTHESES = ("h", "h+15", "h-15", "-h", "random", "h+180")
 SCORERS = ("loss", "image", "ssim")
@@ -130,9 +130,9 @@ class FitConfig:
     hull_trust_sigma: float = 0.005
     hull_cap: float = 1.5
     hull_scatter_margin: float = 1.0
-    # size cue (fit/size_cue.py): each car's starting length
+    # size cue (fit/cues/size.py): each car's starting length
     size_cue: str = "bundled"
-    # heading cue (fit/heading_cue.py): turns cars round after the fit
+    # heading cue (fit/cues/heading.py): turns cars round after the fit
     heading_cue: str = "bundled"
     heading_cue_threshold: float = 0.0
     heading_cue_margin_weight: float = 0.0

@@ -6,19 +6,19 @@ Three parts, in order, then a fourth after the loop:
    detections, the road under the cars and each car's depth-map calibration on it, the
    observed crops at full and at hypothesis scale.
 2. ``init_variables``: each car's optimised variables (``Variables``) and their Adam; the
-   size cue (``fit.size_cue``; ``size_cue: none`` skips it) gives each car's starting length.
+   size cue (``fit.cues.size``; ``size_cue: none`` skips it) gives each car's starting length.
 3. ``FrameFitter.run``: one flat loop a step: decode every car's latents once; on the steps
    ``scores_hypotheses`` names, render every rotation hypothesis of every car in one renderer
    call without gradients (on the decoder's mesh thinned to every ``hypothesis_mesh_step``-th
    grid line, ``subgrid_mesh``), score them and turn each car to its best; render the winners
-   with gradients, compute the loss terms (``fit.losses.TERMS``) and take one Adam step, at the
+   with gradients, compute the loss terms (``fit.objective.losses.TERMS``) and take one Adam step, at the
    rate ``prior.schedule.cosine_decay`` gives (constant, then down over the last
    ``decay_fraction`` of the steps). The cars' variables and random streams are independent, so
    the summed loss gives each car its own gradient.
-4. ``fit.heading_cue.apply_heading_cue``: the heading cue turns round the cars whose mask and
+4. ``fit.cues.heading.apply_heading_cue``: the heading cue turns round the cars whose mask and
    depth say they face the other way (``heading_cue: none`` skips it).
 
-Rendering: each car is rendered straight into its crop (``fit.crops``); P2's translation column
+Rendering: each car is rendered straight into its crop (``fit.evidence.crops``); P2's translation column
 is applied as a shift of the camera-frame vertices by K^-1 P2[:, 3].
 
 Choices the paper leaves open, fixed here: L_p composites the render over the observed crop
@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -46,52 +46,37 @@ from prior import render_mesh
 from prior.render.camera import perspective
 from prior.decoder import Decoder
 from prior.schedule import cosine_decay
-from prior.size_cue import SizeEstimate
 from prior.render.mesh_template import cube_template, subgrid_index
 from prior.render.rasterize import RasterSettings, face_neighbours
 
-from .confidence import confidence, protrusion
-from .adam import Adam
-from .config import FitConfig
-from .crops import Crops, make_crops
-from .heading_cue import apply_heading_cue, cue_net
-from .hull import HullPoints, hull_loss, hull_points, map_trust
-from .hypotheses import choose_turned, heading_margin, hypothesis_angles, ssim_scores
-from .inputs import FrameInputs, usable_detections
-from .mask_edges import snap_masks
-from .size_cue import cue_sizes, size_net, start_dims
-from .losses import STUDENT_DOF, TERMS, Comparison, box_loss, dimension_loss, ground_loss, weighted_total
-from .parameters import (
+from fit.objective.confidence import confidence, protrusion
+from fit.adam import Adam
+from fit.config import FitConfig
+from fit.evidence.crops import Crops
+from fit.cues.heading import apply_heading_cue, cue_net
+from fit.observe import Observation, observe
+from fit.objective.hypotheses import choose_turned, heading_margin, hypothesis_angles, ssim_scores
+from fit.evidence.inputs import FrameInputs
+from fit.cues.size import start_dims
+from fit.objective.losses import PIXEL_TERMS, STUDENT_DOF, TERMS, Comparison, weighted_total
+from fit.records import CarFit, FrameFit
+from fit.parameters import (
     Boxes3D,
     alpha_to_ry,
     boxes_from_variables,
     normalise_extent,
     place_mesh,
-    translation_shift,
     turned,
 )
-from .road import RoadPlane, band_scatters, band_spreads, blend_contacts, fit_road_plane, ground_depths, road_ratios
-from .scoring_kernels import image_terms
+from fit.objective.scoring_kernels import image_terms
 
 TIMED = ("decoder", "render", "losses", "scoring", "optimiser")
 SCORED_BY_IMAGE = ("pixel", "mask", "box")  # scorer: image, the terms that compare the render with the image
 
 
 @dataclass(frozen=True)
-class FrameFit:
-    """Result of one frame: KITTI labels (with scores), a JSON-ready record per fitted car, and
-    seconds by part (``TIMED`` plus "total"). A frame without usable cars has empty labels and
-    no cars."""
-
-    frame_id: str
-    labels: Labels
-    cars: list
-    timings: dict = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
 class CarLosses:
-    """Per-row (N,) loss terms (``terms``, keyed as ``fit.losses.TERMS``), their weighted sum,
+    """Per-row (N,) loss terms (``terms``, keyed as ``fit.objective.losses.TERMS``), their weighted sum,
     and the (N, 4) image-pixel boxes of the projected meshes the terms saw."""
 
     terms: dict
@@ -155,145 +140,6 @@ class Timings:
             self.seconds[part] = self.seconds.get(part, 0.0) + time.perf_counter() - start
 
 
-@dataclass(frozen=True)
-class Observation:
-    """What one frame shows the fitter, for its N usable cars; computed once by ``observe``.
-
-    keep: (N,) int64 positions of the usable detections in ``inputs.detections``.
-    crops: the cars' crops at ``crop_size``; hypothesis_crops: the same boxes at
-        ``hypothesis_scale`` of it (``crops`` itself at scale 1). Both have their depth divided
-        by ``depth_ratio`` unless ``depth_calibration: none``.
-    score_2d: (N,) float32 detection scores.
-    road: the road plane (level, or fitted); road_normal: (3,) float32 its unit normal.
-    depth_ratio: (N,) float64 observed / analytic road depth under each car (1 uncalibrated).
-    tilt_share: (N,) float64 in [0, 1], the share of each car's depth tilt that L_d leaves
-        unpaid (``fit.losses.depth_loss``; 0 unless ``road+contact`` and ``depth_tilt_spread``).
-    P: (3, 4) float32 the camera's projection; shift: (3,) float32 K^-1 P[:, 3], metres.
-    hull: each car's visible surface points, their trust and slack (``fit.hull``); None unless
-        ``hull_weight > 0``.
-    """
-
-    keep: np.ndarray
-    crops: Crops | None
-    hypothesis_crops: Crops | None
-    score_2d: torch.Tensor
-    road: RoadPlane
-    road_normal: torch.Tensor
-    depth_ratio: np.ndarray
-    P: torch.Tensor
-    shift: torch.Tensor
-    tilt_share: np.ndarray
-    hull: HullPoints | None = None
-
-    @property
-    def num_cars(self) -> int:
-        return len(self.keep)
-
-
-def _calibrated(crops: Crops, depth_ratio: np.ndarray, config: FitConfig) -> Crops:
-    """``crops`` with each car's observed depth divided by its ``depth_ratio``."""
-    if config.depth_calibration == "none":
-        return crops
-    ratio = torch.tensor(depth_ratio, dtype=crops.depth.dtype, device=crops.depth.device)
-    return replace(crops, depth=crops.depth / ratio[:, None, None])
-
-
-def kept_detections(inputs: FrameInputs, config: FitConfig, only: list[int] | None = None) -> np.ndarray:
-    """(N,) int64 positions in ``inputs.detections`` of the cars the fit takes: the usable
-    detections, or just those of them at the positions ``only`` lists."""
-    keep = usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
-    return keep if only is None else keep[list(only)]
-
-
-def observe(
-    inputs: FrameInputs,
-    config: FitConfig,
-    device: torch.device | str = "cpu",
-    only: list[int] | None = None,
-    sizes: SizeEstimate | None = None,
-) -> Observation:
-    """The frame's ``Observation``; ``only`` keeps just these usable detections (by position
-    among them), e.g. one car at a time. A frame without usable cars gives N = 0 and no crops.
-    ``sizes``: the size cue's estimate of the kept cars (``kept_detections``), whose heights
-    ``road+contact`` uses for each car's silhouette depth; without it, ``mean_dims``' height
-    and ``std_dims``' spread."""
-    device = torch.device(device)
-    keep = kept_detections(inputs, config, only)
-    P = torch.tensor(inputs.calib.P2, dtype=torch.float32, device=device)
-    road = RoadPlane(height=config.camera_height)
-    road_used = config.depth_calibration != "none" or config.ground_weight > 0
-    if len(keep) and config.road_plane == "fitted" and road_used:
-        road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
-    depth_ratio = np.ones(len(keep))
-    tilt_share = np.zeros(len(keep))
-    # The road band under each car: its depth ratio, and for road+contact and the hull how far
-    # the map can be trusted there: the band's ratio errs at the car by what the band cannot see
-    # (contact_map_sigma) and by how much the map's error changes along the band (band_spreads).
-    band = (inputs.depth, inputs.detections.masks, inputs.detections.boxes[keep], inputs.calib.P2, config.camera_height)
-    hull_used = len(keep) > 0 and config.hull_weight > 0
-    band_ratio = spreads = None
-    if len(keep) and (config.depth_calibration != "none" or hull_used):
-        band_ratio = road_ratios(*band, normal=road.normal)
-    if len(keep) and (config.depth_calibration == "road+contact" or hull_used):
-        spreads = band_spreads(*band, normal=road.normal)
-    if len(keep) and config.depth_calibration != "none":
-        depth_ratio = band_ratio
-    if len(keep) and config.depth_calibration == "road+contact":
-        if config.depth_tilt_spread > 0:
-            tilt_share = spreads**2 / (spreads**2 + config.depth_tilt_spread**2)
-        heights = np.full(len(keep), config.mean_dims[0])
-        height_sigmas = np.full(len(keep), config.std_dims[0] / config.mean_dims[0])
-        if sizes is not None:
-            heights, height_sigmas = sizes.dims[:, 0].cpu().double().numpy(), sizes.sigma[:, 0].cpu().double().numpy()
-        ground = ground_depths(
-            inputs.detections.masks,
-            keep,
-            inputs.calib.P2,
-            np.clip(heights, 0.5, 1.9 * config.camera_height),  # silhouette_depths takes heights under 2 H
-            height_sigmas,
-            config.camera_height,
-            config.contact_edge_px,
-            road.normal,
-            checked=config.ground_sigma == "checked",
-        )
-        depth_ratio = blend_contacts(
-            depth_ratio,
-            inputs.depth,
-            inputs.detections.masks,
-            keep,
-            ground,
-            np.hypot(config.contact_map_sigma, spreads),
-        )
-    hull = None
-    if hull_used:  # the trust reads the map against the road alone, before the blend
-        trust = map_trust(band_ratio, spreads, config.hull_trust_sigma)
-        slack = config.hull_scatter_margin * band_scatters(*band, normal=road.normal)
-        masks, P2 = inputs.detections.masks, inputs.calib.P2
-        hull = hull_points(inputs.depth, masks, keep, P2, depth_ratio, trust, slack, device=device)
-    crops = hypothesis_crops = None
-    if len(keep):
-        crops = _calibrated(make_crops(inputs, keep, config, device), depth_ratio, config)
-        # Hypotheses are scored on the same crops at a lower resolution (hypothesis_scale): a
-        # 15-degree choice needs no full-resolution render, and it is most of a step's rendering.
-        hypothesis_crops = crops
-        if config.hypothesis_scale != 1:
-            scaled = make_crops(inputs, keep, config, device, config.hypothesis_scale)
-            hypothesis_crops = _calibrated(scaled, depth_ratio, config)
-    return Observation(
-        keep=keep,
-        crops=crops,
-        hypothesis_crops=hypothesis_crops,
-        score_2d=torch.tensor(inputs.detections.scores[keep], dtype=torch.float32, device=device),
-        road=road,
-        road_normal=torch.tensor(road.normal, dtype=torch.float32, device=device),
-        depth_ratio=depth_ratio,
-        P=P,
-        shift=translation_shift(P),
-        tilt_share=tilt_share,
-        hull=hull,
-    )
-
-
 @dataclass
 class Variables:
     """The N cars' optimised variables (leaf tensors, float32) and their optimiser.
@@ -324,7 +170,6 @@ def car_generators(frame_id: str, detections: np.ndarray, config: FitConfig) -> 
 
 def init_variables(
     observation: Observation,
-    inputs: FrameInputs,
     decoder: Decoder,
     config: FitConfig,
     generators: list[torch.Generator],
@@ -332,7 +177,7 @@ def init_variables(
 ) -> Variables:
     """Every car's starting variables (each car's draws from its own generator, in a fixed
     order: yaw, shape, texture, then a random shape for ``shapes: random``) and Adam.
-    ``sizes``: (N, 3) h, w, l metres to start at (``fit.size_cue.start_dims``), NaN where the
+    ``sizes``: (N, 3) h, w, l metres to start at (``fit.cues.size.start_dims``), NaN where the
     prior's mean size is the start; None starts every car at the mean."""
     count, dim, device = observation.num_cars, decoder.config.latent_size, observation.P.device
 
@@ -344,6 +189,7 @@ def init_variables(
     offset = torch.zeros(count, 2, device=device, requires_grad=True)
     depth = torch.zeros(count, device=device)
     if config.depth_init == "median":
+        inputs = observation.inputs
         masks = inputs.detections.masks[observation.keep]
         for car in range(count):
             values = inputs.depth[masks[car] & (inputs.depth > 0)]
@@ -394,22 +240,14 @@ class FrameFitter:
     ):
         """only: fit just these usable detections (by position among them), e.g. one car at a time."""
         self.timings = Timings()
-        # Every later reading of the masks (size cue, road contact, mask loss) takes them snapped.
-        self.mask_offsets = np.zeros(len(inputs.detections), np.int64)  # (M,) pixels, one a detection
-        if config.mask_snap_px > 0:
-            with self.timings("mask_snap"):
-                snapped = snap_masks(inputs.image, inputs.detections.masks, config.mask_snap_px)
-            inputs = replace(inputs, detections=replace(inputs.detections, masks=snapped.masks))
-            self.mask_offsets = snapped.offsets
-        self.inputs, self.decoder, self.config = inputs, decoder, config
         self.device = torch.device(device)
-        net = size_net(config.size_cue, str(self.device))
-        self.sizes = None  # the size cue's SizeEstimate of each car (fit.size_cue), None without it
-        keep = kept_detections(inputs, config, only)
-        if net is not None and len(keep):
-            with self.timings("size_cue"):
-                self.sizes = cue_sizes(inputs, [int(d) for d in keep], net)
-        self.observation = observe(inputs, config, self.device, only, self.sizes)
+        self.observation = observe(inputs, config, self.device, only)
+        for part, seconds in self.observation.seconds.items():
+            self.timings.seconds[part] = self.timings.seconds.get(part, 0.0) + seconds
+        # The frame as the fit reads it (masks snapped), its snap offsets and the size cue's reading.
+        self.inputs, self.mask_offsets = self.observation.inputs, self.observation.mask_offsets
+        self.sizes = self.observation.sizes
+        self.decoder, self.config = decoder, config
         self.generators = car_generators(inputs.frame_id, self.observation.keep, config)
         self.settings = RasterSettings(sigma=config.sigma)
         self.chosen = None  # (N,) index into config.hypotheses of each car's last winner
@@ -423,7 +261,7 @@ class FrameFitter:
         if config.dimension_prior in ("gaussian", "student"):
             self.std_dims = torch.tensor(config.std_dims, dtype=torch.float32, device=self.device)
         self.variables = init_variables(
-            self.observation, inputs, decoder, config, self.generators, start_dims(self.sizes, self.num_cars)
+            self.observation, decoder, config, self.generators, start_dims(self.sizes, self.num_cars)
         )
         if config.shapes == "cuboid":
             template = cube_template(decoder.config.grid_size).verts.to(self.device)
@@ -445,7 +283,7 @@ class FrameFitter:
 
     @property
     def compiled_scoring(self) -> bool:
-        """Whether hypotheses are scored by ``fit.scoring_kernels`` (the CPU with the renderer's
+        """Whether hypotheses are scored by ``fit.objective.scoring_kernels`` (the CPU with the renderer's
         compiled selection, ``RasterSettings.selection``; the loss or image scorer) rather than
         through ``render_mesh``."""
         return (
@@ -523,7 +361,7 @@ class FrameFitter:
                 road_normal=self.observation.road_normal,
                 depth_loss=self.config.depth_loss if depth_loss is None else depth_loss,
                 dimension_dof=self.dimension_dof,
-                # The fit's own L_d only: the hypotheses' scores (fit.scoring_kernels and this
+                # The fit's own L_d only: the hypotheses' scores (fit.objective.scoring_kernels and this
                 # path's reference of it) count every tilt.
                 tilt_share=expand(self.tilt_share) if depth_loss is None and self.tilt_share is not None else None,
                 ry=ry,
@@ -584,7 +422,7 @@ class FrameFitter:
         self, unit: torch.Tensor, textures: torch.Tensor, posed: Boxes3D, count: int
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The same scores as ``_reference_scores`` (scorer loss or image), the image terms from
-        ``fit.scoring_kernels`` in one compiled call instead of a differentiable render."""
+        ``fit.objective.scoring_kernels`` in one compiled call instead of a differentiable render."""
         crops, mesh, config = self.hypothesis_crops, self.scoring_mesh, self.config
         if mesh.vertex_index is not None:
             unit = unit.index_select(1, mesh.vertex_index)
@@ -609,18 +447,34 @@ class FrameFitter:
                 config.hypothesis_depth_loss,
             )
         with self.timings("losses"):
-            terms["box"] = box_loss(self._image_boxes(verts), expand(crops.boxes), config.box_margin)
+            hull = self.observation.hull
+            comparison = Comparison(
+                rgb=None,
+                alpha=None,
+                depth=None,
+                rendered_boxes=self._image_boxes(verts),
+                observed_rgb=None,
+                foreground=None,
+                observed_depth=None,
+                detected_boxes=expand(crops.boxes),
+                location=expand(posed.location),
+                dims=expand(posed.dims),
+                box_margin=config.box_margin,
+                mean_dims=self.mean_dims,
+                std_dims=self.std_dims,
+                camera_height=config.camera_height,
+                road_normal=self.observation.road_normal,
+                dimension_dof=self.dimension_dof,
+                ry=posed.ry,
+                hull=None if hull is None else hull.expand(count),
+                hull_cap=config.hull_cap,
+            )
+            # The terms the kernel does not compute, from the one registry (the image scorer
+            # needs the box term alone).
+            names = ["box"] if config.scorer == "image" else [n for n in TERMS if n not in PIXEL_TERMS]
+            terms.update({name: TERMS[name](comparison) for name in names})
             if config.scorer == "image":
                 return weighted_total(terms, config, SCORED_BY_IMAGE), None
-            dims = expand(posed.dims)
-            terms["dimension"] = dimension_loss(dims, self.mean_dims, self.std_dims, self.dimension_dof)
-            terms["ground"] = ground_loss(expand(posed.location), config.camera_height, self.observation.road_normal)
-            hull = self.observation.hull
-            terms["hull"] = (
-                dims.new_zeros(dims.shape[0])
-                if hull is None
-                else hull_loss(expand(posed.location), dims, posed.ry, hull.expand(count), config.hull_cap)
-            )
             return weighted_total(terms, config), self._turn_scores(terms)
 
     def random_draws(self) -> torch.Tensor:
@@ -719,30 +573,30 @@ class FrameFitter:
             }
             losses = {name: float(value[car]) for name, value in final.terms.items()}
             cars.append(
-                {
-                    "detection": int(observation.keep[car]),
-                    "finite": bool(keep[car]),
-                    "score_2d": float(observation.score_2d[car]),
-                    "score_3d": float(score[car]),
-                    "location": as_np(boxes.location[car]).tolist(),
-                    "dimensions": as_np(boxes.dims[car]).tolist(),
-                    "rotation_y": float(boxes.ry[car]),
-                    "alpha": float(boxes.alpha[car]),
-                    "bbox": as_np(box_2d[car]).tolist(),
-                    "variables": variables,
-                    "losses": {**losses, "total": float(final.total[car])},
-                    "confidence": {"protrusion": float(protruding[car]), "mask_loss": float(final.terms["mask"][car])},
-                    "depth_ratio": float(observation.depth_ratio[car]),
-                    "depth_tilt_share": float(observation.tilt_share[car]),
-                    "hull_trust": None if observation.hull is None else float(observation.hull.trust[car]),
-                    "hull_slack": None if observation.hull is None else float(observation.hull.slack[car]),
-                    "mask_offset_px": int(self.mask_offsets[observation.keep[car]]),
-                    "hypothesis": config.hypotheses[int(self.chosen[car])] if self.chosen is not None else "h",
-                    "heading_margin": float(self.margin[car]) if self.margin is not None else None,
-                    "road_normal": list(observation.road.normal),
-                    "size_cue": None if self.sizes is None else as_np(self.sizes.dims[car]).tolist(),
-                    "size_cue_sigma": None if self.sizes is None else as_np(self.sizes.sigma[car]).tolist(),
-                }
+                CarFit(
+                    detection=int(observation.keep[car]),
+                    finite=bool(keep[car]),
+                    score_2d=float(observation.score_2d[car]),
+                    score_3d=float(score[car]),
+                    location=tuple(as_np(boxes.location[car]).tolist()),
+                    dimensions=tuple(as_np(boxes.dims[car]).tolist()),
+                    rotation_y=float(boxes.ry[car]),
+                    alpha=float(boxes.alpha[car]),
+                    bbox=tuple(as_np(box_2d[car]).tolist()),
+                    variables=variables,
+                    losses={**losses, "total": float(final.total[car])},
+                    confidence={"protrusion": float(protruding[car]), "mask_loss": float(final.terms["mask"][car])},
+                    depth_ratio=float(observation.depth_ratio[car]),
+                    depth_tilt_share=float(observation.tilt_share[car]),
+                    hull_trust=None if observation.hull is None else float(observation.hull.trust[car]),
+                    hull_slack=None if observation.hull is None else float(observation.hull.slack[car]),
+                    mask_offset_px=int(self.mask_offsets[observation.keep[car]]),
+                    hypothesis=config.hypotheses[int(self.chosen[car])] if self.chosen is not None else "h",
+                    heading_margin=float(self.margin[car]) if self.margin is not None else None,
+                    road_normal=tuple(observation.road.normal),
+                    size_cue=None if self.sizes is None else tuple(as_np(self.sizes.dims[car]).tolist()),
+                    size_cue_sigma=None if self.sizes is None else tuple(as_np(self.sizes.sigma[car]).tolist()),
+                )
             )
         return FrameFit(self.inputs.frame_id, labels, cars, {**self.timings.seconds, "total": seconds})
 
@@ -783,13 +637,13 @@ def fit_frame(
     decoder, on ``device`` (its parameters are frozen here); config: the fit's settings.
     Returns a ``FrameFit`` whose labels hold one scored box a usable detection (cars whose fit
     is not finite are left out of the labels and marked ``finite: false`` in ``cars``). The
-    heading cue (``config.heading_cue``, ``fit.heading_cue``) then turns round the cars it
+    heading cue (``config.heading_cue``, ``fit.cues.heading``) then turns round the cars it
     finds facing the other way.
 
     Example:
         >>> import numpy as np, torch
         >>> from data_tools.kitti import Calibration
-        >>> from fit.inputs import Detections
+        >>> from fit.evidence.inputs import Detections
         >>> from prior.decoder import Decoder, DecoderConfig
         >>> decoder = Decoder(DecoderConfig(texture_size=8, texture_widths=(4, 4), shape_widths=(16,), grid_size=5))
         >>> P2 = np.array([[700.0, 0, 320, 0], [0, 700, 120, 0], [0, 0, 1, 0]])
@@ -799,7 +653,7 @@ def fit_frame(
         >>> depth = np.where(masks[0], 15.0, 0.0).astype(np.float32)
         >>> image = np.full((240, 640, 3), 0.5, np.float32)
         >>> fit = fit_frame(FrameInputs("000001", image, calib, detections, depth), decoder, FitConfig(steps=2))
-        >>> len(fit.labels), sorted(fit.cars[0]["losses"])
+        >>> len(fit.labels), sorted(fit.cars[0].losses)
         (1, ['box', 'depth', 'dimension', 'ground', 'hull', 'mask', 'pixel', 'total'])
     """
     decoder.eval()

@@ -1,4 +1,9 @@
-"""monodr.prior: the mesh template, the differentiable renderer and the shape / texture prior."""
+"""monodr.prior: the mesh template, the differentiable renderer and the shape / texture prior.
+
+``render/`` holds the renderer (four verbs and one call); the decoder, encoder, hypersphere
+latents, their training (``train-prior``) and bundled weights live beside it.
+May import data_tools only.
+"""
 
 from .render.allocator import keep_freed_memory
 from .render.camera import crop_intrinsics, project
@@ -9,8 +14,6 @@ from .render.shading import composite, interpolate, sample_texture, silhouette
 from .decoder import Decoded, Decoder, DecoderConfig
 from .encoder import Codes, Encoder, ResNet18
 from .export import export_mesh
-from .heading import HeadingConfig, HeadingNet, heading_crop, load_heading_net, save_heading_net
-from .size_cue import SizeConfig, SizeEstimate, SizeNet, load_size_net, save_size_net, size_scalars
 from .sphere import normalize, sample_sphere, slerp, sphere_regularizer
 from .weights import WeightsError, load_decoder, save_decoder
 
@@ -38,17 +41,6 @@ __all__ = [
     "Encoder",
     "ResNet18",
     "export_mesh",
-    "HeadingConfig",
-    "HeadingNet",
-    "heading_crop",
-    "load_heading_net",
-    "save_heading_net",
-    "SizeConfig",
-    "SizeEstimate",
-    "SizeNet",
-    "load_size_net",
-    "save_size_net",
-    "size_scalars",
     "normalize",
     "sample_sphere",
     "slerp",

@@ -6,10 +6,10 @@ from data_tools.make_cars_cli import main as make_cars
 from data_tools.render_views_cli import main as render_views
 from data_tools.synth_kitti_cli import main as synth_kitti
 from data_tools.lidar_depth_cli import main as lidar_depth
-from fit.eval_cli import main as eval_kitti
-from fit.fit_cli import main as fit_kitti
-from fit.cue_train_cli import main as train_heading
-from fit.cue_train_cli import size_main as train_size
+from fit.commands.eval_kitti import main as eval_kitti
+from fit.commands.fit_kitti import main as fit_kitti
+from fit.commands.train_cues import main as train_heading
+from fit.commands.train_cues import size_main as train_size
 from prior.train_cli import main as train_prior
 
 

@@ -2,8 +2,8 @@
 
 ``MONODR_DEVICE=cuda make test`` runs these on a GPU: the fragments and gradients of the
 vectorised selection path (the one CUDA takes) must match the CPU's, and a short fit must give
-finite labels next to the CPU's. On the CPU the same checks run device against itself, so the
-device-agnostic code paths stay exercised where no GPU is lent.
+finite labels next to the CPU's. Without an accelerator every test here skips, saying why: a
+CPU compared with itself cannot fail.
 """
 
 import os
@@ -14,18 +14,20 @@ import torch
 
 from fit.config import FitConfig
 from fit.fitter import fit_frame
-from fit.inputs import FrameInputs
+from fit.evidence.inputs import FrameInputs
 from prior import render_mesh
 from prior.decoder import Decoder, DecoderConfig
 from prior.render import RasterSettings, cube_template, rasterize
 
-from .fit.synthetic_frame import make_frame, two_cars
+from tests.fit.synthetic_frame import make_frame, two_cars
 
 DEVICE = os.environ.get("MONODR_DEVICE", "cpu")
 
 
 @pytest.fixture(scope="module")
 def device() -> torch.device:
+    if DEVICE == "cpu":
+        pytest.skip("no accelerator named (MONODR_DEVICE=cuda): the CPU compared with itself cannot fail")
     if DEVICE.startswith("cuda") and not torch.cuda.is_available():
         pytest.skip(f"MONODR_DEVICE={DEVICE}: no CUDA device is available to this torch")
     return torch.device(DEVICE)

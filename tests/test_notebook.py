@@ -5,6 +5,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # fits or trains for real: `pytest -m 'not slow'` leaves it out
+
 nbformat = pytest.importorskip("nbformat", reason="the [notebook] extra is not installed")
 NotebookClient = pytest.importorskip("nbclient", reason="the [notebook] extra is not installed").NotebookClient
 

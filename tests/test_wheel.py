@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # fits or trains for real: `pytest -m 'not slow'` leaves it out
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -15,9 +15,9 @@ from data_tools.lidar_depth_cli import main as lidar_depth
 from data_tools.make_cars_cli import main as make_cars
 from data_tools.render_views_cli import main as render_views
 from data_tools.synth_kitti_cli import main as synth_kitti
-from fit.eval_cli import main as eval_kitti
-from fit.export_cli import main as export_mesh
-from fit.fit_cli import main as fit_kitti
+from fit.commands.eval_kitti import main as eval_kitti
+from fit.commands.export_mesh import main as export_mesh
+from fit.commands.fit_kitti import main as fit_kitti
 from prior.train_cli import main as train_prior
 
 LABEL = "Car 0.00 0 1.50 100.00 100.00 200.00 180.00 1.50 1.60 3.90 1.00 1.50 20.00 1.55\n"

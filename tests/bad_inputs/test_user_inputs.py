@@ -18,11 +18,11 @@ import torch
 import yaml
 
 from data_tools.synth_kitti_cli import coco_results
-from fit.fit_cli import main as fit_kitti
+from fit.commands.fit_kitti import main as fit_kitti
 from prior.decoder import Decoder, DecoderConfig
 from prior.weights import save_decoder
 
-from ..fit.synthetic_frame import make_frame, two_cars, write_frame
+from tests.fit.synthetic_frame import make_frame, two_cars, write_frame
 
 SMALL = DecoderConfig(grid_size=4, texture_size=8, texture_widths=(4, 4), shape_widths=(8,))
 FRAMES = ("000000", "000001")

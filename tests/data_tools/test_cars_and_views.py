@@ -81,6 +81,7 @@ def test_sheet_order_puts_one_car_of_each_type_first(tmp_path):
     assert [f.name for f in ordered] == ["m3", "m0", "m2", "m1", "m4", "unreadable"]  # city, sedan, van first
 
 
+@pytest.mark.slow
 def test_sizes_spread_like_kitti_and_generation_is_deterministic():
     dims = np.array([random_car(seed)[0].dimensions_hwl for seed in range(200)])
     assert dims.mean(0) == pytest.approx([1.53, 1.63, 3.88], abs=0.12)
@@ -232,6 +233,7 @@ def test_make_cars_and_render_views_commands(tmp_path, capsys):
     assert render_views_main(["--models", str(tmp_path / "nothing"), "--out", str(tmp_path / "v2")]) == 2
 
 
+@pytest.mark.slow
 def test_render_views_in_parallel_processes(tmp_path):
     for index in range(2):
         write_car(tmp_path / "cars", 3, index)

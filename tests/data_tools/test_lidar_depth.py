@@ -2,7 +2,7 @@ import numpy as np
 
 from data_tools.kitti import read_labels
 from data_tools.lidar_depth_cli import main
-from fit.inputs import read_depth
+from fit.evidence.inputs import read_depth
 
 
 def test_depth_at_labelled_cars_matches_their_distance(shared_dir, tmp_path, capsys):

@@ -37,6 +37,7 @@ def _frame(out, frame_id):
     return labels, calib, detections
 
 
+@pytest.mark.slow
 def test_layout_and_split(synth):
     out, _, cars = synth
     ids = read_frame_ids(out / "ImageSets" / "val.txt")
@@ -126,6 +127,7 @@ def test_depth_png_and_rle_round_trips(synth):
         assert np.array_equal(mask_utils.decode(rle).astype(bool), mask)
 
 
+@pytest.mark.slow
 def test_default_noise_degrades_inputs_and_is_deterministic(synth, tmp_path):
     out_none, out_default, cars = synth
     gt = png_to_depth(cv2.imread(str(out_default / "training" / "depth_gt" / "000000.png"), cv2.IMREAD_UNCHANGED))
@@ -208,6 +210,7 @@ def test_ground_is_closed_below_the_horizon(synth):
         assert (below == 0).sum() <= 5, f"frame {frame_id}: {(below == 0).sum()} empty ground pixels"
 
 
+@pytest.mark.slow
 def test_rerun_into_its_own_folder_cleans_stale_frames(synth, tmp_path):
     _, _, cars = synth
     out = tmp_path / "s"
@@ -268,6 +271,7 @@ def test_default_depth_noise_is_unchanged():
     assert round(float(out.sum()), 2) == DEFAULT_SUM and int((out == 0).sum()) == DEFAULT_ZEROS
 
 
+@pytest.mark.slow
 def test_a_tall_model_without_a_body_type_is_labelled_van(tmp_path):
     import trimesh
 
@@ -341,7 +345,7 @@ def test_rough_masks_keep_the_car_but_move_its_outline():
 
 
 def test_grown_known_answers():
-    from data_tools.noise import grown
+    from data_tools.masks import grown
 
     mask = np.zeros((9, 9), bool)
     mask[3:6, 3:6] = True

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from data_tools.kitti import Calibration, Labels, format_calibration, format_labels
-from fit.inputs import Detections, FrameInputs
+from fit.evidence.inputs import Detections, FrameInputs
 from fit.parameters import alpha_to_ry, normalise_extent, place_mesh, translation_shift
 from prior.render.camera import perspective
 from prior import render_mesh

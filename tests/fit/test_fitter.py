@@ -8,13 +8,13 @@ import torch
 from data_tools.kitti import parse_labels, format_labels
 from fit.config import FitConfig, load_fit_config
 from configs import config_path
-from fit.crops import sample_crops
+from fit.evidence.crops import sample_crops
 from fit.fitter import TIMED, FrameFitter, fit_frame
-from fit.losses import TERMS
-from fit.inputs import Detections, FrameInputs
+from fit.objective.losses import TERMS
+from fit.evidence.inputs import Detections, FrameInputs
 from prior.decoder import Decoder, DecoderConfig
 
-from .synthetic_frame import decoder_car, make_frame, two_cars
+from tests.fit.synthetic_frame import decoder_car, make_frame, two_cars
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
 PAPER = load_fit_config(config_path("fit_paper.yaml"))
@@ -43,6 +43,7 @@ def angle_difference(a, b, period=2 * math.pi):
     return np.abs((np.asarray(a) - np.asarray(b) + period / 2) % period - period / 2)
 
 
+@pytest.mark.slow
 def test_known_answer_from_the_paper_initialisation(decoder, frame):
     inputs, truth = frame
     fit = fit_frame(inputs, decoder, paper(depth_init="mean"))
@@ -74,7 +75,7 @@ def test_labels_parse_and_agree_with_the_projected_mesh(decoder, frame):
         )
         uv = perspective(verts, fitter.P)
     assert np.allclose(result.labels.bbox, torch.cat([uv.amin(1), uv.amax(1)], 1).numpy(), atol=1e-3)
-    assert set(result.cars[0]) >= {"location", "dimensions", "variables", "losses", "confidence"}
+    assert set(result.cars[0].to_json()) >= {"location", "dimensions", "variables", "losses", "confidence"}
 
 
 def test_seeded_per_frame_and_deterministic(decoder, frame):
@@ -106,8 +107,8 @@ def test_ablation_switches_do_what_they_say(decoder, frame):
     assert np.allclose(none.labels.score, 0.9) and (full.labels.score < 0.9).all()
     median = FrameFitter(inputs, decoder, paper(steps=0, depth_init="median"))
     assert 8 < float(median.boxes().location[0, 2].detach()) < 16  # from the depth map, not mu_z = 28 m
-    single = FrameFitter(inputs, decoder, paper(steps=2, hypotheses=["h"], scorer="ssim"))
-    single.run()
+    single = FrameFitter(inputs, decoder, paper(steps=2, hypotheses=["h"], scorer="ssim")).run()
+    assert len(single.labels) == len(single.cars) == 2 and {car.hypothesis for car in single.cars} == {"h"}
 
 
 def test_shape_init_norm_keeps_the_draw_direction(decoder, frame):
@@ -208,7 +209,7 @@ def test_each_loss_term_is_named_once_and_drives_config_record_and_total(decoder
     losses = fitter.step()
     expected = sum(weights[f"{name}_weight"] * value for name, value in losses.terms.items())
     assert torch.allclose(losses.total, expected)
-    record = fitter.run().cars[0]["losses"]
+    record = fitter.run().cars[0].losses
     assert list(record) == [*TERMS, "total"]
     assert set(fitter.timings.seconds) == set(TIMED)
 
@@ -261,6 +262,7 @@ def bundled():
 EXACT = {"depth_calibration": "none"}
 
 
+@pytest.mark.slow
 def test_a_long_car_comes_out_long(bundled):
     # A 4.7 m car (the prior's mean is 3.88 m, sigma 0.43 m) turned 57 degrees from side-on,
     # exact mask and depth: the data terms prefer its true length, and the default size prior
@@ -273,6 +275,7 @@ def test_a_long_car_comes_out_long(bundled):
     assert abs(pinned.labels.dimensions[0, 2] - 3.88) < 0.05
 
 
+@pytest.mark.slow
 def test_cars_seen_side_on_face_the_right_way(bundled):
     # Side-on, a car's bonnet and boot differ in the silhouette and the depth map; two such
     # cars a frame, facing right and left, each must come out within 20 degrees of its heading.
@@ -304,9 +307,9 @@ def test_compiled_scoring_gives_the_render_mesh_fit_and_a_heading_margin(decoder
     assert np.array_equal(a.labels.location, b.labels.location) and np.array_equal(
         a.labels.rotation_y, b.labels.rotation_y
     )
-    margins = [car["heading_margin"] for car in a.cars]
+    margins = [car.heading_margin for car in a.cars]
     # The scores agree to float32 rounding (float64 sums against torch's float32 reductions).
-    assert margins == pytest.approx([car["heading_margin"] for car in b.cars], rel=1e-4, abs=1e-6)
+    assert margins == pytest.approx([car.heading_margin for car in b.cars], rel=1e-4, abs=1e-6)
     assert all(m is None or m >= 0 for m in margins) and any(m is not None for m in margins)
     # The reference stays the path wherever the compiled loop does not apply.
     assert not FrameFitter(inputs, decoder, replace(config, scorer="ssim", turn_scorer="loss")).compiled_scoring

@@ -6,7 +6,7 @@ import torch
 
 from prior import RasterSettings, cube_template, rasterize, silhouette
 
-from .test_rasterize import assert_iou_gradient_matches_finite_differences, intrinsics, rotation_y
+from tests.prior.test_rasterize import assert_iou_gradient_matches_finite_differences, intrinsics, rotation_y
 
 DOUBLE = RasterSettings(double_sided=True)
 

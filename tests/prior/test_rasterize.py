@@ -7,7 +7,7 @@ import torch
 from prior import RasterSettings, cube_template, face_neighbours, rasterize, silhouette
 from prior.render.camera import project
 
-from .reference import reference_rasterize
+from tests.prior.reference import reference_rasterize
 
 pytestmark = pytest.mark.usefixtures("selection_path")  # every test on both selection paths
 

@@ -8,7 +8,7 @@ import torch
 
 from prior import RasterSettings, cube_template, rasterize
 
-from .test_rasterize import intrinsics, posed_mesh
+from tests.prior.test_rasterize import intrinsics, posed_mesh
 
 
 def _fields(fragments):

@@ -6,7 +6,7 @@ import torch
 from prior import composite, cube_template, interpolate, rasterize, render_mesh, sample_texture, silhouette
 from prior.render.rasterize import Fragments
 
-from .test_rasterize import intrinsics, rotation_y
+from tests.prior.test_rasterize import intrinsics, rotation_y
 
 
 def _fragments(batch=1, dtype=torch.float64, grid=3, size=(16, 20)):

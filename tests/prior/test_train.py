@@ -24,7 +24,9 @@ from prior.train import (
 from prior.views import ViewsError, list_view_files, load_views, split_models
 from prior.weights import load_decoder
 
-from .fake_views import write_fake_views
+from tests.prior.fake_views import write_fake_views
+
+pytestmark = pytest.mark.slow  # fits or trains for real: `pytest -m 'not slow'` leaves it out
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = {

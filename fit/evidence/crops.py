@@ -1,0 +1,87 @@
+"""The cars' observed crops: each detection box grown by a margin and resampled to one size.
+
+Every car is rendered straight into its crop through ``crop_intrinsics`` (the box edges are the
+crop's outer pixel edges); the observed image, foreground and depth are resampled from the full
+frame the same way: bilinear for colour and the foreground, nearest for depth so that invalid
+pixels stay invalid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from prior import crop_intrinsics
+
+from fit.config import FitConfig
+from fit.evidence.inputs import FrameInputs
+
+
+@dataclass(frozen=True)
+class Crops:
+    """What each of B cars' crops observes; float32, channels-last, on the fit's device.
+
+    boxes: (B, 4) the detection boxes x1 y1 x2 y2, full-image pixels (not grown).
+    K: (B, 3, 3) each crop's intrinsics: the camera's, moved and scaled to the grown box.
+    rgb: (B, Hc, Wc, 3) the image in [0, 1]; 0 outside the image.
+    foreground: (B, Hc, Wc) the union of every detection mask of the frame, in [0, 1].
+    depth: (B, Hc, Wc) metres, 0 where the map has no valid depth (or outside the image).
+    """
+
+    boxes: torch.Tensor
+    K: torch.Tensor
+    rgb: torch.Tensor
+    foreground: torch.Tensor
+    depth: torch.Tensor
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return int(self.rgb.shape[1]), int(self.rgb.shape[2])
+
+
+def crop_boxes(boxes: torch.Tensor, margin: float) -> torch.Tensor:
+    """Detection boxes (B, 4) grown by ``margin`` times their size on every side."""
+    size = boxes[:, 2:] - boxes[:, :2]
+    return torch.cat([boxes[:, :2] - margin * size, boxes[:, 2:] + margin * size], dim=1)
+
+
+def sample_crops(image: torch.Tensor, boxes: torch.Tensor, size: tuple[int, int], mode: str) -> torch.Tensor:
+    """Resample ``image (H, W, C)`` inside each of ``boxes (B, 4)`` to (B, Hc, Wc, C); zeros outside.
+
+    Crop pixel (i, j) samples image point u = x1 + (j + 0.5) (x2 - x1) / Wc (the geometry of
+    ``crop_intrinsics``: the box edges are the crop's outer pixel edges).
+    """
+    height, width, channels = image.shape
+    crop_h, crop_w = size
+    j = (torch.arange(crop_w, dtype=boxes.dtype, device=boxes.device) + 0.5) / crop_w
+    i = (torch.arange(crop_h, dtype=boxes.dtype, device=boxes.device) + 0.5) / crop_h
+    u = boxes[:, 0:1] + j[None] * (boxes[:, 2:3] - boxes[:, 0:1])  # (B, Wc)
+    v = boxes[:, 1:2] + i[None] * (boxes[:, 3:4] - boxes[:, 1:2])  # (B, Hc)
+    grid_x = (u + 0.5) / width * 2 - 1
+    grid_y = (v + 0.5) / height * 2 - 1
+    grid = torch.stack([grid_x[:, None, :].expand(-1, crop_h, -1), grid_y[:, :, None].expand(-1, -1, crop_w)], dim=-1)
+    source = image.permute(2, 0, 1)[None].expand(boxes.shape[0], -1, -1, -1)
+    out = torch.nn.functional.grid_sample(source, grid, mode=mode, padding_mode="zeros", align_corners=False)
+    return out.permute(0, 2, 3, 1)
+
+
+def make_crops(
+    inputs: FrameInputs, keep: np.ndarray, config: FitConfig, device: torch.device, scale: float = 1.0
+) -> Crops:
+    """The cars' observed crops at ``crop_size`` times ``scale`` (the same boxes at any scale)."""
+    detections = inputs.detections
+    boxes = torch.tensor(detections.boxes[keep], dtype=torch.float32, device=device)
+    grown = crop_boxes(boxes, config.crop_margin)
+    K = torch.tensor(inputs.calib.P2[:, :3], dtype=torch.float32, device=device).expand(len(keep), 3, 3)
+    size = tuple(max(8, int(round(v * scale))) for v in config.crop_size)
+    foreground = detections.masks.any(axis=0).astype(np.float32)
+    image = torch.from_numpy(inputs.image).to(device)
+    return Crops(
+        boxes=boxes,
+        K=crop_intrinsics(K.contiguous(), grown, size),
+        rgb=sample_crops(image, grown, size, "bilinear"),
+        foreground=sample_crops(torch.from_numpy(foreground)[..., None].to(device), grown, size, "bilinear")[..., 0],
+        depth=sample_crops(torch.from_numpy(inputs.depth)[..., None].to(device), grown, size, "nearest")[..., 0],
+    )

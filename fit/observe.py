@@ -1,0 +1,210 @@
+"""``observe``: everything that happens to a frame before the fit's first step, once.
+
+In order: the detections' masks are snapped onto the image's colour edges (``mask_snap_px``;
+every later reading of a mask takes the snapped one), the usable detections are picked, the
+size cue reads each car's size, the road plane is fitted (or taken level) and its band under
+each car read (``fit.evidence.road.RoadBand``), the depth map is calibrated on it per car, the
+cars' surface points are lifted for L_hull, and the crops are cut at full and at hypothesis
+scale. The result is a frozen ``Observation``; ``fit.fitter.FrameFitter`` holds the variables
+and runs the loop on it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+
+from fit.config import FitConfig
+from fit.cues.size import cue_sizes, size_net
+from fit.cues.size_net import SizeEstimate
+from fit.evidence.crops import Crops, make_crops
+from fit.evidence.inputs import FrameInputs, usable_detections
+from fit.evidence.lifted_points import hull_points, map_trust
+from fit.evidence.mask_edges import snap_masks
+from fit.evidence.road import RoadBand, RoadPlane, blend_contacts, fit_road_plane, ground_depths
+from fit.objective.hull import HullPoints
+from fit.parameters import translation_shift
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What one frame shows the fitter, for its N usable cars (of the frame's M detections).
+
+    inputs: the frame as the fit reads it: its detections' masks snapped (``mask_snap_px``).
+    mask_offsets: (M,) int64 pixels each detection's mask moved when snapped (0 unsnapped).
+    keep: (N,) int64 positions of the usable detections in ``inputs.detections``.
+    sizes: the size cue's estimate of the N cars (``fit.cues.size``); None without the cue.
+    crops: the cars' crops at ``crop_size``; hypothesis_crops: the same boxes at
+        ``hypothesis_scale`` of it (``crops`` itself at scale 1). Both have their depth divided
+        by ``depth_ratio`` unless ``depth_calibration: none``. None when N = 0.
+    score_2d: (N,) float32 detection scores.
+    road: the road plane (level, or fitted); road_normal: (3,) float32 its unit normal.
+    band: the road band under the N cars (``RoadBand``).
+    depth_ratio: (N,) float64 observed / analytic road depth under each car (1 uncalibrated).
+    tilt_share: (N,) float64 in [0, 1], the share of each car's depth tilt that L_d leaves
+        unpaid (``fit.objective.losses.depth_loss``; 0 unless ``road+contact`` and ``depth_tilt_spread``).
+    P: (3, 4) float32 the camera's projection; shift: (3,) float32 K^-1 P[:, 3], metres.
+    hull: each car's visible surface points, their trust and slack; None unless ``hull_weight > 0``.
+    seconds: seconds spent on the timed parts of the preparation ("mask_snap", "size_cue").
+    """
+
+    inputs: FrameInputs
+    mask_offsets: np.ndarray
+    keep: np.ndarray
+    sizes: SizeEstimate | None
+    crops: Crops | None
+    hypothesis_crops: Crops | None
+    score_2d: torch.Tensor
+    road: RoadPlane
+    road_normal: torch.Tensor
+    band: RoadBand
+    depth_ratio: np.ndarray
+    P: torch.Tensor
+    shift: torch.Tensor
+    tilt_share: np.ndarray
+    hull: HullPoints | None = None
+    seconds: dict = field(default_factory=dict)
+
+    @property
+    def num_cars(self) -> int:
+        return len(self.keep)
+
+
+def _calibrated(crops: Crops, depth_ratio: np.ndarray, config: FitConfig) -> Crops:
+    """``crops`` with each car's observed depth divided by its ``depth_ratio``."""
+    if config.depth_calibration == "none":
+        return crops
+    ratio = torch.tensor(depth_ratio, dtype=crops.depth.dtype, device=crops.depth.device)
+    return replace(crops, depth=crops.depth / ratio[:, None, None])
+
+
+def kept_detections(inputs: FrameInputs, config: FitConfig, only: list[int] | None = None) -> np.ndarray:
+    """(N,) int64 positions in ``inputs.detections`` of the cars the fit takes: the usable
+    detections, or just those of them at the positions ``only`` lists."""
+    keep = usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
+    return keep if only is None else keep[list(only)]
+
+
+def _contact_ratios(
+    inputs: FrameInputs, keep: np.ndarray, config: FitConfig, road: RoadPlane, band_ratio, spreads, sizes
+) -> np.ndarray:
+    """``road+contact``: each car's band ratio blended with the depth its silhouette's contact
+    with the road gives, by how far each can be trusted there."""
+    heights = np.full(len(keep), config.mean_dims[0])
+    height_sigmas = np.full(len(keep), config.std_dims[0] / config.mean_dims[0])
+    if sizes is not None:
+        heights, height_sigmas = sizes.dims[:, 0].cpu().double().numpy(), sizes.sigma[:, 0].cpu().double().numpy()
+    ground = ground_depths(
+        inputs.detections.masks,
+        keep,
+        inputs.calib.P2,
+        np.clip(heights, 0.5, 1.9 * config.camera_height),  # silhouette_depths takes heights under 2 H
+        height_sigmas,
+        config.camera_height,
+        config.contact_edge_px,
+        road.normal,
+        checked=config.ground_sigma == "checked",
+    )
+    return blend_contacts(
+        band_ratio,
+        inputs.depth,
+        inputs.detections.masks,
+        keep,
+        ground,
+        np.hypot(config.contact_map_sigma, spreads),
+    )
+
+
+def observe(
+    inputs: FrameInputs,
+    config: FitConfig,
+    device: torch.device | str = "cpu",
+    only: list[int] | None = None,
+    sizes: SizeEstimate | None = None,
+) -> Observation:
+    """The frame's ``Observation`` (module docstring). ``only`` keeps just these usable
+    detections (by position among them), e.g. one car at a time; a frame without usable cars
+    gives N = 0 and no crops. ``sizes``: the kept cars' size estimate to use instead of running
+    the size cue of ``config.size_cue`` (None: run it; ``size_cue: none``: no estimate, and
+    ``road+contact`` takes ``mean_dims``' height and ``std_dims``' spread)."""
+    device = torch.device(device)
+    seconds = {}
+    mask_offsets = np.zeros(len(inputs.detections), np.int64)
+    if config.mask_snap_px > 0:
+        start = time.perf_counter()
+        snapped = snap_masks(inputs.image, inputs.detections.masks, config.mask_snap_px)
+        seconds["mask_snap"] = time.perf_counter() - start
+        inputs = replace(inputs, detections=replace(inputs.detections, masks=snapped.masks))
+        mask_offsets = snapped.offsets
+    keep = kept_detections(inputs, config, only)
+    if sizes is None and len(keep):
+        net = size_net(config.size_cue, str(device))
+        if net is not None:
+            start = time.perf_counter()
+            sizes = cue_sizes(inputs, [int(d) for d in keep], net)
+            seconds["size_cue"] = time.perf_counter() - start
+    P = torch.tensor(inputs.calib.P2, dtype=torch.float32, device=device)
+    road = RoadPlane(height=config.camera_height)
+    road_used = config.depth_calibration != "none" or config.ground_weight > 0
+    if len(keep) and config.road_plane == "fitted" and road_used:
+        road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
+    # The road band under each car: its depth ratio, and for road+contact and the hull how far
+    # the map can be trusted there: the band's ratio errs at the car by what the band cannot see
+    # (contact_map_sigma) and by how much the map's error changes along the band (its spreads).
+    band = RoadBand(
+        inputs.depth,
+        inputs.detections.masks,
+        inputs.detections.boxes[keep],
+        inputs.calib.P2,
+        config.camera_height,
+        road.normal,
+    )
+    hull_used = len(keep) > 0 and config.hull_weight > 0
+    depth_ratio, tilt_share = np.ones(len(keep)), np.zeros(len(keep))
+    band_ratio = spreads = None
+    if len(keep) and (config.depth_calibration != "none" or hull_used):
+        band_ratio = band.ratios()
+    if len(keep) and (config.depth_calibration == "road+contact" or hull_used):
+        spreads = band.spreads()
+    if len(keep) and config.depth_calibration != "none":
+        depth_ratio = band_ratio
+    if len(keep) and config.depth_calibration == "road+contact":
+        if config.depth_tilt_spread > 0:
+            tilt_share = spreads**2 / (spreads**2 + config.depth_tilt_spread**2)
+        depth_ratio = _contact_ratios(inputs, keep, config, road, depth_ratio, spreads, sizes)
+    hull = None
+    if hull_used:  # the trust reads the map against the road alone, before the blend
+        trust = map_trust(band_ratio, spreads, config.hull_trust_sigma)
+        slack = config.hull_scatter_margin * band.scatters()
+        masks, P2 = inputs.detections.masks, inputs.calib.P2
+        hull = hull_points(inputs.depth, masks, keep, P2, depth_ratio, trust, slack, device=device)
+    crops = hypothesis_crops = None
+    if len(keep):
+        crops = _calibrated(make_crops(inputs, keep, config, device), depth_ratio, config)
+        # Hypotheses are scored on the same crops at a lower resolution (hypothesis_scale): a
+        # 15-degree choice needs no full-resolution render, and it is most of a step's rendering.
+        hypothesis_crops = crops
+        if config.hypothesis_scale != 1:
+            scaled = make_crops(inputs, keep, config, device, config.hypothesis_scale)
+            hypothesis_crops = _calibrated(scaled, depth_ratio, config)
+    return Observation(
+        inputs=inputs,
+        mask_offsets=mask_offsets,
+        keep=keep,
+        sizes=sizes,
+        crops=crops,
+        hypothesis_crops=hypothesis_crops,
+        score_2d=torch.tensor(inputs.detections.scores[keep], dtype=torch.float32, device=device),
+        road=road,
+        road_normal=torch.tensor(road.normal, dtype=torch.float32, device=device),
+        band=band,
+        depth_ratio=depth_ratio,
+        P=P,
+        shift=translation_shift(P),
+        tilt_share=tilt_share,
+        hull=hull,
+        seconds=seconds,
+    )
