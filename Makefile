@@ -11,7 +11,7 @@ APT_PACKAGES := libosmesa6 libgl1 libglu1-mesa
 BROWSER_PACKAGE := chromium-headless-shell
 OUT ?= outputs
 
-.PHONY: setup system-deps demo test test-fast bench clean
+.PHONY: setup system-deps demo docs-pictures test test-fast bench clean
 
 setup: $(STAMP)
 
@@ -41,25 +41,39 @@ $(STAMP): pyproject.toml
 	$(PY) -c "import torch, pyrender, OpenGL; print('[setup] torch', torch.__version__, '| PyOpenGL', OpenGL.__version__)"
 	touch $(STAMP)
 
+# The demo's frames: 12 dense synthetic frames (about 50 moderate cars, enough for AP to mean
+# something), fitted by two one-thread shards at once (the fastest on two cores), then once
+# more without a shard, which fits nothing and writes the summary and report over both.
+DEMO_FIT = $(VENV)/bin/fit-kitti --kitti-root $(OUT)/demo/synth/training --split $(OUT)/demo/synth/ImageSets/val.txt \
+  --detections $(OUT)/demo/synth/training/detections.json --depth $(OUT)/demo/synth/training/depth --out $(OUT)/demo/fit --viz
+BROWSER = $$(command -v chromium-headless-shell || command -v chromium)
+
 demo: setup
 	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/make-cars --out $(OUT)/demo/cars --count 12 --seed 424242 --sheet 12
-	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/synth-kitti --out $(OUT)/demo/synth --frames 4 --seed 7 --cars $(OUT)/demo/cars --noise default
-	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/fit-kitti --kitti-root $(OUT)/demo/synth/training --split $(OUT)/demo/synth/ImageSets/val.txt \
-	  --detections $(OUT)/demo/synth/training/detections.json --depth $(OUT)/demo/synth/training/depth \
-	  --out $(OUT)/demo/fit --viz --overwrite
+	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/synth-kitti --out $(OUT)/demo/synth --frames 12 --seed 7 --cars $(OUT)/demo/cars --noise default --config dense
+	rm -rf $(OUT)/demo/fit
+	PYOPENGL_PLATFORM=osmesa $(DEMO_FIT) --shard 0/2 --threads 1 --no-progress > $(OUT)/demo/shard0.log & \
+	  PYOPENGL_PLATFORM=osmesa $(DEMO_FIT) --shard 1/2 --threads 1; status=$$?; wait $$! && exit $$status
+	PYOPENGL_PLATFORM=osmesa $(DEMO_FIT) --no-progress
 	$(VENV)/bin/eval-kitti --gt $(OUT)/demo/synth/training/label_2 --pred $(OUT)/demo/fit/data --split $(OUT)/demo/synth/ImageSets/val.txt \
-	  --iou 0.7 0.5 --json $(OUT)/demo/eval.json --plot $(OUT)/demo/eval_plots
+	  --iou 0.7 0.5 --json $(OUT)/demo/eval.json --plot $(OUT)/demo/eval_plots --detections $(OUT)/demo/synth/training/detections.json
+	$(BROWSER) --no-sandbox --disable-gpu --hide-scrollbars --virtual-time-budget=5000 --window-size=1400,1500 \
+	  --screenshot=$(abspath $(OUT))/demo/report.png file://$(abspath $(OUT))/demo/fit/report.html 2> /dev/null
 	MONODR_WEIGHTS=bundled MONODR_OUTPUTS=$(OUT)/demo/notebook PYOPENGL_PLATFORM=osmesa $(PY) -c "import nbclient, nbformat; \
 	  nb = nbformat.read('notebooks/latent_interpolation.ipynb', as_version=4); \
 	  nbclient.NotebookClient(nb, timeout=600, resources={'metadata': {'path': '.'}}).execute(); \
 	  nbformat.write(nb, '$(OUT)/demo/latent_interpolation.ipynb')"
-	@echo; echo "demo report (open in a browser): $(OUT)/demo/fit/report.html"; echo "demo outputs:"; \
+	@echo; echo "demo report (open in a browser): $(OUT)/demo/fit/report.html (a picture of it: $(OUT)/demo/report.png)"; echo "demo outputs:"; \
 	  echo "  $(OUT)/demo/fit/data/*.txt          fitted KITTI labels (eval table above; $(OUT)/demo/eval.json)"; \
 	  echo "  $(OUT)/demo/fit/viz/*.png           renders and 3D boxes over each frame, bird's-eye views (green truth, red fits)"; \
 	  echo "  $(OUT)/demo/fit/viz/*.glb           each frame's fitted cars, posed in metres, as one glTF scene"; \
 	  echo "  $(OUT)/demo/notebook/*.png          latent interpolation grids from the bundled prior"; \
 	  echo "  $(OUT)/demo/latent_interpolation.ipynb  the executed notebook"; \
 	  echo "  $(OUT)/demo/cars/contact_sheet.png  the procedural cars the frames were made of"
+
+# docs/report.png, the README's picture, is the demo's report: remade here, never by hand.
+docs-pictures: demo
+	cp $(OUT)/demo/report.png docs/report.png
 
 test: setup
 	$(VENV)/bin/ruff check .

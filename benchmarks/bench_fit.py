@@ -282,7 +282,11 @@ def main() -> None:
         inputs = load_frame(training, frame_id, training / "detections.json", training / "depth")
         io_seconds = time.perf_counter() - start
         config = FitConfig() if args.steps is None else FitConfig(steps=args.steps)
-        usable = len(usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border))
+        usable = len(
+            usable_detections(
+                inputs.detections, inputs.image.shape[:2], config.min_height, config.border, config.min_score
+            )
+        )
         cars = min(usable, 6)
         # Once a process, not once a frame: numba loads (or, the first time, compiles) the
         # renderer's selection kernels.

@@ -36,6 +36,8 @@ crop_size: [64, 64]           # H_c, W_c: every car is rendered straight into it
 crop_margin: 0.15             # the crop is the detection box grown by this fraction per side
 min_height: 20.0              # detections shorter than this (px) are dropped
 border: 1.0                   # detections within this many px of the image border are dropped
+min_score: 0.0                # detections scored under this are dropped before fitting (fit-kitti --min-score);
+                              # 0.3 or 0.5 fit fewer cars and move 3D AP40 by under a point (RESULTS)
 mask_snap_px: 3               # each mask is grown or shrunk by up to this many px to where the image's colour steps
                               # most across its outline (fit/evidence/mask_edges.py), before the size cue, the road contact
                               # and the mask loss read it; 0 keeps the detector's masks as they are

@@ -121,7 +121,9 @@ def add_config_options(parser: argparse.ArgumentParser, base: str, config_exampl
     ``--set KEY=VALUE ...`` (single keys after it, into ``args.overrides``; see
     ``config_file.parse_overrides``): one form for every command with a config."""
     parser.add_argument(
-        "--config", type=Path, help=f"YAML of the keys to change from the defaults ({base}), e.g. {config_example}"
+        "--config",
+        help=f"a shipped config by name, or a YAML file of the keys to change from the defaults ({base}), "
+        f"e.g. {config_example}",
     )
     parser.add_argument(
         "--set",
@@ -130,6 +132,25 @@ def add_config_options(parser: argparse.ArgumentParser, base: str, config_exampl
         metavar="KEY=VALUE",
         dest="overrides",
         help=f"change single config keys after --config, e.g. --set {set_example}",
+    )
+
+
+def config_file(value: str | Path, family: str, flag: str = "--config") -> Path:
+    """A ``--config`` value as a path: an existing YAML file, or the short name of a shipped
+    config of ``family`` (``configs.short_names``), found from any folder and from an installed
+    wheel. Else ``CommandError`` naming both forms."""
+    from configs import by_name, short_names
+
+    path = Path(value)
+    if path.is_file():
+        return path
+    shipped = by_name(str(value), family)
+    if shipped is not None:
+        return shipped
+    if path.exists():
+        raise CommandError(f"{flag} {value}: not a file")
+    raise CommandError(
+        f"{flag} {value}: no such file, nor a shipped config (names: {', '.join(short_names(family))})"
     )
 
 

@@ -285,22 +285,30 @@ def projected_boxes(labels: Labels, calib: Calibration) -> np.ndarray:
 
 
 def read_frame_ids(path: str | Path) -> list[str]:
-    """A split file (one six-digit id a line) to its ids, in order. An id listed twice is an
-    error: it would be fitted twice and counted twice by the evaluation."""
+    """A split file (one frame id a line) to its ids, as given and in order: KITTI's six digits
+    (``000123``), KITTI raw's ten, or any name of letters, digits, ``_``, ``-`` and ``.`` (the
+    frame's files are ``<id>.png``, ``<id>.txt``, ...). An id listed twice is an error: it would
+    be fitted twice and counted twice by the evaluation."""
+    import re
+
     ids: list[str] = []
-    first_line: dict[str, int] = {}
+    first: dict[str, tuple[int, str]] = {}  # a frame number is one frame however it is spelt
     for number, line in enumerate(Path(path).read_text().splitlines(), start=1):
-        token = line.strip()
-        if not token:
+        frame_id = line.strip()
+        if not frame_id:
             continue
-        if not token.isdigit():
-            raise KittiFormatError(f"{path}:{number}: frame id must be digits, got {token!r}")
-        frame_id = token.zfill(6)
-        if frame_id in first_line:
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", frame_id):
             raise KittiFormatError(
-                f"{path}:{number}: frame id {frame_id} is listed twice (first at line {first_line[frame_id]})"
+                f"{path}:{number}: a frame id is letters, digits, '_', '-' or '.', got {frame_id!r}"
             )
-        first_line[frame_id] = number
+        key = str(int(frame_id)) if frame_id.isdigit() else frame_id
+        if key in first:
+            line_number, spelt = first[key]
+            also = "" if spelt == frame_id else f", as {spelt}"
+            raise KittiFormatError(
+                f"{path}:{number}: frame id {frame_id} is listed twice (first at line {line_number}{also})"
+            )
+        first[key] = (number, frame_id)
         ids.append(frame_id)
     return ids
 

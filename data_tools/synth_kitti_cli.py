@@ -31,7 +31,7 @@ from .command_line import (
     atomic_write,
     atomic_write_bytes,
     command,
-    existing_file,
+    config_file,
     writable_folder,
 )
 from .config_file import read_yaml
@@ -133,9 +133,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--config",
-        type=Path,
-        help="YAML with 'scene' and 'noise' sections overriding the defaults; "
-        "configs/synth_kitti.yaml lists every field (unknown keys are errors)",
+        help="a shipped config by name (dense, size_cue) or a YAML with 'scene' and 'noise' sections overriding "
+        "the defaults; configs/synth_kitti.yaml lists every field (unknown keys are errors)",
     )
     parser.add_argument(
         "--noise",
@@ -157,7 +156,7 @@ def _read_config(args) -> tuple:
 
     overrides = {}
     if args.config:
-        existing_file(args.config, "--config")
+        args.config = config_file(args.config, "synth")
         try:
             overrides = read_yaml(args.config)
         except ValueError as error:

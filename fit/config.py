@@ -98,6 +98,7 @@ class FitConfig:
     crop_margin: float = 0.15
     min_height: float = 20.0
     border: float = 1.0
+    min_score: float = 0.0
     mask_snap_px: int = 3
     # priors of the parameterisation
     mean_depth: float = 28.01
@@ -150,7 +151,8 @@ class FitConfig:
             if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
                 raise ValueError(f"{name} must be a list, got {value!r}")
             object.__setattr__(self, name, tuple(value))
-        for name in ("steps", "seed", "hypothesis_warmup", "hypothesis_every", "mask_snap_px"):
+        require_number(self.steps, "steps", 1, integer=True)  # 0 steps would write the starting boxes
+        for name in ("seed", "hypothesis_warmup", "hypothesis_every", "mask_snap_px"):
             require_number(getattr(self, name), name, 0, integer=True)
         for name in NON_NEGATIVE:
             require_number(getattr(self, name), name, 0)
@@ -166,6 +168,7 @@ class FitConfig:
         ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        require_number(self.min_score, "min_score", 0, 1)
         require_number(self.hypothesis_scale, "hypothesis_scale", 0.125, 1)
         require_number(self.hypothesis_mesh_step, "hypothesis_mesh_step", 1, integer=True)
         require_number(self.decay_fraction, "decay_fraction", 0, 1)

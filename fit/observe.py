@@ -84,7 +84,9 @@ def _calibrated(crops: Crops, depth_ratio: np.ndarray, config: FitConfig) -> Cro
 def kept_detections(inputs: FrameInputs, config: FitConfig, only: list[int] | None = None) -> np.ndarray:
     """(N,) int64 positions in ``inputs.detections`` of the cars the fit takes: the usable
     detections, or just those of them at the positions ``only`` lists."""
-    keep = usable_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
+    keep = usable_detections(
+        inputs.detections, inputs.image.shape[:2], config.min_height, config.border, config.min_score
+    )
     return keep if only is None else keep[list(only)]
 
 

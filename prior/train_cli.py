@@ -26,7 +26,7 @@ from data_tools.command_line import (
     add_config_options,
     check_output_folder,
     command,
-    existing_file,
+    config_file,
 )
 
 
@@ -37,7 +37,7 @@ def _parser() -> argparse.ArgumentParser:
     add_config_options(
         parser,
         "configs/prior_cpu.yaml, the bundled prior's run",
-        "configs/prior_paper.yaml (the paper-size prior, for a GPU)",
+        "paper (configs/prior_paper.yaml, the paper-size prior, for a GPU) or my.yaml",
         "max_steps=2000 decoder.texture_size=32",
     )
     parser.add_argument("--data", type=Path, nargs="+", required=True, help="one or more render-views output folders")
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     from .views import ViewsError
 
     if args.config is not None:
-        existing_file(args.config, "--config")
+        args.config = config_file(args.config, "prior")
     if args.max_steps is not None and args.max_steps < 1:
         raise CommandError(f"--max-steps must be >= 1, got {args.max_steps}")
     if args.device not in ("cpu", "cuda") and not args.device.startswith("cuda:"):

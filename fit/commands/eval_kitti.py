@@ -51,12 +51,68 @@ def _parser() -> argparse.ArgumentParser:
         default=[0.7, 0.5, 0.3],
         help="overlap thresholds, each applied to bbox, BEV and 3D (default: 0.7 0.5 0.3)",
     )
+    parser.add_argument(
+        "--detections",
+        type=Path,
+        help="the 2D detections the predictions were fitted from (fit-kitti's --detections: COCO results JSON or a "
+        "folder of <id>.npz): their own 2D box AP is printed beside, the ceiling a fitter cannot pass",
+    )
     parser.add_argument("--json", type=Path, help="write the results as JSON here")
     parser.add_argument("--plot", type=Path, help="write precision-recall curves as PNG into this folder")
     parser.add_argument(
         "--lenient", action="store_true", help="skip malformed label lines with a warning instead of stopping"
     )
     return parser
+
+
+def _detections_as_labels(path: Path, frame_ids: list[str]) -> dict:
+    """The detections' 2D boxes as ``Labels`` rows (type Car, no 3D box), one a detection."""
+    import numpy as np
+
+    from data_tools.kitti import Labels
+    from fit.evidence.inputs import InputError, detection_boxes, open_detections
+
+    try:
+        source = open_detections(path)
+    except InputError as error:
+        raise CommandError(f"--detections {error}") from None
+    out = {}
+    for frame in frame_ids:
+        boxes, scores = detection_boxes(source, frame)
+        n = len(scores)
+        out[frame] = Labels(
+            type=np.array(["Car"] * n, dtype=object),
+            truncated=np.zeros(n),
+            occluded=np.zeros(n, dtype=np.int64),
+            alpha=np.zeros(n),
+            bbox=boxes,
+            dimensions=np.ones((n, 3)),
+            location=np.tile([0.0, 0.0, -100.0], (n, 1)),  # no 3D box: only the 2D AP is read
+            rotation_y=np.zeros(n),
+            score=scores,
+        )
+    return out
+
+
+def _print_context(args, ground_truth: dict, predictions: dict, frame_ids: list[str]) -> None:
+    """What the table's numbers mean: the boxes' nearness, and the detections' own 2D ceiling."""
+    from fit.evaluation.box_quality import centre_errors
+
+    errors = centre_errors(ground_truth, predictions, frame_ids)
+    if len(errors):
+        print(
+            f"{len(errors)} true cars paired with a prediction by 2D box (IoU >= 0.5): centres within 1 m of the truth "
+            f"{100 * (errors <= 1.0).mean():.0f} %, within 2 m {100 * (errors <= 2.0).mean():.0f} % "
+            f"(median {float(sorted(errors)[len(errors) // 2]):.2f} m)"
+        )
+    if args.detections is not None and "Car" in args.classes:
+        own = evaluate(ground_truth, _detections_as_labels(args.detections, frame_ids), frame_ids, ious=args.iou)
+        cells = ", ".join(f"@{iou} {own.ap['Car']['bbox']['R40'][iou][1]:.1f}" for iou in own.ap["Car"]["bbox"]["R40"])
+        print(f"the detections' own 2D boxes, AP|R40 bbox moderate: {cells} (the ceiling of the fits' bbox AP)")
+    print(
+        "3D AP counts a box right only above the IoU: at 0.7 a 5 % depth error at 30 m already fails, so read it "
+        "beside @0.5 and the centre errors; on few frames (under 40 cars a level) AP moves by many points a car."
+    )
 
 
 @command("eval-kitti")
@@ -66,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     existing_folder(args.pred, "--pred")
     if args.split:
         existing_file(args.split, "--split")
+    if args.detections is not None and not args.detections.exists():
+        raise CommandError(f"--detections {args.detections}: no such file or folder")
     # Check the output places before the (possibly long) evaluation, so nothing is printed first.
     if args.json:
         writable_folder(args.json.parent, "--json")
@@ -112,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{len(frame_ids)} frames, {sum(len(p) for p in predictions.values())} detections, evaluated in {elapsed:.1f} s"
     )
     print(result.table())
+    _print_context(args, ground_truth, predictions, frame_ids)
     if args.json:
         args.json.write_text(json.dumps(result.to_json(), indent=1))
         print(f"json: {args.json}")

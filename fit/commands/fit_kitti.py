@@ -5,13 +5,15 @@ Example (a synth-kitti set; a KITTI training folder works the same way):
       --detections synth/training/detections.json --depth synth/training/depth --out fits --viz
 
 Config: the defaults are the best measured (configs/fit.yaml lists and documents every key);
---config FILE changes the keys FILE lists (configs/fit_paper.yaml: the paper's settings;
-configs/fit_kitti.yaml: real KITTI frames, the road plane fitted per frame), and
+--config NAME or FILE changes the keys the config lists (shipped by name from any folder:
+paper, configs/fit_paper.yaml, the paper's settings; kitti, configs/fit_kitti.yaml, real KITTI
+frames, the road plane fitted per frame), and
 --set key=value changes single keys after it, e.g. --set steps=100 scorer=image.
 
 Inputs:
-  --kitti-root   image_2/<id>.png and calib/<id>.txt (KITTI's P2 is used); <id>: six digits
-  --split        frame ids, one a line (an id listed twice is an error)
+  --kitti-root   image_2/<id>.png (or .jpg) and calib/<id>.txt (KITTI's P2 is used)
+  --split        frame ids, one a line, used as given: 000123 (KITTI), 0000000123 (KITTI raw) or
+                 any name of letters, digits, _ - . (an id listed twice is an error)
   --detections   a COCO results JSON: [{image_id, category_id, bbox [x, y, w, h], score,
                  segmentation {size, counts}}], RLE masks, as detectron2 and pycocotools write
                  them. image_id: the frame number (123 or "000123"), a file name
@@ -83,6 +85,7 @@ from data_tools.command_line import (
     CommandError,
     check_output_folder,
     command,
+    config_file,
     existing_file,
     existing_folder,
 )
@@ -95,7 +98,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--kitti-root", type=Path, required=True, help="folder with image_2/ and calib/ (e.g. KITTI's training/)"
     )
-    parser.add_argument("--split", type=Path, required=True, help="text file of frame ids (one six-digit id a line)")
+    parser.add_argument("--split", type=Path, required=True, help="text file of frame ids, one a line (e.g. 000123)")
     parser.add_argument(
         "--detections", type=Path, required=True, help="COCO results JSON (RLE masks) or a folder of <id>.npz"
     )
@@ -128,8 +131,14 @@ def _parser() -> argparse.ArgumentParser:
     add_config_options(
         parser,
         "configs/fit.yaml, the best measured",
-        "configs/fit_paper.yaml (the paper's settings) or configs/fit_kitti.yaml (real KITTI frames)",
+        "kitti (configs/fit_kitti.yaml, real KITTI frames), paper (the paper's settings) or my.yaml",
         "steps=100 scorer=image",
+    )
+    parser.add_argument(
+        "--min-score",
+        type=float,
+        help="drop detections scored under this before fitting, each listed in frames/<id>.json with the reason "
+        "(default: the config's min_score, the best measured; e.g. --min-score 0.5)",
     )
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     parser.add_argument(
@@ -172,7 +181,7 @@ def parse_shard(text: str | None) -> tuple[int, int]:
 
 def _check_matches(source, frame_ids: list[str]) -> None:
     """A run whose detections match no frame of the split is a mistake, never an empty result."""
-    if set(frame_ids) & source.frames:
+    if source.covers(frame_ids):
         return
     if source.kind == "npz":
         raise CommandError(
@@ -180,7 +189,8 @@ def _check_matches(source, frame_ids: list[str]) -> None:
         )
     if source.frames or not source.seen or source.unmatched == sum(source.seen.values()):
         hint = (
-            f"its detections name frames such as {min(source.frames)}"
+            f"its detections name frames such as {min(source.frames)}; if its image_ids are ids of a COCO "
+            "images table, pass --images"
             if source.frames
             else f"no image_id names a KITTI frame (e.g. {source.unmatched_example}; "
             "pass --images with the dataset's images table)"
@@ -230,7 +240,7 @@ def _check_arguments(args) -> tuple[int, int]:
         existing_file(args.images, "--images")
     existing_folder(args.depth, "--depth")
     if args.config is not None:
-        existing_file(args.config, "--config")
+        args.config = config_file(args.config, "fit")
     if args.max_frames is not None and args.max_frames < 1:
         raise CommandError(f"--max-frames must be >= 1, got {args.max_frames}")
     if args.depth_scale is not None and not args.depth_scale > 0:
@@ -260,7 +270,10 @@ def _open_inputs(args):
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise CommandError("--device cuda: no CUDA device is available to this torch")
     try:
-        config = load_fit_config(args.config, parse_overrides(args.overrides))
+        overrides = parse_overrides(args.overrides)
+        if args.min_score is not None:
+            overrides["min_score"] = args.min_score
+        config = load_fit_config(args.config, overrides)
         frame_ids = read_frame_ids(args.split)
         if not frame_ids:
             raise CommandError(f"--split {args.split}: lists no frames")
@@ -283,20 +296,46 @@ def _open_inputs(args):
 def _fit_one(args, out: Path, frame_id: str, refit: bool, config, decoder, detections, depth) -> None:
     """Fit (or, when not ``refit``, only redraw) one frame; raises what the frame met."""
     from fit.fitter import fit_frame
-    from fit.evidence.inputs import dropped_detections, load_frame
+    from fit.evidence.inputs import check_depth_unit, dropped_detections, load_frame
 
     inputs = load_frame(args.kitti_root, frame_id, detections, depth, config.camera_height)
+    if depth.kind == "metric":
+        check_depth_unit(inputs, depth, config.camera_height)  # a map in another unit stops the run
     if refit:
         start = time.perf_counter()
         fit = fit_frame(inputs, decoder, config, args.device)
-        dropped = dropped_detections(inputs.detections, inputs.image.shape[:2], config.min_height, config.border)
-        write_frame(out, fit, time.perf_counter() - start, dropped)
+        size = inputs.image.shape[:2]
+        dropped = dropped_detections(inputs.detections, size, config.min_height, config.border, config.min_score)
+        write_frame(out, fit, time.perf_counter() - start, dropped, inputs.detections.merged)
     else:
         fit = read_frame_fit(out, frame_id)
     if args.viz:
         from fit.report.pictures import write_visuals
 
         write_visuals(out / "viz", inputs, fit, decoder, config, args.kitti_root)
+
+
+def _fit_or_record(args, out: Path, frame_id: str, refit: bool, config, decoder, detections, depth) -> int:
+    """``_fit_one``, with what a frame meets recorded under OUT/errors (1) instead of raised; a
+    problem of every frame (``InputError``) stops the run as a ``CommandError``."""
+    from fit.evidence.inputs import FrameError, InputError
+    from fit.report.run_folder import record_error
+
+    try:
+        _fit_one(args, out, frame_id, refit, config, decoder, detections, depth)
+    except InputError as error:  # wrong for every frame: stop, with the fix
+        raise CommandError(str(error)) from None
+    except FrameError as error:
+        record_error(out, frame_id, str(error).splitlines()[0])
+        return 1
+    except (KeyboardInterrupt, MemoryError):
+        raise
+    except Exception as error:  # a bug met by one frame must not cost the other 3768
+        first_line = str(error).splitlines()[0] if str(error) else ""
+        reason = f"internal error, please report it: {type(error).__name__}: {first_line}"
+        record_error(out, frame_id, reason, traceback.format_exc())
+        return 1
+    return 0
 
 
 def _finish(args, out: Path, frame_ids: list[str], failed: int, start_up: float, mask_reach: int = 0) -> int:
@@ -341,10 +380,9 @@ def main(argv: list[str] | None = None) -> int:
     from prior import keep_freed_memory
     from prior.weights import BUNDLED
 
-    from fit.evidence.inputs import FrameError
     from fit.cues.heading import cue_weights
     from fit.cues.size import size_weights
-    from fit.report.run_folder import ManifestMismatch, claim, file_digest, make_manifest, record_error
+    from fit.report.run_folder import ManifestMismatch, claim, file_digest, make_manifest
 
     threads = args.threads
     if threads is None and "LOCAL_WORLD_SIZE" in os.environ:
@@ -368,6 +406,11 @@ def main(argv: list[str] | None = None) -> int:
         raise CommandError(str(error)) from None
     keep_freed_memory()
     mine = frame_ids[shard_index::shard_count]
+    from fit.report.run_folder import unreadable_records
+
+    broken = set(unreadable_records(out)) & set(mine)
+    for frame_id in sorted(broken):
+        print(f"note: {out / 'frames' / f'{frame_id}.json'} is cut short or not a frame record: refitting {frame_id}")
     remaining = [f for f in mine if not frame_done(out, f)]
     todo = remaining if args.max_frames is None else remaining[: args.max_frames]
     later = f", {len(remaining) - len(todo)} left for a later run" if len(todo) < len(remaining) else ""
@@ -386,17 +429,10 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     for count, frame_id in enumerate(bar, start=1):
         try:
-            _fit_one(args, out, frame_id, frame_id in to_fit, config, decoder, detections, depth)
-        except FrameError as error:
-            failed += 1
-            record_error(out, frame_id, str(error).splitlines()[0])
-        except (KeyboardInterrupt, MemoryError):
+            failed += _fit_or_record(args, out, frame_id, frame_id in to_fit, config, decoder, detections, depth)
+        except CommandError:
+            bar.close()
             raise
-        except Exception as error:  # a bug met by one frame must not cost the other 3768
-            failed += 1
-            first_line = str(error).splitlines()[0] if str(error) else ""
-            reason = f"internal error, please report it: {type(error).__name__}: {first_line}"
-            record_error(out, frame_id, reason, traceback.format_exc())
         bar.set_postfix(frames_per_min=f"{60 * count / max(time.perf_counter() - started, 1e-9):.1f}", failed=failed)
     bar.close()
     if shard_count > 1 and "WORLD_SIZE" in os.environ and args.shard is None:

@@ -31,7 +31,14 @@ def main(argv: list[str] | None = None) -> int:
     from data_tools.kitti import KittiFormatError
 
     from fit.report.page import build_report
+    from fit.report.run_folder import unreadable_records
 
+    for frame_id in unreadable_records(args.out):
+        print(
+            f"fit-report: warning: {args.out / 'frames' / f'{frame_id}.json'} is cut short or not a frame record: "
+            "left out (a fit-kitti rerun into this folder refits it)",
+            file=sys.stderr,
+        )
     try:
         path = build_report(args.out, args.gt)
     except KittiFormatError as error:

@@ -113,6 +113,27 @@ def match_cars(
     return pairs
 
 
+def centre_errors(truth: dict, fitted: dict, frame_ids: list[str]) -> np.ndarray:
+    r"""(M,) float64 metres between each true car and the fitted car paired with it by image box
+    (``match_cars(..., by="image")``, 2D IoU >= 0.5), over ``frame_ids``: how near the boxes are,
+    which a 3D AP at 0.7 hides (a 5 % depth error at 30 m already fails it).
+
+    Example:
+        >>> from data_tools.kitti import parse_labels
+        >>> gt = parse_labels("Car 0 0 0 100 100 200 180 1.5 1.6 3.9 1.0 1.6 20.0 0\n")
+        >>> fit = parse_labels("Car 0 0 0 102 100 200 182 1.5 1.6 3.9 1.0 1.6 20.6 0 0.9\n")
+        >>> centre_errors({"a": gt}, {"a": fit}, ["a"]).round(2).tolist()
+        [0.6]
+    """
+    errors = []
+    for frame in frame_ids:
+        if frame not in truth or frame not in fitted:
+            continue
+        for i, j, _ in match_cars(truth[frame], fitted[frame], 0.5, by="image"):
+            errors.append(float(np.linalg.norm(truth[frame].location[i] - fitted[frame].location[j])))
+    return np.array(errors, dtype=np.float64)
+
+
 def collect_matches(
     truth: dict,
     fitted: dict,

@@ -2,8 +2,9 @@
 
 The input contract (``fit-kitti --help`` and ``docs/inputs.md`` say the same):
 
-- image ``KITTI_ROOT/image_2/<id>.png``; calibration ``KITTI_ROOT/calib/<id>.txt`` (KITTI's
-  ``P2`` is used). ``<id>`` is the frame number, six digits.
+- image ``KITTI_ROOT/image_2/<id>.png`` (or ``.jpg``, ``.jpeg``); calibration
+  ``KITTI_ROOT/calib/<id>.txt`` (KITTI's ``P2`` is used). ``<id>`` is the split file's id as
+  given: KITTI's six digits, KITTI raw's ten, or any name of letters, digits, ``_-.``.
 - detections, either
   - a COCO results JSON: a list of ``{image_id, category_id, bbox [x, y, w, h], score,
     segmentation {size, counts}}`` (RLE masks, as detectron2 and pycocotools write them).
@@ -59,23 +60,127 @@ class FrameError(ValueError):
 
 class InputError(ValueError):
     """Inputs that no frame of a run can use (a detections file of the wrong form, an unknown
-    category); the message is one line."""
+    category, depth maps in another unit); the message is one line."""
+
+
+# A metric map in another unit reads off by its factor everywhere: millimetres in a 16-bit PNG
+# read as KITTI's metres x 256 read 3.9 x, centimetres 0.39 x, millimetres as metres 1000 x. A
+# frame's map is taken to be in another unit where its road (``map_scale``) reads off by more
+# than MAX_MAP_SCALE and its cars (``car_scale``) by more than MAX_CAR_SCALE the same way, or,
+# with no road to read, its cars alone by more than MAX_CARS_ALONE (a frame without a car to
+# read is not judged). Synthetic maps of every
+# noise preset and real LiDAR maps read 0.86-1.19 on the road and 0.36-2.7 at a frame's cars
+# (benchmarks/RESULTS.md).
+MAX_MAP_SCALE = 2.0
+MAX_CAR_SCALE = 1.6
+MAX_CARS_ALONE = 3.0
+# Stored units a depth map is written in, metres per unit.
+UNITS = {1.0: "metres", 0.1: "decimetres", 0.01: "centimetres", 0.001: "millimetres", 1 / 256: "KITTI's metres x 256"}
+CAR_HEIGHT = 1.53  # metres, KITTI's mean: a box h pixels tall is about fy * 1.53 / h away
+
+
+def car_scale(inputs: "FrameInputs", min_height: float = 20.0) -> float | None:
+    """The median over the frame's plausible detections (``usable_detections`` at the image
+    edge too, at least ``min_height`` px tall, 20 map pixels in the mask) of the map's median
+    depth in the mask over the depth a car of KITTI's mean height would stand at,
+    ``fy * CAR_HEIGHT / box height``; None without such a detection."""
+    fy = float(inputs.calib.P2[1, 1])
+    ratios = []
+    for index in usable_detections(inputs.detections, inputs.image.shape[:2], min_height, -np.inf):
+        mask, box = inputs.detections.masks[index], inputs.detections.boxes[index]
+        valid = mask & (inputs.depth > 0)
+        tall = box[3] - box[1]
+        if valid.sum() >= 20:
+            ratios.append(float(np.median(inputs.depth[valid])) / (fy * CAR_HEIGHT / tall))
+    return float(np.median(ratios)) if ratios else None
+
+
+def check_depth_unit(inputs: "FrameInputs", source: "DepthSource", camera_height: float) -> None:
+    """``InputError`` with the fix where the frame's metric map is in another unit (see
+    ``MAX_MAP_SCALE``): a run with such maps would be wrong at every car."""
+    from fit.evidence.road import map_scale
+
+    road = map_scale(inputs.depth, inputs.detections.masks, inputs.calib.P2, camera_height)
+    cars = car_scale(inputs)
+
+    def off(value: float | None, factor: float) -> bool:
+        return value is not None and not 1 / factor <= value <= factor
+
+    if cars is None:  # nothing to confirm the road by: a road reading alone can be a wall or a hill
+        return
+    if road is not None:
+        wrong = off(road, MAX_MAP_SCALE) and off(cars, MAX_CAR_SCALE) and (cars > 1) == (road > 1)
+    else:
+        wrong = off(cars, MAX_CARS_ALONE)
+    if not wrong:
+        return
+    scale = road if road is not None else cars
+    hint = "" if source.scale is None else f" (now --depth-scale {source.scale:g})"
+    unit = source.scale
+    if unit is None:
+        unit = 1 / 256 if _depth_path(source, inputs.frame_id).suffix == ".png" else 1.0
+    where = "on the road" if road is not None else "at the cars"
+    # The stored unit nearest to what the map reads: a scale error of a few tens of per cent is
+    # the map's own, not its unit's.
+    suggested = min(UNITS, key=lambda u: abs(math.log(scale * u / unit)))
+    raise InputError(
+        f"{source.folder}: frame {inputs.frame_id}: the depth map reads {scale:.3g} x the depth {where}{hint}: "
+        f"its unit is not metres; pass --depth-scale {suggested:g} ({UNITS[suggested]}; metres per stored unit)"
+    )
+
+
+def _depth_path(source: "DepthSource", frame_id: str) -> Path:
+    for suffix in (".png", ".npy", ".npz"):
+        path = source.folder / f"{frame_id}{suffix}"
+        if path.is_file():
+            return path
+    raise FrameError(f"{source.folder}: no depth map {frame_id}.png, .npy or .npz")
 
 
 @dataclass(frozen=True)
 class Detections:
     """2D detections of one frame. masks: (N, H, W) bool; boxes: (N, 4) float64 x1 y1 x2 y2
-    pixels; scores: (N,) float64 in [0, 1]."""
+    pixels; scores: (N,) float64 in [0, 1]; merged: how many exact duplicates (same box, score
+    and mask as an earlier detection) were merged away when the frame was read."""
 
     masks: np.ndarray
     boxes: np.ndarray
     scores: np.ndarray
+    merged: int = 0
 
     def __len__(self) -> int:
         return int(self.scores.shape[0])
 
     def select(self, keep: np.ndarray) -> "Detections":
-        return Detections(self.masks[keep], self.boxes[keep], self.scores[keep])
+        return Detections(self.masks[keep], self.boxes[keep], self.scores[keep], self.merged)
+
+
+def merge_duplicates(detections: Detections) -> Detections:
+    """``detections`` with every exact repeat of an earlier detection (box, score and mask alike)
+    left out, in order, and ``merged`` counting them: a detector's output written twice would
+    otherwise fit and label each car twice.
+
+    Example:
+        >>> masks = np.zeros((3, 8, 8), bool); masks[:, 2:5, 2:6] = True
+        >>> found = Detections(masks, np.array([[2.0, 2, 6, 5]] * 3), np.array([0.9, 0.9, 0.8]))
+        >>> merged = merge_duplicates(found)
+        >>> len(merged), merged.merged, merged.scores.tolist()
+        (2, 1, [0.9, 0.8])
+    """
+    seen, keep = set(), []
+    for index in range(len(detections)):
+        key = (
+            detections.boxes[index].tobytes(),
+            float(detections.scores[index]),
+            np.packbits(detections.masks[index]).tobytes(),
+        )
+        if key not in seen:
+            seen.add(key)
+            keep.append(index)
+    if len(keep) == len(detections):
+        return detections
+    kept = detections.select(np.array(keep, dtype=np.int64))
+    return Detections(kept.masks, kept.boxes, kept.scores, detections.merged + len(detections) - len(keep))
 
 
 @dataclass(frozen=True)
@@ -122,6 +227,23 @@ class DetectionSource:
     unmatched_example: str = ""
     entries: dict = field(default_factory=dict, repr=False)
 
+    def covers(self, frame_ids: list[str]) -> bool:
+        """Whether any of ``frame_ids`` has detections here (coco: by ``frame_key``)."""
+        keys = set(frame_ids) if self.kind == "npz" else {frame_key(f) for f in frame_ids}
+        return bool(keys & self.frames)
+
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+def image_path(kitti_root: Path, frame_id: str) -> Path:
+    """``KITTI_ROOT/image_2/<id>`` with the first of ``IMAGE_SUFFIXES`` that exists."""
+    folder = Path(kitti_root) / "image_2"
+    for suffix in IMAGE_SUFFIXES:
+        if (folder / f"{frame_id}{suffix}").is_file():
+            return folder / f"{frame_id}{suffix}"
+    raise FrameError(f"{folder}: no image {frame_id}.png, .jpg or .jpeg")
+
 
 def read_image(path: Path) -> np.ndarray:
     import cv2
@@ -140,12 +262,8 @@ def read_depth(folder: Path | DepthSource, frame_id: str) -> np.ndarray:
     import cv2
 
     source = folder if isinstance(folder, DepthSource) else DepthSource(Path(folder))
-    for suffix in (".png", ".npy", ".npz"):
-        path = source.folder / f"{frame_id}{suffix}"
-        if path.is_file():
-            break
-    else:
-        raise FrameError(f"{source.folder}: no depth map {frame_id}.png, .npy or .npz")
+    path = _depth_path(source, frame_id)
+    suffix = path.suffix
     try:
         if suffix == ".png":
             encoded = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_GRAYSCALE)
@@ -212,17 +330,28 @@ def resolve_categories(names: list[str] | tuple[str, ...], table: dict[str, int]
     return tuple(dict.fromkeys(ids))
 
 
+def frame_key(frame_id: str) -> str:
+    """The key that matches a frame id with a detection's ``image_id``: a number by its value
+    (``000123``, ``123`` and ``0000000123`` name frame 123), any other name as it is.
+
+    Example:
+        >>> frame_key("000123"), frame_key("0000000123"), frame_key("cam0_7")
+        ('123', '123', 'cam0_7')
+    """
+    return str(int(frame_id)) if frame_id.isdigit() else frame_id
+
+
 def _frame_of(image_id, images: dict | None) -> str | None:
-    """The six-digit frame id an ``image_id`` names, or None."""
+    """The ``frame_key`` an ``image_id`` names (a frame number, or a file name whose stem is the
+    frame id), or None."""
     if images is not None and image_id in images:
         image_id = images[image_id]
     if isinstance(image_id, bool):
         return None
     if isinstance(image_id, int):
-        return f"{image_id:06d}" if image_id >= 0 else None
-    if isinstance(image_id, str):
-        stem = Path(image_id).stem
-        return stem.zfill(6) if stem.isdigit() else None
+        return str(image_id) if image_id >= 0 else None
+    if isinstance(image_id, str) and image_id.strip():
+        return frame_key(Path(image_id).stem)
     return None
 
 
@@ -244,7 +373,7 @@ def open_detections(path: Path, categories=("car",), images_table: Path | None =
     ``InputError`` when the file's form is wrong or no frame can be matched."""
     path = Path(path)
     if path.is_dir():
-        frames = frozenset(p.stem for p in path.glob("*.npz") if p.stem.isdigit())
+        frames = frozenset(p.stem for p in path.glob("*.npz"))
         return DetectionSource(path, "npz", resolve_categories(categories), frames)
     document = _read_json(path)
     images = None
@@ -293,6 +422,27 @@ def open_detections(path: Path, categories=("car",), images_table: Path | None =
     )
 
 
+def detection_boxes(source: DetectionSource, frame_id: str) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 4) float64 x1 y1 x2 y2 boxes and (N,) scores of the frame's detections, read without
+    decoding a mask (for scoring the detector's own 2D boxes); entries whose box or score is not
+    numbers are left out."""
+    if source.kind == "npz":
+        path = Path(source.path) / f"{frame_id}.npz"
+        if not path.is_file():
+            return np.zeros((0, 4)), np.zeros(0)
+        with np.load(path, allow_pickle=False) as data:
+            return data["boxes"].astype(np.float64).reshape(-1, 4), data["scores"].astype(np.float64).reshape(-1)
+    boxes, scores = [], []
+    for entry in source.entries.get(frame_key(frame_id), []):
+        bbox, score = entry.get("bbox"), entry.get("score")
+        numbers = isinstance(bbox, (list, tuple)) and len(bbox) == 4 and all(isinstance(v, (int, float)) for v in bbox)
+        if numbers and isinstance(score, (int, float)) and not isinstance(score, bool):
+            x, y, w, h = (float(v) for v in bbox)
+            boxes.append([x, y, x + w, y + h])
+            scores.append(float(score))
+    return np.array(boxes, dtype=np.float64).reshape(-1, 4), np.array(scores, dtype=np.float64)
+
+
 def _check_detections(where: str, boxes: np.ndarray, scores: np.ndarray, image_size: tuple[int, int]) -> None:
     """``FrameError`` for the first box or score that breaks the contract."""
     height, width = image_size
@@ -314,7 +464,7 @@ def read_coco_detections(source: DetectionSource, frame_id: str, image_size: tup
     from pycocotools import mask as mask_utils
 
     where = f"{source.path}: frame {frame_id}"
-    entries = source.entries.get(frame_id, [])
+    entries = source.entries.get(frame_key(frame_id), [])
     height, width = image_size
     if not entries:
         return Detections(np.zeros((0, height, width), bool), np.zeros((0, 4)), np.zeros(0))
@@ -387,6 +537,18 @@ def _opened(path: str, mtime: float) -> DetectionSource:
     return open_detections(Path(path))
 
 
+def _check_camera(path: Path, P2: np.ndarray) -> None:
+    """``FrameError`` unless P2 is a finite 3 x 4 projection with positive focal lengths and a
+    last row (0, 0, 1, t): every projection and back-projection of the fit divides by them."""
+    P2 = np.asarray(P2, dtype=np.float64)
+    if P2.shape != (3, 4) or not np.isfinite(P2).all():
+        raise FrameError(f"{path}: P2 must be 3 x 4 finite numbers, got {P2.tolist()}")
+    if not (P2[0, 0] > 0 and P2[1, 1] > 0):
+        raise FrameError(f"{path}: P2's focal lengths must be positive, got fx = {P2[0, 0]:g}, fy = {P2[1, 1]:g}")
+    if not np.allclose(P2[2, :3], (0.0, 0.0, 1.0)):
+        raise FrameError(f"{path}: P2's last row must be (0, 0, 1, t) as KITTI's, got {P2[2].tolist()}")
+
+
 def load_frame(
     kitti_root: Path,
     frame_id: str,
@@ -400,7 +562,7 @@ def load_frame(
     car detections, metric depth). camera_height: metres, for turning an inverse-relative depth
     map into metres against the road.
     """
-    image = read_image(Path(kitti_root) / "image_2" / f"{frame_id}.png")
+    image = read_image(image_path(kitti_root, frame_id))
     calib_path = Path(kitti_root) / "calib" / f"{frame_id}.txt"
     if not calib_path.is_file():
         raise FrameError(f"{calib_path}: no such calibration file")
@@ -408,6 +570,7 @@ def load_frame(
         calib = read_calibration(calib_path)
     except KittiFormatError as error:
         raise FrameError(str(error)) from None
+    _check_camera(calib_path, calib.P2)
     if not isinstance(detections, DetectionSource):
         detections = Path(detections)
         try:
@@ -423,6 +586,11 @@ def load_frame(
         found = read_coco_detections(detections, frame_id, size)
     else:
         found = read_npz_detections(detections.path, frame_id, size)
+    found = merge_duplicates(found)
+    if len(found) and not found.masks.any():
+        raise FrameError(
+            f"{detections.path}: frame {frame_id}: every one of its {len(found)} detections has an empty mask"
+        )
     source = depth if isinstance(depth, DepthSource) else DepthSource(Path(depth))
     values = read_depth(source, frame_id)
     if values.shape != size:
@@ -437,43 +605,86 @@ def load_frame(
     return FrameInputs(frame_id, image, calib, found, values)
 
 
-def usable_detections(
-    detections: Detections, image_size: tuple[int, int], min_height: float, border: float
-) -> np.ndarray:
-    """Indices of detections at least ``min_height`` px tall and not within ``border`` px of the image edge."""
+# A mask must cover at least this share of its box and lie at most this share outside it (the
+# box grown by a pixel), or the mask and the box describe different things (a mask decoded
+# from cut RLE counts, masks of another frame or image size, boxes in another convention); the
+# detection is then dropped with the reason. benchmarks/RESULTS.md has the measured shares.
+MIN_MASK_FILL = 0.05
+MAX_MASK_OUTSIDE = 0.5
+
+
+def mask_fit(detections: Detections) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) float64 each mask's share of its box covered, and (N,) its share lying outside the box
+    grown by a pixel (0 for an empty mask).
+
+    Example:
+        >>> masks = np.zeros((2, 40, 60), bool); masks[0, 10:20, 10:30] = True; masks[1, 0:5, 50:60] = True
+        >>> boxes = np.array([[9.5, 9.5, 29.5, 19.5], [9.5, 9.5, 29.5, 19.5]])
+        >>> fill, outside = mask_fit(Detections(masks, boxes, np.array([0.9, 0.9])))
+        >>> fill.round(2).tolist(), outside.round(2).tolist()
+        ([1.0, 0.0], [0.0, 1.0])
+    """
+    count, height, width = detections.masks.shape
+    fill, outside = np.zeros(count), np.zeros(count)
+    for index, (mask, box) in enumerate(zip(detections.masks, detections.boxes)):
+        x0, y0 = max(0, int(np.floor(box[0] + 0.5))), max(0, int(np.floor(box[1] + 0.5)))
+        x1, y1 = min(width, int(np.ceil(box[2] + 0.5))), min(height, int(np.ceil(box[3] + 0.5)))
+        total = int(mask.sum())
+        inside = int(mask[y0:y1, x0:x1].sum())
+        fill[index] = inside / max(1, (x1 - x0) * (y1 - y0))
+        grown = int(mask[max(0, y0 - 1) : y1 + 1, max(0, x0 - 1) : x1 + 1].sum())
+        outside[index] = (total - grown) / total if total else 0.0
+    return fill, outside
+
+
+def _reasons(
+    detections: Detections, image_size: tuple[int, int], min_height: float, border: float, min_score: float
+) -> list:
+    """For each detection the reason the fitter does not take it, or None where it does."""
     height, width = image_size
-    boxes = detections.boxes
-    tall = (boxes[:, 3] - boxes[:, 1]) >= min_height
-    inside = (
-        (boxes[:, 0] > border)
-        & (boxes[:, 1] > border)
-        & (boxes[:, 2] < width - 1 - border)
-        & (boxes[:, 3] < height - 1 - border)
-    )
-    return np.flatnonzero(tall & inside)
+    fill, outside = mask_fit(detections)
+    reasons = []
+    for index, box in enumerate(detections.boxes):
+        tall = box[3] - box[1]
+        if detections.scores[index] < min_score:
+            reason = f"score {detections.scores[index]:.2f} under min_score {min_score}"
+        elif not detections.masks[index].any():
+            reason = "its mask is empty"
+        elif tall < min_height:
+            reason = f"box {tall:.1f} px tall, under min_height {min_height}"
+        elif not (box[0] > border and box[1] > border and box[2] < width - 1 - border and box[3] < height - 1 - border):
+            reason = f"box within {border} px of the image edge (a truncated car)"
+        elif outside[index] > MAX_MASK_OUTSIDE:
+            reason = f"{100 * outside[index]:.0f} % of its mask lies outside its box (the mask is not this box's)"
+        elif fill[index] < MIN_MASK_FILL:
+            reason = f"its mask covers {100 * fill[index]:.1f} % of its box, under {100 * MIN_MASK_FILL:.0f} %"
+        else:
+            reason = None
+        reasons.append(reason)
+    return reasons
+
+
+def usable_detections(
+    detections: Detections, image_size: tuple[int, int], min_height: float, border: float, min_score: float = 0.0
+) -> np.ndarray:
+    """Indices of the detections the fitter takes: a score of at least ``min_score``, a mask that
+    belongs to its box (``mask_fit``), a box at least ``min_height`` px tall and not within
+    ``border`` px of the image edge."""
+    reasons = _reasons(detections, image_size, min_height, border, min_score)
+    return np.array([i for i, r in enumerate(reasons) if r is None], dtype=np.int64)
 
 
 def dropped_detections(
-    detections: Detections, image_size: tuple[int, int], min_height: float, border: float
+    detections: Detections, image_size: tuple[int, int], min_height: float, border: float, min_score: float = 0.0
 ) -> list[dict]:
     """``[{"detection": i, "reason": ...}]`` for each detection ``usable_detections`` leaves out.
 
     Example:
         >>> boxes = np.array([[10.0, 10, 50, 20], [0.0, 30, 40, 90]])
-        >>> found = Detections(np.zeros((2, 100, 200), bool), boxes, np.array([0.9, 0.8]))
+        >>> masks = np.zeros((2, 100, 200), bool); masks[0, 10:20, 10:50] = True; masks[1, 30:90, 0:40] = True
+        >>> found = Detections(masks, boxes, np.array([0.9, 0.8]))
         >>> [d["reason"] for d in dropped_detections(found, (100, 200), 20.0, 1.0)]
         ['box 10.0 px tall, under min_height 20.0', 'box within 1.0 px of the image edge (a truncated car)']
     """
-    keep = set(usable_detections(detections, image_size, min_height, border).tolist())
-    out = []
-    for index, box in enumerate(detections.boxes):
-        if index in keep:
-            continue
-        tall = box[3] - box[1]
-        reason = (
-            f"box {tall:.1f} px tall, under min_height {min_height}"
-            if tall < min_height
-            else f"box within {border} px of the image edge (a truncated car)"
-        )
-        out.append({"detection": index, "reason": reason})
-    return out
+    reasons = _reasons(detections, image_size, min_height, border, min_score)
+    return [{"detection": i, "reason": r} for i, r in enumerate(reasons) if r is not None]

@@ -35,6 +35,9 @@ from fit.parameters import back_project, translation_shift
 
 MIN_PIXELS = 10
 MIN_PLANE_PIXELS = 200
+# map_scale reads a scale only where the lower image's ratios to a level road agree within this
+# robust sigma of their log: a map of a road at one scale, whatever the scale.
+MAX_SCALE_SPREAD = 0.25
 LEVEL = (0.0, 1.0, 0.0)
 
 
@@ -110,6 +113,27 @@ def _road_pixels(
         ratio = np.where(truth > 0, depth / truth, 0.0)
     road = (depth > 0) & (truth > 0) & ~masks.any(axis=0) & (ratio > 1 / max_ratio) & (ratio < max_ratio)
     return depth, ratio, road
+
+
+def map_scale(depth: np.ndarray, masks: np.ndarray, P2: np.ndarray, camera_height: float = 1.65) -> float | None:
+    """The median ratio of the map's depth to a level road's over the lower 45 % of the image
+    (valid depth, outside every mask), with no bound on the ratio: about 1 for a metric map of a
+    road near level, about 1000 / 256 for millimetres in a PNG read as KITTI's metres x 256.
+    None with fewer than 200 such pixels (no road in view to tell by).
+
+    >>> import numpy as np
+    >>> P2 = np.array([[700.0, 0, 600, 0], [0, 700, 170, 0], [0, 0, 1, 0]])
+    >>> road = road_depth(P2, (300, 1200), 1.65)
+    >>> round(map_scale(3.9 * road, np.zeros((0, 300, 1200), bool), P2), 3)
+    3.9
+    """
+    depth, ratio, _ = _road_pixels(depth, masks, P2, camera_height, np.inf, LEVEL)
+    lower = np.zeros(depth.shape, bool)
+    lower[int(depth.shape[0] * 0.55) :] = True
+    candidates = lower & (depth > 0) & (ratio > 0) & ~np.asarray(masks, bool).any(axis=0)
+    if candidates.sum() < MIN_PLANE_PIXELS:
+        return None
+    return float(np.median(ratio[candidates]))
 
 
 def fit_road_plane(

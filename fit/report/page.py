@@ -25,12 +25,14 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 
 from data_tools.command_line import atomic_write_text
 
 from fit.objective.losses import TERMS
 from fit.records import CarFit
-from fit.report.run_folder import heading_margins
+from fit.report.run_folder import done_frames, heading_margins, read_record, unreadable_records
 
 REPORT = "report.html"
 FILES = "report_files"
@@ -40,11 +42,15 @@ STYLE = """
 body { font: 14px/1.4 system-ui, sans-serif; margin: 24px; color: #222; }
 h1 { font-size: 22px; } h2 { font-size: 18px; margin-top: 28px; border-bottom: 1px solid #ccc; }
 table { border-collapse: collapse; margin: 8px 0; }
-td, th { border: 1px solid #ddd; padding: 3px 7px; text-align: right; }
+.scroll { max-width: 100%; overflow-x: auto; }
+td, th { border: 1px solid #ddd; padding: 3px 7px; text-align: right; white-space: nowrap; }
+.scroll td:first-child, .scroll th:first-child { position: sticky; left: 0; background: #fff; min-width: 4.5em; }
+.scroll th:first-child { background: #f3f3f3; }
 th { background: #f3f3f3; cursor: pointer; } td.text, th.text { text-align: left; }
 .warn { color: #a40; } .bad { background: #fde2e2; }
 .frame { margin: 18px 0; padding-top: 6px; border-top: 1px solid #eee; }
-.thumbs img { height: 150px; margin-right: 8px; border: 1px solid #ccc; } .kv td { text-align: left; }
+.thumbs img { height: 180px; margin-right: 8px; border: 1px solid #ccc; } .kv td { text-align: left; }
+.curves img { height: 260px; }
 """
 
 SCRIPT = """
@@ -86,6 +92,8 @@ window.addEventListener("load", () => {
   document.body.dataset.images = String(document.images.length);
   document.body.dataset.broken = String(broken);
   document.body.dataset.cars = String(document.querySelectorAll("#cars tbody tr").length);
+  // The widest the page lays out (tests check it fits the window: wide tables scroll inside it).
+  document.body.dataset.pageWidth = String(document.documentElement.scrollWidth);
 });
 """
 
@@ -113,7 +121,8 @@ def _table(
             + "".join(f'<td class="{"text" if k < text_columns else ""}">{v}</td>' for k, v in enumerate(row))
             + "</tr>"
         )
-    return f'<table class="{css}"><thead><tr>{cells}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+    table = f'<table class="{css}"><thead><tr>{cells}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+    return f'<div class="scroll">{table}</div>'  # wide tables scroll; their first column stays
 
 
 def _kitti_section(result, folder: Path, out: Path) -> str:
@@ -152,9 +161,10 @@ def _kitti_section(result, folder: Path, out: Path) -> str:
             )
     plots = plot_curves(result, folder)
     parts.append(
-        '<div class="thumbs">'
+        '<div class="thumbs curves">'
         + "".join(
-            f'<a href="{_e(p.relative_to(out))}"><img src="{_e(p.relative_to(out))}" alt="{_e(p.stem)}"></a>'
+            f'<a href="{_e(p.relative_to(out))}" target="_blank" title="open full size">'
+            f'<img src="{_e(p.relative_to(out))}" alt="{_e(p.stem)}"></a>'
             for p in plots
         )
         + "</div>"
@@ -224,8 +234,34 @@ def _margin_sentence(groups: list[dict]) -> str:
     )
 
 
+def _other_classes(truth, labels, matched: set) -> dict:
+    """{fit index: (class, BEV IoU)} for the fits matched to no Car that overlap a true box of
+    another class (a Van, a Truck) by BEV IoU >= 0.5: KITTI does not score them as cars."""
+    from fit.evaluation.box_overlap import ground_overlap
+
+    others = np.flatnonzero(~np.isin(truth.type, ["Car", "DontCare"])) if len(truth) else np.zeros(0, int)
+    free = [j for j in range(len(labels)) if j not in matched]
+    if not len(others) or not free:
+        return {}
+    overlap = ground_overlap(
+        truth.location[others],
+        truth.dimensions[others],
+        truth.rotation_y[others],
+        labels.location[free],
+        labels.dimensions[free],
+        labels.rotation_y[free],
+    )
+    found = {}
+    for column, j in enumerate(free):
+        best = int(overlap[:, column].argmax())
+        if overlap[best, column] >= 0.5:
+            found[j] = (str(truth.type[others[best]]), float(overlap[best, column]))
+    return found
+
+
 def _frame_matches(truth, labels):
-    """(missed true cars, spurious fits, flips, {fit index: (iou, heading error deg)}) of one frame."""
+    """(missed true cars, spurious fits, flips, {fit index: (iou, heading error deg)}, {fit index:
+    (another class, iou)}) of one frame."""
     from fit.evaluation.box_quality import heading_error, match_cars
 
     pairs = match_cars(truth, labels, 0.5)
@@ -236,23 +272,63 @@ def _frame_matches(truth, labels):
         flips += error > math.pi / 2
         by_fit[j] = (iou, math.degrees(error))
     cars = int((truth.type == "Car").sum()) if len(truth) else 0
-    return cars - len(pairs), len(labels) - len(pairs), flips, by_fit
+    others = _other_classes(truth, labels, set(by_fit))
+    return cars - len(pairs), len(labels) - len(pairs) - len(others), flips, by_fit, others
 
 
 def _run_files(out: Path) -> tuple[dict, dict, list]:
     """OUT's summary.json and manifest.json ({} when missing) and errors.jsonl's records."""
-    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
-    manifest = json.loads((out / "manifest.json").read_text()) if (out / "manifest.json").is_file() else {}
+    def read(name: str) -> dict:
+        try:
+            value = json.loads((out / name).read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            return {}  # missing or cut short: the report shows what it can
+        return value if isinstance(value, dict) else {}
+
     errors = []
     if (out / "errors.jsonl").is_file():
-        errors = [json.loads(line) for line in (out / "errors.jsonl").read_text().splitlines() if line.strip()]
-    return summary, manifest, errors
+        for line in (out / "errors.jsonl").read_text(errors="replace").splitlines():
+            try:
+                errors.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return read("summary.json"), read("manifest.json"), [e for e in errors if isinstance(e, dict) and "frame" in e]
 
 
 def _frame_records(out: Path, frame_ids: list[str]) -> tuple[dict, dict]:
     """Each frame's ``frames/<id>.json`` record, and its cars as ``CarFit`` records."""
-    records = {f: json.loads((out / "frames" / f"{f}.json").read_text()) for f in frame_ids}
+    records = {f: read_record(out, f) for f in frame_ids}
     return records, {f: [CarFit.from_json(car) for car in records[f]["cars"]] for f in frame_ids}
+
+
+def _car_row(frame_id: str, k: int, car: CarFit, matched: tuple | None) -> tuple[list, bool]:
+    """One car's cells of the car tables, and whether it is flipped; ``matched``: (its Car match
+    (BEV IoU, heading error deg) or None, its other-class match (class, IoU) or None), None
+    without ground truth."""
+    row = [
+        _e(frame_id),
+        k,
+        _number(car.score_3d, 3),
+        _number(car.score_2d, 3),
+        *(_number(v) for v in car.dimensions),
+        _number(car.location[2], 1),
+        _number(math.degrees(car.rotation_y), 0),
+        _e(car.hypothesis),
+        _number(car.heading_margin, 4),
+        _cue(car),
+        _size_cue(car),
+        *(_number(car.losses.get(name), 3) for name in LOSSES),
+    ]
+    if matched is None:
+        return row, False
+    match, other = matched
+    if match:
+        row += [_number(match[0]), _number(match[1], 0)]
+    elif other:
+        row += [f"{_e(other[0])} {_number(other[1])} (not a Car)", "-"]
+    else:
+        row += ["no match", "-"]
+    return row, bool(match and match[1] > 90)
 
 
 def build_report(out: Path, truth_dir: Path | None = None) -> Path:
@@ -261,7 +337,7 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
 
     out = Path(out)
     summary, manifest, errors = _run_files(out)
-    frame_ids = sorted(p.stem for p in (out / "frames").glob("*.json") if (out / "data" / f"{p.stem}.txt").is_file())
+    frame_ids = done_frames(out)
     records, cars = _frame_records(out, frame_ids)
     labels = {f: read_labels(out / "data" / f"{f}.txt") for f in frame_ids}
     truth = {}
@@ -283,6 +359,7 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         ["cars fitted", summary.get("cars", sum(len(c) for c in cars.values()))],
         ["detections dropped", summary.get("dropped_detections", "-")],
         ["failed frames", len(errors)],
+        ["unreadable frame records (a rerun refits them)", _e(", ".join(unreadable_records(out)) or "none")],
         ["seconds a frame", _number(summary.get("seconds_per_frame"), 1)],
         ["device", _e(summary.get("device", "-"))],
         ["monodr version", _e(summary.get("version", "-"))],
@@ -302,7 +379,7 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         )
 
     scores = {}
-    fit_matches = {}
+    fit_matches, other_matches = {}, {}
     if truth:
         from fit.evaluation.box_quality import collect_matches, quality_table
         from fit.evaluation.kitti_eval import evaluate
@@ -313,9 +390,10 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         margins = {f: heading_margins(cars[f]) for f in ids if f in cars}
         parts.append(_quality_section(quality_table(collect_matches(truth, labels, ids, 0.5, 40.0, margins))))
         for f in ids:
-            missed, spurious, flips, by_fit = _frame_matches(truth[f], labels[f])
+            missed, spurious, flips, by_fit, others = _frame_matches(truth[f], labels[f])
             scores[f] = missed + spurious + flips
             fit_matches[f] = by_fit
+            other_matches[f] = others
     order = sorted(frame_ids, key=lambda f: (-scores.get(f, 0), f))
 
     head = [
@@ -342,35 +420,15 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         rows, classes = [], []
         finite = [c for c in cars[f] if c.finite]
         for k, car in enumerate(finite):
-            dims = car.dimensions
-            row = [
-                _e(f),
-                k,
-                _number(car.score_3d, 3),
-                _number(car.score_2d, 3),
-                *(_number(v) for v in dims),
-                _number(car.location[2], 1),
-                _number(math.degrees(car.rotation_y), 0),
-                _e(car.hypothesis),
-                _number(car.heading_margin, 4),
-                _cue(car),
-                _size_cue(car),
-                *(_number(car.losses.get(name), 3) for name in LOSSES),
-            ]
-            flipped = False
-            if truth and f in fit_matches:
-                match = fit_matches[f].get(k)
-                row += [_number(match[0]), _number(match[1], 0)] if match else ["no match", "-"]
-                flipped = bool(match and match[1] > 90)
+            matched = (fit_matches[f].get(k), other_matches[f].get(k)) if truth and f in fit_matches else None
+            row, flipped = _car_row(f, k, car, matched)
             rows.append(row)
             classes.append("bad" if flipped else "")
         all_rows += rows
         all_classes += classes
         pictures = [p for p in (f"viz/{f}.png", f"viz/{f}_bev.png") if (out / p).is_file()]
-        thumbs = (
-            "".join(f'<a href="{p}"><img src="{p}" alt="{p}"></a>' for p in pictures)
-            or "<p>(no pictures: run with --viz)</p>"
-        )
+        links = (f'<a href="{p}" target="_blank" title="full size"><img src="{p}" alt="{p}"></a>' for p in pictures)
+        thumbs = "".join(links) or "<p>(no pictures: run with --viz)</p>"
         note = f" &middot; {scores[f]} missed, spurious or flipped" if f in scores else ""
         dropped = records[f].get("dropped", [])
         note += f" &middot; {len(dropped)} detections dropped" if dropped else ""

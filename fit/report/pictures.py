@@ -53,7 +53,9 @@ def overlay(inputs, fit, decoder) -> np.ndarray:
     alpha = out.alpha.gather(0, front[None])[0].numpy()
     colour = out.rgb.gather(0, front[None, ..., None].expand(1, -1, -1, 3))[0].numpy()
     colour = colour / np.maximum(alpha[..., None], 1e-6)
-    weight = 0.6 * alpha[..., None]
+    # Confident cars at 60 % opacity, the rest faint: a low score must not look like a car.
+    opacity = torch.tensor([0.6 if c.score_3d >= FAINT_BELOW else 0.2 for c in finite])[front].numpy()
+    weight = opacity[..., None] * alpha[..., None]
     return np.clip(image * (1 - weight) + colour * weight, 0, 1)
 
 
@@ -90,12 +92,19 @@ def posed_meshes(cars: list, decoder, prefix: str = "car") -> list:
 EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
 FRONT = ((0, 5), (1, 4))
 FIT_COLOUR = (255, 60, 60)
+FAINT_COLOUR = (255, 175, 175)
 TRUTH_COLOUR = (60, 220, 60)
+# Fitted cars scored under this are drawn faint, thin and with their score: most are a
+# detector's false positives (a score is a confidence, not a verdict; fit-kitti --min-score drops them).
+FAINT_BELOW = 0.5
 
 
-def draw_box_wireframes(picture: np.ndarray, labels, P2: np.ndarray, colour: tuple, thickness: int = 1) -> None:
+def draw_box_wireframes(
+    picture: np.ndarray, labels, P2: np.ndarray, colour: tuple, thickness: int = 1, scores: bool = False
+) -> None:
     """Draw each label's 3D box projected through ``P2 (3, 4)`` into ``picture (H, W, 3) uint8 RGB``
-    (in place), its front face crossed; boxes with a corner behind the camera are skipped."""
+    (in place), its front face crossed, and with ``scores`` its score above it; boxes with a
+    corner behind the camera are skipped."""
     import cv2
 
     from data_tools.kitti import box_corners
@@ -107,7 +116,7 @@ def draw_box_wireframes(picture: np.ndarray, labels, P2: np.ndarray, colour: tup
     corners = box_corners(labels.dimensions, labels.location, labels.rotation_y)  # (N, 8, 3)
     pixels = perspective(torch.from_numpy(corners), torch.from_numpy(np.asarray(P2, dtype=np.float64))).numpy()
     depth = corners[..., 2] + P2[2, 3]  # the divisor of each corner's projection
-    for box_pixels, box_depth in zip(pixels, depth):
+    for k, (box_pixels, box_depth) in enumerate(zip(pixels, depth)):
         if (box_depth < 0.1).any():
             continue
         uv = np.round(box_pixels).astype(int)
@@ -115,6 +124,10 @@ def draw_box_wireframes(picture: np.ndarray, labels, P2: np.ndarray, colour: tup
             cv2.line(picture, tuple(uv[a]), tuple(uv[b]), colour, thickness, cv2.LINE_AA)
         for a, b in FRONT:
             cv2.line(picture, tuple(uv[a]), tuple(uv[b]), colour, thickness, cv2.LINE_AA)
+        if scores:
+            corner = (int(uv[:, 0].min()), int(uv[:, 1].min()) - 3)
+            text = f"{labels.score[k]:.2f}"
+            cv2.putText(picture, text, corner, cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
 
 
 def draw_legend(picture: np.ndarray, entries: list[tuple[str, tuple]]) -> None:
@@ -136,7 +149,10 @@ def overlay_picture(inputs, fit, decoder, truth=None) -> np.ndarray:
     face crossed), the ground-truth boxes when given (green; DontCare regions shaded), a legend."""
 
     picture = (overlay(inputs, fit, decoder) * 255).round().astype(np.uint8)
-    legend = [("fitted car: render and 3D box, X marks the front", FIT_COLOUR)]
+    legend = [
+        ("fitted car: render and 3D box, X marks the front", FIT_COLOUR),
+        (f"fitted, scored under {FAINT_BELOW} (score on the box)", FAINT_COLOUR),
+    ]
     if truth is not None and len(truth):
         for box in truth.bbox[truth.type == "DontCare"]:
             x1, y1, x2, y2 = (int(round(v)) for v in box)
@@ -144,7 +160,9 @@ def overlay_picture(inputs, fit, decoder, truth=None) -> np.ndarray:
             region[:] = (0.6 * region + 0.4 * 128).astype(np.uint8)
         draw_box_wireframes(picture, truth.select(truth.type != "DontCare"), inputs.calib.P2, TRUTH_COLOUR)
         legend.append(("ground truth 3D box (grey: DontCare region)", TRUTH_COLOUR))
-    draw_box_wireframes(picture, fit.labels, inputs.calib.P2, FIT_COLOUR, 2)
+    confident = fit.labels.score >= FAINT_BELOW
+    draw_box_wireframes(picture, fit.labels.select(~confident), inputs.calib.P2, FAINT_COLOUR, 1, scores=True)
+    draw_box_wireframes(picture, fit.labels.select(confident), inputs.calib.P2, FIT_COLOUR, 2, scores=True)
     draw_legend(picture, legend)
     return picture
 

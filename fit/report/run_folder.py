@@ -141,19 +141,39 @@ def claim(out: Path, manifest: dict, overwrite: bool) -> None:
                     shutil.rmtree(target)
                 elif target.exists():
                     target.unlink()
-    for sub in ("data", "frames", "errors"):
-        (out / sub).mkdir(exist_ok=True)
+    # The manifest before the folders: a shard started at the same moment then finds either
+    # nothing (and claims the same) or this manifest, never results without one.
     if not path.is_file():
         atomic_write_text(path, json.dumps(manifest, indent=1))
+    for sub in ("data", "frames", "errors"):
+        (out / sub).mkdir(exist_ok=True)
+
+
+def read_record(out: Path, frame_id: str) -> dict | None:
+    """The frame's ``frames/<id>.json`` record, or None where it is missing or cannot be read back
+    (cut short, not JSON, or its cars not ``CarFit`` records): such a frame is not done."""
+    try:
+        record = json.loads((Path(out) / "frames" / f"{frame_id}.json").read_text())
+        [CarFit.from_json(car) for car in record["cars"]]
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError):
+        return None
+    return record if isinstance(record, dict) else None
 
 
 def frame_done(out: Path, frame_id: str) -> bool:
-    return (out / "data" / f"{frame_id}.txt").is_file() and (out / "frames" / f"{frame_id}.json").is_file()
+    """Whether both of the frame's files are there and its record reads back."""
+    return (Path(out) / "data" / f"{frame_id}.txt").is_file() and read_record(out, frame_id) is not None
 
 
-def write_frame(out: Path, fit, seconds: float, dropped: list | None = None) -> None:
+def unreadable_records(out: Path) -> list[str]:
+    """The frames whose ``frames/<id>.json`` exists but does not read back (``read_record``)."""
+    return sorted(p.stem for p in (Path(out) / "frames").glob("*.json") if read_record(out, p.stem) is None)
+
+
+def write_frame(out: Path, fit, seconds: float, dropped: list | None = None, merged: int = 0) -> None:
     """A fitted frame's JSON record, then its labels (into the ``data/`` and ``frames/`` that
-    ``claim`` makes); a failure recorded earlier is removed."""
+    ``claim`` makes); a failure recorded earlier is removed. ``dropped``: the detections not
+    fitted, with their reasons; ``merged``: exact duplicate detections merged away."""
     from data_tools.kitti import write_labels
 
     record = {
@@ -161,6 +181,7 @@ def write_frame(out: Path, fit, seconds: float, dropped: list | None = None) -> 
         "seconds": seconds,
         "cars": [car.to_json() for car in fit.cars],
         "dropped": dropped or [],
+        "merged_duplicates": int(merged),
         "timings": fit.timings,
     }
     # The JSON goes first: a frame counts as done only once its label file exists too.
@@ -177,7 +198,9 @@ def read_frame_fit(out: Path, frame_id: str):
     """A done frame's ``fit.records.FrameFit`` rebuilt from its files (labels, records, timings)."""
     from data_tools.kitti import read_labels
 
-    record = json.loads((out / "frames" / f"{frame_id}.json").read_text())
+    record = read_record(out, frame_id)
+    if record is None:
+        raise ValueError(f"{Path(out) / 'frames' / f'{frame_id}.json'}: cut short or not a frame record")
     cars = [CarFit.from_json(car) for car in record["cars"]]
     return FrameFit(frame_id, read_labels(out / "data" / f"{frame_id}.txt"), cars, record.get("timings", {}))
 
@@ -262,7 +285,7 @@ def write_summary(out: Path, split: list[str], run: dict | None = None) -> dict:
     failed = failures(out)
     atomic_write_text(out / "errors.jsonl", "".join(json.dumps(failed[f]) + "\n" for f in sorted(failed)))
     done = done_frames(out)
-    records = [json.loads((out / "frames" / f"{f}.json").read_text()) for f in done]
+    records = [read_record(out, f) for f in done]
     cars = [CarFit.from_json(car) for r in records for car in r["cars"]]
     seconds = [r["seconds"] for r in records if r.get("seconds") is not None]
     in_split = set(split)
@@ -273,6 +296,7 @@ def write_summary(out: Path, split: list[str], run: dict | None = None) -> dict:
         "to_fit": len([f for f in split if f not in set(done) and f not in failed]),
         "cars": len(cars),
         "dropped_detections": sum(len(r.get("dropped", [])) for r in records),
+        "merged_duplicates": sum(r.get("merged_duplicates", 0) for r in records),
         "seconds_per_frame": sum(seconds) / len(seconds) if seconds else None,
         "mask_offsets": mask_offsets(cars),
         "failures": len(failed),

@@ -131,7 +131,7 @@ CASES = {
         "exists and is not a folder",
         [],
     ),
-    "eval: split id not digits": lambda r: (
+    "eval: split id with a path in it": lambda r: (
         eval_kitti,
         [
             "--gt",
@@ -139,9 +139,9 @@ CASES = {
             "--pred",
             str(labels_dir(r, "pred")),
             "--split",
-            str(yaml_file(r, "abc\n", "s.txt")),
+            str(yaml_file(r, "../000000\n", "s.txt")),
         ],
-        "frame id must be digits, got 'abc'",
+        "a frame id is letters, digits, '_', '-' or '.', got '../000000'",
         [],
     ),
     "eval: malformed label": lambda r: (

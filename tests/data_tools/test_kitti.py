@@ -119,8 +119,11 @@ def test_write_labels_and_split_file(tmp_path):
     write_labels(tmp_path / "000001.txt", labels)
     again = read_labels(tmp_path / "000001.txt")
     assert again.score[0] == pytest.approx(0.8765) and isinstance(again, Labels)
-    (tmp_path / "val.txt").write_text("000001\n7\n\n")
-    assert read_frame_ids(tmp_path / "val.txt") == ["000001", "000007"]
-    (tmp_path / "bad.txt").write_text("0001\nabc\n")
-    with pytest.raises(KittiFormatError, match="bad.txt:2"):
+    (tmp_path / "val.txt").write_text("000001\n7\n0000000012\ndrive_3.a\n\n")  # ids as given, any length
+    assert read_frame_ids(tmp_path / "val.txt") == ["000001", "7", "0000000012", "drive_3.a"]
+    (tmp_path / "bad.txt").write_text("0001\na b\n")
+    with pytest.raises(KittiFormatError, match="bad.txt:2: a frame id is letters"):
         read_frame_ids(tmp_path / "bad.txt")
+    (tmp_path / "twice.txt").write_text("000012\n12\n")  # one frame number, two spellings
+    with pytest.raises(KittiFormatError, match=r"twice.txt:2: frame id 12 is listed twice \(first at line 1, as 0"):
+        read_frame_ids(tmp_path / "twice.txt")

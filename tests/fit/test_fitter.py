@@ -62,7 +62,7 @@ def test_labels_parse_and_agree_with_the_projected_mesh(decoder, frame):
     assert len(parsed) == 2 and (parsed.score > 0).all() and (parsed.score <= 0.9).all()
     alpha = parsed.rotation_y - np.arctan2(parsed.location[:, 0], parsed.location[:, 2])
     assert angle_difference(alpha, parsed.alpha).max() < 0.011
-    fitter = FrameFitter(inputs, decoder, paper(steps=0))
+    fitter = FrameFitter(inputs, decoder, paper(steps=1))
     result = fitter.run()
     # The 2D box is the box of the projected mesh (clipped to the image).
     from fit.parameters import normalise_extent, place_mesh
@@ -105,7 +105,7 @@ def test_ablation_switches_do_what_they_say(decoder, frame):
     full = fit_frame(inputs, decoder, paper(steps=2))
     none = fit_frame(inputs, decoder, paper(steps=2, confidence="none"))
     assert np.allclose(none.labels.score, 0.9) and (full.labels.score < 0.9).all()
-    median = FrameFitter(inputs, decoder, paper(steps=0, depth_init="median"))
+    median = FrameFitter(inputs, decoder, paper(steps=1, depth_init="median"))
     assert 8 < float(median.boxes().location[0, 2].detach()) < 16  # from the depth map, not mu_z = 28 m
     single = FrameFitter(inputs, decoder, paper(steps=2, hypotheses=["h"], scorer="ssim")).run()
     assert len(single.labels) == len(single.cars) == 2 and {car.hypothesis for car in single.cars} == {"h"}
@@ -113,8 +113,8 @@ def test_ablation_switches_do_what_they_say(decoder, frame):
 
 def test_shape_init_norm_keeps_the_draw_direction(decoder, frame):
     inputs, _ = frame
-    drawn = FrameFitter(inputs, decoder, paper(steps=0))
-    unit = FrameFitter(inputs, decoder, paper(steps=0, shape_init_norm=1.0))
+    drawn = FrameFitter(inputs, decoder, paper(steps=1))
+    unit = FrameFitter(inputs, decoder, paper(steps=1, shape_init_norm=1.0))
     assert drawn.shape.norm(dim=1).max() < 0.1  # N(0, 0.01) in 8 dimensions: |h| ~ 0.03
     assert torch.allclose(unit.shape.norm(dim=1), torch.ones(2))
     assert torch.allclose(unit.shape, drawn.shape / drawn.shape.norm(dim=1, keepdim=True))
@@ -144,11 +144,11 @@ def test_filtering_and_frames_without_cars(decoder, frame):
 
 def test_hypothesis_schedule(decoder, frame):
     inputs, _ = frame
-    every = FrameFitter(inputs, decoder, paper(steps=0))
+    every = FrameFitter(inputs, decoder, paper(steps=1))
     assert all(every.scores_hypotheses(step) for step in range(10))
-    warm = FrameFitter(inputs, decoder, paper(steps=0, hypothesis_warmup=3, hypothesis_every=4))
+    warm = FrameFitter(inputs, decoder, paper(steps=1, hypothesis_warmup=3, hypothesis_every=4))
     assert [step for step in range(12) if warm.scores_hypotheses(step)] == [0, 1, 2, 4, 8]
-    never = FrameFitter(inputs, decoder, paper(steps=0, hypothesis_warmup=2, hypothesis_every=0))
+    never = FrameFitter(inputs, decoder, paper(steps=1, hypothesis_warmup=2, hypothesis_every=0))
     assert [step for step in range(12) if never.scores_hypotheses(step)] == [0, 1]
 
 
@@ -205,7 +205,7 @@ def test_each_loss_term_is_named_once_and_drives_config_record_and_total(decoder
     documented = (ROOT / "configs" / "fit.yaml").read_text()
     assert all(f"\n{name}_weight:" in documented for name in TERMS)
     weights = {f"{name}_weight": float(k + 1) for k, name in enumerate(TERMS)}
-    fitter = FrameFitter(inputs, decoder, paper(steps=0, **weights))
+    fitter = FrameFitter(inputs, decoder, paper(steps=1, **weights))
     losses = fitter.step()
     expected = sum(weights[f"{name}_weight"] * value for name, value in losses.terms.items())
     assert torch.allclose(losses.total, expected)
@@ -216,7 +216,7 @@ def test_each_loss_term_is_named_once_and_drives_config_record_and_total(decoder
 
 def test_each_car_draws_from_its_own_stream(decoder, frame):
     inputs, _ = frame
-    both, second = FrameFitter(inputs, decoder, paper(steps=0)), FrameFitter(inputs, decoder, paper(steps=0), only=[1])
+    both, second = FrameFitter(inputs, decoder, paper(steps=1)), FrameFitter(inputs, decoder, paper(steps=1), only=[1])
     for name in ("yaw", "shape", "texture"):
         assert torch.equal(getattr(both.variables, name)[1], getattr(second.variables, name)[0])
     assert not torch.equal(both.variables.yaw[0], both.variables.yaw[1])

@@ -277,14 +277,14 @@ def test_two_process_ddp_ends_with_identical_weights(views_dir, tmp_path):
 
 def test_learning_rate_holds_then_decays_along_a_half_cosine():
     config = TrainConfig(
-        max_steps=100, decay_steps=40, learning_rate=1e-3, final_learning_rate=1e-4, free_latent_steps=0
+        max_steps=100, decay_steps=40, learning_rate=1e-3, final_learning_rate=1e-4, free_latent_steps=1
     )
     rates = [learning_rate_at(s, config) for s in range(101)]
     assert rates[0] == rates[60] == 1e-3
     assert rates[80] == pytest.approx(5.5e-4) and rates[100] == pytest.approx(1e-4)
     assert all(a >= b for a, b in zip(rates, rates[1:]))
     assert (
-        learning_rate_at(50, TrainConfig(max_steps=100, decay_steps=0, free_latent_steps=0, learning_rate=2e-4)) == 2e-4
+        learning_rate_at(50, TrainConfig(max_steps=100, decay_steps=1, free_latent_steps=1, learning_rate=2e-4)) == 2e-4
     )
     with pytest.raises(ValueError, match=r"decay_steps must be in \[0, 100\], got 101"):
         TrainConfig(max_steps=100, decay_steps=101)

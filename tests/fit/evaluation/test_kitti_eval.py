@@ -270,3 +270,22 @@ def test_pedestrian_ignores_person_sitting_and_car_detections():
     assert result.ap["Pedestrian"]["3d"]["R40"]["0.50"][0] == pytest.approx(100.0)
     both = evaluate(*frames(50, gt, pred), classes=("Car", "Pedestrian"), ious=(0.5,))
     assert set(both.to_json()) == {"Car", "Pedestrian"}
+
+
+def test_cli_says_how_near_the_boxes_are_and_what_the_detections_allow(tmp_path, capsys):
+    detections = []
+    for i in range(50):
+        _write(tmp_path / "gt", f"{i:06d}", car(x=0.0, z=20.0))
+        _write(tmp_path / "pred", f"{i:06d}", car(x=0.0, z=20.0 + (0.5 if i < 40 else 3.0), score=0.8))
+        if i < 25:  # the detector found half of the cars: no fit can score above that
+            box = {"bbox": [100.0, 100.0, 100.0, 60.0], "score": 0.9 - 0.01 * i, "segmentation": {}}
+            detections.append({"image_id": i, **box})
+    (tmp_path / "dets.json").write_text(json.dumps(detections))
+    args = ["--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred"), "--iou", "0.7", "0.5"]
+    assert eval_main([*args, "--detections", str(tmp_path / "dets.json")]) == 0
+    out = capsys.readouterr().out
+    assert "50 true cars paired with a prediction by 2D box (IoU >= 0.5): centres within 1 m of the truth 80 %" in out
+    line = next(row for row in out.splitlines() if row.startswith("the detections' own 2D boxes"))
+    assert "@0.70 50.0" in line, line  # precision 1 up to recall 0.5: 20 of the 40 recall points
+    assert eval_main([*args, "--detections", str(tmp_path / "nothing.json")]) == 2
+    assert "--detections " in capsys.readouterr().err

@@ -138,9 +138,9 @@ def test_fitter_switch_divides_each_cars_depth_by_its_ratio():
     biased = FrameInputs(
         inputs.frame_id, inputs.image, inputs.calib, inputs.detections, (1.25 * true_depth).astype(np.float32)
     )
-    plain = FrameFitter(exact, decoder, FitConfig(steps=0, depth_init="median", depth_calibration="none"))
-    calibrated = FrameFitter(biased, decoder, FitConfig(steps=0, depth_init="median", depth_calibration="road"))
-    uncalibrated = FrameFitter(biased, decoder, FitConfig(steps=0, depth_init="median", depth_calibration="none"))
+    plain = FrameFitter(exact, decoder, FitConfig(steps=1, depth_init="median", depth_calibration="none"))
+    calibrated = FrameFitter(biased, decoder, FitConfig(steps=1, depth_init="median", depth_calibration="road"))
+    uncalibrated = FrameFitter(biased, decoder, FitConfig(steps=1, depth_init="median", depth_calibration="none"))
     assert np.allclose(calibrated.depth_ratio, 1.25, atol=1e-3)
     assert torch.allclose(calibrated.crops.depth, plain.crops.depth, rtol=1e-3)
     assert torch.allclose(calibrated.hypothesis_crops.depth, plain.hypothesis_crops.depth, rtol=1e-3)
@@ -157,10 +157,10 @@ def test_fitter_fits_the_road_plane_only_when_asked():
     road = road_depth(inputs.calib.P2, inputs.depth.shape, 1.65, tilted)
     depth = np.where(inputs.detections.masks.any(axis=0), inputs.depth, road).astype(np.float32)
     frame = FrameInputs(inputs.frame_id, inputs.image, inputs.calib, inputs.detections, depth)
-    level = FrameFitter(frame, decoder, FitConfig(steps=0, ground_weight=1.0))
-    fitted = FrameFitter(frame, decoder, FitConfig(steps=0, ground_weight=1.0, road_plane="fitted"))
+    level = FrameFitter(frame, decoder, FitConfig(steps=1, ground_weight=1.0))
+    fitted = FrameFitter(frame, decoder, FitConfig(steps=1, ground_weight=1.0, road_plane="fitted"))
     unused = FrameFitter(
-        frame, decoder, FitConfig(steps=0, road_plane="fitted", ground_weight=0.0, depth_calibration="none")
+        frame, decoder, FitConfig(steps=1, road_plane="fitted", ground_weight=0.0, depth_calibration="none")
     )  # nothing uses the road
     assert level.road.normal == LEVEL and unused.road.normal == LEVEL
     assert np.allclose(fitted.road.normal, tilted, atol=2e-3)
@@ -243,10 +243,10 @@ def test_fitter_road_and_contact_sees_a_car_off_its_road():
     cars = inputs.detections.masks.any(axis=0)
     depth = np.where(cars, 1.1 * inputs.depth, road).astype(np.float32)  # the cars 10 % too far, the road exact
     frame = FrameInputs(inputs.frame_id, inputs.image, inputs.calib, inputs.detections, depth)
-    road_only = FrameFitter(frame, decoder, FitConfig(steps=0, depth_calibration="road"))
+    road_only = FrameFitter(frame, decoder, FitConfig(steps=1, depth_calibration="road"))
     # The road is exact along each band, so the band's ratio is trusted to contact_map_sigma.
-    trusting = FrameFitter(frame, decoder, FitConfig(steps=0, depth_calibration="road+contact"))
-    both = FrameFitter(frame, decoder, FitConfig(steps=0, depth_calibration="road+contact", contact_map_sigma=0.05))
+    trusting = FrameFitter(frame, decoder, FitConfig(steps=1, depth_calibration="road+contact"))
+    both = FrameFitter(frame, decoder, FitConfig(steps=1, depth_calibration="road+contact", contact_map_sigma=0.05))
     assert np.allclose(road_only.depth_ratio, 1.0, atol=1e-3)
     assert (trusting.depth_ratio > 1.003).all() and (trusting.depth_ratio < 1.03).all()
     assert (both.depth_ratio > 1.04).all()  # part of the way: the contact counts by its reliability
@@ -381,7 +381,7 @@ def test_road_and_contact_takes_each_cars_height_from_the_size_cue():
     torch.manual_seed(0)
     decoder = Decoder(SMALL).eval()
     inputs, _ = make_frame(decoder, two_cars(decoder))
-    config = FitConfig(steps=0, depth_calibration="road+contact")
+    config = FitConfig(steps=1, depth_calibration="road+contact")
     fitter = FrameFitter(inputs, decoder, config)
     assert fitter.sizes is not None  # the bundled size cue is on by default
     assert fitter.depth_ratio == pytest.approx(observe(inputs, config, sizes=fitter.sizes).depth_ratio)
@@ -391,7 +391,7 @@ def test_road_and_contact_takes_each_cars_height_from_the_size_cue():
     # A taller car whose mask spans the same rows stands nearer: its ground depth falls, so the
     # map's depth over it (the ratio) rises.
     assert (observe(inputs, config, sizes=tall).depth_ratio > observe(inputs, config, sizes=short).depth_ratio).all()
-    no_cue = FitConfig(steps=0, depth_calibration="road+contact", size_cue="none")
+    no_cue = FitConfig(steps=1, depth_calibration="road+contact", size_cue="none")
     mean = observe(inputs, no_cue).depth_ratio  # without a cue: mean_dims' height
     assert observe(inputs, config).sizes is not None  # with none given, observe runs the cue
     assert not np.allclose(mean, observe(inputs, config, sizes=tall).depth_ratio)

@@ -95,6 +95,10 @@ def test_report_loads_with_every_image_and_every_car(run, tmp_path):
     images = text.count("<img ")
     assert images >= 6  # two overlays, two bird's-eye views, two precision-recall plots
     assert f'data-images="{images}"' in body and 'data-broken="0"' in body and f'data-cars="{cars}"' in body, body
+    narrow = open_page(page, "--dump-dom", "--window-size=1400,900")
+    width = int(narrow.stdout.split('data-page-width="', 1)[1].split('"', 1)[0])
+    assert width <= 1400, f"the page lays out {width} px wide in a 1400 px window: a table runs off it"
+    assert 'class="scroll"' in text and 'target="_blank"' in text  # wide tables scroll; pictures open full size
     shot = tmp_path / "shot.png"
     taken = open_page(page, f"--screenshot={shot}", "--window-size=1280,1400")
     assert taken.returncode == 0 and shot.is_file(), taken.stderr[-2000:]
