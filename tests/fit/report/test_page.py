@@ -139,3 +139,21 @@ def test_fit_report_rebuilds_it_and_refuses_other_folders(run, tmp_path, capsys)
     assert "KITTI evaluation" in (out / "report.html").read_text()
     assert fit_report([str(tmp_path)]) == 2
     assert "not a fit-kitti output folder" in capsys.readouterr().err
+
+
+def test_a_fit_on_a_van_says_so_rather_than_no_match():
+    from data_tools.kitti import parse_labels
+    from fit.report.page import _frame_matches
+
+    truth = parse_labels(
+        "Car 0 0 0 100 100 200 180 1.5 1.6 3.9 -4.0 1.6 20.0 0\n"
+        "Van 0 0 0 300 90 420 180 2.2 1.9 5.0 4.0 1.6 20.0 0\n"
+    )
+    fits = parse_labels(
+        "Car 0 0 0 101 100 200 180 1.5 1.6 3.9 -4.0 1.6 20.2 0 0.9\n"
+        "Car 0 0 0 301 95 420 180 1.9 1.8 4.6 4.0 1.6 20.1 0 0.8\n"
+        "Car 0 0 0 600 95 700 180 1.5 1.6 3.9 12.0 1.6 20.0 0 0.3\n"
+    )
+    missed, spurious, flips, by_fit, others = _frame_matches(truth, fits)
+    assert set(by_fit) == {0} and set(others) == {1} and others[1][0] == "Van"
+    assert (missed, spurious, flips) == (0, 1, 0)  # the van's fit is not counted spurious, the third is
