@@ -42,8 +42,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # The demo's frames: 12 dense synthetic frames (about 50 moderate cars, enough for AP to mean
-# something), fitted by two one-thread shards at once (the fastest on two cores), then once
-# more without a shard, which fits nothing and writes the summary and report over both.
+# something), fitted by fit-kitti's default one single-thread worker a core.
 DEMO_FIT = $(VENV)/bin/fit-kitti --kitti-root $(OUT)/demo/synth/training --split $(OUT)/demo/synth/ImageSets/val.txt \
   --detections $(OUT)/demo/synth/training/detections.json --depth $(OUT)/demo/synth/training/depth --out $(OUT)/demo/fit --viz
 BROWSER = $$(command -v chromium-headless-shell || command -v chromium)
@@ -52,9 +51,7 @@ demo: setup
 	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/make-cars --out $(OUT)/demo/cars --count 12 --seed 424242 --sheet 12
 	PYOPENGL_PLATFORM=osmesa $(VENV)/bin/synth-kitti --out $(OUT)/demo/synth --frames 12 --seed 7 --cars $(OUT)/demo/cars --noise default --config dense
 	rm -rf $(OUT)/demo/fit
-	PYOPENGL_PLATFORM=osmesa $(DEMO_FIT) --shard 0/2 --threads 1 --no-progress > $(OUT)/demo/shard0.log & \
-	  PYOPENGL_PLATFORM=osmesa $(DEMO_FIT) --shard 1/2 --threads 1; status=$$?; wait $$! && exit $$status
-	PYOPENGL_PLATFORM=osmesa $(DEMO_FIT) --no-progress
+	PYOPENGL_PLATFORM=osmesa $(DEMO_FIT)
 	$(VENV)/bin/eval-kitti --gt $(OUT)/demo/synth/training/label_2 --pred $(OUT)/demo/fit/data --split $(OUT)/demo/synth/ImageSets/val.txt \
 	  --iou 0.7 0.5 --json $(OUT)/demo/eval.json --plot $(OUT)/demo/eval_plots --detections $(OUT)/demo/synth/training/detections.json
 	$(BROWSER) --no-sandbox --disable-gpu --hide-scrollbars --virtual-time-budget=5000 --window-size=1400,1500 \

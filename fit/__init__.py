@@ -5,34 +5,30 @@ sub-packages: evidence, objective, cues, evaluation, report, commands (``docs/la
 May import prior and data_tools; nothing imports fit.
 """
 
-from fit.evaluation.box_overlap import box3d_overlap, ground_overlap, image_overlap
-from fit.config import FitConfig, load_fit_config
-from fit.fitter import FrameFitter, fit_frame
-from fit.records import CarFit, FrameFit
-from fit.cues.heading import apply_heading_cue
-from fit.evidence.inputs import Detections, FrameError, FrameInputs, load_frame
-from fit.evaluation.kitti_eval import EvalResult, evaluate
-from fit.evidence.road import RoadPlane, fit_road_plane, road_depth, road_ratios
+from data_tools.lazy import lazy_names
 
-__all__ = [
-    "EvalResult",
-    "evaluate",
-    "box3d_overlap",
-    "ground_overlap",
-    "image_overlap",
-    "FitConfig",
-    "load_fit_config",
-    "CarFit",
-    "FrameFit",
-    "FrameFitter",
-    "fit_frame",
-    "apply_heading_cue",
-    "Detections",
-    "FrameError",
-    "FrameInputs",
-    "load_frame",
-    "RoadPlane",
-    "fit_road_plane",
-    "road_depth",
-    "road_ratios",
-]
+# Each public name and its home module, imported on first use (``data_tools.lazy``).
+_HOMES = {
+    "EvalResult": "fit.evaluation.kitti_eval",
+    "evaluate": "fit.evaluation.kitti_eval",
+    "box3d_overlap": "fit.evaluation.box_overlap",
+    "ground_overlap": "fit.evaluation.box_overlap",
+    "image_overlap": "fit.evaluation.box_overlap",
+    "FitConfig": "fit.config",
+    "load_fit_config": "fit.config",
+    "CarFit": "fit.records",
+    "FrameFit": "fit.records",
+    "FrameFitter": "fit.fitter",
+    "fit_frame": "fit.fitter",
+    "apply_heading_cue": "fit.cues.heading",
+    "Detections": "fit.evidence.inputs",
+    "FrameError": "fit.evidence.inputs",
+    "FrameInputs": "fit.evidence.inputs",
+    "load_frame": "fit.evidence.inputs",
+    "RoadPlane": "fit.evidence.road",
+    "fit_road_plane": "fit.evidence.road",
+    "road_depth": "fit.evidence.road",
+    "road_ratios": "fit.evidence.road",
+}
+__all__ = list(_HOMES)
+__getattr__ = lazy_names(__name__, _HOMES)

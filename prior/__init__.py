@@ -5,47 +5,40 @@ latents, their training (``train-prior``) and bundled weights live beside it.
 May import data_tools only.
 """
 
-from .render.allocator import keep_freed_memory
-from .render.camera import crop_intrinsics, project
-from .render.mesh_template import MeshTemplate, cube_template, subgrid_index
-from .render.rasterize import Fragments, RasterSettings, face_neighbours, rasterize
-from .render.pipeline import Rendered, render_mesh
-from .render.shading import composite, interpolate, sample_texture, silhouette
-from .decoder import Decoded, Decoder, DecoderConfig
-from .encoder import Codes, Encoder, ResNet18
-from .export import export_mesh
-from .sphere import normalize, sample_sphere, slerp, sphere_regularizer
-from .weights import WeightsError, load_decoder, save_decoder
+from data_tools.lazy import lazy_names
 
-__all__ = [
-    "keep_freed_memory",
-    "MeshTemplate",
-    "cube_template",
-    "subgrid_index",
-    "crop_intrinsics",
-    "project",
-    "Fragments",
-    "RasterSettings",
-    "face_neighbours",
-    "rasterize",
-    "Rendered",
-    "render_mesh",
-    "composite",
-    "interpolate",
-    "sample_texture",
-    "silhouette",
-    "Decoded",
-    "Decoder",
-    "DecoderConfig",
-    "Codes",
-    "Encoder",
-    "ResNet18",
-    "export_mesh",
-    "normalize",
-    "sample_sphere",
-    "slerp",
-    "sphere_regularizer",
-    "WeightsError",
-    "load_decoder",
-    "save_decoder",
-]
+# Each public name and its home module, imported on first use (``data_tools.lazy``).
+_HOMES = {
+    "keep_freed_memory": "prior.render.allocator",
+    "MeshTemplate": "prior.render.mesh_template",
+    "cube_template": "prior.render.mesh_template",
+    "subgrid_index": "prior.render.mesh_template",
+    "crop_intrinsics": "prior.render.camera",
+    "project": "prior.render.camera",
+    "Fragments": "prior.render.rasterize",
+    "RasterSettings": "prior.render.rasterize",
+    "face_neighbours": "prior.render.rasterize",
+    "rasterize": "prior.render.rasterize",
+    "Rendered": "prior.render.pipeline",
+    "render_mesh": "prior.render.pipeline",
+    "composite": "prior.render.shading",
+    "interpolate": "prior.render.shading",
+    "sample_texture": "prior.render.shading",
+    "silhouette": "prior.render.shading",
+    "Decoded": "prior.decoder",
+    "Decoder": "prior.decoder",
+    "DecoderConfig": "prior.decoder",
+    "Codes": "prior.encoder",
+    "Encoder": "prior.encoder",
+    "ResNet18": "prior.encoder",
+    "export_mesh": "prior.export",
+    "normalize": "prior.sphere",
+    "sample_sphere": "prior.sphere",
+    "slerp": "prior.sphere",
+    "sphere_regularizer": "prior.sphere",
+    "WeightsError": "prior.weights",
+    "load_decoder": "prior.weights",
+    "save_decoder": "prior.weights",
+}
+__all__ = list(_HOMES)
+__getattr__ = lazy_names(__name__, _HOMES)

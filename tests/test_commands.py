@@ -1,5 +1,9 @@
 """Every console command answers --help and rejects a bad argument with a one-line error."""
 
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from data_tools.make_cars_cli import main as make_cars
@@ -54,3 +58,18 @@ def test_unwritable_output_is_one_line(command, argv, tmp_path, capsys):
     assert command(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error:" in err[0] and "Traceback" not in err[0]
+
+
+# pyproject.toml's [project.scripts] lines, NAME = "MODULE:FUNCTION" (read by hand: tomllib is 3.11+)
+SCRIPTS = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text().split("[project.scripts]")[1]
+COMMAND_MODULES = [line.split('"')[1].split(":")[0] for line in SCRIPTS.split("\n[")[0].splitlines() if "=" in line]
+
+
+@pytest.mark.parametrize("module", sorted(set(COMMAND_MODULES)))
+def test_a_command_parses_its_arguments_before_importing_torch(module):
+    """--help and argument errors must not wait seconds for torch (benchmarks/bench_startup.py
+    times them); a fresh interpreter shows what importing the command module loads."""
+    code = f"import sys, {module}; print('torch' in sys.modules)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "False", f"importing {module} imports torch"

@@ -63,7 +63,10 @@ atomically, so a killed run loses only the frame in flight. Each car's random nu
 from (seed, frame id, its detection), so a resumed or sharded run gives the same labels as one
 straight run.
 
-Sharding: --shard I/N takes every N-th frame of the split starting at I. Under torchrun (RANK
+Processes: by default (--workers auto) one single-thread worker process a core fits its share
+of the frames, all in one progress bar; on a busy machine this keeps its speed where threads
+that wait for cores would stall. Sharding: --shard I/N takes every N-th frame of the split
+starting at I. Under torchrun (RANK
 and WORLD_SIZE set) each process takes its share by rank, e.g. on two machines with 8 each:
   torchrun --nnodes=2 --node_rank=R --master_addr=HOST --nproc_per_node=8 -m fit.commands.fit_kitti \\
       --kitti-root ... --split ... --detections ... --depth ... --out OUT
@@ -142,12 +145,19 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     parser.add_argument(
+        "--workers",
+        default="auto",
+        help="processes that fit frames side by side, one thread each, their progress in one bar (default auto: "
+        "one a core, at most one a frame; 1 with --shard, --max-frames, --device cuda or under torchrun). One "
+        "thread a process keeps its speed on a busy machine, where a thread that waits for a core stalls the rest",
+    )
+    parser.add_argument(
         "--threads",
         type=int,
-        help="threads of this process, for torch's operators and the compiled kernels alike (default: the "
-        "machine's cores, divided by LOCAL_WORLD_SIZE under torchrun); with N plain --shard processes on one machine "
-        "give each cores / N: threads that outnumber the cores slow every process down",
+        help="threads of each process, for torch's operators and the compiled kernels alike (default 1; "
+        "cores / LOCAL_WORLD_SIZE under torchrun); --threads without --workers fits in this one process",
     )
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)  # a child of --workers
     parser.add_argument("--shard", default=None, help="I/N: fit only every N-th frame starting at I (0 <= I < N)")
     parser.add_argument(
         "--max-frames", type=int, help="fit at most this many frames of this shard now (a rerun fits the rest)"
@@ -251,6 +261,8 @@ def _check_arguments(args) -> tuple[int, int]:
         raise CommandError(f"--device must be cpu or cuda, got {args.device!r}")
     if args.threads is not None and args.threads < 1:
         raise CommandError(f"--threads must be >= 1, got {args.threads}")
+    if args.workers != "auto" and not (args.workers.isdigit() and int(args.workers) >= 1):
+        raise CommandError(f"--workers must be auto or a count >= 1, got {args.workers!r}")
     return shard
 
 
@@ -338,6 +350,61 @@ def _fit_or_record(args, out: Path, frame_id: str, refit: bool, config, decoder,
     return 0
 
 
+def _worker_count(args, frames: int, shard_count: int) -> int:
+    """How many one-thread processes fit this run's ``frames`` (see ``--workers``)."""
+    if args.worker or shard_count > 1 or args.max_frames is not None or args.device != "cpu":
+        return 1
+    if args.workers == "auto":
+        return 1 if args.threads is not None else max(1, min(os.cpu_count() or 1, frames))
+    return max(1, min(int(args.workers), frames))
+
+
+def _run_workers(argv: list[str] | None, out: Path, todo: set, workers: int, quiet: bool) -> int:
+    """Fit the run in ``workers`` child processes (``--shard k/N --threads 1``), one bar for all
+    of them; returns how many of them met failed frames. A child's run-level error stops the
+    others and is raised as this run's ``CommandError``."""
+    import subprocess
+    import tempfile
+
+    from tqdm import tqdm
+
+    # The parent has claimed OUT already: a child must not --overwrite what another just wrote.
+    base = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--overwrite"]
+    threads = [] if "--threads" in base else ["--threads", "1"]
+    children, logs = [], []
+    for k in range(workers):
+        log = tempfile.TemporaryFile(mode="w+")
+        command = [sys.executable, "-m", "fit.commands.fit_kitti", *base, *threads]
+        command += ["--shard", f"{k}/{workers}", "--workers", "1", "--worker", "--no-progress"]
+        children.append(subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=log))
+        logs.append(log)
+    bar = tqdm(total=len(todo), desc=f"fit-kitti ({workers} workers)", unit="frame", disable=quiet)
+    try:
+        while any(child.poll() is None for child in children):
+            time.sleep(0.5)
+            done = len(todo & {e.name[:-4] for e in os.scandir(out / "data") if e.name.endswith(".txt")})
+            bar.update(done - bar.n)
+            if any(child.returncode == 2 for child in children):
+                break
+    except KeyboardInterrupt:
+        for child in children:
+            child.terminate()
+        raise
+    finally:
+        bar.close()
+    for child, log in zip(children, logs):
+        if child.poll() is None and any(c.returncode == 2 for c in children):
+            child.terminate()
+        child.wait()
+        log.seek(0)
+        lines = [line for line in log.read().splitlines() if line.startswith("fit-kitti: error: ")]
+        if child.returncode == 2 and lines:
+            raise CommandError(lines[-1][len("fit-kitti: error: ") :])
+        if child.returncode not in (0, 1):
+            raise CommandError(f"a worker process ended with status {child.returncode}; rerun to resume")
+    return sum(child.returncode == 1 for child in children)
+
+
 def _finish(args, out: Path, frame_ids: list[str], failed: int, start_up: float, mask_reach: int = 0) -> int:
     """The summary and report over every shard's frames; the exit status."""
     from fit.report.page import build_report
@@ -384,11 +451,10 @@ def main(argv: list[str] | None = None) -> int:
     from fit.cues.size import size_weights
     from fit.report.run_folder import ManifestMismatch, claim, file_digest, make_manifest
 
-    threads = args.threads
-    if threads is None and "LOCAL_WORLD_SIZE" in os.environ:
+    threads = args.threads or 1
+    if args.threads is None and "LOCAL_WORLD_SIZE" in os.environ:
         threads = max(1, (os.cpu_count() or 1) // int(os.environ["LOCAL_WORLD_SIZE"]))
-    if threads is not None:
-        torch.set_num_threads(threads)
+    torch.set_num_threads(threads)
     config, frame_ids, decoder, detections, depth = _open_inputs(args)
     cue, sizes = cue_weights(config.heading_cue), size_weights(config.size_cue)
     options = {
@@ -420,6 +486,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     to_fit = set(remaining)
     redraw = [f for f in mine if f not in to_fit and not viz_done(out, f)] if args.viz else []
+    workers = _worker_count(args, len(todo) + len(redraw), shard_count)
+    if workers > 1:
+        start_up = time.perf_counter() - process_started
+        failed = _run_workers(argv, out, set(todo), workers, args.no_progress)
+        return _finish(args, out, frame_ids, failed, start_up, config.mask_snap_px)
     failed = 0
     from fit.fitter import warm_up
 
@@ -443,6 +514,8 @@ def main(argv: list[str] | None = None) -> int:
         dist.barrier()
         if shard_index != 0:
             return 1 if failed else 0
+    if args.worker:  # the parent of --workers writes the summary and report over all of them
+        return 1 if failed else 0
     return _finish(args, out, frame_ids, failed, start_up, config.mask_snap_px)
 
 

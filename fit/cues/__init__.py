@@ -5,24 +5,24 @@ face the other way, the size cue gives each car's starting size. Bundled weights
 May import data_tools, prior, fit.parameters, fit.records, fit.evidence and fit.evaluation.
 """
 
-from .heading import apply_heading_cue, cue_net
-from .heading_net import HeadingConfig, HeadingNet, load_heading_net, save_heading_net
-from .size import cue_sizes, size_net, start_dims
-from .size_net import load_size_net, save_size_net, SizeConfig, SizeEstimate, SizeNet
+from data_tools.lazy import lazy_names
 
-__all__ = [
-    "apply_heading_cue",
-    "cue_net",
-    "HeadingConfig",
-    "HeadingNet",
-    "load_heading_net",
-    "save_heading_net",
-    "cue_sizes",
-    "size_net",
-    "start_dims",
-    "SizeConfig",
-    "SizeEstimate",
-    "SizeNet",
-    "load_size_net",
-    "save_size_net",
-]
+# Each public name and its home module, imported on first use (``data_tools.lazy``).
+_HOMES = {
+    "apply_heading_cue": "fit.cues.heading",
+    "cue_net": "fit.cues.heading",
+    "HeadingConfig": "fit.cues.heading_net",
+    "HeadingNet": "fit.cues.heading_net",
+    "load_heading_net": "fit.cues.heading_net",
+    "save_heading_net": "fit.cues.heading_net",
+    "cue_sizes": "fit.cues.size",
+    "size_net": "fit.cues.size",
+    "start_dims": "fit.cues.size",
+    "SizeConfig": "fit.cues.size_net",
+    "SizeEstimate": "fit.cues.size_net",
+    "SizeNet": "fit.cues.size_net",
+    "load_size_net": "fit.cues.size_net",
+    "save_size_net": "fit.cues.size_net",
+}
+__all__ = list(_HOMES)
+__getattr__ = lazy_names(__name__, _HOMES)

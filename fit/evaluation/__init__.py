@@ -5,19 +5,19 @@ pictures, and ``reference``: a slow, independent AP that tests and benchmarks ch
 May import data_tools only (``reference`` also needs shapely, a test extra).
 """
 
-from .box_overlap import box3d_overlap, ground_overlap, image_overlap
-from .box_quality import collect_matches, match_cars, quality_table
-from .curves import plot_curves
-from .kitti_eval import EvalResult, evaluate
+from data_tools.lazy import lazy_names
 
-__all__ = [
-    "box3d_overlap",
-    "ground_overlap",
-    "image_overlap",
-    "collect_matches",
-    "match_cars",
-    "quality_table",
-    "plot_curves",
-    "EvalResult",
-    "evaluate",
-]
+# Each public name and its home module, imported on first use (``data_tools.lazy``).
+_HOMES = {
+    "box3d_overlap": "fit.evaluation.box_overlap",
+    "ground_overlap": "fit.evaluation.box_overlap",
+    "image_overlap": "fit.evaluation.box_overlap",
+    "collect_matches": "fit.evaluation.box_quality",
+    "match_cars": "fit.evaluation.box_quality",
+    "quality_table": "fit.evaluation.box_quality",
+    "plot_curves": "fit.evaluation.curves",
+    "EvalResult": "fit.evaluation.kitti_eval",
+    "evaluate": "fit.evaluation.kitti_eval",
+}
+__all__ = list(_HOMES)
+__getattr__ = lazy_names(__name__, _HOMES)

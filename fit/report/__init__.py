@@ -5,15 +5,16 @@ the pictures (renders over each frame, bird's-eye views, posed glTF scenes).
 May import everything in fit but the commands.
 """
 
-from .page import build_report
-from .pictures import write_visuals
-from .run_folder import frame_done, read_frame_fit, write_frame, write_summary
+from data_tools.lazy import lazy_names
 
-__all__ = [
-    "build_report",
-    "write_visuals",
-    "frame_done",
-    "read_frame_fit",
-    "write_frame",
-    "write_summary",
-]
+# Each public name and its home module, imported on first use (``data_tools.lazy``).
+_HOMES = {
+    "build_report": "fit.report.page",
+    "write_visuals": "fit.report.pictures",
+    "frame_done": "fit.report.run_folder",
+    "read_frame_fit": "fit.report.run_folder",
+    "write_frame": "fit.report.run_folder",
+    "write_summary": "fit.report.run_folder",
+}
+__all__ = list(_HOMES)
+__getattr__ = lazy_names(__name__, _HOMES)

@@ -1,27 +1,25 @@
 """monodr.prior.render: the cube-grid template and the differentiable renderer (four verbs and one call)."""
 
-from .allocator import keep_freed_memory
-from .camera import crop_intrinsics, project
-from .mesh_template import MeshTemplate, cube_template, subgrid_index
-from .pipeline import Rendered, render_mesh
-from .rasterize import Fragments, RasterSettings, face_neighbours, rasterize
-from .shading import composite, interpolate, sample_texture, silhouette
+from data_tools.lazy import lazy_names
 
-__all__ = [
-    "keep_freed_memory",
-    "crop_intrinsics",
-    "project",
-    "MeshTemplate",
-    "cube_template",
-    "subgrid_index",
-    "Rendered",
-    "render_mesh",
-    "Fragments",
-    "RasterSettings",
-    "face_neighbours",
-    "rasterize",
-    "composite",
-    "interpolate",
-    "sample_texture",
-    "silhouette",
-]
+# Each public name and its home module, imported on first use (``data_tools.lazy``).
+_HOMES = {
+    "keep_freed_memory": "prior.render.allocator",
+    "crop_intrinsics": "prior.render.camera",
+    "project": "prior.render.camera",
+    "MeshTemplate": "prior.render.mesh_template",
+    "cube_template": "prior.render.mesh_template",
+    "subgrid_index": "prior.render.mesh_template",
+    "Rendered": "prior.render.pipeline",
+    "render_mesh": "prior.render.pipeline",
+    "Fragments": "prior.render.rasterize",
+    "RasterSettings": "prior.render.rasterize",
+    "face_neighbours": "prior.render.rasterize",
+    "rasterize": "prior.render.rasterize",
+    "composite": "prior.render.shading",
+    "interpolate": "prior.render.shading",
+    "sample_texture": "prior.render.shading",
+    "silhouette": "prior.render.shading",
+}
+__all__ = list(_HOMES)
+__getattr__ = lazy_names(__name__, _HOMES)

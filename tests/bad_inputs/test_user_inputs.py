@@ -64,7 +64,7 @@ def scenario(world: Path, tmp: Path) -> dict:
 
 
 def argv(flags: dict, *extra: str) -> list[str]:
-    return [str(v) for pair in flags.items() for v in pair] + ["--no-progress", *extra]
+    return [str(v) for pair in flags.items() for v in pair] + ["--no-progress", "--workers", "1", *extra]
 
 
 def edit_coco(flags: dict, change) -> None:

@@ -51,6 +51,8 @@ def argv(root, weights, out, *extra):
         "--config",
         str(root / "fast.yaml"),
         "--no-progress",
+        "--workers",
+        "1",
         *extra,
     ]
 
@@ -88,6 +90,21 @@ def test_two_shards_equal_one_run(dataset, tmp_path):
     assert main(argv(root, weights, tmp_path / "two", "--shard", "0/2")) == 0
     assert main(argv(root, weights, tmp_path / "two", "--shard", "1/2")) == 0
     assert outputs(tmp_path / "one") == outputs(tmp_path / "two")
+
+
+@pytest.mark.slow
+def test_workers_fit_the_labels_of_one_process_and_report_once(dataset, tmp_path, capsys):
+    root, weights = dataset
+    assert main(argv(root, weights, tmp_path / "one")) == 0
+    capsys.readouterr()
+    workers = argv(root, weights, tmp_path / "two")
+    workers[workers.index("--workers") + 1] = "2"  # two one-thread child processes, --shard 0/2 and 1/2
+    assert main([*workers, "--overwrite"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("4 of 4 frames fitted") == 1 and "report:" in printed
+    assert outputs(tmp_path / "one") == outputs(tmp_path / "two")
+    summary = json.loads((tmp_path / "two" / "summary.json").read_text())
+    assert summary["frames"] == 4 and summary["failures"] == 0
 
 
 @pytest.mark.slow

@@ -49,6 +49,8 @@ def run(tmp_path_factory):
                 str(root / "fast.yaml"),
                 "--viz",
                 "--no-progress",
+                "--workers",
+                "1",
             ]
         )
         == 0
