@@ -2,11 +2,11 @@
 
 Three parts, in order, then a fourth after the loop:
 
-1. ``observe``: what the frame shows, computed once (a frozen ``Observation``): the usable
-   detections, the road under the cars and each car's depth-map calibration on it, the
-   observed crops at full and at hypothesis scale.
+1. ``fit.observe.observe``: what the frame shows, computed once (a frozen ``Observation``):
+   the masks snapped, the usable detections, the size cue's reading, the road under the cars
+   and each car's depth-map calibration on it, the observed crops at full and hypothesis scale.
 2. ``init_variables``: each car's optimised variables (``Variables``) and their Adam; the
-   size cue (``fit.cues.size``; ``size_cue: none`` skips it) gives each car's starting length.
+   size cue's reading (``size_cue: none``: none) gives each car's starting length.
 3. ``FrameFitter.run``: one flat loop a step: decode every car's latents once; on the steps
    ``scores_hypotheses`` names, render every rotation hypothesis of every car in one renderer
    call without gradients (on the decoder's mesh thinned to every ``hypothesis_mesh_step``-th
