@@ -70,17 +70,20 @@ def test_wheel_installs_and_fits_outside_the_checkout(tmp_path):
         env,
     )
     training = work / "synth" / "training"
+    fit_args = [
+        "--kitti-root",
+        training,
+        "--split",
+        work / "synth" / "ImageSets" / "val.txt",
+        "--detections",
+        training / "detections.json",
+        "--depth",
+        training / "depth",
+    ]
     _run(
         [
             bin_ / "fit-kitti",
-            "--kitti-root",
-            training,
-            "--split",
-            work / "synth" / "ImageSets" / "val.txt",
-            "--detections",
-            training / "detections.json",
-            "--depth",
-            training / "depth",
+            *fit_args,
             "--out",
             work / "fit",
             "--set",
@@ -94,3 +97,8 @@ def test_wheel_installs_and_fits_outside_the_checkout(tmp_path):
     manifest = json.loads((work / "fit" / "manifest.json").read_text())
     assert manifest["config"]["steps"] == 2 and manifest["config"]["depth_init"] == "median"  # fit.yaml's default
     assert (work / "fit" / "report.html").is_file()
+    # A shipped config by name, from the wheel (work is no checkout: no configs/ folder beside it).
+    kitti = [bin_ / "fit-kitti", *fit_args, "--out", work / "fit_kitti", "--config", "kitti"]
+    _run([*kitti, "--set", "steps=2", "--max-frames", "1", "--no-progress"], work, env)
+    config = json.loads((work / "fit_kitti" / "manifest.json").read_text())["config"]
+    assert config["road_plane"] == "fitted" and config["steps"] == 2
