@@ -25,26 +25,9 @@ import tempfile
 import time
 from pathlib import Path
 
-BIN = Path(sys.executable).parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-
-def command(synth: Path, split: Path, out: Path, extra: list[str]) -> list[str]:
-    training = synth / "training"
-    return [
-        str(BIN / "fit-kitti"),
-        "--kitti-root",
-        str(training),
-        "--split",
-        str(split),
-        "--detections",
-        str(training / "detections.json"),
-        "--depth",
-        str(training / "depth"),
-        "--out",
-        str(out),
-        "--no-progress",
-        *extra,
-    ]
+from fit_command import fit_kitti_command  # noqa: E402
 
 
 def timed(commands: list[list[str]]) -> list[float]:
@@ -83,15 +66,15 @@ def main() -> None:
             outs = [work / f"{len(rows)}_{k}" for k in range(2)]
             for out in outs:
                 shutil.rmtree(out, ignore_errors=True)
-            quiet = timed([command(args.set, split, outs[0], extra)])[0]
+            quiet = timed([fit_kitti_command(args.set / "training", split, outs[0], *extra)])[0]
             shutil.rmtree(outs[0])
             busy_loop = subprocess.Popen([sys.executable, "-c", "while True: pass"])
             try:
-                busy = timed([command(args.set, split, outs[0], extra)])[0]
+                busy = timed([fit_kitti_command(args.set / "training", split, outs[0], *extra)])[0]
             finally:
                 busy_loop.kill()
             shutil.rmtree(outs[0])
-            twin = timed([command(args.set, split, out, extra) for out in outs])
+            twin = timed([fit_kitti_command(args.set / "training", split, out, *extra) for out in outs])
             rows[name] = (quiet, busy, max(twin))
     finally:
         if args.out is None:

@@ -36,7 +36,9 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from fit_command import fit_kitti_command  # noqa: E402
 from fit.config import FitConfig  # noqa: E402
 from fit.fitter import TIMED, FrameFitter  # noqa: E402
 from fit.cues.heading import apply_heading_cue, cue_net  # noqa: E402
@@ -167,24 +169,7 @@ def throughput(training: Path, frames: int, workers: list[int], folder: Path, we
     for count in workers:
         threads = max(1, cores // count)
         out = folder / f"throughput_{count}"
-        command = [
-            sys.executable,
-            "-m",
-            "fit.commands.fit_kitti",
-            "--kitti-root",
-            str(training),
-            "--split",
-            str(split),
-            "--detections",
-            str(training / "detections.json"),
-            "--depth",
-            str(training / "depth"),
-            "--out",
-            str(out),
-            "--threads",
-            str(threads),
-            "--no-progress",
-        ]
+        command = fit_kitti_command(training, split, out, "--threads", str(threads))
         command += ["--weights", str(weights)] if weights else []
         start = time.perf_counter()
         processes = [

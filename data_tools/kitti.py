@@ -284,6 +284,17 @@ def projected_boxes(labels: Labels, calib: Calibration) -> np.ndarray:
     return np.concatenate([uv.min(1), uv.max(1)], axis=1)
 
 
+def frame_key(frame_id: str) -> str:
+    """The key under which a frame id names its frame: a number by its value (``000123``,
+    ``123`` and ``0000000123`` name frame 123), any other name as it is.
+
+    Example:
+        >>> frame_key("000123"), frame_key("0000000123"), frame_key("cam0_7")
+        ('123', '123', 'cam0_7')
+    """
+    return str(int(frame_id)) if frame_id.isdigit() else frame_id
+
+
 def read_frame_ids(path: str | Path) -> list[str]:
     """A split file (one frame id a line) to its ids, as given and in order: KITTI's six digits
     (``000123``), KITTI raw's ten, or any name of letters, digits, ``_``, ``-`` and ``.`` (the
@@ -301,7 +312,7 @@ def read_frame_ids(path: str | Path) -> list[str]:
             raise KittiFormatError(
                 f"{path}:{number}: a frame id is letters, digits, '_', '-' or '.', got {frame_id!r}"
             )
-        key = str(int(frame_id)) if frame_id.isdigit() else frame_id
+        key = frame_key(frame_id)
         if key in first:
             line_number, spelt = first[key]
             also = "" if spelt == frame_id else f", as {spelt}"

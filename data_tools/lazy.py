@@ -3,8 +3,8 @@
 Every command imports its package before it parses its arguments; a package whose
 ``__init__`` imported its modules would load torch (seconds) before ``--help`` could answer.
 ``lazy_names`` gives a package a module ``__getattr__`` (PEP 562) that imports each public name
-from its home module on first use, so ``from fit import evaluate`` and ``fit.evaluate`` work
-as before and ``import fit.commands.fit_kitti`` stays light.
+from its home module on first use: ``from fit import evaluate`` and ``fit.evaluate`` work, and
+``import fit.commands.fit_kitti`` stays light.
 
 Example:
     >>> import sys

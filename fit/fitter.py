@@ -242,11 +242,7 @@ class FrameFitter:
         self.timings = Timings()
         self.device = torch.device(device)
         self.observation = observe(inputs, config, self.device, only)
-        for part, seconds in self.observation.seconds.items():
-            self.timings.seconds[part] = self.timings.seconds.get(part, 0.0) + seconds
-        # The frame as the fit reads it (masks snapped), its snap offsets and the size cue's reading.
-        self.inputs, self.mask_offsets = self.observation.inputs, self.observation.mask_offsets
-        self.sizes = self.observation.sizes
+        self.timings.seconds.update(self.observation.seconds)  # the preparation's timed parts
         self.decoder, self.config = decoder, config
         self.generators = car_generators(inputs.frame_id, self.observation.keep, config)
         self.settings = RasterSettings(sigma=config.sigma)
@@ -269,7 +265,11 @@ class FrameFitter:
         self.mesh = subgrid_mesh(decoder, 1)
         self.scoring_mesh = subgrid_mesh(decoder, config.hypothesis_mesh_step)
 
-    # The observation's and the variables' fields, read through the fitter.
+    # The observation's and the variables' fields, read through the fitter. ``inputs`` is the
+    # frame as the fit reads it (masks snapped); ``sizes`` the size cue's reading (or None).
+    inputs = property(lambda self: self.observation.inputs)
+    mask_offsets = property(lambda self: self.observation.mask_offsets)
+    sizes = property(lambda self: self.observation.sizes)
     num_cars = property(lambda self: self.observation.num_cars)
     keep = property(lambda self: self.observation.keep)
     crops = property(lambda self: self.observation.crops)

@@ -93,7 +93,7 @@ from data_tools.command_line import (
     existing_folder,
 )
 
-from fit.report.run_folder import frame_done, read_frame_fit, write_frame
+from fit.report.run_folder import read_frame_fit, write_frame
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -472,12 +472,12 @@ def main(argv: list[str] | None = None) -> int:
         raise CommandError(str(error)) from None
     keep_freed_memory()
     mine = frame_ids[shard_index::shard_count]
-    from fit.report.run_folder import unreadable_records
+    from fit.report.run_folder import run_records
 
-    broken = set(unreadable_records(out)) & set(mine)
-    for frame_id in sorted(broken):
+    done, unreadable = run_records(out)
+    for frame_id in sorted(set(unreadable) & set(mine)):
         print(f"note: {out / 'frames' / f'{frame_id}.json'} is cut short or not a frame record: refitting {frame_id}")
-    remaining = [f for f in mine if not frame_done(out, f)]
+    remaining = [f for f in mine if f not in done]
     todo = remaining if args.max_frames is None else remaining[: args.max_frames]
     later = f", {len(remaining) - len(todo)} left for a later run" if len(todo) < len(remaining) else ""
     print(

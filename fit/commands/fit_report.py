@@ -31,9 +31,9 @@ def main(argv: list[str] | None = None) -> int:
     from data_tools.kitti import KittiFormatError
 
     from fit.report.page import build_report
-    from fit.report.run_folder import unreadable_records
+    from fit.report.run_folder import run_records
 
-    for frame_id in unreadable_records(args.out):
+    for frame_id in run_records(args.out)[1]:
         print(
             f"fit-report: warning: {args.out / 'frames' / f'{frame_id}.json'} is cut short or not a frame record: "
             "left out (a fit-kitti rerun into this folder refits it)",

@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from data_tools.kitti import Calibration, KittiFormatError, read_calibration
+from data_tools.kitti import Calibration, KittiFormatError, frame_key, read_calibration
 
 COCO_CAR = 3
 # COCO's ids of the classes a user might count as cars (any id may be given as a number).
@@ -328,17 +328,6 @@ def resolve_categories(names: list[str] | tuple[str, ...], table: dict[str, int]
                 f"--categories: unknown category {text!r}; give an id or one of {', '.join(sorted(lookup))}"
             )
     return tuple(dict.fromkeys(ids))
-
-
-def frame_key(frame_id: str) -> str:
-    """The key that matches a frame id with a detection's ``image_id``: a number by its value
-    (``000123``, ``123`` and ``0000000123`` name frame 123), any other name as it is.
-
-    Example:
-        >>> frame_key("000123"), frame_key("0000000123"), frame_key("cam0_7")
-        ('123', '123', 'cam0_7')
-    """
-    return str(int(frame_id)) if frame_id.isdigit() else frame_id
 
 
 def _frame_of(image_id, images: dict | None) -> str | None:

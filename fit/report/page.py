@@ -32,7 +32,7 @@ from data_tools.command_line import atomic_write_text
 
 from fit.objective.losses import TERMS
 from fit.records import CarFit
-from fit.report.run_folder import done_frames, heading_margins, read_record, unreadable_records
+from fit.report.run_folder import heading_margins, run_records
 
 REPORT = "report.html"
 FILES = "report_files"
@@ -295,12 +295,6 @@ def _run_files(out: Path) -> tuple[dict, dict, list]:
     return read("summary.json"), read("manifest.json"), [e for e in errors if isinstance(e, dict) and "frame" in e]
 
 
-def _frame_records(out: Path, frame_ids: list[str]) -> tuple[dict, dict]:
-    """Each frame's ``frames/<id>.json`` record, and its cars as ``CarFit`` records."""
-    records = {f: read_record(out, f) for f in frame_ids}
-    return records, {f: [CarFit.from_json(car) for car in records[f]["cars"]] for f in frame_ids}
-
-
 def _car_row(frame_id: str, k: int, car: CarFit, matched: tuple | None) -> tuple[list, bool]:
     """One car's cells of the car tables, and whether it is flipped; ``matched``: (its Car match
     (BEV IoU, heading error deg) or None, its other-class match (class, IoU) or None), None
@@ -337,8 +331,9 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
 
     out = Path(out)
     summary, manifest, errors = _run_files(out)
-    frame_ids = done_frames(out)
-    records, cars = _frame_records(out, frame_ids)
+    records, unreadable = run_records(out)
+    frame_ids = list(records)
+    cars = {f: records[f]["cars"] for f in frame_ids}
     labels = {f: read_labels(out / "data" / f"{f}.txt") for f in frame_ids}
     truth = {}
     if truth_dir is not None:
@@ -359,7 +354,7 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         ["cars fitted", summary.get("cars", sum(len(c) for c in cars.values()))],
         ["detections dropped", summary.get("dropped_detections", "-")],
         ["failed frames", len(errors)],
-        ["unreadable frame records (a rerun refits them)", _e(", ".join(unreadable_records(out)) or "none")],
+        ["unreadable frame records (a rerun refits them)", _e(", ".join(unreadable) or "none")],
         ["seconds a frame", _number(summary.get("seconds_per_frame"), 1)],
         ["device", _e(summary.get("device", "-"))],
         ["monodr version", _e(summary.get("version", "-"))],

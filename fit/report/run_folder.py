@@ -150,14 +150,14 @@ def claim(out: Path, manifest: dict, overwrite: bool) -> None:
 
 
 def read_record(out: Path, frame_id: str) -> dict | None:
-    """The frame's ``frames/<id>.json`` record, or None where it is missing or cannot be read back
-    (cut short, not JSON, or its cars not ``CarFit`` records): such a frame is not done."""
+    """The frame's ``frames/<id>.json`` record with its ``"cars"`` read as ``CarFit`` records, or
+    None where it is missing or cannot be read back (cut short, not JSON, a car that is not a
+    ``CarFit`` record): such a frame is not done."""
     try:
         record = json.loads((Path(out) / "frames" / f"{frame_id}.json").read_text())
-        [CarFit.from_json(car) for car in record["cars"]]
+        return {**record, "cars": [CarFit.from_json(car) for car in record["cars"]]}
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError):
         return None
-    return record if isinstance(record, dict) else None
 
 
 def frame_done(out: Path, frame_id: str) -> bool:
@@ -165,9 +165,17 @@ def frame_done(out: Path, frame_id: str) -> bool:
     return (Path(out) / "data" / f"{frame_id}.txt").is_file() and read_record(out, frame_id) is not None
 
 
-def unreadable_records(out: Path) -> list[str]:
-    """The frames whose ``frames/<id>.json`` exists but does not read back (``read_record``)."""
-    return sorted(p.stem for p in (Path(out) / "frames").glob("*.json") if read_record(out, p.stem) is None)
+def run_records(out: Path) -> tuple[dict[str, dict], list[str]]:
+    """Every done frame's record (``read_record``), by frame id in order, and the frames whose
+    ``frames/<id>.json`` exists but does not read back; each record is read once."""
+    done, unreadable = {}, []
+    for path in sorted((Path(out) / "frames").glob("*.json")):
+        record = read_record(out, path.stem)
+        if record is None:
+            unreadable.append(path.stem)
+        elif (Path(out) / "data" / f"{path.stem}.txt").is_file():
+            done[path.stem] = record
+    return done, unreadable
 
 
 def write_frame(out: Path, fit, seconds: float, dropped: list | None = None, merged: int = 0) -> None:
@@ -201,8 +209,8 @@ def read_frame_fit(out: Path, frame_id: str):
     record = read_record(out, frame_id)
     if record is None:
         raise ValueError(f"{Path(out) / 'frames' / f'{frame_id}.json'}: cut short or not a frame record")
-    cars = [CarFit.from_json(car) for car in record["cars"]]
-    return FrameFit(frame_id, read_labels(out / "data" / f"{frame_id}.txt"), cars, record.get("timings", {}))
+    labels = read_labels(out / "data" / f"{frame_id}.txt")
+    return FrameFit(frame_id, labels, record["cars"], record.get("timings", {}))
 
 
 def heading_margins(cars: list[CarFit]) -> np.ndarray:
@@ -231,10 +239,6 @@ def failures(out: Path) -> dict[str, dict]:
         if not frame_done(out, record.get("frame", path.stem)):
             found[record.get("frame", path.stem)] = record
     return found
-
-
-def done_frames(out: Path) -> list[str]:
-    return sorted(p.stem for p in (out / "frames").glob("*.json") if frame_done(out, p.stem))
 
 
 def mask_offsets(cars: list[CarFit]) -> dict[str, int]:
@@ -284,9 +288,9 @@ def write_summary(out: Path, split: list[str], run: dict | None = None) -> dict:
     ``run`` (e.g. device, version) is written into the summary as it is."""
     failed = failures(out)
     atomic_write_text(out / "errors.jsonl", "".join(json.dumps(failed[f]) + "\n" for f in sorted(failed)))
-    done = done_frames(out)
-    records = [read_record(out, f) for f in done]
-    cars = [CarFit.from_json(car) for r in records for car in r["cars"]]
+    by_frame, _ = run_records(out)
+    done, records = list(by_frame), list(by_frame.values())
+    cars = [car for r in records for car in r["cars"]]
     seconds = [r["seconds"] for r in records if r.get("seconds") is not None]
     in_split = set(split)
     summary = {
