@@ -76,9 +76,10 @@ ABLATIONS = {
 }
 
 
-def make_set(out: Path, noise: str, frames: int, cars: Path | None = None) -> Path:
+def make_set(out: Path, noise: str, frames: int, cars: Path | None = None, scene: str | None = None) -> Path:
     """OUT/synth_<noise>, made once: ``frames`` synth-kitti frames (seed 11) of ``cars`` (a folder
-    of ShapeNet-layout or Gazebo models; default: 60 ``make-cars --seed 424242`` cars made in OUT/cars)."""
+    of ShapeNet-layout or Gazebo models; default: 60 ``make-cars --seed 424242`` cars made in OUT/cars),
+    in synth-kitti's scenes or those of the shipped synth config ``scene`` (e.g. ``near``)."""
     synth = out / f"synth_{noise}"
     if (synth / "ImageSets" / "val.txt").is_file() and len(
         (synth / "ImageSets" / "val.txt").read_text().split()
@@ -119,6 +120,7 @@ def make_set(out: Path, noise: str, frames: int, cars: Path | None = None) -> Pa
             str(cars),
             "--noise",
             noise,
+            *(["--config", scene] if scene else []),
         ],
         check=True,
         cwd=ROOT,
@@ -183,6 +185,7 @@ def table(synth: Path, out: Path, frame_ids: list[str]) -> dict | None:
     """The run's KITTI AP table, plus (under "quality") the flip rate and dimension errors of
     cars under 40 m matched at BEV IoU 0.5 (``fit.evaluation.box_quality``); None until every frame is fitted."""
     from fit.evaluation.box_quality import collect_matches, quality_table
+    from fit.evaluation.car_groups import car_groups
 
     if not all(frame_done(out, f) for f in frame_ids):
         return None
@@ -195,6 +198,7 @@ def table(synth: Path, out: Path, frame_ids: list[str]) -> dict | None:
         **result.ap["Car"],
         "quality": quality_table(matches),
         "by_model": by_model(synth, gt, pred, frame_ids, margins),
+        "groups": car_groups(gt, pred, frame_ids),
     }
 
 
@@ -331,6 +335,11 @@ def main() -> None:
         help="fit config, read as fit-kitti --config reads it: the keys it leaves out keep "
         "configs/fit.yaml's values (default: configs/fit.yaml)",
     )
+    parser.add_argument(
+        "--scene",
+        help="a shipped synth-kitti config by name for the scenes (e.g. near: configs/synth_near.yaml, a street "
+        "of near parked cars, many cut by the image edge); give it its own --out",
+    )
     parser.add_argument("--shard", default="0/1")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
@@ -370,15 +379,16 @@ def main() -> None:
         ]
     if args.make_sets_only:
         for noise in sorted({r[1] for r in runs}):
-            make_set(args.out, noise, args.frames, args.cars)
+            make_set(args.out, noise, args.frames, args.cars, args.scene)
         if "inverse-relative" in args.depth_kinds:
             inverse_depth_set(
-                make_set(args.out, "default", args.frames, args.cars), [f"{i:06d}" for i in range(args.frames)]
+                make_set(args.out, "default", args.frames, args.cars, args.scene),
+                [f"{i:06d}" for i in range(args.frames)],
             )
         return
     results = {}
     for name, noise, config, frames, depth_kind in runs:
-        synth = make_set(args.out, noise, args.frames, args.cars)
+        synth = make_set(args.out, noise, args.frames, args.cars, args.scene)
         frame_ids = [f"{i:06d}" for i in range(frames)]
         folder = args.out / name.replace(":", "").replace(" ", "_").replace("+", "plus")
         if (
@@ -409,6 +419,9 @@ def main() -> None:
             cells = [ap[box][metric][iou] for box in ("3d", "bev") for iou in ("0.70", "0.50")]
             print(f"{name:34s} " + " ".join(f"{' / '.join(f'{v:5.1f}' for v in cell):>22s}" for cell in cells))
     print_quality(results)
+    from fit.evaluation.car_groups import print_groups
+
+    print_groups({name: ap["groups"] for name, ap in results.items() if ap is not None})
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
 
 

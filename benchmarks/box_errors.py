@@ -29,6 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from fit.evaluation.box_errors import PARTS, run_table  # noqa: E402
 
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description="The share of fitted cars at 3D IoU >= 0.5 as fitted and with each part of the box put right.",

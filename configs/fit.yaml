@@ -35,7 +35,10 @@ box_margin: 0.1               # t_b
 crop_size: [64, 64]           # H_c, W_c: every car is rendered straight into its own crop
 crop_margin: 0.15             # the crop is the detection box grown by this fraction per side
 min_height: 20.0              # detections shorter than this (px) are dropped
-border: 1.0                   # detections within this many px of the image border are dropped
+border: 1.0                   # a box within this many px of an image edge is cut there (a truncated car): it is
+                              # fitted, its cut edges, the pixels beyond the image and its road contact charged nothing
+min_cut_extent: 0.0           # a cut box narrower across its cut than this share of its size along it is dropped
+                              # (too little of the car in view; fit.evidence.inputs.cut_extent)
 min_score: 0.0                # detections scored under this are dropped before fitting (fit-kitti --min-score);
                               # 0.3 or 0.5 fit fewer cars and move 3D AP40 by under a point (RESULTS)
 mask_snap_px: 3               # each mask is grown or shrunk by up to this many px to where the image's colour steps

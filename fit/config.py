@@ -52,6 +52,7 @@ NON_NEGATIVE = (
     "crop_margin",
     "min_height",
     "border",
+    "min_cut_extent",
     "mean_depth",
     "std_depth",
     "depth_init_offset",
@@ -98,6 +99,7 @@ class FitConfig:
     crop_margin: float = 0.15
     min_height: float = 20.0
     border: float = 1.0
+    min_cut_extent: float = 0.0
     min_score: float = 0.0
     mask_snap_px: int = 3
     # priors of the parameterisation

@@ -56,7 +56,7 @@ from fit.evidence.crops import Crops
 from fit.cues.heading import apply_heading_cue, cue_net
 from fit.observe import Observation, observe
 from fit.objective.hypotheses import choose_turned, heading_margin, hypothesis_angles, ssim_scores
-from fit.evidence.inputs import FrameInputs
+from fit.evidence.inputs import EDGES, FrameInputs
 from fit.cues.size import start_dims
 from fit.objective.losses import PIXEL_TERMS, STUDENT_DOF, TERMS, Comparison, weighted_total
 from fit.records import CarFit, FrameFit
@@ -257,7 +257,11 @@ class FrameFitter:
         if config.dimension_prior in ("gaussian", "student"):
             self.std_dims = torch.tensor(config.std_dims, dtype=torch.float32, device=self.device)
         self.variables = init_variables(
-            self.observation, decoder, config, self.generators, start_dims(self.sizes, self.num_cars)
+            self.observation,
+            decoder,
+            config,
+            self.generators,
+            start_dims(self.sizes, self.num_cars, self.observation.cut.any(axis=1)),
         )
         if config.shapes == "cuboid":
             template = cube_template(decoder.config.grid_size).verts.to(self.device)
@@ -304,9 +308,14 @@ class FrameFitter:
             return normalise_extent(decoded.verts), decoded.textures
 
     def _image_boxes(self, verts: torch.Tensor) -> torch.Tensor:
-        """(B, 4) x1 y1 x2 y2 image pixels of the projected meshes ``verts (B, V, 3)`` (camera frame)."""
+        """(B, 4) x1 y1 x2 y2 image pixels of the projected meshes ``verts (B, V, 3)`` (camera
+        frame), clipped to the image as a detector's boxes are: L_b then charges only the edges
+        that lie inside the image, and a car the image cuts is not pulled into view."""
         projected = perspective(verts, self.P, min_depth=1e-6)
-        return torch.cat([projected.amin(dim=1), projected.amax(dim=1)], dim=1)
+        height, width = self.inputs.image.shape[:2]
+        low = projected.amin(dim=1).clamp(min=0)
+        high = torch.minimum(projected.amax(dim=1), projected.new_tensor([width - 1.0, height - 1.0]))
+        return torch.cat([low, high], dim=1)
 
     def _render_and_losses(
         self,
@@ -538,10 +547,7 @@ class FrameFitter:
             config.confidence_mask,
             config.confidence_protrusion,
         )
-        height, width = self.inputs.image.shape[:2]
-        box_2d = final.rendered_boxes.clone()
-        box_2d[:, 0::2] = box_2d[:, 0::2].clamp(0, width - 1)
-        box_2d[:, 1::2] = box_2d[:, 1::2].clamp(0, height - 1)
+        box_2d = final.rendered_boxes  # clipped to the image (_image_boxes)
         values = [boxes.location, boxes.dims, boxes.ry, boxes.alpha, score, box_2d]
         finite = torch.stack([torch.isfinite(t.reshape(self.num_cars, -1)).all(dim=1) for t in values]).all(dim=0)
         keep = finite.cpu().numpy()
@@ -596,6 +602,8 @@ class FrameFitter:
                     road_normal=tuple(observation.road.normal),
                     size_cue=None if self.sizes is None else tuple(as_np(self.sizes.dims[car]).tolist()),
                     size_cue_sigma=None if self.sizes is None else tuple(as_np(self.sizes.sigma[car]).tolist()),
+                    truncated=bool(observation.cut[car].any()),
+                    cut_edges=tuple(edge for edge, cut in zip(EDGES, observation.cut[car]) if cut),
                 )
             )
         return FrameFit(self.inputs.frame_id, labels, cars, {**self.timings.seconds, "total": seconds})

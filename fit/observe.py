@@ -21,10 +21,10 @@ from fit.config import FitConfig
 from fit.cues.size import cue_sizes, size_net
 from fit.cues.size_net import SizeEstimate
 from fit.evidence.crops import Crops, make_crops
-from fit.evidence.inputs import FrameInputs, usable_detections
+from fit.evidence.inputs import FrameInputs, cut_edges, usable_detections
 from fit.evidence.lifted_points import hull_points, map_trust
 from fit.evidence.mask_edges import snap_masks
-from fit.evidence.road import RoadBand, RoadPlane, blend_contacts, fit_road_plane, ground_depths
+from fit.evidence.road import GroundDepths, RoadBand, RoadPlane, blend_contacts, fit_road_plane, ground_depths
 from fit.objective.hull import HullPoints
 from fit.parameters import translation_shift
 
@@ -36,6 +36,8 @@ class Observation:
     inputs: the frame as the fit reads it: its detections' masks snapped (``mask_snap_px``).
     mask_offsets: (M,) int64 pixels each detection's mask moved when snapped (0 unsnapped).
     keep: (N,) int64 positions of the usable detections in ``inputs.detections``.
+    cut: (N, 4) bool, the image edges (``fit.evidence.inputs.EDGES``: left, top, right, bottom)
+        each car's box touches: the image cuts the car there (``border``).
     sizes: the size cue's estimate of the N cars (``fit.cues.size``); None without the cue.
     crops: the cars' crops at ``crop_size``; hypothesis_crops: the same boxes at
         ``hypothesis_scale`` of it (``crops`` itself at scale 1). Both have their depth divided
@@ -54,6 +56,7 @@ class Observation:
     inputs: FrameInputs
     mask_offsets: np.ndarray
     keep: np.ndarray
+    cut: np.ndarray
     sizes: SizeEstimate | None
     crops: Crops | None
     hypothesis_crops: Crops | None
@@ -85,16 +88,30 @@ def kept_detections(inputs: FrameInputs, config: FitConfig, only: list[int] | No
     """(N,) int64 positions in ``inputs.detections`` of the cars the fit takes: the usable
     detections, or just those of them at the positions ``only`` lists."""
     keep = usable_detections(
-        inputs.detections, inputs.image.shape[:2], config.min_height, config.border, config.min_score
+        inputs.detections,
+        inputs.image.shape[:2],
+        config.min_height,
+        config.border,
+        config.min_score,
+        config.min_cut_extent,
     )
     return keep if only is None else keep[list(only)]
 
 
 def _contact_ratios(
-    inputs: FrameInputs, keep: np.ndarray, config: FitConfig, road: RoadPlane, band_ratio, spreads, sizes
+    inputs: FrameInputs,
+    keep: np.ndarray,
+    cut: np.ndarray,
+    config: FitConfig,
+    road: RoadPlane,
+    band_ratio,
+    spreads,
+    sizes,
 ) -> np.ndarray:
     """``road+contact``: each car's band ratio blended with the depth its silhouette's contact
-    with the road gives, by how far each can be trusted there."""
+    with the road gives, by how far each can be trusted there. A car the image cuts (``cut``
+    (N, 4), any edge) keeps its band ratio: its mask's lowest row need not be where it meets the
+    road (the nearest wheels may be out of view)."""
     heights = np.full(len(keep), config.mean_dims[0])
     height_sigmas = np.full(len(keep), config.std_dims[0] / config.mean_dims[0])
     if sizes is not None:
@@ -110,6 +127,8 @@ def _contact_ratios(
         road.normal,
         checked=config.ground_sigma == "checked",
     )
+    whole = ~cut.any(axis=1)
+    ground = GroundDepths(np.where(whole, ground.depth, np.nan), np.where(whole, ground.sigma, np.inf))
     return blend_contacts(
         band_ratio,
         inputs.depth,
@@ -142,6 +161,7 @@ def observe(
         inputs = replace(inputs, detections=replace(inputs.detections, masks=snapped.masks))
         mask_offsets = snapped.offsets
     keep = kept_detections(inputs, config, only)
+    cut = cut_edges(inputs.detections.boxes[keep], inputs.image.shape[:2], config.border)
     if sizes is None and len(keep):
         net = size_net(config.size_cue, str(device))
         if net is not None:
@@ -176,7 +196,7 @@ def observe(
     if len(keep) and config.depth_calibration == "road+contact":
         if config.depth_tilt_spread > 0:
             tilt_share = spreads**2 / (spreads**2 + config.depth_tilt_spread**2)
-        depth_ratio = _contact_ratios(inputs, keep, config, road, depth_ratio, spreads, sizes)
+        depth_ratio = _contact_ratios(inputs, keep, cut, config, road, depth_ratio, spreads, sizes)
     hull = None
     if hull_used:  # the trust reads the map against the road alone, before the blend
         trust = map_trust(band_ratio, spreads, config.hull_trust_sigma)
@@ -196,6 +216,7 @@ def observe(
         inputs=inputs,
         mask_offsets=mask_offsets,
         keep=keep,
+        cut=cut,
         sizes=sizes,
         crops=crops,
         hypothesis_crops=hypothesis_crops,

@@ -70,6 +70,12 @@ def back_project(pixel: torch.Tensor, depth: torch.Tensor, P: torch.Tensor) -> t
     sizes = check_tensor(pixel, "pixel", ("B", 2), floating=True)
     check_tensor(depth, "depth", ("B",), sizes, floating=True)
     check_tensor(P, "P", (3, 4), floating=True)
+    return back_project_unchecked(pixel, depth, P)
+
+
+def back_project_unchecked(pixel: torch.Tensor, depth: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
+    """``back_project`` without its checks, for callers inside a fit whose camera and pixels were
+    checked once where the frame came in (``fit.evidence``); same contract."""
     K, t = P[:, :3], P[:, 3]
     w = depth + t[2]
     rhs = torch.stack([pixel[:, 0] * w, pixel[:, 1] * w, w], dim=1) - t
@@ -80,6 +86,12 @@ def translation_shift(P: torch.Tensor) -> torch.Tensor:
     """(3,) camera-frame shift ``K^-1 P[:, 3]``: rendering ``verts + shift`` with ``K = P[:, :3]``
     projects exactly like ``P`` (its translation column is about 6 cm of baseline on KITTI)."""
     check_tensor(P, "P", (3, 4), floating=True)
+    return translation_shift_unchecked(P)
+
+
+def translation_shift_unchecked(P: torch.Tensor) -> torch.Tensor:
+    """``translation_shift`` without its check, for callers whose ``P (3, 4)`` float was checked
+    where the frame came in (``fit.evidence``); same contract."""
     return torch.linalg.solve(P[:, :3], P[:, 3])
 
 

@@ -41,6 +41,8 @@ EXAMPLE_CAR = {
     "road_normal": [0.0, 1.0, 0.0],
     "size_cue": None,
     "size_cue_sigma": None,
+    "truncated": False,
+    "cut_edges": [],
 }
 
 
@@ -70,6 +72,8 @@ class CarFit:
     road_normal: (3,) the road's unit normal the fit used, camera frame.
     size_cue, size_cue_sigma: (3,) the size cue's h w l, metres, and their relative sigmas
         (None without the cue).
+    truncated: whether the image cuts the car (its box touches an image edge, ``border``);
+        cut_edges: which edges, of "left", "top", "right", "bottom" (``fit.evidence.inputs.EDGES``).
     heading_cue: the heading cue's probability that the car faces the other way;
         turned_by_cue: whether the cue turned it (both None without the cue).
     """
@@ -96,6 +100,8 @@ class CarFit:
     road_normal: tuple[float, ...]
     size_cue: tuple[float, ...] | None
     size_cue_sigma: tuple[float, ...] | None
+    truncated: bool
+    cut_edges: tuple[str, ...]
     heading_cue: float | None = None
     turned_by_cue: bool | None = None
 
@@ -139,6 +145,7 @@ class CarFit:
         for key in ("location", "dimensions", "bbox", "road_normal", "size_cue", "size_cue_sigma"):
             if values[key] is not None:
                 values[key] = tuple(math.nan if v is None else float(v) for v in values[key])
+        values["cut_edges"] = tuple(str(edge) for edge in values["cut_edges"])
         for key in ("score_2d", "score_3d", "rotation_y", "alpha"):
             values[key] = math.nan if values[key] is None else float(values[key])
         return cls(**values)

@@ -2,4 +2,3 @@
 export-mesh, train-heading, train-size); each parses and checks its arguments, then imports the
 heavy modules it needs. Nothing in fit imports from here.
 """
-

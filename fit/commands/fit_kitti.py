@@ -317,7 +317,9 @@ def _fit_one(args, out: Path, frame_id: str, refit: bool, config, decoder, detec
         start = time.perf_counter()
         fit = fit_frame(inputs, decoder, config, args.device)
         size = inputs.image.shape[:2]
-        dropped = dropped_detections(inputs.detections, size, config.min_height, config.border, config.min_score)
+        dropped = dropped_detections(
+            inputs.detections, size, config.min_height, config.border, config.min_score, config.min_cut_extent
+        )
         write_frame(out, fit, time.perf_counter() - start, dropped, inputs.detections.merged)
     else:
         fit = read_frame_fit(out, frame_id)

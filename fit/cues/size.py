@@ -52,12 +52,15 @@ def cue_sizes(inputs: FrameInputs, detections: list[int], net: SizeNet) -> SizeE
     return net.estimate(crops, scalars.to(device))
 
 
-def start_dims(estimate: SizeEstimate | None, count: int) -> np.ndarray:
+def start_dims(estimate: SizeEstimate | None, count: int, cut: np.ndarray | None = None) -> np.ndarray:
     """(count, 3) float64 h, w, l metres to start the cars at: the cue's for the ``STARTED``
-    columns, NaN (the prior's mean) elsewhere and everywhere without an estimate.
+    columns, NaN (the prior's mean) elsewhere and everywhere without an estimate. ``cut``:
+    (count,) bool, the cars the image cuts, which start at the mean too: a cut crop shows part
+    of the length the cue would read.
 
-    >>> start_dims(SizeEstimate(torch.tensor([[1.4, 1.7, 4.5]]), torch.full((1, 3), 0.1)), 1).tolist()
-    [[nan, nan, 4.5]]
+    >>> estimate = SizeEstimate(torch.tensor([[1.4, 1.7, 4.5], [1.5, 1.6, 3.1]]), torch.full((2, 3), 0.1))
+    >>> start_dims(estimate, 2, np.array([False, True])).tolist()
+    [[nan, nan, 4.5], [nan, nan, nan]]
     """
     out = np.full((count, 3), np.nan)
     if estimate is not None:
@@ -65,4 +68,8 @@ def start_dims(estimate: SizeEstimate | None, count: int) -> np.ndarray:
             raise ValueError(f"estimate must hold ({count}, 3) sizes, got {tuple(estimate.dims.shape)}")
         columns = list(STARTED)
         out[:, columns] = estimate.dims.cpu().double().numpy()[:, columns]
+    if cut is not None:
+        if np.shape(cut) != (count,):
+            raise ValueError(f"cut must be ({count},) bool, got shape {np.shape(cut)}")
+        out[np.asarray(cut, bool)] = np.nan
     return out

@@ -12,6 +12,7 @@ _HOMES = {
     "box3d_overlap": "fit.evaluation.box_overlap",
     "ground_overlap": "fit.evaluation.box_overlap",
     "image_overlap": "fit.evaluation.box_overlap",
+    "car_groups": "fit.evaluation.car_groups",
     "collect_matches": "fit.evaluation.box_quality",
     "match_cars": "fit.evaluation.box_quality",
     "quality_table": "fit.evaluation.box_quality",

@@ -1,9 +1,10 @@
 """The cars' observed crops: each detection box grown by a margin and resampled to one size.
 
 Every car is rendered straight into its crop through ``crop_intrinsics`` (the box edges are the
-crop's outer pixel edges); the observed image, foreground and depth are resampled from the full
-frame the same way: bilinear for colour and the foreground, nearest for depth so that invalid
-pixels stay invalid.
+crop's outer pixel edges), the grown box cut at the image's edges, so that every crop pixel is
+observed (a car the image cuts is compared only where it is in view); the observed image,
+foreground and depth are resampled from the full frame the same way: bilinear for colour and
+the foreground, nearest for depth so that invalid pixels stay invalid.
 """
 
 from __future__ import annotations
@@ -25,9 +26,9 @@ class Crops:
 
     boxes: (B, 4) the detection boxes x1 y1 x2 y2, full-image pixels (not grown).
     K: (B, 3, 3) each crop's intrinsics: the camera's, moved and scaled to the grown box.
-    rgb: (B, Hc, Wc, 3) the image in [0, 1]; 0 outside the image.
+    rgb: (B, Hc, Wc, 3) the image in [0, 1] (every crop lies inside the image).
     foreground: (B, Hc, Wc) the union of every detection mask of the frame, in [0, 1].
-    depth: (B, Hc, Wc) metres, 0 where the map has no valid depth (or outside the image).
+    depth: (B, Hc, Wc) metres, 0 where the map has no valid depth.
     """
 
     boxes: torch.Tensor
@@ -48,7 +49,9 @@ def crop_boxes(boxes: torch.Tensor, margin: float) -> torch.Tensor:
 
 
 def sample_crops(image: torch.Tensor, boxes: torch.Tensor, size: tuple[int, int], mode: str) -> torch.Tensor:
-    """Resample ``image (H, W, C)`` inside each of ``boxes (B, 4)`` to (B, Hc, Wc, C); zeros outside.
+    """Resample ``image (H, W, C)`` inside each of ``boxes (B, 4)`` to (B, Hc, Wc, C); beyond the
+    image its edge pixels repeat (``make_crops``' boxes stop at the image's outer pixel edges,
+    so that is only the half pixel that bilinear sampling reaches past the last pixel centre).
 
     Crop pixel (i, j) samples image point u = x1 + (j + 0.5) (x2 - x1) / Wc (the geometry of
     ``crop_intrinsics``: the box edges are the crop's outer pixel edges).
@@ -63,7 +66,7 @@ def sample_crops(image: torch.Tensor, boxes: torch.Tensor, size: tuple[int, int]
     grid_y = (v + 0.5) / height * 2 - 1
     grid = torch.stack([grid_x[:, None, :].expand(-1, crop_h, -1), grid_y[:, :, None].expand(-1, -1, crop_w)], dim=-1)
     source = image.permute(2, 0, 1)[None].expand(boxes.shape[0], -1, -1, -1)
-    out = torch.nn.functional.grid_sample(source, grid, mode=mode, padding_mode="zeros", align_corners=False)
+    out = torch.nn.functional.grid_sample(source, grid, mode=mode, padding_mode="border", align_corners=False)
     return out.permute(0, 2, 3, 1)
 
 
@@ -73,7 +76,19 @@ def make_crops(
     """The cars' observed crops at ``crop_size`` times ``scale`` (the same boxes at any scale)."""
     detections = inputs.detections
     boxes = torch.tensor(detections.boxes[keep], dtype=torch.float32, device=device)
+    # The grown box stops at the image's outer pixel edges: beyond them nothing is observed, so
+    # a render there (a car the image cuts, or one near its edge) is neither compared nor charged.
+    height, width = inputs.image.shape[:2]
     grown = crop_boxes(boxes, config.crop_margin)
+    grown = torch.stack(
+        [
+            grown[:, 0].clamp(min=-0.5),
+            grown[:, 1].clamp(min=-0.5),
+            grown[:, 2].clamp(max=width - 0.5),
+            grown[:, 3].clamp(max=height - 0.5),
+        ],
+        dim=1,
+    )
     K = torch.tensor(inputs.calib.P2[:, :3], dtype=torch.float32, device=device).expand(len(keep), 3, 3)
     size = tuple(max(8, int(round(v * scale))) for v in config.crop_size)
     foreground = detections.masks.any(axis=0).astype(np.float32)

@@ -28,8 +28,9 @@ The input contract (``fit-kitti --help`` and ``docs/inputs.md`` say the same):
   Anything's relative models) and turns it into metres per frame (``fit.evidence.relative_depth``).
 
 Detections are then dropped, not refused, when the fitter cannot use them (``dropped_detections``
-says which and why): boxes under ``min_height`` pixels tall, and boxes within ``border``
-pixels of the image edge (truncated cars, whose box does not bound the car).
+says which and why): boxes under ``min_height`` pixels tall, and boxes the image edge cuts
+(within ``border`` px, ``cut_edges``) with too little of the car in view (``cut_extent`` under
+``min_cut_extent``); other cut cars are fitted, their cut edges charged nothing.
 
 Run-level problems (a file that is no COCO results JSON at all, unknown categories) raise
 ``InputError``; per-frame problems raise ``FrameError``. Both messages are one line naming the file.
@@ -626,12 +627,58 @@ def mask_fit(detections: Detections) -> tuple[np.ndarray, np.ndarray]:
     return fill, outside
 
 
+EDGES = ("left", "top", "right", "bottom")
+
+
+def cut_edges(boxes: np.ndarray, image_size: tuple[int, int], border: float) -> np.ndarray:
+    """(N, 4) bool: which image edge (``EDGES`` order) each box ``boxes (N, 4)`` x1 y1 x2 y2
+    touches, within ``border`` px: there the image cuts the car, and the box is the image's edge,
+    not the car's.
+
+    Example:
+        >>> cut_edges(np.array([[0.0, 50, 90, 90], [300.0, 40, 380, 99.5]]), (100, 400), 1.0).tolist()
+        [[True, False, False, False], [False, False, False, True]]
+    """
+    height, width = image_size
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    return np.stack(
+        [
+            boxes[:, 0] <= border,
+            boxes[:, 1] <= border,
+            boxes[:, 2] >= width - 1 - border,
+            boxes[:, 3] >= height - 1 - border,
+        ],
+        axis=1,
+    )
+
+
+def cut_extent(boxes: np.ndarray, cut: np.ndarray) -> np.ndarray:
+    """(N,) float64: each cut box's size across its cut edges over its size along them (width over
+    height for a car cut at the left or right, height over width at the top or bottom, the
+    smaller where both); inf for a box that is not cut. A car of which little is in view has a
+    thin box across its cut.
+
+    >>> cut_extent(np.array([[0.0, 50, 30, 110], [10.0, 10, 50, 30]]), np.array([[1, 0, 0, 0], [0, 0, 0, 0]], bool))
+    array([0.5, inf])
+    """
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    width, height = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
+    sideways = np.where(cut[:, 0] | cut[:, 2], width / np.maximum(height, 1e-6), np.inf)
+    upright = np.where(cut[:, 1] | cut[:, 3], height / np.maximum(width, 1e-6), np.inf)
+    return np.minimum(sideways, upright)
+
+
 def _reasons(
-    detections: Detections, image_size: tuple[int, int], min_height: float, border: float, min_score: float
+    detections: Detections,
+    image_size: tuple[int, int],
+    min_height: float,
+    border: float,
+    min_score: float,
+    min_cut_extent: float,
 ) -> list:
     """For each detection the reason the fitter does not take it, or None where it does."""
-    height, width = image_size
     fill, outside = mask_fit(detections)
+    extent = cut_extent(detections.boxes, cut_edges(detections.boxes, image_size, border))
     reasons = []
     for index, box in enumerate(detections.boxes):
         tall = box[3] - box[1]
@@ -641,8 +688,11 @@ def _reasons(
             reason = "its mask is empty"
         elif tall < min_height:
             reason = f"box {tall:.1f} px tall, under min_height {min_height}"
-        elif not (box[0] > border and box[1] > border and box[2] < width - 1 - border and box[3] < height - 1 - border):
-            reason = f"box within {border} px of the image edge (a truncated car)"
+        elif extent[index] < min_cut_extent:
+            reason = (
+                f"cut by the image edge with {extent[index]:.2f} of its box across the cut, under "
+                f"min_cut_extent {min_cut_extent} (too little of the car in view)"
+            )
         elif outside[index] > MAX_MASK_OUTSIDE:
             reason = f"{100 * outside[index]:.0f} % of its mask lies outside its box (the mask is not this box's)"
         elif fill[index] < MIN_MASK_FILL:
@@ -654,26 +704,39 @@ def _reasons(
 
 
 def usable_detections(
-    detections: Detections, image_size: tuple[int, int], min_height: float, border: float, min_score: float = 0.0
+    detections: Detections,
+    image_size: tuple[int, int],
+    min_height: float,
+    border: float,
+    min_score: float = 0.0,
+    min_cut_extent: float = 0.0,
 ) -> np.ndarray:
     """Indices of the detections the fitter takes: a score of at least ``min_score``, a mask that
-    belongs to its box (``mask_fit``), a box at least ``min_height`` px tall and not within
-    ``border`` px of the image edge."""
-    reasons = _reasons(detections, image_size, min_height, border, min_score)
+    belongs to its box (``mask_fit``), a box at least ``min_height`` px tall and, where the image
+    edge cuts it (within ``border`` px, ``cut_edges``), at least ``min_cut_extent`` across the
+    cut (``cut_extent``)."""
+    reasons = _reasons(detections, image_size, min_height, border, min_score, min_cut_extent)
     return np.array([i for i, r in enumerate(reasons) if r is None], dtype=np.int64)
 
 
 def dropped_detections(
-    detections: Detections, image_size: tuple[int, int], min_height: float, border: float, min_score: float = 0.0
+    detections: Detections,
+    image_size: tuple[int, int],
+    min_height: float,
+    border: float,
+    min_score: float = 0.0,
+    min_cut_extent: float = 0.0,
 ) -> list[dict]:
     """``[{"detection": i, "reason": ...}]`` for each detection ``usable_detections`` leaves out.
 
     Example:
-        >>> boxes = np.array([[10.0, 10, 50, 20], [0.0, 30, 40, 90]])
-        >>> masks = np.zeros((2, 100, 200), bool); masks[0, 10:20, 10:50] = True; masks[1, 30:90, 0:40] = True
-        >>> found = Detections(masks, boxes, np.array([0.9, 0.8]))
-        >>> [d["reason"] for d in dropped_detections(found, (100, 200), 20.0, 1.0)]
-        ['box 10.0 px tall, under min_height 20.0', 'box within 1.0 px of the image edge (a truncated car)']
+        >>> boxes = np.array([[10.0, 10, 50, 20], [0.0, 30, 40, 90], [0.0, 30, 10, 90]])
+        >>> masks = np.zeros((3, 100, 200), bool); masks[0, 10:20, 10:50] = True; masks[1:, 30:90, 0:10] = True
+        >>> found = Detections(masks, boxes, np.array([0.9, 0.8, 0.8]))
+        >>> for d in dropped_detections(found, (100, 200), 20.0, 1.0, min_cut_extent=0.3):
+        ...     print(d["detection"], d["reason"][:60])
+        0 box 10.0 px tall, under min_height 20.0
+        2 cut by the image edge with 0.17 of its box across the cut, u
     """
-    reasons = _reasons(detections, image_size, min_height, border, min_score)
+    reasons = _reasons(detections, image_size, min_height, border, min_score, min_cut_extent)
     return [{"detection": i, "reason": r} for i, r in enumerate(reasons) if r is not None]

@@ -12,7 +12,7 @@ import torch
 
 from data_tools.masks import grown
 from fit.objective.hull import HullPoints
-from fit.parameters import back_project
+from fit.parameters import back_project_unchecked
 
 
 def map_trust(road_ratio: np.ndarray, spread: np.ndarray, sigma: float) -> np.ndarray:
@@ -57,6 +57,8 @@ def hull_points(
     """
     if depth.ndim != 2 or masks.ndim != 3 or masks.shape[1:] != depth.shape:
         raise ValueError(f"masks must be (M, H, W) over depth's (H, W), got {masks.shape} and {depth.shape}")
+    if np.shape(P2) != (3, 4) or not np.isfinite(P2).all():
+        raise ValueError(f"P2 must be a finite (3, 4) projection, got shape {np.shape(P2)}")
     keep = np.asarray(keep, np.int64)
     if np.shape(depth_ratio) != keep.shape or np.shape(trust) != keep.shape:
         raise ValueError(
@@ -76,7 +78,7 @@ def hull_points(
         pick = np.unique(np.linspace(0, len(v) - 1, min(count, len(v))).round().astype(np.int64))
         pixel = torch.from_numpy(np.stack([u[pick], v[pick]], axis=1).astype(np.float64))
         z = torch.from_numpy(depth[v[pick], u[pick]].astype(np.float64) / float(depth_ratio[n]))
-        points[n, : len(pick)] = back_project(pixel, z, P).numpy()
+        points[n, : len(pick)] = back_project_unchecked(pixel, z, P).numpy()
         valid[n, : len(pick)] = 1.0
     return HullPoints(
         torch.from_numpy(points).to(device),

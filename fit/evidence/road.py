@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from fit.parameters import back_project, translation_shift
+from fit.parameters import back_project_unchecked, translation_shift_unchecked
 
 MIN_PIXELS = 10
 MIN_PLANE_PIXELS = 200
@@ -87,7 +87,7 @@ def _plane_depth(P2: np.ndarray, u: np.ndarray, v: np.ndarray, camera_height: fl
     and above it; P2 (3, 4) float64, camera_height > 0 (both checked by the callers)."""
     normal = _unit_normal(normal)
     K = P2[:, :3]
-    offset = translation_shift(torch.from_numpy(P2)).numpy()
+    offset = translation_shift_unchecked(torch.from_numpy(P2)).numpy()
     # n . K^-1 (u, v, 1) is affine in (u, v): its coefficients are n . K^-1's columns.
     rays = normal @ np.linalg.inv(K)
     across = rays[0] * u + rays[1] * v + rays[2]
@@ -174,7 +174,7 @@ def fit_road_plane(
     P2 = torch.as_tensor(np.asarray(P2, dtype=np.float64))
     pixels = torch.from_numpy(np.stack([columns, rows], axis=1).astype(np.float64))
     w = torch.from_numpy(depth[rows, columns].astype(np.float64))  # the map holds w = z + P2[2, 3]
-    points = back_project(pixels, w - P2[2, 3], P2).numpy()
+    points = back_project_unchecked(pixels, w - P2[2, 3], P2).numpy()
     keep = np.ones(len(points), bool)
     for _ in range(5):
         centre = points[keep].mean(axis=0)
@@ -484,7 +484,7 @@ def silhouette_depths(
             f"heights must be {own.shape} metres in (0, 2 camera_height = {2 * camera_height}), got {heights.tolist()}"
         )
     rays = _unit_normal(normal) @ np.linalg.inv(P2[:, :3])
-    plane = camera_height + _unit_normal(normal) @ translation_shift(torch.from_numpy(P2)).numpy()
+    plane = camera_height + _unit_normal(normal) @ translation_shift_unchecked(torch.from_numpy(P2)).numpy()
     out = np.full(len(own), np.nan)
     for index, position in enumerate(own):
         rows = _mask_rows(masks[position])

@@ -36,7 +36,6 @@ import torch
 from prior.render.checks import check_tensor
 
 
-
 @dataclass(frozen=True)
 class HullPoints:
     """Each of N cars' visible surface points, padded to K.

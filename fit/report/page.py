@@ -278,6 +278,7 @@ def _frame_matches(truth, labels):
 
 def _run_files(out: Path) -> tuple[dict, dict, list]:
     """OUT's summary.json and manifest.json ({} when missing) and errors.jsonl's records."""
+
     def read(name: str) -> dict:
         try:
             value = json.loads((out / name).read_text())
@@ -311,6 +312,7 @@ def _car_row(frame_id: str, k: int, car: CarFit, matched: tuple | None) -> tuple
         _number(car.heading_margin, 4),
         _cue(car),
         _size_cue(car),
+        _e(" ".join(car.cut_edges)) if car.truncated else "-",
         *(_number(car.losses.get(name), 3) for name in LOSSES),
     ]
     if matched is None:
@@ -405,6 +407,7 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         "heading margin",
         "heading cue",
         "size cue l",
+        "cut at",
         *LOSSES,
     ]
     if truth:

@@ -31,8 +31,12 @@ def decoder_car(decoder, seed: int, **box) -> dict:
     return {**box, **latents}
 
 
-def make_frame(decoder, cars: list[dict], frame_id: str = "000007", seed: int = 0) -> tuple[FrameInputs, Labels]:
-    """cars: dicts with location (3,), dims (h, w, l), alpha, shape (D,), texture (D,)."""
+def make_frame(
+    decoder, cars: list[dict], frame_id: str = "000007", seed: int = 0, road: float | None = None
+) -> tuple[FrameInputs, Labels]:
+    """cars: dicts with location (3,), dims (h, w, l), alpha, shape (D,), texture (D,). ``road``:
+    the camera's height above a level road that the depth map shows under the horizon (None: a
+    wall 30 m away behind the cars)."""
     generator = torch.Generator().manual_seed(seed)
     P = torch.tensor(P2, dtype=torch.float32)
     shift = translation_shift(P)
@@ -64,7 +68,13 @@ def make_frame(decoder, cars: list[dict], frame_id: str = "000007", seed: int = 
     image = background.copy()
     for i in range(len(cars)):
         image[masks[i]] = out.rgb[i].numpy()[masks[i]] / np.maximum(out.alpha[i].numpy()[masks[i]][:, None], 1e-6)
-    frame_depth = np.where(covered, depth_any.min(axis=0), 30.0).astype(np.float32)
+    background = np.full((HEIGHT, WIDTH), 30.0)
+    if road is not None:
+        from fit.evidence.road import road_depth
+
+        level = road_depth(P2, (HEIGHT, WIDTH), road)
+        background = np.where(level > 0, np.minimum(level, 60.0), 60.0)
+    frame_depth = np.where(covered, depth_any.min(axis=0), background).astype(np.float32)
     boxes = []
     for i in range(len(cars)):
         rows, cols = np.nonzero(masks[i])

@@ -314,3 +314,22 @@ def test_compiled_scoring_gives_the_render_mesh_fit_and_a_heading_margin(decoder
     # The reference stays the path wherever the compiled loop does not apply.
     assert not FrameFitter(inputs, decoder, replace(config, scorer="ssim", turn_scorer="loss")).compiled_scoring
     assert FrameFitter(inputs, decoder, replace(config, depth_loss="centred")).compiled_scoring
+
+
+@pytest.mark.slow
+def test_cars_cut_by_the_image_edge_are_fitted(bundled):
+    # Three cars the image cuts, at its left, right and bottom edges, on a level road, with
+    # exact mask and depth and the default config: each is fitted within 0.5 m (the car cut at
+    # the right, its front out of view, comes out 0.8 m short), and its record names the edges
+    # that cut it.
+    cars = [
+        decoder_car(bundled, 11, location=[-5.2, 1.65, 9.0], dims=[1.5, 1.7, 4.2], alpha=0.2),
+        decoder_car(bundled, 12, location=[5.6, 1.65, 10.0], dims=[1.45, 1.65, 4.0], alpha=-0.3),
+        decoder_car(bundled, 13, location=[0.2, 1.65, 6.8], dims=[1.5, 1.7, 3.9], alpha=-1.5),
+    ]
+    inputs, truth = make_frame(bundled, cars, frame_id="000021", road=1.65)
+    fit = fit_frame(inputs, bundled, FitConfig())
+    assert [car.cut_edges for car in fit.cars] == [("left",), ("right",), ("bottom",)]
+    assert all(car.truncated for car in fit.cars)
+    errors = np.linalg.norm(fit.labels.location - truth.location, axis=1)
+    assert (errors < 0.5).all(), errors

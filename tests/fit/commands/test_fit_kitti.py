@@ -375,11 +375,12 @@ def test_frame_record_lists_dropped_detections_with_reasons(dataset, tmp_path):
     path = tmp_path / "kitti" / "detections" / "000000.npz"
     with np.load(path) as data:
         masks, boxes, scores = data["masks"], data["boxes"].copy(), data["scores"]
-    boxes[0] = [0.0, 20.0, 60.0, 90.0]  # touches the left edge: a truncated car
+    boxes[0] = [0.0, 20.0, 14.0, 90.0]  # cut by the left edge, 0.2 of its height across the cut
     np.savez(path, masks=masks, boxes=boxes, scores=scores)
-    args = argv(root, weights, tmp_path / "out", "--max-frames", "1")
+    args = argv(root, weights, tmp_path / "out", "--max-frames", "1", "--set", "min_cut_extent=0.3")
     for flag, value in (("--kitti-root", tmp_path / "kitti"), ("--detections", tmp_path / "kitti" / "detections")):
         args[args.index(flag) + 1] = str(value)
     assert main(args) == 0
     record = json.loads((tmp_path / "out" / "frames" / "000000.json").read_text())
-    assert record["dropped"] == [{"detection": 0, "reason": "box within 1.0 px of the image edge (a truncated car)"}]
+    reason = "cut by the image edge with 0.20 of its box across the cut, under min_cut_extent 0.3"
+    assert record["dropped"] == [{"detection": 0, "reason": reason + " (too little of the car in view)"}]

@@ -152,8 +152,8 @@ def unseen_frame(tmp_path_factory):
 
 @pytest.mark.slow
 def test_a_car_seen_side_on_comes_out_facing_the_right_way(unseen_frame):
-    """Fit the frame, turn every fitted car to face backwards, and let the cue decide: the cars
-    seen side-on (their bonnet and boot in view) face the right way again."""
+    """Fit the frame, turn every fitted car to face backwards, and let the cue decide: the whole
+    cars seen side-on (their bonnet and boot in view) face the right way again."""
     from data_tools.kitti import read_labels
     from fit import image_overlap
     from fit.evaluation.box_quality import heading_error
@@ -169,7 +169,9 @@ def test_a_car_seen_side_on_comes_out_facing_the_right_way(unseen_frame):
     for row, car in enumerate(fit.cars):
         overlap = image_overlap(inputs.detections.boxes[car.detection][None], truth.bbox)
         true = int(overlap.argmax())
-        if overlap[true] > 0.7 and abs(math.cos(truth.alpha[true])) > 0.7:
+        # whole cars only: the cue learnt from whole cars' crops (a car the image cuts may hide
+        # the end it reads)
+        if overlap[true] > 0.7 and abs(math.cos(truth.alpha[true])) > 0.7 and not car.truncated:
             side_on.append((row, true))
     assert len(side_on) >= 2
     for row, true in side_on:  # the default fit, cue included, faces them the right way

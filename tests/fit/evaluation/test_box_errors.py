@@ -1,6 +1,5 @@
 """fit.evaluation.box_errors: pairs by image box, and each part of a box put right in turn."""
 
-
 import numpy as np
 
 from data_tools.kitti import Labels, format_labels

@@ -148,8 +148,7 @@ def test_a_fit_on_a_van_says_so_rather_than_no_match():
     from fit.report.page import _frame_matches
 
     truth = parse_labels(
-        "Car 0 0 0 100 100 200 180 1.5 1.6 3.9 -4.0 1.6 20.0 0\n"
-        "Van 0 0 0 300 90 420 180 2.2 1.9 5.0 4.0 1.6 20.0 0\n"
+        "Car 0 0 0 100 100 200 180 1.5 1.6 3.9 -4.0 1.6 20.0 0\nVan 0 0 0 300 90 420 180 2.2 1.9 5.0 4.0 1.6 20.0 0\n"
     )
     fits = parse_labels(
         "Car 0 0 0 101 100 200 180 1.5 1.6 3.9 -4.0 1.6 20.2 0 0.9\n"
