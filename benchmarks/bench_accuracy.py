@@ -45,7 +45,7 @@ sys.path.insert(0, str(ROOT))
 from data_tools.kitti import read_labels  # noqa: E402
 from fit.config import FitConfig  # noqa: E402
 from fit.report.run_folder import frame_done, write_frame  # noqa: E402
-from fit.report.run_folder import heading_margins  # noqa: E402
+from fit.report.run_folder import heading_margins, read_record  # noqa: E402
 from fit.fitter import fit_frame  # noqa: E402
 from fit.evidence.inputs import DepthSource, FrameError, load_frame, read_depth  # noqa: E402
 from fit.evaluation.box_quality import VIEWS  # noqa: E402
@@ -191,7 +191,7 @@ def table(synth: Path, out: Path, frame_ids: list[str]) -> dict | None:
         return None
     gt = {f: read_labels(synth / "training" / "label_2" / f"{f}.txt") for f in frame_ids}
     pred = {f: read_labels(out / "data" / f"{f}.txt") for f in frame_ids}
-    margins = {f: heading_margins(json.loads((out / "frames" / f"{f}.json").read_text())) for f in frame_ids}
+    margins = {f: heading_margins(read_record(out, f)["cars"]) for f in frame_ids}
     result = evaluate(gt, pred, frame_ids, classes=["Car"], ious=[0.7, 0.5])
     matches = collect_matches(gt, pred, frame_ids, 0.5, max_depth=40.0, margins=margins)
     return {

@@ -100,6 +100,7 @@ class FitConfig:
     min_height: float = 20.0
     border: float = 1.0
     min_cut_extent: float = 0.0
+    occluder_margin: float = 0.0
     min_score: float = 0.0
     mask_snap_px: int = 3
     # priors of the parameterisation
@@ -171,6 +172,7 @@ class FitConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         require_number(self.min_score, "min_score", 0, 1)
+        require_number(self.occluder_margin, "occluder_margin", 0, 0.9)
         require_number(self.hypothesis_scale, "hypothesis_scale", 0.125, 1)
         require_number(self.hypothesis_mesh_step, "hypothesis_mesh_step", 1, integer=True)
         require_number(self.decay_fraction, "decay_fraction", 0, 1)

@@ -24,6 +24,7 @@ from fit.evidence.crops import Crops, make_crops
 from fit.evidence.inputs import FrameInputs, cut_edges, usable_detections
 from fit.evidence.lifted_points import hull_points, map_trust
 from fit.evidence.mask_edges import snap_masks
+from fit.evidence.occluders import occluder_masks
 from fit.evidence.road import GroundDepths, RoadBand, RoadPlane, blend_contacts, fit_road_plane, ground_depths
 from fit.objective.hull import HullPoints
 from fit.parameters import translation_shift
@@ -203,14 +204,17 @@ def observe(
         slack = config.hull_scatter_margin * band.scatters()
         masks, P2 = inputs.detections.masks, inputs.calib.P2
         hull = hull_points(inputs.depth, masks, keep, P2, depth_ratio, trust, slack, device=device)
-    crops = hypothesis_crops = None
+    crops = hypothesis_crops = occluders = None
+    if len(keep) and config.occluder_margin > 0:
+        boxes = inputs.detections.boxes[keep]
+        occluders = occluder_masks(inputs.depth, inputs.detections.masks, keep, boxes, config.occluder_margin)
     if len(keep):
-        crops = _calibrated(make_crops(inputs, keep, config, device), depth_ratio, config)
+        crops = _calibrated(make_crops(inputs, keep, config, device, occluders=occluders), depth_ratio, config)
         # Hypotheses are scored on the same crops at a lower resolution (hypothesis_scale): a
         # 15-degree choice needs no full-resolution render, and it is most of a step's rendering.
         hypothesis_crops = crops
         if config.hypothesis_scale != 1:
-            scaled = make_crops(inputs, keep, config, device, config.hypothesis_scale)
+            scaled = make_crops(inputs, keep, config, device, config.hypothesis_scale, occluders)
             hypothesis_crops = _calibrated(scaled, depth_ratio, config)
     return Observation(
         inputs=inputs,

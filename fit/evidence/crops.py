@@ -27,7 +27,8 @@ class Crops:
     boxes: (B, 4) the detection boxes x1 y1 x2 y2, full-image pixels (not grown).
     K: (B, 3, 3) each crop's intrinsics: the camera's, moved and scaled to the grown box.
     rgb: (B, Hc, Wc, 3) the image in [0, 1] (every crop lies inside the image).
-    foreground: (B, Hc, Wc) the union of every detection mask of the frame, in [0, 1].
+    foreground: (B, Hc, Wc) the union of every detection mask of the frame, in [0, 1], and
+        what else hides each car (``make_crops``' ``occluders``).
     depth: (B, Hc, Wc) metres, 0 where the map has no valid depth.
     """
 
@@ -71,9 +72,16 @@ def sample_crops(image: torch.Tensor, boxes: torch.Tensor, size: tuple[int, int]
 
 
 def make_crops(
-    inputs: FrameInputs, keep: np.ndarray, config: FitConfig, device: torch.device, scale: float = 1.0
+    inputs: FrameInputs,
+    keep: np.ndarray,
+    config: FitConfig,
+    device: torch.device,
+    scale: float = 1.0,
+    occluders: np.ndarray | None = None,
 ) -> Crops:
-    """The cars' observed crops at ``crop_size`` times ``scale`` (the same boxes at any scale)."""
+    """The cars' observed crops at ``crop_size`` times ``scale`` (the same boxes at any scale).
+    ``occluders``: (N, H, W) bool, what hides each car without a detection of its own
+    (``fit.evidence.occluders``), added to that car's foreground; None: nothing."""
     detections = inputs.detections
     boxes = torch.tensor(detections.boxes[keep], dtype=torch.float32, device=device)
     # The grown box stops at the image's outer pixel edges: beyond them nothing is observed, so
@@ -91,12 +99,20 @@ def make_crops(
     )
     K = torch.tensor(inputs.calib.P2[:, :3], dtype=torch.float32, device=device).expand(len(keep), 3, 3)
     size = tuple(max(8, int(round(v * scale))) for v in config.crop_size)
-    foreground = detections.masks.any(axis=0).astype(np.float32)
+    union = detections.masks.any(axis=0).astype(np.float32)
+    foreground = sample_crops(torch.from_numpy(union)[..., None].to(device), grown, size, "bilinear")[..., 0]
+    if occluders is not None:
+        if occluders.shape != (len(keep), *union.shape):
+            expected = (len(keep), *union.shape)
+            raise ValueError(f"occluders must be {expected}, one (H, W) a kept car, got {occluders.shape}")
+        for n in np.flatnonzero(occluders.any(axis=(1, 2))):
+            hidden = torch.from_numpy((occluders[n] | (union > 0)).astype(np.float32))[..., None].to(device)
+            foreground[n] = sample_crops(hidden, grown[n : n + 1], size, "bilinear")[0, ..., 0]
     image = torch.from_numpy(inputs.image).to(device)
     return Crops(
         boxes=boxes,
         K=crop_intrinsics(K.contiguous(), grown, size),
         rgb=sample_crops(image, grown, size, "bilinear"),
-        foreground=sample_crops(torch.from_numpy(foreground)[..., None].to(device), grown, size, "bilinear")[..., 0],
+        foreground=foreground,
         depth=sample_crops(torch.from_numpy(inputs.depth)[..., None].to(device), grown, size, "nearest")[..., 0],
     )
