@@ -86,6 +86,10 @@ ground_sigma: stated          # road+contact: stated: the mask's depth errs by c
                               # not the default: docs/method.md says why)
 camera_height: 1.65           # metres above the road (KITTI's rig)
 road_plane: level             # level: camera_height straight down; fitted: a plane fitted to the near road
+ranging_share: 0.3            # a depth map valid on less than this share of the image's lower 45 % is a ranging
+                              # sensor's (a LiDAR scan): metric where it has points, so it is not calibrated
+                              # (depth_calibration none) and the road is the plane fitted to it (road_plane fitted);
+                              # frames/<id>.json's "road" says which was chosen and why. 0: every map is an estimate
 hull_trust_sigma: 0.005       # L_hull's trust of a car: exp(-e^2 / (2 this^2)), e the map's relative error on the road
                               # under it (offset and change along the road, fit.evidence.road): exact and LiDAR maps read ~0
 hull_cap: 1.5                 # metres: a point further outside the box pulls no more (bleeding edges, other objects)

@@ -131,6 +131,7 @@ class FitConfig:
     ground_sigma: str = "stated"
     camera_height: float = 1.65
     road_plane: str = "level"
+    ranging_share: float = 0.3
     hull_trust_sigma: float = 0.005
     hull_cap: float = 1.5
     hull_scatter_margin: float = 1.0
@@ -173,6 +174,7 @@ class FitConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         require_number(self.min_score, "min_score", 0, 1)
         require_number(self.occluder_margin, "occluder_margin", 0, 0.9)
+        require_number(self.ranging_share, "ranging_share", 0, 1)
         require_number(self.hypothesis_scale, "hypothesis_scale", 0.125, 1)
         require_number(self.hypothesis_mesh_step, "hypothesis_mesh_step", 1, integer=True)
         require_number(self.decay_fraction, "decay_fraction", 0, 1)

@@ -527,7 +527,8 @@ class FrameFitter:
     def run(self) -> FrameFit:
         started = time.perf_counter()
         if not self.num_cars:
-            return FrameFit(self.inputs.frame_id, Labels(), [], {"total": time.perf_counter() - started})
+            timings = {"total": time.perf_counter() - started}
+            return FrameFit(self.inputs.frame_id, Labels(), [], timings, self.observation.road_choice)
         for index in range(self.config.steps):
             self.step(index)
         with torch.no_grad():
@@ -606,7 +607,8 @@ class FrameFitter:
                     cut_edges=tuple(edge for edge, cut in zip(EDGES, observation.cut[car]) if cut),
                 )
             )
-        return FrameFit(self.inputs.frame_id, labels, cars, {**self.timings.seconds, "total": seconds})
+        timings = {**self.timings.seconds, "total": seconds}
+        return FrameFit(self.inputs.frame_id, labels, cars, timings, self.observation.road_choice)
 
 
 def warm_up(device: torch.device | str = "cpu") -> float:

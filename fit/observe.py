@@ -25,7 +25,15 @@ from fit.evidence.inputs import FrameInputs, cut_edges, usable_detections
 from fit.evidence.lifted_points import hull_points, map_trust
 from fit.evidence.mask_edges import snap_masks
 from fit.evidence.occluders import occluder_masks
-from fit.evidence.road import GroundDepths, RoadBand, RoadPlane, blend_contacts, fit_road_plane, ground_depths
+from fit.evidence.road import (
+    GroundDepths,
+    RoadBand,
+    RoadPlane,
+    blend_contacts,
+    fit_road_plane,
+    ground_depths,
+    lower_valid_share,
+)
 from fit.objective.hull import HullPoints
 from fit.parameters import translation_shift
 
@@ -51,6 +59,8 @@ class Observation:
         unpaid (``fit.objective.losses.depth_loss``; 0 unless ``road+contact`` and ``depth_tilt_spread``).
     P: (3, 4) float32 the camera's projection; shift: (3,) float32 K^-1 P[:, 3], metres.
     hull: each car's visible surface points, their trust and slack; None unless ``hull_weight > 0``.
+    road_choice: how the frame's road and map calibration were chosen (``choose_road``), as
+        ``frames/<id>.json``'s "road" records it.
     seconds: seconds spent on the timed parts of the preparation ("mask_snap", "size_cue").
     """
 
@@ -70,6 +80,7 @@ class Observation:
     shift: torch.Tensor
     tilt_share: np.ndarray
     hull: HullPoints | None = None
+    road_choice: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
 
     @property
@@ -83,6 +94,34 @@ def _calibrated(crops: Crops, depth_ratio: np.ndarray, config: FitConfig) -> Cro
         return crops
     ratio = torch.tensor(depth_ratio, dtype=crops.depth.dtype, device=crops.depth.device)
     return replace(crops, depth=crops.depth / ratio[:, None, None])
+
+
+def choose_road(depth: np.ndarray, config: FitConfig) -> tuple[FitConfig, dict]:
+    """The config this frame is fitted with, and why: a map valid on less than
+    ``ranging_share`` of the image's lower part (``fit.evidence.road.lower_valid_share``) is a
+    ranging sensor's, metric where it has points; calibrating it against a road model would
+    rescale a map that needs none wherever the real road is not the model (a tilt, a crown, a
+    rise far ahead), so it is taken as it is (``depth_calibration: none``) and the road under
+    the cars is the plane fitted to it (``road_plane: fitted``). A dense map is a network's
+    estimate and keeps ``config``'s calibration and road.
+
+    >>> sparse = np.zeros((100, 40), np.float32); sparse[55:, ::20] = 9.0
+    >>> config, why = choose_road(sparse, FitConfig())
+    >>> config.depth_calibration, config.road_plane, why["map"]
+    ('none', 'fitted', 'ranging (valid on 5 % of the lower image, under ranging_share 30 %)')
+    """
+    share = lower_valid_share(depth)
+    percent = f"valid on {100 * share:.0f} % of the lower image"
+    if share < config.ranging_share:
+        config = replace(config, depth_calibration="none", road_plane="fitted")
+        kind = f"ranging ({percent}, under ranging_share {100 * config.ranging_share:.0f} %)"
+    else:
+        kind = f"estimate ({percent})"
+    return config, {
+        "map": kind,
+        "plane": config.road_plane,
+        "depth_calibration": config.depth_calibration,
+    }
 
 
 def kept_detections(inputs: FrameInputs, config: FitConfig, only: list[int] | None = None) -> np.ndarray:
@@ -161,6 +200,7 @@ def observe(
         seconds["mask_snap"] = time.perf_counter() - start
         inputs = replace(inputs, detections=replace(inputs.detections, masks=snapped.masks))
         mask_offsets = snapped.offsets
+    config, road_choice = choose_road(inputs.depth, config)
     keep = kept_detections(inputs, config, only)
     cut = cut_edges(inputs.detections.boxes[keep], inputs.image.shape[:2], config.border)
     if sizes is None and len(keep):
@@ -174,6 +214,8 @@ def observe(
     road_used = config.depth_calibration != "none" or config.ground_weight > 0
     if len(keep) and config.road_plane == "fitted" and road_used:
         road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
+        if not road.inliers:
+            road_choice["plane"] = "level (the fitted plane fell back: too few road pixels or too steep a tilt)"
     # The road band under each car: its depth ratio, and for road+contact and the hull how far
     # the map can be trusted there: the band's ratio errs at the car by what the band cannot see
     # (contact_map_sigma) and by how much the map's error changes along the band (its spreads).
@@ -233,5 +275,6 @@ def observe(
         shift=translation_shift(P),
         tilt_share=tilt_share,
         hull=hull,
+        road_choice=road_choice,
         seconds=seconds,
     )

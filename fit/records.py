@@ -154,10 +154,13 @@ class CarFit:
 @dataclass(frozen=True)
 class FrameFit:
     """Result of one frame: KITTI labels (with scores; the finite cars in ``cars`` order), one
-    ``CarFit`` a fitted car, and seconds by part (``fit.fitter.TIMED``, the preparation's parts,
-    "heading_cue" and "total"). A frame without usable cars has empty labels and no cars."""
+    ``CarFit`` a fitted car, seconds by part (``fit.fitter.TIMED``, the preparation's parts,
+    "heading_cue" and "total"), and ``road``: how the road and the map's calibration were
+    chosen ("map": the map's kind and why, "plane", "depth_calibration";
+    ``fit.observe.choose_road``). A frame without usable cars has empty labels and no cars."""
 
     frame_id: str
     labels: Labels
     cars: list[CarFit]
     timings: dict = field(default_factory=dict)
+    road: dict = field(default_factory=dict)

@@ -115,6 +115,22 @@ def _road_pixels(
     return depth, ratio, road
 
 
+def lower_valid_share(depth: np.ndarray) -> float:
+    """The share of the image's lower 45 % (the near road and the cars on it) where ``depth``
+    (H, W) is valid (> 0): near 1 for a depth network's dense map, a few per cent for a LiDAR
+    scan projected into the image.
+
+    >>> depth = np.zeros((100, 40), np.float32); depth[55:, ::10] = 5.0
+    >>> lower_valid_share(depth)
+    0.1
+    """
+    depth = np.asarray(depth)
+    if depth.ndim != 2:
+        raise ValueError(f"depth must be (H, W), got {depth.shape}")
+    lower = depth[int(depth.shape[0] * 0.55) :]
+    return float((lower > 0).mean()) if lower.size else 0.0
+
+
 def map_scale(depth: np.ndarray, masks: np.ndarray, P2: np.ndarray, camera_height: float = 1.65) -> float | None:
     """The median ratio of the map's depth to a level road's over the lower 45 % of the image
     (valid depth, outside every mask), with no bound on the ratio: about 1 for a metric map of a

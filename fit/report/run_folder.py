@@ -191,6 +191,7 @@ def write_frame(out: Path, fit, seconds: float, dropped: list | None = None, mer
         "dropped": dropped or [],
         "merged_duplicates": int(merged),
         "timings": fit.timings,
+        "road": fit.road,
     }
     # The JSON goes first: a frame counts as done only once its label file exists too.
     atomic_write_text(
@@ -210,7 +211,7 @@ def read_frame_fit(out: Path, frame_id: str):
     if record is None:
         raise ValueError(f"{Path(out) / 'frames' / f'{frame_id}.json'}: cut short or not a frame record")
     labels = read_labels(out / "data" / f"{frame_id}.txt")
-    return FrameFit(frame_id, labels, record["cars"], record.get("timings", {}))
+    return FrameFit(frame_id, labels, record["cars"], record.get("timings", {}), record.get("road", {}))
 
 
 def heading_margins(cars: list[CarFit]) -> np.ndarray:

@@ -382,5 +382,6 @@ def test_frame_record_lists_dropped_detections_with_reasons(dataset, tmp_path):
         args[args.index(flag) + 1] = str(value)
     assert main(args) == 0
     record = json.loads((tmp_path / "out" / "frames" / "000000.json").read_text())
+    assert record["road"]["map"].startswith("estimate") and record["road"]["depth_calibration"] == "road+contact"
     reason = "cut by the image edge with 0.20 of its box across the cut, under min_cut_extent 0.3"
     assert record["dropped"] == [{"detection": 0, "reason": reason + " (too little of the car in view)"}]
