@@ -28,13 +28,15 @@ GROUPS = {
         ("cut 0.3-0.5", 0.3, 0.5),
         ("cut > 0.5", 0.5, 1.0),
     ),
+    # KITTI's hard level keeps truncation up to 0.5: the truncated cars it counts, together
+    "truncation to hard": (("whole", -np.inf, 0.0), ("cut <= 0.5", 0.0, 0.5), ("cut > 0.5", 0.5, 1.0)),
     "occlusion": (("visible (0)", -np.inf, 0.0), ("partly (1)", 0.0, 1.0), ("largely (2)", 1.0, 2.0)),
     "length": (("< 3.7 m", -np.inf, 3.7), ("3.7-4.5 m", 3.7, 4.5), ("> 4.5 m", 4.5, np.inf)),
 }
 
 
 def _field(labels, grouping: str) -> np.ndarray:
-    if grouping == "truncation":
+    if grouping.startswith("truncation"):
         return np.asarray(labels.truncated, dtype=np.float64)
     if grouping == "occlusion":
         return np.asarray(labels.occluded, dtype=np.float64)
@@ -56,7 +58,7 @@ def car_groups(truth: dict, fitted: dict, frame_ids, max_depth: float = 40.0) ->
         >>> cut["cars"], cut["found"], round(cut["centre_error"], 2), table["truncation"]["whole"]["found"]
         (1, 1.0, 0.5, 0.0)
     """
-    rows = []  # (truncation, occlusion, length, found, centre error, bev iou, length error)
+    rows = []  # (each grouping's field, found, centre error, bev iou, length error)
     for frame in frame_ids:
         gt = truth[frame]
         if not len(gt):
@@ -83,7 +85,8 @@ def car_groups(truth: dict, fitted: dict, frame_ids, max_depth: float = 40.0) ->
             )
             length = float(abs(fit.dimensions[j, 2] / gt.dimensions[i, 2] - 1))
             rows.append((*values, 1.0, error, bev, length))
-    table = np.array(rows, dtype=np.float64).reshape(-1, 7)
+    width = len(GROUPS)
+    table = np.array(rows, dtype=np.float64).reshape(-1, width + 4)
     out = {}
     for column, (grouping, groups) in enumerate(GROUPS.items()):
         out[grouping] = {}
@@ -91,13 +94,13 @@ def car_groups(truth: dict, fitted: dict, frame_ids, max_depth: float = 40.0) ->
             value = table[:, column]
             inside = (value <= high) & ((value > low) if index else (value >= low))
             group = table[inside]
-            found = group[:, 3] > 0
+            found = group[:, width] > 0
             out[grouping][name] = {
                 "cars": int(len(group)),
                 "found": float(found.mean()) if len(group) else float("nan"),
-                "centre_error": float(np.median(group[found, 4])) if found.any() else float("nan"),
-                "bev_05": float((group[:, 5] >= 0.5).mean()) if len(group) else float("nan"),
-                "length_error": float(np.median(group[found, 6])) if found.any() else float("nan"),
+                "centre_error": float(np.median(group[found, width + 1])) if found.any() else float("nan"),
+                "bev_05": float((group[:, width + 2] >= 0.5).mean()) if len(group) else float("nan"),
+                "length_error": float(np.median(group[found, width + 3])) if found.any() else float("nan"),
             }
     return out
 
