@@ -327,6 +327,19 @@ def _car_row(frame_id: str, k: int, car: CarFit, matched: tuple | None) -> tuple
     return row, bool(match and match[1] > 90)
 
 
+def _frame_note(record: dict, score: int | None) -> str:
+    """A frame heading's notes: its missed, spurious or flipped cars (``score``, None without
+    ground truth), its dropped detections, and how its road and map calibration were chosen
+    (``fit.observe.choose_road``)."""
+    note = f" &middot; {score} missed, spurious or flipped" if score is not None else ""
+    dropped = record.get("dropped", [])
+    note += f" &middot; {len(dropped)} detections dropped" if dropped else ""
+    road = record.get("road") or {}
+    if road:
+        note += f" &middot; map: {_e(road.get('map', '-'))}, road {_e(road.get('plane', '-'))}"
+    return note
+
+
 def build_report(out: Path, truth_dir: Path | None = None) -> Path:
     """Write ``out/report.html`` (see the module docstring) and return its path."""
     from data_tools.kitti import read_labels
@@ -427,9 +440,7 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         pictures = [p for p in (f"viz/{f}.png", f"viz/{f}_bev.png") if (out / p).is_file()]
         links = (f'<a href="{p}" target="_blank" title="full size"><img src="{p}" alt="{p}"></a>' for p in pictures)
         thumbs = "".join(links) or "<p>(no pictures: run with --viz)</p>"
-        note = f" &middot; {scores[f]} missed, spurious or flipped" if f in scores else ""
-        dropped = records[f].get("dropped", [])
-        note += f" &middot; {len(dropped)} detections dropped" if dropped else ""
+        note = _frame_note(records[f], scores.get(f))
         frame_parts.append(
             f'<div class="frame" id="frame-{_e(f)}"><h3>frame {_e(f)}: {len(finite)} cars{note}</h3>'
             f'<div class="thumbs">{thumbs}</div>' + (_table(head, rows, "", 1, classes) if rows else "") + "</div>"

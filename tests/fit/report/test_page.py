@@ -123,6 +123,8 @@ def test_report_holds_the_kitti_table_flips_and_per_car_rows(run):
         "viz/000001_bev.png",
         'id="cars"',
         "heading margin",  # the car table's column
+        "cut at",  # the edges that cut a car, a column too
+        "map: estimate (valid on",  # each frame's road choice
         "By the fit's heading margin",  # flips by margin, with ground truth
     ):
         assert expected in text, expected
