@@ -40,7 +40,9 @@ border: 1.0                   # a box within this many px of an image edge is cu
 min_cut_extent: 0.0           # a cut box narrower across its cut than this share of its size along it is dropped
                               # (too little of the car in view; fit.evidence.inputs.cut_extent)
 occluder_margin: 0.0          # > 0: pixels in a car's box, outside every mask, nearer than (1 - this) times the car's
-                              # nearest surface hide it (fit/evidence/occluders.py) and cost its mask term nothing; 0: off
+                              # nearest surface hide it and count as its foreground, and a box edge that something
+                              # nearer ends (another mask or such pixels) is not charged for a render beyond it
+                              # (fit/evidence/occluders.py); 0: off
 min_score: 0.0                # detections scored under this are dropped before fitting (fit-kitti --min-score);
                               # 0.3 or 0.5 fit fewer cars and move 3D AP40 by under a point (RESULTS)
 mask_snap_px: 3               # each mask is grown or shrunk by up to this many px to where the image's colour steps

@@ -317,6 +317,19 @@ class FrameFitter:
         high = torch.minimum(projected.amax(dim=1), projected.new_tensor([width - 1.0, height - 1.0]))
         return torch.cat([low, high], dim=1)
 
+    def _charged_boxes(self, rendered: torch.Tensor, detected: torch.Tensor, rows: int) -> torch.Tensor:
+        """The (N * rows, 4) projected boxes L_b compares with the detections: on each car's open
+        edges (``Observation.open_edges``: cut by the image, or ended by something in front) a
+        render reaching beyond the detection's edge is cut back to it, so that only falling
+        short of it costs."""
+        edges = self.observation.open_edges
+        if not edges.any():
+            return rendered
+        open_ = torch.as_tensor(edges, device=rendered.device).repeat_interleave(rows, dim=0)
+        low = torch.where(open_[:, :2], torch.maximum(rendered[:, :2], detected[:, :2]), rendered[:, :2])
+        high = torch.where(open_[:, 2:], torch.minimum(rendered[:, 2:], detected[:, 2:]), rendered[:, 2:])
+        return torch.cat([low, high], dim=1)
+
     def _render_and_losses(
         self,
         unit: torch.Tensor,
@@ -356,7 +369,7 @@ class FrameFitter:
                 rgb=rendered.rgb,
                 alpha=rendered.alpha,
                 depth=rendered.depth,
-                rendered_boxes=rendered_boxes,
+                rendered_boxes=self._charged_boxes(rendered_boxes, expand(crops.boxes), per_car),
                 observed_rgb=expand(crops.rgb),
                 foreground=expand(crops.foreground),
                 observed_depth=expand(crops.depth),
@@ -461,7 +474,7 @@ class FrameFitter:
                 rgb=None,
                 alpha=None,
                 depth=None,
-                rendered_boxes=self._image_boxes(verts),
+                rendered_boxes=self._charged_boxes(self._image_boxes(verts), expand(crops.boxes), count),
                 observed_rgb=None,
                 foreground=None,
                 observed_depth=None,

@@ -24,7 +24,7 @@ from fit.evidence.crops import Crops, make_crops
 from fit.evidence.inputs import FrameInputs, cut_edges, usable_detections
 from fit.evidence.lifted_points import hull_points, map_trust
 from fit.evidence.mask_edges import snap_masks
-from fit.evidence.occluders import occluder_masks
+from fit.evidence.occluders import hidden_edges, occluder_masks
 from fit.evidence.road import (
     GroundDepths,
     RoadBand,
@@ -47,6 +47,9 @@ class Observation:
     keep: (N,) int64 positions of the usable detections in ``inputs.detections``.
     cut: (N, 4) bool, the image edges (``fit.evidence.inputs.EDGES``: left, top, right, bottom)
         each car's box touches: the image cuts the car there (``border``).
+    open_edges: (N, 4) bool, the box edges that are not the car's: its cut edges and, with
+        ``occluder_margin > 0``, the edges where something in front ends its mask
+        (``fit.evidence.occluders.hidden_edges``); L_b does not charge a render beyond them.
     sizes: the size cue's estimate of the N cars (``fit.cues.size``); None without the cue.
     crops: the cars' crops at ``crop_size``; hypothesis_crops: the same boxes at
         ``hypothesis_scale`` of it (``crops`` itself at scale 1). Both have their depth divided
@@ -68,6 +71,7 @@ class Observation:
     mask_offsets: np.ndarray
     keep: np.ndarray
     cut: np.ndarray
+    open_edges: np.ndarray
     sizes: SizeEstimate | None
     crops: Crops | None
     hypothesis_crops: Crops | None
@@ -247,9 +251,11 @@ def observe(
         masks, P2 = inputs.detections.masks, inputs.calib.P2
         hull = hull_points(inputs.depth, masks, keep, P2, depth_ratio, trust, slack, device=device)
     crops = hypothesis_crops = occluders = None
+    open_edges = cut.copy()
     if len(keep) and config.occluder_margin > 0:
-        boxes = inputs.detections.boxes[keep]
-        occluders = occluder_masks(inputs.depth, inputs.detections.masks, keep, boxes, config.occluder_margin)
+        boxes, masks = inputs.detections.boxes[keep], inputs.detections.masks
+        occluders = occluder_masks(inputs.depth, masks, keep, boxes, config.occluder_margin)
+        open_edges |= hidden_edges(inputs.depth, masks, keep, boxes, config.occluder_margin)
     if len(keep):
         crops = _calibrated(make_crops(inputs, keep, config, device, occluders=occluders), depth_ratio, config)
         # Hypotheses are scored on the same crops at a lower resolution (hypothesis_scale): a
@@ -263,6 +269,7 @@ def observe(
         mask_offsets=mask_offsets,
         keep=keep,
         cut=cut,
+        open_edges=open_edges,
         sizes=sizes,
         crops=crops,
         hypothesis_crops=hypothesis_crops,

@@ -6,7 +6,10 @@ detection covers would be charged as background: the render of the hidden part "
 of the mask, and the fit shrinks or slides the car to hide it. The depth map shows such
 occluders: inside the car's box, outside every mask, pixels clearly nearer than the car's own
 nearest visible surface. ``occluder_masks`` finds them, and ``fit.evidence.crops.make_crops``
-adds them to that car's foreground, as the union does for detected occluders.
+adds them to that car's foreground, as the union does for detected occluders. And a detection
+box ends where its mask ends: where something in front ends it (``hidden_edges``), the box edge
+is the occluder's, and L_b charges a render only for falling short of it
+(``fit.fitter.FrameFitter._charged_boxes``), as it does at the image's edges.
 
 The road in the box is not nearer than the car: a level road at the box's bottom row is as far
 as the car's nearest contact, and farther above it; so only what stands between the camera and
@@ -63,4 +66,55 @@ def occluder_masks(
         x1, y1 = min(width, int(np.floor(box[2])) + 1), min(height, int(np.floor(box[3])) + 1)
         region = free[y0:y1, x0:x1] & (depth[y0:y1, x0:x1] < (1 - margin) * near)
         out[n, y0:y1, x0:x1] = region
+    return out
+
+
+def hidden_edges(
+    depth: np.ndarray, masks: np.ndarray, keep: np.ndarray, boxes: np.ndarray, margin: float, share: float = 0.25
+) -> np.ndarray:
+    """(N, 4) bool, for each kept car and each side of its box (left, top, right, bottom, as
+    ``fit.evidence.inputs.EDGES``): whether something in front of the car ends its mask there,
+    so that the box edge is the occluder's, not the car's. The 2-pixel strip just outside that
+    side (over the box's extent along it) is hiding where at least ``share`` of it is another
+    detection's mask nearer than the car (its median depth under the car's) or, outside every
+    mask, map depth nearer than ``1 - margin`` times the car's nearest surface (as
+    ``occluder_masks``).
+
+    Example:
+        >>> depth = np.full((20, 40), 30.0, np.float32)
+        >>> masks = np.zeros((2, 20, 40), bool); masks[0, 5:15, 5:20] = True; masks[1, 3:18, 20:30] = True
+        >>> depth[masks[0]] = 20.0; depth[masks[1]] = 10.0  # car 1 stands in front of car 0's right end
+        >>> boxes = np.array([[4.5, 4.5, 19.5, 14.5], [19.5, 2.5, 29.5, 17.5]])
+        >>> hidden_edges(depth, masks, np.array([0, 1]), boxes, 0.1).tolist()
+        [[False, False, True, False], [False, False, False, False]]
+    """
+    depth = np.asarray(depth)
+    masks = np.asarray(masks, dtype=bool)
+    keep = np.asarray(keep, dtype=np.int64)
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    if len(boxes) != len(keep):
+        raise ValueError(f"boxes must be ({len(keep)}, 4), one per kept car, got {boxes.shape}")
+    if not 0 < margin < 1:
+        raise ValueError(f"margin must lie in (0, 1), got {margin}")
+    height, width = depth.shape
+    valid = depth > 0
+    medians = np.array([float(np.median(depth[m & valid])) if (m & valid).any() else np.inf for m in masks])
+    out = np.zeros((len(keep), 4), bool)
+    for n, (index, box) in enumerate(zip(keep, boxes)):
+        values = depth[masks[index] & valid]
+        if not values.size:
+            continue
+        near = float(np.percentile(values, NEAR_PERCENTILE))
+        nearer_masks = [m for m in range(len(masks)) if m != index and medians[m] < medians[index]]
+        in_front = masks[nearer_masks].any(axis=0) if nearer_masks else np.zeros((height, width), bool)
+        in_front |= ~masks.any(axis=0) & valid & (depth < (1 - margin) * near)
+        x0, y0 = max(0, int(np.ceil(box[0]))), max(0, int(np.ceil(box[1])))
+        x1, y1 = min(width - 1, int(np.floor(box[2]))), min(height - 1, int(np.floor(box[3])))
+        strips = (
+            in_front[y0 : y1 + 1, max(0, x0 - 2) : x0],
+            in_front[max(0, y0 - 2) : y0, x0 : x1 + 1],
+            in_front[y0 : y1 + 1, x1 + 1 : x1 + 3],
+            in_front[y1 + 1 : y1 + 3, x0 : x1 + 1],
+        )
+        out[n] = [strip.size > 0 and strip.mean() >= share for strip in strips]
     return out

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from fit.evidence.occluders import occluder_masks
+from fit.evidence.occluders import hidden_edges, occluder_masks
 
 
 def frame():
@@ -38,3 +38,37 @@ def test_bad_arguments_are_named():
         occluder_masks(depth, masks, np.array([0, 1]), box, 0.1)
     with pytest.raises(ValueError, match=r"masks must be \(M, H, W\) over depth's"):
         occluder_masks(depth[:10], masks, np.array([0]), box, 0.1)
+
+
+def test_hidden_edges_bad_arguments_are_named():
+    depth, masks = frame()
+    box = np.array([[4.5, 9.5, 29.5, 19.5]])
+    with pytest.raises(ValueError, match=r"boxes must be \(2, 4\), one per kept car, got \(1, 4\)"):
+        hidden_edges(depth, masks, np.array([0, 1]), box, 0.1)
+    with pytest.raises(ValueError, match=r"margin must lie in \(0, 1\), got 0.0"):
+        hidden_edges(depth, masks, np.array([0]), box, 0.0)
+
+
+def test_a_box_edge_ended_by_a_car_in_front_is_not_charged_beyond_it():
+    import torch
+
+    from fit.config import FitConfig
+    from fit.fitter import FrameFitter
+    from prior.decoder import Decoder, DecoderConfig
+    from tests.fit.synthetic_frame import decoder_car, make_frame
+
+    torch.manual_seed(0)
+    decoder = Decoder(DecoderConfig(texture_size=16, texture_widths=(8, 8, 4), shape_widths=(32, 64))).eval()
+    cars = [
+        decoder_car(decoder, 1, location=[-1.0, 1.65, 20.0], dims=[1.5, 1.7, 4.2], alpha=1.5),
+        decoder_car(decoder, 2, location=[0.6, 1.65, 12.0], dims=[1.5, 1.7, 4.0], alpha=1.5),
+    ]
+    inputs, _ = make_frame(decoder, cars, road=1.65)
+    fitter = FrameFitter(inputs, decoder, FitConfig(steps=1, occluder_margin=0.1))
+    far = int(np.flatnonzero(fitter.keep == 0)[0])
+    assert fitter.observation.open_edges[far].tolist() == [False, False, True, False]
+    assert not FrameFitter(inputs, decoder, FitConfig(steps=1)).observation.open_edges.any()
+    detected = fitter.crops.boxes
+    beyond = detected + torch.tensor([-5.0, -5.0, 5.0, 5.0])  # a render 5 px past every edge
+    charged = fitter._charged_boxes(beyond, detected, 1)
+    assert torch.equal(charged[far], torch.cat([beyond[far, :2], torch.stack([detected[far, 2], beyond[far, 3]])]))
