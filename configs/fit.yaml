@@ -89,9 +89,13 @@ ground_sigma: stated          # road+contact: stated: the mask's depth errs by c
 camera_height: 1.65           # metres above the road (KITTI's rig)
 road_plane: level             # level: camera_height straight down; fitted: a plane fitted to the near road
 ranging_share: 0.3            # a depth map valid on less than this share of the image's lower 45 % is a ranging
-                              # sensor's (a LiDAR scan): metric where it has points, so it is not calibrated
-                              # (depth_calibration none) and the road is the plane fitted to it (road_plane fitted);
-                              # frames/<id>.json's "road" says which was chosen and why. 0: every map is an estimate
+                              # sensor's (a LiDAR scan), metric where it has points: a car is calibrated only where the
+                              # map's road band agrees with the road model within ranging_tolerance, else its depth is
+                              # taken as measured; frames/<id>.json's "road" says so. 0: every map is an estimate
+ranging_tolerance: 0.03       # relative: a ranging map's road band off the road plane by more than this shows the plane wrong
+ranging_min_tilt: 1.0         # degrees: a ranging map's road is the plane fitted to it when that tilts at least this much
+                              # (real roads: 1-3.6 deg in ../shared/kitti_sample), else level (level synthetic roads fit
+                              # to 0-0.9 deg from stray points)
 hull_trust_sigma: 0.005       # L_hull's trust of a car: exp(-e^2 / (2 this^2)), e the map's relative error on the road
                               # under it (offset and change along the road, fit.evidence.road): exact and LiDAR maps read ~0
 hull_cap: 1.5                 # metres: a point further outside the box pulls no more (bleeding edges, other objects)

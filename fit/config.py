@@ -132,6 +132,8 @@ class FitConfig:
     camera_height: float = 1.65
     road_plane: str = "level"
     ranging_share: float = 0.3
+    ranging_tolerance: float = 0.03
+    ranging_min_tilt: float = 1.0
     hull_trust_sigma: float = 0.005
     hull_cap: float = 1.5
     hull_scatter_margin: float = 1.0
@@ -175,6 +177,8 @@ class FitConfig:
         require_number(self.min_score, "min_score", 0, 1)
         require_number(self.occluder_margin, "occluder_margin", 0, 0.9)
         require_number(self.ranging_share, "ranging_share", 0, 1)
+        require_number(self.ranging_tolerance, "ranging_tolerance", 0, 1)
+        require_number(self.ranging_min_tilt, "ranging_min_tilt", 0, 90)
         require_number(self.hypothesis_scale, "hypothesis_scale", 0.125, 1)
         require_number(self.hypothesis_mesh_step, "hypothesis_mesh_step", 1, integer=True)
         require_number(self.decay_fraction, "decay_fraction", 0, 1)

@@ -100,32 +100,31 @@ def _calibrated(crops: Crops, depth_ratio: np.ndarray, config: FitConfig) -> Cro
     return replace(crops, depth=crops.depth / ratio[:, None, None])
 
 
-def choose_road(depth: np.ndarray, config: FitConfig) -> tuple[FitConfig, dict]:
-    """The config this frame is fitted with, and why: a map valid on less than
-    ``ranging_share`` of the image's lower part (``fit.evidence.road.lower_valid_share``) is a
-    ranging sensor's, metric where it has points; calibrating it against a road model would
-    rescale a map that needs none wherever the real road is not the model (a tilt, a crown, a
-    rise far ahead), so it is taken as it is (``depth_calibration: none``) and the road under
-    the cars is the plane fitted to it (``road_plane: fitted``). A dense map is a network's
-    estimate and keeps ``config``'s calibration and road.
+def choose_road(depth: np.ndarray, config: FitConfig) -> tuple[bool, dict]:
+    """Whether this frame's map is a ranging sensor's, and the frame's road record (its "road"
+    in ``frames/<id>.json``: the map's kind and why, the plane, the calibration).
+
+    A map valid on less than ``ranging_share`` of the image's lower part
+    (``fit.evidence.road.lower_valid_share``) is a ranging sensor's (a LiDAR scan), metric where
+    it has points. Its road band then shows whether the road model holds at each car, and
+    ``observe`` calibrates a car only where that band agrees with the model within
+    ``ranging_tolerance``: elsewhere the model, not the map, is wrong there (a tilt, a crown, a
+    rise far ahead), and the car's depth is taken as measured. A dense map is a network's
+    estimate, calibrated as ``config`` says.
 
     >>> sparse = np.zeros((100, 40), np.float32); sparse[55:, ::20] = 9.0
-    >>> config, why = choose_road(sparse, FitConfig())
-    >>> config.depth_calibration, config.road_plane, why["map"]
-    ('none', 'fitted', 'ranging (valid on 5 % of the lower image, under ranging_share 30 %)')
+    >>> ranging, why = choose_road(sparse, FitConfig())
+    >>> ranging, why["map"]
+    (True, 'ranging (valid on 5 % of the lower image, under ranging_share 30 %)')
     """
     share = lower_valid_share(depth)
     percent = f"valid on {100 * share:.0f} % of the lower image"
-    if share < config.ranging_share:
-        config = replace(config, depth_calibration="none", road_plane="fitted")
+    ranging = share < config.ranging_share
+    if ranging:
         kind = f"ranging ({percent}, under ranging_share {100 * config.ranging_share:.0f} %)"
     else:
         kind = f"estimate ({percent})"
-    return config, {
-        "map": kind,
-        "plane": config.road_plane,
-        "depth_calibration": config.depth_calibration,
-    }
+    return ranging, {"map": kind, "plane": config.road_plane, "depth_calibration": config.depth_calibration}
 
 
 def kept_detections(inputs: FrameInputs, config: FitConfig, only: list[int] | None = None) -> np.ndarray:
@@ -183,6 +182,27 @@ def _contact_ratios(
     )
 
 
+def _road(inputs: FrameInputs, config: FitConfig, ranging: bool, road_choice: dict) -> RoadPlane:
+    """The road under the frame's cars (level, or fitted for ``road_plane: fitted`` and for a
+    ranging map whose fitted plane tilts at least ``ranging_min_tilt``), noting in
+    ``road_choice["plane"]`` which and why."""
+    level = RoadPlane(height=config.camera_height)
+    if config.road_plane != "fitted" and not ranging:
+        return level
+    road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
+    tilt = float(np.degrees(np.arccos(np.clip(road.normal[1], -1, 1))))
+    if not road.inliers:
+        road_choice["plane"] = "level (the fitted plane fell back: too few road pixels or too steep a tilt)"
+        return road
+    if config.road_plane != "fitted" and tilt < config.ranging_min_tilt:
+        # A ranging map's plane tilted by less than this is within what its own stray points
+        # (kerbs, unmasked objects) put into the fit: the level road is the better model.
+        road_choice["plane"] = f"level (the ranging map's road tilts {tilt:.2f} deg, under ranging_min_tilt)"
+        return level
+    road_choice["plane"] = f"fitted (tilted {tilt:.2f} deg)"
+    return road
+
+
 def observe(
     inputs: FrameInputs,
     config: FitConfig,
@@ -204,7 +224,7 @@ def observe(
         seconds["mask_snap"] = time.perf_counter() - start
         inputs = replace(inputs, detections=replace(inputs.detections, masks=snapped.masks))
         mask_offsets = snapped.offsets
-    config, road_choice = choose_road(inputs.depth, config)
+    ranging, road_choice = choose_road(inputs.depth, config)
     keep = kept_detections(inputs, config, only)
     cut = cut_edges(inputs.detections.boxes[keep], inputs.image.shape[:2], config.border)
     if sizes is None and len(keep):
@@ -215,11 +235,8 @@ def observe(
             seconds["size_cue"] = time.perf_counter() - start
     P = torch.tensor(inputs.calib.P2, dtype=torch.float32, device=device)
     road = RoadPlane(height=config.camera_height)
-    road_used = config.depth_calibration != "none" or config.ground_weight > 0
-    if len(keep) and config.road_plane == "fitted" and road_used:
-        road = fit_road_plane(inputs.depth, inputs.detections.masks, inputs.calib.P2, config.camera_height)
-        if not road.inliers:
-            road_choice["plane"] = "level (the fitted plane fell back: too few road pixels or too steep a tilt)"
+    if len(keep) and (config.depth_calibration != "none" or config.ground_weight > 0):
+        road = _road(inputs, config, ranging, road_choice)
     # The road band under each car: its depth ratio, and for road+contact and the hull how far
     # the map can be trusted there: the band's ratio errs at the car by what the band cannot see
     # (contact_map_sigma) and by how much the map's error changes along the band (its spreads).
@@ -244,6 +261,11 @@ def observe(
         if config.depth_tilt_spread > 0:
             tilt_share = spreads**2 / (spreads**2 + config.depth_tilt_spread**2)
         depth_ratio = _contact_ratios(inputs, keep, cut, config, road, depth_ratio, spreads, sizes)
+    if len(keep) and ranging and config.depth_calibration != "none":
+        # A ranging map is calibrated only where its road agrees with the road model.
+        agree = np.abs(np.log(band_ratio)) <= config.ranging_tolerance
+        depth_ratio = np.where(agree, depth_ratio, 1.0)
+        road_choice["taken as measured"] = f"{int((~agree).sum())} of {len(keep)} cars (road off the plane there)"
     hull = None
     if hull_used:  # the trust reads the map against the road alone, before the blend
         trust = map_trust(band_ratio, spreads, config.hull_trust_sigma)
