@@ -280,6 +280,7 @@ class FrameFitter:
     hypothesis_crops = property(lambda self: self.observation.hypothesis_crops)
     depth_ratio = property(lambda self: self.observation.depth_ratio)
     road = property(lambda self: self.observation.road)
+    road_choice = property(lambda self: self.observation.road_choice)
     P = property(lambda self: self.observation.P)
     shape = property(lambda self: self.variables.shape)
     texture = property(lambda self: self.variables.texture)
@@ -541,7 +542,7 @@ class FrameFitter:
         started = time.perf_counter()
         if not self.num_cars:
             timings = {"total": time.perf_counter() - started}
-            return FrameFit(self.inputs.frame_id, Labels(), [], timings, self.observation.road_choice)
+            return FrameFit(self.inputs.frame_id, Labels(), [], timings, self.road_choice)
         for index in range(self.config.steps):
             self.step(index)
         with torch.no_grad():
@@ -621,7 +622,7 @@ class FrameFitter:
                 )
             )
         timings = {**self.timings.seconds, "total": seconds}
-        return FrameFit(self.inputs.frame_id, labels, cars, timings, self.observation.road_choice)
+        return FrameFit(self.inputs.frame_id, labels, cars, timings, self.road_choice)
 
 
 def warm_up(device: torch.device | str = "cpu") -> float:
