@@ -25,7 +25,8 @@ Inputs:
                  Scores must lie in [0, 1] and boxes be 4 finite numbers of positive size
                  inside the image: a frame breaking this is refused and recorded, not fitted.
                  Usable but dropped (listed in frames/<id>.json "dropped"): boxes under the
-                 config's min_height (20 px) and boxes touching the image border (truncated).
+                 config's min_height (20 px). Boxes touching the image border are cars the
+                 image cuts: fitted, their records say truncated and cut_edges.
   --depth        <id>.png: 16-bit, metres x 256, 0 = invalid (KITTI depth, lidar-depth maps);
                  <id>.npy / .npz (key "depth"): float metres, <= 0 or NaN = invalid. Anything
                  else needs --depth-scale (metres per stored unit, e.g. 0.001 for integer
