@@ -266,6 +266,9 @@ class FrameFitter:
         if config.shapes == "cuboid":
             template = cube_template(decoder.config.grid_size).verts.to(self.device)
             self.cuboid = normalise_extent(template.expand(self.num_cars, -1, -1))
+        # (N, 4) bool on the device, once (L_b reads it every step); None where no edge is open
+        edges = self.observation.open_edges
+        self.open_edges = torch.as_tensor(edges, device=self.device) if edges.any() else None
         self.mesh = subgrid_mesh(decoder, 1)
         self.scoring_mesh = subgrid_mesh(decoder, config.hypothesis_mesh_step)
 
@@ -323,10 +326,9 @@ class FrameFitter:
         edges (``Observation.open_edges``: cut by the image, or ended by something in front) a
         render reaching beyond the detection's edge is cut back to it, so that only falling
         short of it costs."""
-        edges = self.observation.open_edges
-        if not edges.any():
+        if self.open_edges is None:
             return rendered
-        open_ = torch.as_tensor(edges, device=rendered.device).repeat_interleave(rows, dim=0)
+        open_ = self.open_edges.repeat_interleave(rows, dim=0) if rows > 1 else self.open_edges
         low = torch.where(open_[:, :2], torch.maximum(rendered[:, :2], detected[:, :2]), rendered[:, :2])
         high = torch.where(open_[:, 2:], torch.minimum(rendered[:, 2:], detected[:, 2:]), rendered[:, 2:])
         return torch.cat([low, high], dim=1)

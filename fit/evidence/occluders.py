@@ -25,6 +25,35 @@ import numpy as np
 NEAR_PERCENTILE = 10.0
 
 
+def _checked(depth, masks, keep, boxes, margin: float) -> tuple:
+    """The arguments of ``occluder_masks`` and ``hidden_edges`` as arrays, or a ValueError naming one."""
+    depth = np.asarray(depth)
+    masks = np.asarray(masks, dtype=bool)
+    if depth.ndim != 2 or masks.ndim != 3 or masks.shape[1:] != depth.shape:
+        raise ValueError(f"masks must be (M, H, W) over depth's (H, W), got {masks.shape} and {depth.shape}")
+    keep = np.asarray(keep, dtype=np.int64)
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    if len(boxes) != len(keep):
+        raise ValueError(f"boxes must be ({len(keep)}, 4), one per kept car, got {boxes.shape}")
+    if not 0 < margin < 1:
+        raise ValueError(f"margin must lie in (0, 1), got {margin}")
+    return depth, masks, keep, boxes
+
+
+def _nearest_surface(depth: np.ndarray, mask: np.ndarray) -> float | None:
+    """The car's nearest visible surface: ``NEAR_PERCENTILE`` of the map's valid depth in its
+    mask; None without any."""
+    values = depth[mask & (depth > 0)]
+    return float(np.percentile(values, NEAR_PERCENTILE)) if values.size else None
+
+
+def _box_pixels(box: np.ndarray, height: int, width: int) -> tuple[int, int, int, int]:
+    """The first and last pixel column and row (x0, y0, x1, y1, inclusive) whose centres lie in
+    the box x1 y1 x2 y2, within the image."""
+    x0, y0 = max(0, int(np.ceil(box[0]))), max(0, int(np.ceil(box[1])))
+    return x0, y0, min(width - 1, int(np.floor(box[2]))), min(height - 1, int(np.floor(box[3])))
+
+
 def occluder_masks(
     depth: np.ndarray, masks: np.ndarray, keep: np.ndarray, boxes: np.ndarray, margin: float
 ) -> np.ndarray:
@@ -44,26 +73,16 @@ def occluder_masks(
         >>> int(found.sum()), bool(found[0, 5:15, 12:14].all())
         (20, True)
     """
-    depth = np.asarray(depth)
-    masks = np.asarray(masks, dtype=bool)
-    if depth.ndim != 2 or masks.ndim != 3 or masks.shape[1:] != depth.shape:
-        raise ValueError(f"masks must be (M, H, W) over depth's (H, W), got {masks.shape} and {depth.shape}")
-    keep = np.asarray(keep, dtype=np.int64)
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    if len(boxes) != len(keep):
-        raise ValueError(f"boxes must be ({len(keep)}, 4), one per kept car, got {boxes.shape}")
-    if not 0 < margin < 1:
-        raise ValueError(f"margin must lie in (0, 1), got {margin}")
+    depth, masks, keep, boxes = _checked(depth, masks, keep, boxes, margin)
     height, width = depth.shape
     free = ~masks.any(axis=0) & (depth > 0)
     out = np.zeros((len(keep), height, width), bool)
     for n, (index, box) in enumerate(zip(keep, boxes)):
-        values = depth[masks[index] & (depth > 0)]
-        if not values.size:
+        near = _nearest_surface(depth, masks[index])
+        if near is None:
             continue
-        near = float(np.percentile(values, NEAR_PERCENTILE))
-        x0, y0 = max(0, int(np.ceil(box[0]))), max(0, int(np.ceil(box[1])))
-        x1, y1 = min(width, int(np.floor(box[2])) + 1), min(height, int(np.floor(box[3])) + 1)
+        x0, y0, x1, y1 = _box_pixels(box, height, width)
+        x1, y1 = x1 + 1, y1 + 1
         region = free[y0:y1, x0:x1] & (depth[y0:y1, x0:x1] < (1 - margin) * near)
         out[n, y0:y1, x0:x1] = region
     return out
@@ -88,28 +107,19 @@ def hidden_edges(
         >>> hidden_edges(depth, masks, np.array([0, 1]), boxes, 0.1).tolist()
         [[False, False, True, False], [False, False, False, False]]
     """
-    depth = np.asarray(depth)
-    masks = np.asarray(masks, dtype=bool)
-    keep = np.asarray(keep, dtype=np.int64)
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    if len(boxes) != len(keep):
-        raise ValueError(f"boxes must be ({len(keep)}, 4), one per kept car, got {boxes.shape}")
-    if not 0 < margin < 1:
-        raise ValueError(f"margin must lie in (0, 1), got {margin}")
+    depth, masks, keep, boxes = _checked(depth, masks, keep, boxes, margin)
     height, width = depth.shape
     valid = depth > 0
     medians = np.array([float(np.median(depth[m & valid])) if (m & valid).any() else np.inf for m in masks])
     out = np.zeros((len(keep), 4), bool)
     for n, (index, box) in enumerate(zip(keep, boxes)):
-        values = depth[masks[index] & valid]
-        if not values.size:
+        near = _nearest_surface(depth, masks[index])
+        if near is None:
             continue
-        near = float(np.percentile(values, NEAR_PERCENTILE))
         nearer_masks = [m for m in range(len(masks)) if m != index and medians[m] < medians[index]]
         in_front = masks[nearer_masks].any(axis=0) if nearer_masks else np.zeros((height, width), bool)
         in_front |= ~masks.any(axis=0) & valid & (depth < (1 - margin) * near)
-        x0, y0 = max(0, int(np.ceil(box[0]))), max(0, int(np.ceil(box[1])))
-        x1, y1 = min(width - 1, int(np.floor(box[2]))), min(height - 1, int(np.floor(box[3])))
+        x0, y0, x1, y1 = _box_pixels(box, height, width)
         strips = (
             in_front[y0 : y1 + 1, max(0, x0 - 2) : x0],
             in_front[max(0, y0 - 2) : y0, x0 : x1 + 1],
