@@ -114,6 +114,11 @@ heading_cue: bundled          # bundled: fit/cues/weights/heading_cue.safetensor
 heading_cue_threshold: 0.0    # log-odds: 0 turns a car whenever the cue finds the other way more likely
 heading_cue_margin_weight: 0.0  # > 0: a car the fit's own hypotheses told apart clearly needs a surer cue
 
+# --- lifter (fit/lifter/; not in the paper): each car starts at the box a small net, trained on
+#     fit-kitti's own boxes (train-lifter), gives at once: offset, depth, size and heading; the fit
+#     (its hypotheses included) goes on from there
+lifter: none                  # none: the depth-map start; bundled: fit/lifter/weights/lifter.safetensors; or a train-lifter .safetensors
+
 # --- shapes, confidence, renderer, randomness
 shapes: optimise              # optimise; random: frozen random latents; cuboid: the undeformed box
 confidence: full              # full, silhouette, protrusion or none (fit/objective/confidence.py)

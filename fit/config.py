@@ -143,6 +143,8 @@ class FitConfig:
     heading_cue: str = "bundled"
     heading_cue_threshold: float = 0.0
     heading_cue_margin_weight: float = 0.0
+    # lifter (fit/lifter/): each car starts at the lifter's box
+    lifter: str = "none"
     # shapes, confidence, renderer, randomness
     shapes: str = "optimise"
     confidence: str = "full"
@@ -212,7 +214,7 @@ class FitConfig:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         require_number(self.heading_cue_threshold, "heading_cue_threshold", -20, 20)
         require_number(self.heading_cue_margin_weight, "heading_cue_margin_weight", 0)
-        for key in ("heading_cue", "size_cue"):
+        for key in ("heading_cue", "size_cue", "lifter"):
             cue = getattr(self, key)
             if not (isinstance(cue, str) and (cue in CUES or cue.endswith(".safetensors"))):
                 raise ValueError(f"{key} must be bundled, none or a .safetensors path, got {cue!r}")

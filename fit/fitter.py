@@ -34,6 +34,7 @@ bottom on the road plane that ``depth_calibration: road`` also uses.
 
 from __future__ import annotations
 
+import math
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -58,6 +59,8 @@ from fit.observe import Observation, observe
 from fit.objective.hypotheses import choose_turned, heading_margin, hypothesis_angles, ssim_scores
 from fit.evidence.inputs import EDGES, FrameInputs
 from fit.cues.size import start_dims
+from fit.lifter.lift import lift_detections, lifter_net, lifter_record
+from fit.lifter.net import Lifted
 from fit.objective.losses import PIXEL_TERMS, STUDENT_DOF, TERMS, Comparison, weighted_total
 from fit.records import CarFit, FrameFit
 from fit.parameters import (
@@ -174,11 +177,14 @@ def init_variables(
     config: FitConfig,
     generators: list[torch.Generator],
     sizes: np.ndarray | None = None,
+    start: Lifted | None = None,
 ) -> Variables:
     """Every car's starting variables (each car's draws from its own generator, in a fixed
     order: yaw, shape, texture, then a random shape for ``shapes: random``) and Adam.
     ``sizes``: (N, 3) h, w, l metres to start at (``fit.cues.size.start_dims``), NaN where the
-    prior's mean size is the start; None starts every car at the mean."""
+    prior's mean size is the start; None starts every car at the mean. ``start``: the lifter's
+    boxes of the N cars (``fit.lifter.lift.lift_detections``), where offset, depth, dims and yaw
+    start instead (the yaw at the norm a random start has on average)."""
     count, dim, device = observation.num_cars, decoder.config.latent_size, observation.P.device
 
     def randn(size: int, std: float = 1.0) -> torch.Tensor:
@@ -213,6 +219,8 @@ def init_variables(
     if config.texture_init_norm > 0:  # as for the shape: the same direction, steadier steps
         texture = texture * (config.texture_init_norm / texture.norm(dim=1, keepdim=True).clamp(min=1e-12))
     texture.requires_grad_(True)
+    if start is not None:
+        offset, depth, dims, yaw = lifted_variables(start, config, device)
     optimised = [offset, depth, dims, yaw, texture]
     if config.shapes == "optimise":
         optimised.append(shape)
@@ -221,6 +229,19 @@ def init_variables(
             shape.copy_(randn(dim))
     optimizer = Adam(optimised, lr=config.learning_rate, betas=tuple(config.betas))
     return Variables(offset, depth, dims, yaw, shape, texture, optimizer)
+
+
+def lifted_variables(start: Lifted, config: FitConfig, device) -> list[torch.Tensor]:
+    """The offset, depth, dims and yaw variables (leaves that need their gradients) of the
+    lifter's boxes ``start``; the yaw's norm is the mean norm of a random start,
+    ``yaw_init_std`` sqrt(pi / 2), so the angle moves as fast as from a random start."""
+    z = start.z.to(device)
+    depth = (z - config.mean_depth) / config.std_depth
+    dims = (start.boxes.dims.to(device) - z.new_tensor(config.mean_dims)) / z.new_tensor(config.std_dims)
+    alpha = start.boxes.alpha.to(device)
+    norm = config.yaw_init_std * math.sqrt(math.pi / 2)
+    yaw = torch.stack([torch.sin(alpha), torch.cos(alpha)], dim=1) * norm
+    return [t.detach().clone().float().requires_grad_(True) for t in (start.offset.to(device), depth, dims, yaw)]
 
 
 class FrameFitter:
@@ -256,12 +277,17 @@ class FrameFitter:
         self.tilt_share = torch.tensor(tilt, dtype=torch.float32, device=self.device) if tilt.any() else None
         if config.dimension_prior in ("gaussian", "student"):
             self.std_dims = torch.tensor(config.std_dims, dtype=torch.float32, device=self.device)
+        self.lifted = None  # the lifter's boxes of the cars, where they start (config.lifter)
+        net = lifter_net(config.lifter, str(self.device))
+        if net is not None:
+            self.lifted = lift_detections(inputs, self.keep, net, config.border)
         self.variables = init_variables(
             self.observation,
             decoder,
             config,
             self.generators,
             start_dims(self.sizes, self.num_cars, self.observation.cut.any(axis=1)),
+            self.lifted,
         )
         if config.shapes == "cuboid":
             template = cube_template(decoder.config.grid_size).verts.to(self.device)
@@ -621,6 +647,7 @@ class FrameFitter:
                     size_cue_sigma=None if self.sizes is None else tuple(as_np(self.sizes.sigma[car]).tolist()),
                     truncated=bool(observation.cut[car].any()),
                     cut_edges=tuple(edge for edge, cut in zip(EDGES, observation.cut[car]) if cut),
+                    lifter=None if self.lifted is None else lifter_record(self.lifted, car),
                 )
             )
         timings = {**self.timings.seconds, "total": seconds}

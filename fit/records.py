@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 from data_tools.kitti import Labels
 
+OPTIONAL = ("heading_cue", "turned_by_cue", "lifter")  # keys a car record holds only once set
 VARIABLES = ("offset", "depth", "dims", "yaw", "shape", "texture")
 
 # One car as ``frames/<id>.json`` holds it (a car at 20 m, without the heading cue), for examples.
@@ -104,12 +105,13 @@ class CarFit:
     cut_edges: tuple[str, ...]
     heading_cue: float | None = None
     turned_by_cue: bool | None = None
+    lifter: dict | None = None
 
     def to_json(self) -> dict:
-        """The car as ``frames/<id>.json`` holds it: every field, the cue's two only once set.
+        """The car as ``frames/<id>.json`` holds it: every field, the cue's two and the lifter's only once set.
         Non-finite numbers stay as they are (``fit.report.run_folder`` writes them as null)."""
         out = asdict(self)
-        for key in ("heading_cue", "turned_by_cue"):
+        for key in OPTIONAL:
             if out[key] is None:
                 del out[key]
         for key, value in out.items():
@@ -136,8 +138,7 @@ class CarFit:
         if not isinstance(record, dict):
             raise ValueError(f"a car record must be a JSON object, got {type(record).__name__}")
         names = {f.name for f in fields(cls)}
-        optional = {"heading_cue", "turned_by_cue"}
-        missing = sorted(names - optional - set(record))
+        missing = sorted(names - set(OPTIONAL) - set(record))
         unknown = sorted(set(record) - names)
         if missing or unknown:
             raise ValueError(f"car record: missing keys {missing}, unknown keys {unknown}")

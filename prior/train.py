@@ -429,7 +429,7 @@ def load_checkpoint(path: Path) -> dict:
         ) from None
 
 
-def _distributed_setup(device: str) -> tuple[str, int, int]:
+def distributed_setup(device: str) -> tuple[str, int, int]:
     """Join the torchrun process group when WORLD_SIZE > 1; returns (device, rank, world size)."""
     import torch.distributed as dist
 
@@ -473,7 +473,7 @@ def _check_run(config: TrainConfig, data: list[Path], out: Path, resume: bool, p
     return train_ids, held_ids, train_views, held_views, state, changes
 
 
-class _RunLog:
+class RunLog:
     """train.log, the caller's ``log`` and TensorBoard (when installed), on the main process only."""
 
     def __init__(self, out: Path, main_process: bool, log: Callable[[str], None] | None, step: int):
@@ -530,7 +530,7 @@ def _start_latents(model, train_views, config: TrainConfig, device: str, saved: 
     return _Latents(table, optimizer)
 
 
-def _average_over_ranks(tensors, world_size: int) -> None:
+def average_over_ranks(tensors, world_size: int) -> None:
     import torch.distributed as dist
 
     for tensor in tensors:
@@ -559,7 +559,7 @@ def train(
     from tqdm import tqdm
 
     keep_freed_memory()
-    device, rank, world_size = _distributed_setup(device)
+    device, rank, world_size = distributed_setup(device)
     distributed, main_process = world_size > 1, rank == 0
     checkpoint_path = out / CHECKPOINT
     train_ids, held_ids, train_views, held_views, state, changes = _check_run(
@@ -580,7 +580,7 @@ def train(
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["rng"])
         step = int(state["step"])
-    run_log = _RunLog(out, main_process, log, step)
+    run_log = RunLog(out, main_process, log, step)
     if main_process and run_log.writer is None:
         run_log.say("tensorboard is not installed: no TensorBoard logs")
     if state is not None:
@@ -593,7 +593,7 @@ def train(
         # DDP broadcasts rank 0's buffers at each forward, so after a step the BatchNorm
         # statistics differ by rank; their average over ranks is the statistic of the whole batch.
         if distributed:
-            _average_over_ranks([b for b in model.buffers() if b.is_floating_point()], world_size)
+            average_over_ranks([b for b in model.buffers() if b.is_floating_point()], world_size)
         if not main_process:
             return
         payload = {
@@ -704,9 +704,9 @@ def _training_step(
         latents.optimizer.zero_grad(set_to_none=True)
     total.backward()
     if latents is not None and world_size > 1:
-        _average_over_ranks([p.grad for p in model.parameters() if p.grad is not None], world_size)
+        average_over_ranks([p.grad for p in model.parameters() if p.grad is not None], world_size)
         dense = latents.table.grad.to_dense()
-        _average_over_ranks([dense], world_size)
+        average_over_ranks([dense], world_size)
         latents.table.grad = dense.to_sparse(1)
     for group in optimizer.param_groups:
         group["lr"] = learning_rate_at(step, config)
@@ -716,7 +716,7 @@ def _training_step(
     return batch, losses, match
 
 
-def _log_losses(run_log: _RunLog, bar, losses, match, rate: float, learning_rate: float, step: int) -> None:
+def _log_losses(run_log: RunLog, bar, losses, match, rate: float, learning_rate: float, step: int) -> None:
     names = ("total", "silhouette", "colour", "smoothness", "normal", "sphere")
     values = {k: float(getattr(losses, k).detach()) for k in names}
     if match is not None:
@@ -738,7 +738,7 @@ def _log_losses(run_log: _RunLog, bar, losses, match, rate: float, learning_rate
 
 
 def _log_held_out(
-    run_log: _RunLog, metrics: dict, model, held_views, config: TrainConfig, device: str, step: int
+    run_log: RunLog, metrics: dict, model, held_views, config: TrainConfig, device: str, step: int
 ) -> None:
     run_log.say(f"step {step} held-out novel-view iou {metrics['iou']:.4f} colour_l1 {metrics['colour_l1']:.4f}")
     run_log.scalars({"held_out/iou": metrics["iou"], "held_out/colour_l1": metrics["colour_l1"]}, step)

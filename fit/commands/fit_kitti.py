@@ -97,8 +97,8 @@ from data_tools.command_line import (
 from fit.report.run_folder import read_frame_fit, write_frame
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = CommandParser(prog="fit-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def add_input_options(parser: argparse.ArgumentParser, what: str = "fitting") -> None:
+    """The inputs, outputs and run options that fit-kitti and lift-kitti share (one input contract)."""
     parser.add_argument(
         "--kitti-root", type=Path, required=True, help="folder with image_2/ and calib/ (e.g. KITTI's training/)"
     )
@@ -129,9 +129,6 @@ def _parser() -> argparse.ArgumentParser:
         "--depth-scale", type=float, help="multiply stored depth values by this (metres per unit; e.g. 0.001 for mm)"
     )
     parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument(
-        "--weights", type=Path, help="decoder weights (.safetensors with its .json; default: the bundled prior)"
-    )
     add_config_options(
         parser,
         "configs/fit.yaml, the best measured",
@@ -141,10 +138,33 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--min-score",
         type=float,
-        help="drop detections scored under this before fitting, each listed in frames/<id>.json with the reason "
+        help=f"drop detections scored under this before {what}, each listed in frames/<id>.json with the reason "
         "(default: the config's min_score, the best measured; e.g. --min-score 0.5)",
     )
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    parser.add_argument("--shard", default=None, help="I/N: take only every N-th frame starting at I (0 <= I < N)")
+    parser.add_argument(
+        "--max-frames", type=int, help="take at most this many frames of this shard now (a rerun takes the rest)"
+    )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace results in OUT made from other inputs (default: stop and say what differs)",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = CommandParser(prog="fit-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_input_options(parser)
+    parser.add_argument(
+        "--weights", type=Path, help="decoder weights (.safetensors with its .json; default: the bundled prior)"
+    )
+    parser.add_argument(
+        "--lifter",
+        help="start each car at a lifter's box (train-lifter's lifter.safetensors, or bundled); the config key "
+        "lifter, e.g. --lifter bundled (default: the config's, the best measured)",
+    )
     parser.add_argument(
         "--workers",
         default="auto",
@@ -159,21 +179,11 @@ def _parser() -> argparse.ArgumentParser:
         "cores / LOCAL_WORLD_SIZE under torchrun); --threads without --workers fits in this one process",
     )
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)  # a child of --workers
-    parser.add_argument("--shard", default=None, help="I/N: fit only every N-th frame starting at I (0 <= I < N)")
-    parser.add_argument(
-        "--max-frames", type=int, help="fit at most this many frames of this shard now (a rerun fits the rest)"
-    )
     parser.add_argument(
         "--viz",
         action="store_true",
         help="also write overlays, bird's-eye views and a GLB scene per frame under OUT/viz",
     )
-    parser.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace results in OUT made from other inputs (default: stop and say what differs)",
-    )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
@@ -241,8 +251,9 @@ def viz_done(out: Path, frame_id: str) -> bool:
     return all((out / "viz" / f"{frame_id}{suffix}").is_file() for suffix in (".png", "_bev.png", ".glb"))
 
 
-def _check_arguments(args) -> tuple[int, int]:
-    """Every check that needs no import of torch; returns the shard (index, count)."""
+def check_inputs(args) -> tuple[int, int]:
+    """Every check of ``add_input_options``' arguments that needs no import of torch; returns
+    the shard (index, count)."""
     existing_folder(args.kitti_root, "--kitti-root")
     existing_file(args.split, "--split")
     if not args.detections.exists():
@@ -260,6 +271,12 @@ def _check_arguments(args) -> tuple[int, int]:
     check_output_folder(args.out, "--out")
     if args.device not in ("cpu", "cuda") and not args.device.startswith("cuda:"):
         raise CommandError(f"--device must be cpu or cuda, got {args.device!r}")
+    return shard
+
+
+def _check_arguments(args) -> tuple[int, int]:
+    """Every check that needs no import of torch; returns the shard (index, count)."""
+    shard = check_inputs(args)
     if args.threads is not None and args.threads < 1:
         raise CommandError(f"--threads must be >= 1, got {args.threads}")
     if args.workers != "auto" and not (args.workers.isdigit() and int(args.workers) >= 1):
@@ -267,32 +284,30 @@ def _check_arguments(args) -> tuple[int, int]:
     return shard
 
 
-def _open_inputs(args):
-    """(config, frame ids, decoder, detections source, depth source), or one-line ``CommandError``."""
+def open_sources(args, overrides: dict | None = None, load=None):
+    """(config, frame ids, detections source, depth source, what ``load(config)`` gives) of
+    ``add_input_options``' arguments, or one-line ``CommandError``. ``overrides``: config keys
+    set by the command's own flags; ``load``: what else must load before frame 1 (weights)."""
     import torch
 
     from data_tools.config_file import parse_overrides
     from data_tools.kitti import KittiFormatError, read_frame_ids
-    from prior.weights import WeightsError, load_decoder
+    from prior.weights import WeightsError
 
     from fit.config import load_fit_config
-    from fit.cues.heading import cue_net
     from fit.evidence.inputs import DepthSource, open_detections
-    from fit.cues.size import size_net
 
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise CommandError("--device cuda: no CUDA device is available to this torch")
     try:
-        overrides = parse_overrides(args.overrides)
+        settings = {**parse_overrides(args.overrides), **(overrides or {})}
         if args.min_score is not None:
-            overrides["min_score"] = args.min_score
-        config = load_fit_config(args.config, overrides)
+            settings["min_score"] = args.min_score
+        config = load_fit_config(args.config, settings)
         frame_ids = read_frame_ids(args.split)
         if not frame_ids:
             raise CommandError(f"--split {args.split}: lists no frames")
-        decoder = load_decoder(args.weights, device=args.device)
-        cue_net(config.heading_cue, args.device)  # a bad cue file stops the run here, not at frame 1
-        size_net(config.size_cue, args.device)
+        loaded = load(config) if load is not None else None
         detections = open_detections(args.detections, args.categories, args.images)
         depth = DepthSource(args.depth, args.depth_kind, args.depth_scale)
     except (ValueError, KittiFormatError, WeightsError) as error:
@@ -303,6 +318,25 @@ def _open_inputs(args):
             f"note: {detections.unmatched} detections name no KITTI frame (e.g. image_id "
             f"{detections.unmatched_example}) and are ignored"
         )
+    return config, frame_ids, detections, depth, loaded
+
+
+def _open_inputs(args):
+    """(config, frame ids, decoder, detections source, depth source), or one-line ``CommandError``."""
+    from prior.weights import load_decoder
+
+    from fit.cues.heading import cue_net
+    from fit.cues.size import size_net
+    from fit.lifter.lift import lifter_net
+
+    def load(config):
+        cue_net(config.heading_cue, args.device)  # a bad cue file stops the run here, not at frame 1
+        size_net(config.size_cue, args.device)
+        lifter_net(config.lifter, args.device)
+        return load_decoder(args.weights, device=args.device)
+
+    overrides = {} if args.lifter is None else {"lifter": args.lifter}
+    config, frame_ids, detections, depth, decoder = open_sources(args, overrides, load)
     return config, frame_ids, decoder, detections, depth
 
 
@@ -331,13 +365,18 @@ def _fit_one(args, out: Path, frame_id: str, refit: bool, config, decoder, detec
 
 
 def _fit_or_record(args, out: Path, frame_id: str, refit: bool, config, decoder, detections, depth) -> int:
-    """``_fit_one``, with what a frame meets recorded under OUT/errors (1) instead of raised; a
-    problem of every frame (``InputError``) stops the run as a ``CommandError``."""
+    """``_fit_one`` through ``recorded``."""
+    return recorded(out, frame_id, lambda: _fit_one(args, out, frame_id, refit, config, decoder, detections, depth))
+
+
+def recorded(out: Path, frame_id: str, work) -> int:
+    """``work()`` for one frame, with what the frame meets recorded under OUT/errors (1) instead
+    of raised; a problem of every frame (``InputError``) stops the run as a ``CommandError``."""
     from fit.evidence.inputs import FrameError, InputError
     from fit.report.run_folder import record_error
 
     try:
-        _fit_one(args, out, frame_id, refit, config, decoder, detections, depth)
+        work()
     except InputError as error:  # wrong for every frame: stop, with the fix
         raise CommandError(str(error)) from None
     except FrameError as error:
@@ -408,7 +447,9 @@ def _run_workers(argv: list[str] | None, out: Path, todo: set, workers: int, qui
     return sum(child.returncode == 1 for child in children)
 
 
-def _finish(args, out: Path, frame_ids: list[str], failed: int, start_up: float, mask_reach: int = 0) -> int:
+def finish(
+    args, out: Path, frame_ids: list[str], failed: int, start_up: float, mask_reach: int = 0, prog: str = "fit-kitti"
+) -> int:
     """The summary and report over every shard's frames; the exit status."""
     from fit.report.page import build_report
     from fit.report.run_folder import mask_offset_line, write_summary
@@ -417,7 +458,8 @@ def _finish(args, out: Path, frame_ids: list[str], failed: int, start_up: float,
     summary = write_summary(out, frame_ids, run)
     truth = args.kitti_root / "label_2"
     print(
-        f"{summary['frames']} of {summary['frames_in_split']} frames fitted in {out} (all shards), "
+        f"{summary['frames']} of {summary['frames_in_split']} frames {'fitted' if prog == 'fit-kitti' else 'lifted'} "
+        f"in {out} (all shards), "
         f"{summary['cars']} cars, {summary['seconds_per_frame'] or 0:.1f} s a frame after "
         f"{start_up:.1f} s of start-up, {summary['failures']} failed; "
         f"labels in {out / 'data'}"
@@ -429,7 +471,7 @@ def _finish(args, out: Path, frame_ids: list[str], failed: int, start_up: float,
         print(f"report: {build_report(out, truth if truth.is_dir() else None)}")
     except Exception as error:  # the labels are written; a report that fails must not hide them
         print(
-            f"fit-kitti: warning: no report ({type(error).__name__}: {error}); please report it. "
+            f"{prog}: warning: no report ({type(error).__name__}: {error}); please report it. "
             f"fit-report {out} retries",
             file=sys.stderr,
         )
@@ -452,6 +494,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from fit.cues.heading import cue_weights
     from fit.cues.size import size_weights
+    from fit.lifter.lift import lifter_weights
     from fit.report.run_folder import ManifestMismatch, claim, file_digest, make_manifest
 
     threads = args.threads or 1
@@ -459,13 +502,14 @@ def main(argv: list[str] | None = None) -> int:
         threads = max(1, (os.cpu_count() or 1) // int(os.environ["LOCAL_WORLD_SIZE"]))
     torch.set_num_threads(threads)
     config, frame_ids, decoder, detections, depth = _open_inputs(args)
-    cue, sizes = cue_weights(config.heading_cue), size_weights(config.size_cue)
+    cue, sizes, lifter = cue_weights(config.heading_cue), size_weights(config.size_cue), lifter_weights(config.lifter)
     options = {
         "categories": list(detections.categories),
         "depth_kind": depth.kind,
         "depth_scale": depth.scale,
         "heading_cue_sha256": None if cue is None else file_digest(cue),
         "size_cue_sha256": None if sizes is None else file_digest(sizes),
+        "lifter_sha256": None if lifter is None else file_digest(lifter),
     }
     manifest = make_manifest(config.to_dict(), args.weights or BUNDLED, _stamps(args), options)
     out = args.out
@@ -493,7 +537,7 @@ def main(argv: list[str] | None = None) -> int:
     if workers > 1:
         start_up = time.perf_counter() - process_started
         failed = _run_workers(argv, out, set(todo), workers, args.no_progress)
-        return _finish(args, out, frame_ids, failed, start_up, config.mask_snap_px)
+        return finish(args, out, frame_ids, failed, start_up, config.mask_snap_px)
     failed = 0
     from fit.fitter import warm_up
 
@@ -519,7 +563,7 @@ def main(argv: list[str] | None = None) -> int:
             return 1 if failed else 0
     if args.worker:  # the parent of --workers writes the summary and report over all of them
         return 1 if failed else 0
-    return _finish(args, out, frame_ids, failed, start_up, config.mask_snap_px)
+    return finish(args, out, frame_ids, failed, start_up, config.mask_snap_px)
 
 
 if __name__ == "__main__":

@@ -93,16 +93,27 @@ def heading_crop(image_depth: np.ndarray, mask: np.ndarray, box, size: int = 64)
     valid = depth > 0
     median = car_depth(depth, mask, box)
     offset = np.where(valid, np.clip((depth - median) / DEPTH_SPAN, -1.5, 1.5), 0.0).astype(np.float32)
-    side = max(x2 - x1, y2 - y1) * MARGIN
-    scale = size / side
-    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
-    warp = np.array([[scale, 0, size / 2 - scale * cx], [0, scale, size / 2 - scale * cy]], np.float32)
+    warp = square_warp(box, size)
     channels = [
         cv2.warpAffine(mask.astype(np.float32), warp, (size, size), flags=cv2.INTER_LINEAR),
         cv2.warpAffine(offset, warp, (size, size), flags=cv2.INTER_NEAREST),
         cv2.warpAffine(valid.astype(np.float32), warp, (size, size), flags=cv2.INTER_NEAREST),
     ]
     return np.stack(channels, axis=-1)
+
+
+def square_warp(box, size: int) -> np.ndarray:
+    """(2, 3) float32 the affine map (``cv2.warpAffine``'s) from image pixels to a (size, size)
+    square crop centred on ``box`` (x1 y1 x2 y2), ``MARGIN`` times its larger side: the crop
+    geometry of both crop cues and of the lifter (``fit.lifter.net``).
+
+    >>> square_warp((10, 0, 30, 10), 24).tolist()
+    [[1.0, 0.0, -8.0], [0.0, 1.0, 7.0]]
+    """
+    x1, y1, x2, y2 = (float(v) for v in box)
+    scale = size / (max(x2 - x1, y2 - y1) * MARGIN)
+    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+    return np.array([[scale, 0, size / 2 - scale * cx], [0, scale, size / 2 - scale * cy]], np.float32)
 
 
 def car_depth(image_depth: np.ndarray, mask: np.ndarray, box) -> float:
@@ -161,12 +172,12 @@ def turn_probability(probabilities: torch.Tensor, alpha: torch.Tensor) -> torch.
     return (probabilities * away).sum(dim=1)
 
 
-def crop_features(width: int) -> nn.Sequential:
+def crop_features(width: int, channels: int = CHANNELS) -> nn.Sequential:
     """The convolution stages that read a ``heading_crop`` (channels first): four stages of
     width, 2 width, 4 width and 4 width channels, each two 3x3 convolutions with batch norm and
-    ReLU, the second of stride 2; an (N, 3, S, S) input gives (N, 4 width, S / 16, S / 16).
-    The heading cue and the size cue (``fit.cues.size_net``) share it."""
-    layers, channels = [], CHANNELS
+    ReLU, the second of stride 2; an (N, channels, S, S) input gives (N, 4 width, S / 16, S / 16).
+    The heading cue, the size cue (``fit.cues.size_net``) and the lifter (``fit.lifter.net``) share it."""
+    layers = []
     for out in (width, 2 * width, 4 * width, 4 * width):
         layers += [
             nn.Conv2d(channels, out, 3, padding=1),
