@@ -12,6 +12,8 @@ from data_tools.synth_kitti_cli import main as synth_kitti
 from data_tools.lidar_depth_cli import main as lidar_depth
 from fit.commands.eval_kitti import main as eval_kitti
 from fit.commands.fit_kitti import main as fit_kitti
+from fit.commands.lift_kitti import main as lift_kitti
+from fit.commands.train_lifter import main as train_lifter
 from fit.commands.train_cues import main as train_heading
 from fit.commands.train_cues import size_main as train_size
 from prior.train_cli import main as train_prior
@@ -29,6 +31,8 @@ from prior.train_cli import main as train_prior
         (train_heading, "train-heading"),
         (train_size, "train-size"),
         (lidar_depth, "lidar-depth"),
+        (train_lifter, "train-lifter"),
+        (lift_kitti, "lift-kitti"),
     ],
 )
 def test_help_and_bad_arguments(command, usage, capsys):
