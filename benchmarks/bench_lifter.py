@@ -222,7 +222,9 @@ def main() -> None:
                 about.write_text(json.dumps({"seconds": seconds, "examples": len(subset), "config": config.to_dict()}))
             seconds = json.loads(about.read_text())["seconds"]
             lifted = lift(model / "lifter.safetensors", args.eval_set, args.eval_frames, args.out / f"lifted_{name}")
-            rows.append(row(f"lifter, {kind} labels of {frames} frames", table(args.eval_set, lifted, eval_ids), seconds))
+            rows.append(
+                row(f"lifter, {kind} labels of {frames} frames", table(args.eval_set, lifted, eval_ids), seconds)
+            )
             if kind == "fitted":
                 largest = lifted
     print(header)

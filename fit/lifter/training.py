@@ -247,6 +247,11 @@ def _batch(examples: Examples, training: np.ndarray, weights: np.ndarray, config
     return crops, scalars, regressed, alpha, torch.from_numpy(weights[pick])
 
 
+def _write_split(out: Path, runs: list[Path], examples: int, training: int, held_out: int) -> None:
+    split = {"runs": [str(r) for r in runs], "examples": examples, "train": training, "held_out": held_out}
+    atomic_write_text(out / "split.json", json.dumps(split, indent=1))
+
+
 def _start(config: LifterTrainConfig, state: dict | None, device) -> tuple[LifterNet, torch.optim.Optimizer, int]:
     """The net (seeded with ``seed``), AdamW and the step, at the checkpoint's ``state`` if any."""
     torch.manual_seed(config.seed)
@@ -298,8 +303,7 @@ def train(
         raise TrainingError(f"the runs hold {len(training)} usable fitted cars to train on; fit more frames first")
     out.mkdir(parents=True, exist_ok=True)
     if main_process:
-        split = {"runs": [str(r) for r in runs], "examples": len(examples), "train": int(len(training))}
-        atomic_write_text(out / "split.json", json.dumps({**split, "held_out": int(held.sum())}, indent=1))
+        _write_split(out, runs, len(examples), len(training), int(held.sum()))
 
     net, optimizer, step = _start(config, state, device)
     run_log = RunLog(out, main_process, log, step)
@@ -328,9 +332,7 @@ def train(
 
     metrics: dict = {}
     end = config.max_steps if max_steps is None else min(max_steps, config.max_steps)
-    bar = tqdm(
-        total=end, initial=step, desc="train-lifter", unit="step", disable=not (progress and main_process)
-    )
+    bar = tqdm(total=end, initial=step, desc="train-lifter", unit="step", disable=not (progress and main_process))
     started = time.perf_counter()
     while step < end:
         batch = [t.to(device) for t in _batch(examples, training, weights, config, step, rank, share)]

@@ -79,7 +79,12 @@ def test_decode_places_the_box_where_the_targets_say():
     offset = reference_offset(location, box, P2)
     z_ref = 16.0
     regressed = torch.tensor([[*offset, math.log(18.0 / z_ref), 0.0, math.log(1.7 / 1.63), 0.0]], dtype=torch.float32)
-    inputs = LifterInputs(torch.zeros(1, 16, 16, 6), torch.zeros(1, 10), torch.tensor([z_ref]), torch.tensor(box[None], dtype=torch.float32))
+    inputs = LifterInputs(
+        torch.zeros(1, 16, 16, 6),
+        torch.zeros(1, 10),
+        torch.tensor([z_ref]),
+        torch.tensor(box[None], dtype=torch.float32),
+    )
     lifted = decode(regressed, torch.zeros(1, 6), torch.tensor([0.3]), torch.tensor([0.1]), inputs, torch.tensor(P2))
     assert np.allclose(lifted.boxes.location.numpy()[0], location, atol=1e-3)
     assert np.allclose(lifted.boxes.dims.numpy()[0], [1.53, 1.7, 3.88], atol=1e-5)
@@ -152,7 +157,9 @@ def test_heading_bins_tell_front_from_back():
         loss.backward()
         optimizer.step()
     crops, alpha = _oriented_crops(40, generator)
-    inputs = LifterInputs(crops, torch.zeros(40, 10), torch.full((40,), 20.0), torch.tensor([[600.0, 170, 680, 210]] * 40))
+    inputs = LifterInputs(
+        crops, torch.zeros(40, 10), torch.full((40,), 20.0), torch.tensor([[600.0, 170, 680, 210]] * 40)
+    )
     lifted = net.lift(inputs, torch.tensor(P2, dtype=torch.float32))
     miss = torch.abs(torch.remainder(lifted.boxes.alpha - alpha + math.pi, 2 * math.pi) - math.pi)
     assert (miss < math.pi / 2).all()

@@ -82,7 +82,9 @@ def test_lifter_trains_on_fits_and_lifts_frames(fitted, tmp_path, monkeypatch, c
     assert lift_kitti(args) == 0  # a rerun keeps what is done
     assert "4 already done, 0 to lift" in capsys.readouterr().out
     assert lift_kitti([*inputs(root, tmp_path / "x"), "--weights", str(tmp_path / "none.safetensors")]) == 2
-    assert capsys.readouterr().err.strip() == f"lift-kitti: error: {tmp_path / 'none.safetensors'}: no such weights file"
+    assert (
+        capsys.readouterr().err.strip() == f"lift-kitti: error: {tmp_path / 'none.safetensors'}: no such weights file"
+    )
     assert not (tmp_path / "x").exists()  # refused before OUT gets a file
     # fit-kitti starts its cars at the lifter's boxes and says so in each car's record
     started = tmp_path / "started"
