@@ -14,7 +14,8 @@ label_2, never train-lifter. ``--eval-set``: a synth-kitti set (its first ``--ev
 frames) lifted by each lifter with ``lift-kitti``; ``--teacher``: fit-kitti's run on it.
 
 Prints, a row a lifter and one for the teacher: 3D AP40 @0.7 / @0.5 (moderate), BEV AP40 @0.5,
-AOS, flips, size errors (cars < 40 m matched at BEV IoU 0.5), training seconds; then the
+AOS, flips, size errors (cars < 40 m matched at BEV IoU 0.5), training seconds (``--epochs``
+passes over the examples, at least 500 steps and at most the config's max_steps); then the
 calibration of the largest fitted-label lifter (its predicted sigma of log z against its
 actual error, by quartile of the sigma); with ``--speed``, lift-kitti's frames a second and
 peak memory beside fit-kitti's seconds a frame on the same frames (one thread each, in turn).
@@ -30,6 +31,7 @@ import resource
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -72,7 +74,8 @@ def _inputs(run: Path):
 
 def examples_of(kind: str, runs: list[Path], out: Path, config) -> Examples:
     """Every frame's examples of ``kind`` (fitted / true), cut once and kept in OUT."""
-    path = out / f"examples_{kind}_{config.crop_size}_{config.jitters}.npz"
+    done = sum(len(list((Path(run) / "data").glob("*.txt"))) for run in runs)  # a run fitted further: cut again
+    path = out / f"examples_{kind}_{config.crop_size}_{config.jitters}_{done}.npz"
     if path.is_file():
         return Examples.load(path)
     from fit.lifter.examples import fitted_targets
@@ -194,6 +197,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "lifter_bench")
     parser.add_argument("--set", nargs="*", default=[], help="train-lifter config keys, e.g. weighting=none")
     parser.add_argument("--tag", default="", help="a name for this --set's lifters (their folders and rows)")
+    parser.add_argument(
+        "--epochs", type=float, default=20, help="steps: this many passes over the examples, 500 to max_steps"
+    )
     parser.add_argument("--speed", action="store_true")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
@@ -216,10 +222,14 @@ def main() -> None:
             about = model / "bench.json"
             if not about.is_file():
                 subset = examples.take(np.flatnonzero(examples.frame < frames))
+                steps = int(np.clip(args.epochs * len(subset) / config.batch, 500, config.max_steps))
+                run_config = replace(config, max_steps=steps, decay_steps=steps // 2)
                 started = time.perf_counter()
-                train(config, args.fits, model, device="cpu", progress=True, examples=subset, log=None)
+                train(run_config, args.fits, model, device="cpu", progress=True, examples=subset, log=None)
                 seconds = time.perf_counter() - started
-                about.write_text(json.dumps({"seconds": seconds, "examples": len(subset), "config": config.to_dict()}))
+                about.write_text(
+                    json.dumps({"seconds": seconds, "examples": len(subset), "config": run_config.to_dict()})
+                )
             seconds = json.loads(about.read_text())["seconds"]
             lifted = lift(model / "lifter.safetensors", args.eval_set, args.eval_frames, args.out / f"lifted_{name}")
             rows.append(

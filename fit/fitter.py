@@ -280,7 +280,7 @@ class FrameFitter:
         self.lifted = None  # the lifter's boxes of the cars, where they start (config.lifter)
         net = lifter_net(config.lifter, str(self.device))
         if net is not None:
-            self.lifted = lift_detections(inputs, self.keep, net, config.border)
+            self.lifted = lift_detections(inputs, self.keep, net, config.border, config.camera_height)
         self.variables = init_variables(
             self.observation,
             decoder,

@@ -17,6 +17,14 @@ _HOMES = {
     "crop_and_scalars": "fit.lifter.net",
     "load_lifter": "fit.lifter.net",
     "save_lifter": "fit.lifter.net",
+    "Examples": "fit.lifter.examples",
+    "Target": "fit.lifter.examples",
+    "run_examples": "fit.lifter.examples",
+    "lift_detections": "fit.lifter.lift",
+    "lift_frame": "fit.lifter.lift",
+    "lifter_net": "fit.lifter.lift",
+    "LifterTrainConfig": "fit.lifter.training",
+    "train": "fit.lifter.training",
 }
 __all__ = list(_HOMES)
 __getattr__ = lazy_names(__name__, _HOMES)

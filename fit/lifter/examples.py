@@ -45,7 +45,7 @@ class Target:
 
 @dataclass(frozen=True)
 class Examples:
-    """N examples. crops: (N, S, S, 6) float16; scalars: (N, 10) float32; regressed: (N, 6)
+    """N examples. crops: (N, S, S, 6) float16; scalars: (N, 11) float32; regressed: (N, 6)
     float32 targets offset u, v, log z / z_ref, log h, w, l / MEAN_SIZE; alpha: (N,) float32
     radians; weight: (N,) float32; frame: (N,) int64, an index a frame (the held-out split
     keeps frames whole); truncated: (N,) bool."""
@@ -171,12 +171,22 @@ def reference_offset(location: np.ndarray, box: np.ndarray, P2: np.ndarray) -> n
 
 
 def frame_examples(
-    inputs: FrameInputs, targets: list[Target], border: float, size: int, jitters: int, rng: np.random.Generator
+    inputs: FrameInputs,
+    targets: list[Target],
+    border: float,
+    size: int,
+    jitters: int,
+    rng: np.random.Generator,
+    camera_height: float = 1.65,
 ) -> Examples:
-    """The examples of one frame's ``targets`` (frame index 0), ``jitters`` crops a car."""
+    """The examples of one frame's ``targets`` (frame index 0), ``jitters`` crops a car; the
+    road ratios are read under each detection's own box (as ``lift-kitti`` reads them)."""
+    from fit.lifter.lift import car_road_ratios
+
     crops, scalars, regressed, alpha, weight, truncated = [], [], [], [], [], []
     height, width = inputs.image.shape[:2]
-    for target in targets:
+    ratios = car_road_ratios(inputs, inputs.detections.boxes[[t.detection for t in targets]], camera_height)
+    for target, ratio in zip(targets, ratios):
         box0 = np.asarray(inputs.detections.boxes[target.detection], np.float64)
         cut = cut_edges(box0[None], (height, width), border)[0]
         for copy in range(jitters):
@@ -186,8 +196,9 @@ def frame_examples(
                 centre = (box0[:2] + box0[2:]) / 2 + rng.normal(0, 0.04, 2) * side
                 half = (box0[2:] - box0[:2]) / 2 * rng.uniform(0.92, 1.08)
                 box = np.concatenate([centre - half, centre + half])
+            mask = inputs.detections.masks[target.detection]
             crop, values, z_ref = crop_and_scalars(
-                inputs.image, inputs.depth, inputs.detections.masks[target.detection], box, inputs.calib.P2, cut, size
+                inputs.image, inputs.depth, mask, box, inputs.calib.P2, cut, size, float(ratio)
             )
             offset = reference_offset(np.array(target.location), box, inputs.calib.P2)
             dims = np.log(np.maximum(np.array(target.dims), 0.1) / np.array(MEAN_SIZE))
@@ -247,5 +258,5 @@ def run_examples(
                 inputs = load_frame(given.kitti_root, frame_id, given.detections, given.depth, given.camera_height)
             except FrameError:
                 continue  # the fit met the same frame; it has no cars to learn from
-            parts.append(frame_examples(inputs, targets, given.border, size, jitters, rng))
+            parts.append(frame_examples(inputs, targets, given.border, size, jitters, rng, given.camera_height))
     return Examples.joined(parts, size)

@@ -21,7 +21,8 @@ from data_tools.kitti import Labels, projected_boxes
 from fit.config import FitConfig
 from fit.evidence.inputs import EDGES, FrameInputs, cut_edges, usable_detections
 from fit.cues.heading import setting_weights
-from fit.lifter.net import BUNDLED_LIFTER, Lifted, LifterInputs, LifterNet, crop_and_scalars, load_lifter
+from fit.evidence.road import road_ratios
+from fit.lifter.net import BUNDLED_LIFTER, SCALARS, Lifted, LifterInputs, LifterNet, crop_and_scalars, load_lifter
 from fit.records import CarFit, FrameFit
 
 # The written score: the detector's, times exp(-sigma / SCORE_SIGMA) of the net's log-depth
@@ -43,15 +44,20 @@ def lifter_net(setting: str, device: str) -> LifterNet | None:
     return None if path is None else load_lifter(path, device)
 
 
-def frame_inputs(inputs: FrameInputs, detections: np.ndarray, border: float, size: int, device) -> LifterInputs:
-    """The net's inputs (``fit.lifter.net.LifterInputs``) of the listed detections of a frame."""
+def frame_inputs(
+    inputs: FrameInputs, detections: np.ndarray, border: float, size: int, device, camera_height: float = 1.65
+) -> LifterInputs:
+    """The net's inputs (``fit.lifter.net.LifterInputs``) of the listed detections of a frame;
+    ``camera_height``: metres above a level road, for each car's road ratio."""
     detections = np.asarray(detections, dtype=np.int64)
     boxes = inputs.detections.boxes[detections]
     cut = cut_edges(boxes, inputs.image.shape[:2], border)
+    ratios = car_road_ratios(inputs, boxes, camera_height)
     crops, scalars, z_ref = [], [], []
     for row, index in enumerate(detections):
+        mask, P2 = inputs.detections.masks[index], inputs.calib.P2
         crop, values, z = crop_and_scalars(
-            inputs.image, inputs.depth, inputs.detections.masks[index], boxes[row], inputs.calib.P2, cut[row], size
+            inputs.image, inputs.depth, mask, boxes[row], P2, cut[row], size, float(ratios[row])
         )
         crops.append(crop)
         scalars.append(values)
@@ -59,16 +65,25 @@ def frame_inputs(inputs: FrameInputs, detections: np.ndarray, border: float, siz
     count = len(detections)
     return LifterInputs(
         crops=torch.from_numpy(np.stack(crops) if count else np.zeros((0, size, size, 6), np.float32)).to(device),
-        scalars=torch.from_numpy(np.stack(scalars) if count else np.zeros((0, 10), np.float32)).to(device),
+        scalars=torch.from_numpy(np.stack(scalars) if count else np.zeros((0, SCALARS), np.float32)).to(device),
         z_ref=torch.tensor(z_ref, dtype=torch.float32, device=device),
         boxes=torch.as_tensor(boxes, dtype=torch.float32, device=device).reshape(-1, 4),
     )
 
 
-def lift_detections(inputs: FrameInputs, detections: np.ndarray, net: LifterNet, border: float) -> Lifted:
+def car_road_ratios(inputs: FrameInputs, boxes: np.ndarray, camera_height: float) -> np.ndarray:
+    """(N,) the map's observed / analytic depth on the level road under each box (N, 4)."""
+    if not len(boxes):
+        return np.ones(0)
+    return road_ratios(inputs.depth, inputs.detections.masks, boxes, inputs.calib.P2, camera_height)
+
+
+def lift_detections(
+    inputs: FrameInputs, detections: np.ndarray, net: LifterNet, border: float, camera_height: float = 1.65
+) -> Lifted:
     """The lifter's ``Lifted`` boxes of the listed detections (on the net's device)."""
     device = next(net.parameters()).device
-    given = frame_inputs(inputs, detections, border, net.config.crop_size, device)
+    given = frame_inputs(inputs, detections, border, net.config.crop_size, device, camera_height)
     P = torch.as_tensor(inputs.calib.P2, dtype=torch.float32, device=device)
     return net.lift(given, P)
 
@@ -85,7 +100,7 @@ def lift_frame(inputs: FrameInputs, net: LifterNet, config: FitConfig) -> FrameF
     keep = usable_detections(
         inputs.detections, size, config.min_height, config.border, config.min_score, config.min_cut_extent
     )
-    lifted = lift_detections(inputs, keep, net, config.border)
+    lifted = lift_detections(inputs, keep, net, config.border, config.camera_height)
 
     def as_np(t: torch.Tensor) -> np.ndarray:
         return t.detach().cpu().double().numpy()

@@ -16,7 +16,9 @@ Inputs (``lifter_inputs``): a (S, S, 6) float32 channels-last crop, square aroun
 (``fit.cues.heading_net.square_warp``): RGB in [0, 1], the detection's own mask, the depth less
 ``z_ref`` in units of ``DEPTH_SPAN`` metres (clipped to +-1.5) and the depth's validity; and
 ``SCALARS`` numbers the crop has lost: log(z_ref / 20 m), the share of the mask with depth, the
-pinhole log-distance, the ray's two angles, the box's log aspect and which image edges cut it.
+pinhole log-distance, the ray's two angles, the box's log aspect, which image edges cut it and
+the log of the map's error on the road under the car (``fit.evidence.road.road_ratios``, the
+ratio the fit's depth calibration starts from), so that a map off by a scale is read as such.
 
 ``LifterNet.lift`` averages the crop and its mirror (a mirrored car is the same car turned the
 other way: ``mirror_inputs``) and gives ``Lifted``: the boxes and their uncertainties.
@@ -42,7 +44,7 @@ from prior.weights import load_net, save_weights
 FORMAT = "monodr-lifter"
 BUNDLED_LIFTER = Path(__file__).resolve().parent / "weights" / "lifter.safetensors"
 CHANNELS = 6  # R, G, B, mask, depth offset, depth valid
-SCALARS = 10
+SCALARS = 11
 REGRESSED = 6  # offset u, offset v, log z / z_ref, log h, w, l / MEAN_SIZE
 PINHOLE_HEIGHT = 1.5  # metres: the car height of the pinhole distance
 
@@ -65,7 +67,7 @@ class LifterConfig:
 @dataclass(frozen=True)
 class LifterInputs:
     """N detections as the net reads them. crops: (N, S, S, 6) float32 channels-last;
-    scalars: (N, 10) float32; z_ref: (N,) float32 metres; boxes: (N, 4) float32 x1 y1 x2 y2
+    scalars: (N, 11) float32; z_ref: (N,) float32 metres; boxes: (N, 4) float32 x1 y1 x2 y2
     pixels (the detection boxes)."""
 
     crops: torch.Tensor
@@ -95,12 +97,20 @@ class Lifted:
 
 
 def crop_and_scalars(
-    image: np.ndarray, depth: np.ndarray, mask: np.ndarray, box, P2: np.ndarray, cut: np.ndarray, size: int
+    image: np.ndarray,
+    depth: np.ndarray,
+    mask: np.ndarray,
+    box,
+    P2: np.ndarray,
+    cut: np.ndarray,
+    size: int,
+    road_ratio: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray, float]:
-    """One detection's (S, S, 6) float32 crop, (10,) float32 scalars and z_ref metres (module
+    """One detection's (S, S, 6) float32 crop, (11,) float32 scalars and z_ref metres (module
     docstring). ``image``: (H, W, 3) float32 in [0, 1]; ``depth``: (H, W) metres, <= 0
     invalid; ``mask``: (H, W) bool; ``box``: x1 y1 x2 y2 pixels; ``P2``: (3, 4) the camera;
-    ``cut``: (4,) bool, whether the left, top, right, bottom image edge cuts the box.
+    ``cut``: (4,) bool, whether the left, top, right, bottom image edge cuts the box;
+    ``road_ratio``: observed / analytic road depth under the car (1: none known).
 
     >>> depth = np.zeros((40, 80), np.float32); depth[10:30, 20:60] = 12.0
     >>> P2 = np.array([[50.0, 0, 40, 0], [0, 50, 20, 0], [0, 0, 1, 0]])
@@ -150,6 +160,7 @@ def crop_and_scalars(
         math.atan2((y1 + y2) / 2 - cy, fy),
         math.log(max(x2 - x1, 1.0) / max(y2 - y1, 1.0)),
         *(float(c) for c in cut),
+        float(np.clip(math.log(road_ratio) if road_ratio > 0 and math.isfinite(road_ratio) else 0.0, -1.0, 1.0)),
     ]
     return crop.astype(np.float32), np.array(scalars, np.float32), float(z_ref)
 
@@ -171,13 +182,13 @@ def mirror_targets(regressed: torch.Tensor, alpha: torch.Tensor) -> tuple[torch.
 
 
 class LifterNet(nn.Module):
-    """(N, S, S, 6) crops and (N, 10) scalars -> (N, 12 + 2 K): the six regressed means
+    """(N, S, S, 6) crops and (N, 11) scalars -> (N, 12 + 2 K): the six regressed means
     (``REGRESSED``), their six log-variances, K bin logits of alpha and K residuals (radians,
     each bin's angle from its centre, bounded to half a bin by tanh).
 
     Example:
         >>> net = LifterNet(LifterConfig(crop_size=16, width=2, bins=4))
-        >>> net(torch.zeros(5, 16, 16, 6), torch.zeros(5, 10)).shape
+        >>> net(torch.zeros(5, 16, 16, 6), torch.zeros(5, 11)).shape
         torch.Size([5, 20])
     """
 

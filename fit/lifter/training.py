@@ -247,8 +247,9 @@ def _batch(examples: Examples, training: np.ndarray, weights: np.ndarray, config
     return crops, scalars, regressed, alpha, torch.from_numpy(weights[pick])
 
 
-def _write_split(out: Path, runs: list[Path], examples: int, training: int, held_out: int) -> None:
+def _write_split(out: Path, runs: list[Path], examples: int, training: int, held_out: int, truncated: int) -> None:
     split = {"runs": [str(r) for r in runs], "examples": examples, "train": training, "held_out": held_out}
+    split["train_truncated"] = truncated  # training examples of cars the image cuts
     atomic_write_text(out / "split.json", json.dumps(split, indent=1))
 
 
@@ -303,7 +304,7 @@ def train(
         raise TrainingError(f"the runs hold {len(training)} usable fitted cars to train on; fit more frames first")
     out.mkdir(parents=True, exist_ok=True)
     if main_process:
-        _write_split(out, runs, len(examples), len(training), int(held.sum()))
+        _write_split(out, runs, len(examples), len(training), int(held.sum()), int(examples.truncated[training].sum()))
 
     net, optimizer, step = _start(config, state, device)
     run_log = RunLog(out, main_process, log, step)

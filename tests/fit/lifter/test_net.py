@@ -28,11 +28,11 @@ P2 = np.array([[700.0, 0, 600, 45], [0, 700, 180, 0.2], [0, 0, 1, 0.003]])
 
 def test_output_shape_and_bad_inputs():
     net = LifterNet(TINY)
-    assert net(torch.zeros(3, 16, 16, 6), torch.zeros(3, 10)).shape == (3, 12 + 8)
+    assert net(torch.zeros(3, 16, 16, 6), torch.zeros(3, 11)).shape == (3, 12 + 8)
     with pytest.raises(ValueError, match="crops"):
-        net(torch.zeros(3, 16, 16, 3), torch.zeros(3, 10))
+        net(torch.zeros(3, 16, 16, 3), torch.zeros(3, 11))
     with pytest.raises(ValueError, match="scalars"):
-        net(torch.zeros(3, 16, 16, 6), torch.zeros(2, 10))
+        net(torch.zeros(3, 16, 16, 6), torch.zeros(2, 11))
     with pytest.raises(ValueError, match="bins must be an even int"):
         LifterConfig(bins=5)
     with pytest.raises(ValueError, match="crop_size must be a multiple of 16"):
@@ -43,7 +43,7 @@ def test_residuals_stay_within_half_a_bin():
     net = LifterNet(TINY)
     for p in net.parameters():
         p.data.normal_(0, 3)
-    out = net.eval()(torch.randn(5, 16, 16, 6), torch.randn(5, 10))
+    out = net.eval()(torch.randn(5, 16, 16, 6), torch.randn(5, 11))
     _, angles = alpha_bins(out, 4)
     assert (torch.abs(angles - bin_centres(4)) <= math.pi / 4 + 1e-6).all()
 
@@ -58,7 +58,7 @@ def test_mirror_bins_match_mirror_alpha():
 
 def test_mirror_inputs_negate_the_ray_and_swap_the_cuts():
     crops = torch.arange(2 * 16 * 16 * 6, dtype=torch.float32).reshape(2, 16, 16, 6)
-    scalars = torch.arange(20, dtype=torch.float32).reshape(2, 10)
+    scalars = torch.arange(22, dtype=torch.float32).reshape(2, 11)
     flipped, mirrored = mirror_inputs(crops, scalars)
     assert torch.equal(flipped[:, :, 0], crops[:, :, -1])
     assert mirrored[0, 3] == -3 and mirrored[0, 6] == 8 and mirrored[0, 8] == 6 and mirrored[0, 7] == 7
@@ -81,7 +81,7 @@ def test_decode_places_the_box_where_the_targets_say():
     regressed = torch.tensor([[*offset, math.log(18.0 / z_ref), 0.0, math.log(1.7 / 1.63), 0.0]], dtype=torch.float32)
     inputs = LifterInputs(
         torch.zeros(1, 16, 16, 6),
-        torch.zeros(1, 10),
+        torch.zeros(1, 11),
         torch.tensor([z_ref]),
         torch.tensor(box[None], dtype=torch.float32),
     )
@@ -100,10 +100,13 @@ def test_crop_and_scalars_reads_the_car_and_its_cut():
     crop, scalars, z_ref = crop_and_scalars(image, depth, mask, (0, 40, 29, 59), P2, np.array([1, 0, 0, 0], bool), 16)
     assert crop.shape == (16, 16, 6) and z_ref == 10.0
     assert crop[8, 8, 3] == pytest.approx(1.0) and crop[8, 8, 4] == 0.0 and crop[8, 8, 5] == 1.0
-    assert scalars[1] == 1.0 and scalars[6:].tolist() == [1, 0, 0, 0]
+    assert scalars[1] == 1.0 and scalars[6:10].tolist() == [1, 0, 0, 0] and scalars[10] == 0.0
     # no depth in the mask: the pinhole distance of a 1.5 m tall car stands in
     _, scalars, z_ref = crop_and_scalars(image, np.zeros_like(depth), mask, (0, 40, 29, 59), P2, np.zeros(4, bool), 16)
     assert z_ref == pytest.approx(1.5 * 700 / 19) and scalars[1] == 0.0
+    # the map's error on the road under the car, as a log ratio
+    _, scalars, _ = crop_and_scalars(image, depth, mask, (0, 40, 29, 59), P2, np.zeros(4, bool), 16, 1.2)
+    assert scalars[10] == pytest.approx(math.log(1.2))
 
 
 def test_crop_window_gives_the_crop_of_the_whole_image():
@@ -128,7 +131,7 @@ def test_save_and_load_round_trip(tmp_path):
     net = LifterNet(TINY).eval()
     path = save_lifter(net, tmp_path / "lifter.safetensors", {"step": 3})
     loaded = load_lifter(path)
-    x, s = torch.randn(2, 16, 16, 6), torch.randn(2, 10)
+    x, s = torch.randn(2, 16, 16, 6), torch.randn(2, 11)
     assert torch.equal(net(x, s), loaded(x, s))
     with pytest.raises(WeightsError, match="no such weights file"):
         load_lifter(tmp_path / "missing.safetensors")
@@ -152,13 +155,13 @@ def test_heading_bins_tell_front_from_back():
     for _ in range(150):
         crops, alpha = _oriented_crops(32, generator)
         regressed = torch.zeros(32, 6)
-        loss, _ = lifter_loss(net.train(), crops, torch.zeros(32, 10), regressed, alpha, torch.ones(32), 4, 1.0)
+        loss, _ = lifter_loss(net.train(), crops, torch.zeros(32, 11), regressed, alpha, torch.ones(32), 4, 1.0)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
     crops, alpha = _oriented_crops(40, generator)
     inputs = LifterInputs(
-        crops, torch.zeros(40, 10), torch.full((40,), 20.0), torch.tensor([[600.0, 170, 680, 210]] * 40)
+        crops, torch.zeros(40, 11), torch.full((40,), 20.0), torch.tensor([[600.0, 170, 680, 210]] * 40)
     )
     lifted = net.lift(inputs, torch.tensor(P2, dtype=torch.float32))
     miss = torch.abs(torch.remainder(lifted.boxes.alpha - alpha + math.pi, 2 * math.pi) - math.pi)
