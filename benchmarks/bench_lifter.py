@@ -64,6 +64,7 @@ def truth_targets(run: Path, frame_id: str) -> list[Target] | None:
 
 
 _RUNS: dict = {}
+LIFT_SET: list[str] = []  # lift-kitti --set keys of this run (--lift-set)
 
 
 def _inputs(run: Path):
@@ -96,6 +97,7 @@ def lift(weights: Path, eval_set: Path, frames: int, out: Path) -> Path:
     training = eval_set / "training"
     argv = ["--kitti-root", str(training), "--split", str(split), "--detections", str(training / "detections.json")]
     argv += ["--depth", str(training / "depth"), "--out", str(out), "--weights", str(weights), "--no-progress"]
+    argv += ["--set", *LIFT_SET] if LIFT_SET else []
     if lift_kitti(argv) not in (0, 1):
         raise SystemExit(f"lift-kitti failed into {out}")
     return out
@@ -196,6 +198,7 @@ def main() -> None:
     parser.add_argument("--teacher", type=Path, default=ROOT / "outputs" / "acc" / "noise_default")
     parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "lifter_bench")
     parser.add_argument("--set", nargs="*", default=[], help="train-lifter config keys, e.g. weighting=none")
+    parser.add_argument("--lift-set", nargs="*", default=[], help="lift-kitti --set keys, e.g. heading_cue=none")
     parser.add_argument("--tag", default="", help="a name for this --set's lifters (their folders and rows)")
     parser.add_argument(
         "--epochs", type=float, default=20, help="steps: this many passes over the examples, 500 to max_steps"
@@ -206,6 +209,8 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(args.threads)
+    LIFT_SET.extend(args.lift_set)
+    lift_tag = "_" + "_".join(v.replace("=", "-") for v in args.lift_set) if args.lift_set else ""
     config = load_config(None, parse_overrides(args.set))
     eval_ids = [f"{i:06d}" for i in range(args.eval_frames)]
     header = (
@@ -231,10 +236,10 @@ def main() -> None:
                     json.dumps({"seconds": seconds, "examples": len(subset), "config": run_config.to_dict()})
                 )
             seconds = json.loads(about.read_text())["seconds"]
-            lifted = lift(model / "lifter.safetensors", args.eval_set, args.eval_frames, args.out / f"lifted_{name}")
-            rows.append(
-                row(f"lifter, {kind} labels of {frames} frames", table(args.eval_set, lifted, eval_ids), seconds)
-            )
+            weights, folder = model / "lifter.safetensors", args.out / f"lifted_{name}{lift_tag}"
+            lifted = lift(weights, args.eval_set, args.eval_frames, folder)
+            label = f"lifter, {kind} labels of {frames} frames{' ' + args.tag if args.tag else ''}{lift_tag}"
+            rows.append(row(label, table(args.eval_set, lifted, eval_ids), seconds))
             if kind == "fitted":
                 largest = lifted
     print(header)

@@ -15,7 +15,10 @@ Writes into OUT what fit-kitti writes (manifest.json, data/<id>.txt, frames/<id>
 errors.jsonl, summary.json, report.html), with the same safe-rerun and error rules. Each car of
 frames/<id>.json has hypothesis "lifter" and "lifter": the net's standard deviations of each
 part of the box (offset_u, offset_v in half box sizes; log_z, log_h, log_w, log_l, about their
-relative errors) and "flip", its chance that the car faces the other way. The written score is
+relative errors) and "flip", its chance that the car faces the other way. With the config's
+heading cue (heading_cue: bundled, fit-kitti's default) a car turns round where the cue and
+the lifter together find the other way more likely (heading_cue, turned_by_cue as in
+fit-kitti's records; --set heading_cue=none: the lifter alone). The written score is
 the detector's times exp(-sigma_log_z / 0.1): cars whose distance the net doubts rank last.
 summary.json's seconds_per_frame counts the frames alone, start-up apart (start_up_seconds).
 """

@@ -20,9 +20,10 @@ import torch
 from data_tools.kitti import Labels, projected_boxes
 from fit.config import FitConfig
 from fit.evidence.inputs import EDGES, FrameInputs, cut_edges, usable_detections
-from fit.cues.heading import setting_weights
+from fit.cues.heading import cue_crops, cue_net, setting_weights
 from fit.evidence.road import road_ratios
 from fit.lifter.net import BUNDLED_LIFTER, SCALARS, Lifted, LifterInputs, LifterNet, crop_and_scalars, load_lifter
+from fit.parameters import wrap_angle
 from fit.records import CarFit, FrameFit
 
 # The written score: the detector's, times exp(-sigma / SCORE_SIGMA) of the net's log-depth
@@ -166,4 +167,40 @@ def lift_frame(inputs: FrameInputs, net: LifterNet, config: FitConfig) -> FrameF
                 lifter=lifter_record(lifted, car),
             )
         )
-    return FrameFit(inputs.frame_id, labels, cars, {}, {})
+    fit = FrameFit(inputs.frame_id, labels, cars, {}, {})
+    cue = cue_net(config.heading_cue, str(next(net.parameters()).device))
+    return fit if cue is None else heading_checked(fit, inputs, cue, config.heading_cue_threshold)
+
+
+def heading_checked(fit: FrameFit, inputs: FrameInputs, cue, threshold: float) -> FrameFit:
+    """``fit``'s lifted cars, each turned round where the heading cue (``fit.cues.heading``) and
+    the lifter together find the other way more likely: the log-odds of the two reads,
+    ``logit(cue) + logit(flip)``, above ``threshold``. Each car keeps ``heading_cue`` (the cue's
+    probability) and ``turned_by_cue``; its ``lifter`` record stays the lifter's own answer."""
+    if not fit.cars:
+        return fit
+    device = next(cue.parameters()).device
+    crops = cue_crops(inputs, [c.detection for c in fit.cars], cue.config.crop_size).to(device)
+    alpha = torch.tensor([c.alpha if math.isfinite(c.alpha) else 0.0 for c in fit.cars], device=device)
+    p_cue = np.clip(cue.turn_probability(crops, alpha).cpu().double().numpy(), 1e-6, 1 - 1e-6)
+    p_flip = np.clip([c.lifter["flip"] for c in fit.cars], 1e-6, 1 - 1e-6)
+    odds = np.log(p_cue / (1 - p_cue)) + np.log(p_flip / (1 - p_flip))
+    turn = (odds > threshold) & np.array([c.finite for c in fit.cars])
+    cars = []
+    for car, p, flag in zip(fit.cars, p_cue, turn):
+        car = replace(car, heading_cue=float(p), turned_by_cue=bool(flag))
+        if flag:
+            car = replace(car, rotation_y=_turned(car.rotation_y), alpha=_turned(car.alpha))
+        cars.append(car)
+    rows = turn[[c.finite for c in fit.cars]]
+    labels = replace(
+        fit.labels,
+        rotation_y=np.where(rows, [_turned(v) for v in fit.labels.rotation_y], fit.labels.rotation_y),
+        alpha=np.where(rows, [_turned(v) for v in fit.labels.alpha], fit.labels.alpha),
+    )
+    return replace(fit, labels=labels, cars=cars)
+
+
+def _turned(angle: float) -> float:
+    """``angle`` + pi, wrapped to (-pi, pi]."""
+    return float(wrap_angle(torch.tensor(angle + math.pi, dtype=torch.float64)))
