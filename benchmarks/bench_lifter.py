@@ -201,7 +201,7 @@ def main() -> None:
     parser.add_argument("--lift-set", nargs="*", default=[], help="lift-kitti --set keys, e.g. heading_cue=none")
     parser.add_argument("--tag", default="", help="a name for this --set's lifters (their folders and rows)")
     parser.add_argument(
-        "--epochs", type=float, default=20, help="steps: this many passes over the examples, 500 to max_steps"
+        "--epochs", type=float, default=40, help="steps: this many passes over the examples, 500 to max_steps"
     )
     parser.add_argument("--speed", action="store_true")
     parser.add_argument("--threads", type=int, default=2)

@@ -9,9 +9,9 @@ weighting: confidence         # an example's weight: confidence (the fit's score
 min_confidence: 0.3           # weighting filter: cars whose fit scored under this are left out
 held_out_fraction: 0.1        # share of the frames held out, measured against their fits every eval_every
 batch: 64                     # examples a step (all processes together), half of them mirrored
-max_steps: 2000
+max_steps: 6000
 learning_rate: 0.002          # AdamW
-decay_steps: 1000             # a half cosine to final_learning_rate over the last decay_steps steps
+decay_steps: 3000             # a half cosine to final_learning_rate over the last decay_steps steps
 final_learning_rate: 0.00001
 weight_decay: 0.0001
 angle_weight: 1.0             # weight of alpha's bin and residual losses beside the Gaussian NLL

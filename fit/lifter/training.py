@@ -60,9 +60,9 @@ class LifterTrainConfig:
     min_confidence: float = 0.3
     held_out_fraction: float = 0.1
     batch: int = 64
-    max_steps: int = 2000
+    max_steps: int = 6000
     learning_rate: float = 2e-3
-    decay_steps: int = 1000
+    decay_steps: int = 3000
     final_learning_rate: float = 1e-5
     weight_decay: float = 1e-4
     angle_weight: float = 1.0
