@@ -154,6 +154,25 @@ def add_input_options(parser: argparse.ArgumentParser, what: str = "fitting") ->
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def add_process_options(parser: argparse.ArgumentParser, verb: str = "fit") -> None:
+    """--workers and --threads: how fit-kitti and lift-kitti use the cores."""
+    parser.add_argument(
+        "--workers",
+        default="auto",
+        help=f"processes that {verb} frames side by side, one thread each, their progress in one bar (default "
+        "auto: one a core, at most one a frame; 1 with --shard, --max-frames, --device cuda or under torchrun). "
+        "One thread a process keeps its speed on a busy machine, where a thread that waits for a core stalls the "
+        "rest",
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        help="threads of each process, for torch's operators and the compiled kernels alike (default 1; "
+        f"cores / LOCAL_WORLD_SIZE under torchrun); --threads without --workers {verb}s in this one process",
+    )
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)  # a child of --workers
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = CommandParser(prog="fit-kitti", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_input_options(parser)
@@ -165,20 +184,7 @@ def _parser() -> argparse.ArgumentParser:
         help="start each car at a lifter's box (train-lifter's lifter.safetensors, or bundled); the config key "
         "lifter, e.g. --lifter bundled (default: the config's, the best measured)",
     )
-    parser.add_argument(
-        "--workers",
-        default="auto",
-        help="processes that fit frames side by side, one thread each, their progress in one bar (default auto: "
-        "one a core, at most one a frame; 1 with --shard, --max-frames, --device cuda or under torchrun). One "
-        "thread a process keeps its speed on a busy machine, where a thread that waits for a core stalls the rest",
-    )
-    parser.add_argument(
-        "--threads",
-        type=int,
-        help="threads of each process, for torch's operators and the compiled kernels alike (default 1; "
-        "cores / LOCAL_WORLD_SIZE under torchrun); --threads without --workers fits in this one process",
-    )
-    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)  # a child of --workers
+    add_process_options(parser)
     parser.add_argument(
         "--viz",
         action="store_true",
@@ -277,11 +283,16 @@ def check_inputs(args) -> tuple[int, int]:
 def _check_arguments(args) -> tuple[int, int]:
     """Every check that needs no import of torch; returns the shard (index, count)."""
     shard = check_inputs(args)
+    check_process_options(args)
+    return shard
+
+
+def check_process_options(args) -> None:
+    """``CommandError`` for a bad --threads or --workers."""
     if args.threads is not None and args.threads < 1:
         raise CommandError(f"--threads must be >= 1, got {args.threads}")
     if args.workers != "auto" and not (args.workers.isdigit() and int(args.workers) >= 1):
         raise CommandError(f"--workers must be auto or a count >= 1, got {args.workers!r}")
-    return shard
 
 
 def open_sources(args, overrides: dict | None = None, load=None):
@@ -392,8 +403,8 @@ def recorded(out: Path, frame_id: str, work) -> int:
     return 0
 
 
-def _worker_count(args, frames: int, shard_count: int) -> int:
-    """How many one-thread processes fit this run's ``frames`` (see ``--workers``)."""
+def worker_count(args, frames: int, shard_count: int) -> int:
+    """How many one-thread processes take this run's ``frames`` (see ``--workers``)."""
     if args.worker or shard_count > 1 or args.max_frames is not None or args.device != "cpu":
         return 1
     if args.workers == "auto":
@@ -401,10 +412,12 @@ def _worker_count(args, frames: int, shard_count: int) -> int:
     return max(1, min(int(args.workers), frames))
 
 
-def _run_workers(argv: list[str] | None, out: Path, todo: set, workers: int, quiet: bool) -> int:
-    """Fit the run in ``workers`` child processes (``--shard k/N --threads 1``), one bar for all
-    of them; returns how many of them met failed frames. A child's run-level error stops the
-    others and is raised as this run's ``CommandError``."""
+def run_workers(
+    argv: list[str] | None, out: Path, todo: set, workers: int, quiet: bool, prog: str = "fit-kitti"
+) -> int:
+    """Run the command ``prog`` (fit-kitti or lift-kitti) in ``workers`` child processes
+    (``--shard k/N --threads 1``), one bar for all of them; returns how many of them met failed
+    frames. A child's run-level error stops the others and is raised as this run's ``CommandError``."""
     import subprocess
     import tempfile
 
@@ -416,11 +429,11 @@ def _run_workers(argv: list[str] | None, out: Path, todo: set, workers: int, qui
     children, logs = [], []
     for k in range(workers):
         log = tempfile.TemporaryFile(mode="w+")
-        command = [sys.executable, "-m", "fit.commands.fit_kitti", *base, *threads]
+        command = [sys.executable, "-m", f"fit.commands.{prog.replace('-', '_')}", *base, *threads]
         command += ["--shard", f"{k}/{workers}", "--workers", "1", "--worker", "--no-progress"]
         children.append(subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=log))
         logs.append(log)
-    bar = tqdm(total=len(todo), desc=f"fit-kitti ({workers} workers)", unit="frame", disable=quiet)
+    bar = tqdm(total=len(todo), desc=f"{prog} ({workers} workers)", unit="frame", disable=quiet)
     try:
         while any(child.poll() is None for child in children):
             time.sleep(0.5)
@@ -439,9 +452,9 @@ def _run_workers(argv: list[str] | None, out: Path, todo: set, workers: int, qui
             child.terminate()
         child.wait()
         log.seek(0)
-        lines = [line for line in log.read().splitlines() if line.startswith("fit-kitti: error: ")]
+        lines = [line for line in log.read().splitlines() if line.startswith(f"{prog}: error: ")]
         if child.returncode == 2 and lines:
-            raise CommandError(lines[-1][len("fit-kitti: error: ") :])
+            raise CommandError(lines[-1][len(f"{prog}: error: ") :])
         if child.returncode not in (0, 1):
             raise CommandError(f"a worker process ended with status {child.returncode}; rerun to resume")
     return sum(child.returncode == 1 for child in children)
@@ -471,8 +484,7 @@ def finish(
         print(f"report: {build_report(out, truth if truth.is_dir() else None)}")
     except Exception as error:  # the labels are written; a report that fails must not hide them
         print(
-            f"{prog}: warning: no report ({type(error).__name__}: {error}); please report it. "
-            f"fit-report {out} retries",
+            f"{prog}: warning: no report ({type(error).__name__}: {error}); please report it. fit-report {out} retries",
             file=sys.stderr,
         )
     if failed or summary["failures"]:
@@ -533,10 +545,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     to_fit = set(remaining)
     redraw = [f for f in mine if f not in to_fit and not viz_done(out, f)] if args.viz else []
-    workers = _worker_count(args, len(todo) + len(redraw), shard_count)
+    workers = worker_count(args, len(todo) + len(redraw), shard_count)
     if workers > 1:
         start_up = time.perf_counter() - process_started
-        failed = _run_workers(argv, out, set(todo), workers, args.no_progress)
+        failed = run_workers(argv, out, set(todo), workers, args.no_progress)
         return finish(args, out, frame_ids, failed, start_up, config.mask_snap_px)
     failed = 0
     from fit.fitter import warm_up

@@ -33,7 +33,8 @@ from pathlib import Path
 
 from data_tools.command_line import CommandError, CommandParser, command
 
-from fit.commands.fit_kitti import _stamps, add_input_options, check_inputs, finish, open_sources, recorded
+from fit.commands.fit_kitti import _stamps, add_input_options, add_process_options, check_inputs
+from fit.commands.fit_kitti import check_process_options, finish, open_sources, recorded, run_workers, worker_count
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -44,9 +45,7 @@ def _parser() -> argparse.ArgumentParser:
         type=Path,
         help="the lifter (train-lifter's OUT/lifter.safetensors with its .json; default: the bundled one)",
     )
-    parser.add_argument(
-        "--threads", type=int, default=1, help="torch threads (default 1: a busy machine keeps its speed)"
-    )
+    add_process_options(parser, "lift")
     return parser
 
 
@@ -70,15 +69,14 @@ def main(argv: list[str] | None = None) -> int:
     process_started = time.perf_counter()
     args = _parser().parse_args(argv)
     shard_index, shard_count = check_inputs(args)
-    if args.threads < 1:
-        raise CommandError(f"--threads must be >= 1, got {args.threads}")
+    check_process_options(args)
     import torch
     from tqdm import tqdm
 
     from fit.lifter.net import BUNDLED_LIFTER, load_lifter
     from fit.report.run_folder import ManifestMismatch, claim, make_manifest, run_records
 
-    torch.set_num_threads(args.threads)
+    torch.set_num_threads(args.threads or 1)
     weights = args.weights or BUNDLED_LIFTER
     config, frame_ids, detections, depth, net = open_sources(
         args, load=lambda config: load_lifter(weights, args.device)
@@ -99,6 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         f"{len(todo)} to lift now"
     )
     start_up = time.perf_counter() - process_started
+    workers = worker_count(args, len(todo), shard_count)
+    if workers > 1:
+        failed = run_workers(argv, out, set(todo), workers, args.no_progress, "lift-kitti")
+        return finish(args, out, frame_ids, failed, start_up, prog="lift-kitti")
     failed = 0
     for frame_id in tqdm(todo, desc="lift-kitti", unit="frame", disable=args.no_progress):
         failed += recorded(out, frame_id, lambda: _lift_one(args, out, frame_id, config, net, detections, depth))
@@ -110,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         dist.barrier()
         if shard_index != 0:
             return 1 if failed else 0
+    if args.worker:  # the parent of --workers writes the summary and report over all of them
+        return 1 if failed else 0
     return finish(args, out, frame_ids, failed, start_up, prog="lift-kitti")
 
 

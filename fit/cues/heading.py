@@ -53,11 +53,11 @@ def cue_net(setting: str, device: str) -> HeadingNet | None:
     return None if path is None else load_heading_net(path, device)
 
 
-def cue_crops(inputs: FrameInputs, detections: list[int], size: int) -> torch.Tensor:
-    """(N, size, size, 3) float32 ``heading_crop`` of each listed detection of the frame."""
-    crops = [
-        heading_crop(inputs.depth, inputs.detections.masks[d], inputs.detections.boxes[d], size) for d in detections
-    ]
+def cue_crops(inputs: FrameInputs, detections: list[int], size: int, window: bool = False) -> torch.Tensor:
+    """(N, size, size, 3) float32 ``heading_crop`` of each listed detection of the frame
+    (``window``: read through the crop's window, as ``heading_crop`` says)."""
+    masks, boxes = inputs.detections.masks, inputs.detections.boxes
+    crops = [heading_crop(inputs.depth, masks[d], boxes[d], size, window) for d in detections]
     if not crops:
         return torch.zeros(0, size, size, 3)
     return torch.from_numpy(np.stack(crops))

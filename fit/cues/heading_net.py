@@ -65,13 +65,15 @@ def check_crop_net(crop_size, width) -> None:
         raise ValueError(f"width must be a positive int, got {width!r}")
 
 
-def heading_crop(image_depth: np.ndarray, mask: np.ndarray, box, size: int = 64) -> np.ndarray:
+def heading_crop(image_depth: np.ndarray, mask: np.ndarray, box, size: int = 64, window: bool = False) -> np.ndarray:
     """One detection's input to the net: (size, size, 3) float32, channels mask, depth offset,
     depth valid (module docstring). ``image_depth``: (H, W) float metres, <= 0 invalid;
     ``mask``: (H, W) bool, this detection's; ``box``: x1 y1 x2 y2 pixels.
 
     The depth offset is taken from the median valid depth inside the mask (inside the box when
-    the mask holds fewer than 5 valid pixels; 0 when the box holds none either).
+    the mask holds fewer than 5 valid pixels; 0 when the box holds none either). ``window``:
+    read only the image window the crop covers (``crop_window``; faster, and equal to the
+    whole-image crop up to the interpolation's rounding); the fit reads the whole image.
 
     >>> depth = np.zeros((40, 80), np.float32); depth[10:30, 20:60] = 12.0
     >>> mask = depth > 0
@@ -90,10 +92,14 @@ def heading_crop(image_depth: np.ndarray, mask: np.ndarray, box, size: int = 64)
     x1, y1, x2, y2 = (float(v) for v in box)
     if not (all(math.isfinite(v) for v in (x1, y1, x2, y2)) and x2 > x1 and y2 > y1):
         raise ValueError(f"box must be finite x1 y1 x2 y2 with x2 > x1 and y2 > y1, got {tuple(box)}")
-    valid = depth > 0
     median = car_depth(depth, mask, box)
+    origin = (0, 0)
+    if window:
+        rows, cols = crop_window(box, depth.shape)
+        depth, mask, origin = depth[rows, cols], mask[rows, cols], (cols.start, rows.start)
+    valid = depth > 0
     offset = np.where(valid, np.clip((depth - median) / DEPTH_SPAN, -1.5, 1.5), 0.0).astype(np.float32)
-    warp = square_warp(box, size)
+    warp = square_warp(box, size, origin)
     channels = [
         cv2.warpAffine(mask.astype(np.float32), warp, (size, size), flags=cv2.INTER_LINEAR),
         cv2.warpAffine(offset, warp, (size, size), flags=cv2.INTER_NEAREST),
@@ -102,18 +108,34 @@ def heading_crop(image_depth: np.ndarray, mask: np.ndarray, box, size: int = 64)
     return np.stack(channels, axis=-1)
 
 
-def square_warp(box, size: int) -> np.ndarray:
+def square_warp(box, size: int, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
     """(2, 3) float32 the affine map (``cv2.warpAffine``'s) from image pixels to a (size, size)
     square crop centred on ``box`` (x1 y1 x2 y2), ``MARGIN`` times its larger side: the crop
-    geometry of both crop cues and of the lifter (``fit.lifter.net``).
+    geometry of both crop cues and of the lifter (``fit.lifter.net``). ``origin``: (x, y) of the
+    image pixel that is pixel (0, 0) of the array warped (a ``crop_window``'s corner).
 
     >>> square_warp((10, 0, 30, 10), 24).tolist()
     [[1.0, 0.0, -8.0], [0.0, 1.0, 7.0]]
     """
     x1, y1, x2, y2 = (float(v) for v in box)
     scale = size / (max(x2 - x1, y2 - y1) * MARGIN)
-    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+    cx, cy = (x1 + x2) / 2 - origin[0], (y1 + y2) / 2 - origin[1]
     return np.array([[scale, 0, size / 2 - scale * cx], [0, scale, size / 2 - scale * cy]], np.float32)
+
+
+def crop_window(box, image_size: tuple[int, int]) -> tuple[slice, slice]:
+    """The rows and columns of an (H, W) image that ``square_warp``'s crop of ``box`` reads (two
+    pixels of slack for the interpolation), clipped to the image.
+
+    >>> crop_window((10, 0, 30, 10), (100, 200))
+    (slice(0, 20, None), slice(6, 35, None))
+    """
+    x1, y1, x2, y2 = (float(v) for v in box)
+    half = max(x2 - x1, y2 - y1) * MARGIN / 2 + 2
+    height, width = image_size
+    rows = slice(min(max(int((y1 + y2) / 2 - half), 0), height), min(max(int((y1 + y2) / 2 + half) + 1, 0), height))
+    cols = slice(min(max(int((x1 + x2) / 2 - half), 0), width), min(max(int((x1 + x2) / 2 + half) + 1, 0), width))
+    return rows, cols
 
 
 def car_depth(image_depth: np.ndarray, mask: np.ndarray, box) -> float:

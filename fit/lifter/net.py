@@ -34,7 +34,15 @@ import numpy as np
 import torch
 from torch import nn
 
-from fit.cues.heading_net import DEPTH_SPAN, MARGIN, bin_centres, car_depth, crop_features, feature_size, mirror_alpha
+from fit.cues.heading_net import (
+    DEPTH_SPAN,
+    bin_centres,
+    crop_window,
+    car_depth,
+    crop_features,
+    feature_size,
+    mirror_alpha,
+)
 from fit.cues.heading_net import check_crop_net, square_warp, turn_probability
 from fit.cues.size_net import MEAN_SIZE
 from fit.parameters import Boxes3D, alpha_to_ry, back_project, reference_pixel, wrap_angle
@@ -127,13 +135,9 @@ def crop_and_scalars(
     share = float((depth[mask] > 0).mean()) if mask.any() else 0.0
     measured = car_depth(depth, mask, box)
     z_ref = measured if measured > 0 else pinhole
-    # only the window the square crop covers is read (a pixel of slack for the interpolation)
-    half = max(x2 - x1, y2 - y1) * MARGIN / 2 + 2
-    rows = slice(max(int((y1 + y2) / 2 - half), 0), max(int((y1 + y2) / 2 + half) + 1, 0))
-    cols = slice(max(int((x1 + x2) / 2 - half), 0), max(int((x1 + x2) / 2 + half) + 1, 0))
+    rows, cols = crop_window(box, depth.shape)  # only the window the square crop covers is read
     image, depth, mask = image[rows, cols], depth[rows, cols], mask[rows, cols]
-    warp = square_warp(box, size)
-    warp[:, 2] += warp[:, :2] @ np.array([cols.start, rows.start], np.float32)
+    warp = square_warp(box, size, (cols.start, rows.start))
 
     def warped(plane: np.ndarray, flags: int) -> np.ndarray:
         return cv2.warpAffine(plane, warp, (size, size), flags=flags)

@@ -147,3 +147,16 @@ def test_weights_round_trip_and_refuse_foreign_files(tmp_path):
 def test_bundled_net_loads():
     net = load_heading_net()
     assert not net.training and net.config == HeadingConfig()
+
+
+def test_a_windowed_crop_equals_the_whole_image_crop():
+    """The fast path (the crop's window only) against the slow one (the whole image)."""
+    rng = np.random.default_rng(3)
+    depth = (rng.random((150, 400)) * 40).astype(np.float32)
+    depth[rng.random((150, 400)) < 0.2] = 0
+    mask = np.zeros((150, 400), bool)
+    mask[60:110, 0:90] = True
+    for box in [(0.0, 60.2, 89.4, 109.6), (150.3, 20.0, 260.7, 90.1), (300.0, 100.0, 399.0, 149.0)]:
+        whole = heading_crop(depth, mask, box, 32)
+        windowed = heading_crop(depth, mask, box, 32, window=True)
+        assert np.abs(whole - windowed).max() < 1e-3
