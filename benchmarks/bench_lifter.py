@@ -17,8 +17,9 @@ Prints, a row a lifter and one for the teacher: 3D AP40 @0.7 / @0.5 (moderate), 
 AOS, flips, size errors (cars < 40 m matched at BEV IoU 0.5), training seconds (``--epochs``
 passes over the examples, at least 500 steps and at most the config's max_steps); then the
 calibration of the largest fitted-label lifter (its predicted sigma of log z against its
-actual error, by quartile of the sigma); with ``--speed``, lift-kitti's frames a second and
-peak memory beside fit-kitti's seconds a frame on the same frames (one thread each, in turn).
+actual error, by quartile of the sigma); with ``--family DIR``, the largest fitted-label
+lifter on every depth-family set under DIR; with ``--speed``, lift-kitti's frames a second and
+peak memory beside fit-kitti's seconds a frame on the same frames (in turn, default flags).
 Each lifter is trained once into OUT (rerun to print; delete a folder to retrain it).
 """
 
@@ -28,6 +29,7 @@ import argparse
 import json
 import math
 import resource
+import shutil
 import subprocess
 import sys
 import time
@@ -158,34 +160,55 @@ def _detections(eval_set: Path):
 
 
 def speed(weights: Path, eval_set: Path, frames: int, out: Path, fit_frames: int) -> None:
-    """lift-kitti's frames a second and peak memory, then fit-kitti's seconds a frame, one thread each."""
+    """lift-kitti's frames a second (after start-up: from the first label file to the last) and
+    peak memory, then fit-kitti's on its first ``fit_frames`` frames, both with default flags."""
     training = eval_set / "training"
-    ratios = {}
+    rates = {}
     for command, count, extra in (
         ("lift-kitti", frames, ["--weights", str(weights)]),
-        ("fit-kitti", fit_frames, ["--workers", "1", "--threads", "1"]),
+        ("fit-kitti", fit_frames, []),
     ):
         target = out / f"speed_{command}"
+        if target.exists():
+            shutil.rmtree(target)
         split = out / f"speed_split_{count}.txt"
         split.write_text("".join(f"{i:06d}\n" for i in range(count)))
         argv = [str(ROOT / ".venv" / "bin" / command), "--kitti-root", str(training), "--split", str(split)]
         argv += ["--detections", str(training / "detections.json"), "--depth", str(training / "depth")]
-        argv += ["--out", str(target), "--overwrite", "--no-progress", *extra]
-        for folder in ("data", "frames"):
-            for path in (target / folder).glob("*.json" if folder == "frames" else "*.txt"):
-                path.unlink()
+        argv += ["--out", str(target), "--no-progress", *extra]
         started = time.perf_counter()
         subprocess.run(argv, check=True, capture_output=True)
         wall = time.perf_counter() - started
-        summary = json.loads((target / "summary.json").read_text())
-        ratios[command] = summary["seconds_per_frame"]
+        times = sorted(p.stat().st_mtime for p in (target / "data").glob("*.txt"))
+        rates[command] = (len(times) - 1) / max(times[-1] - times[0], 1e-9)
         peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+        summary = json.loads((target / "summary.json").read_text())
         print(
-            f"{command:12s} {count:4d} frames: {summary['seconds_per_frame'] * 1000:7.1f} ms a frame "
-            f"({1 / summary['seconds_per_frame']:6.1f} frames/s) after {summary['start_up_seconds']:.1f} s start-up; "
-            f"wall {wall:.1f} s; peak memory so far {peak:.0f} MiB"
+            f"{command:12s} {count:4d} frames: {rates[command]:7.2f} frames/s after {summary['start_up_seconds']:.1f} s "
+            f"start-up, {wall:.1f} s wall in all; peak memory of a process so far {peak:.0f} MiB"
         )
-    print(f"lift-kitti is {ratios['fit-kitti'] / ratios['lift-kitti']:.0f}x faster than fit-kitti a frame")
+    print(f"lift-kitti gives {rates['lift-kitti'] / rates['fit-kitti']:.0f}x fit-kitti's frames a second")
+
+
+def family(weights: Path, folder: Path, args) -> None:
+    """The lifter on every depth-family set under ``folder`` (``synth_<member>``, made by
+    ``bench_accuracy.py --make-sets-only --noise family --out FOLDER``), beside fit-kitti's run of
+    the member (``noise_<member>``) where it is complete."""
+    from data_tools.noise import DEPTH_FAMILY
+
+    eval_ids = [f"{i:06d}" for i in range(args.eval_frames)]
+    print(f"\n{'depth family (' + weights.parent.name + ')':34s} {'3D@0.7':>8s} {'3D@0.5':>8s} {'BEV@0.5':>8s} "
+          f"{'AOS@0.7':>8s} {'flips':>7s} {'matched':>7s}  {'h / w / l err':>20s}")  # fmt: skip
+    for member in DEPTH_FAMILY:
+        synth = folder / f"synth_{member}"
+        if not (synth / "ImageSets" / "val.txt").is_file():
+            print(f"{member:34s} (no set: {synth})")
+            continue
+        teacher = folder / f"noise_{member}"
+        if (teacher / "data").is_dir():
+            print(row(f"{member}: fit-kitti", table(synth, teacher, eval_ids), None))
+        lifted = lift(weights, synth, args.eval_frames, args.out / f"family_{weights.parent.name}_{member}")
+        print(row(f"{member}: lifter", table(synth, lifted, eval_ids), None))
 
 
 def main() -> None:
@@ -203,6 +226,7 @@ def main() -> None:
     parser.add_argument(
         "--epochs", type=float, default=40, help="steps: this many passes over the examples, 500 to max_steps"
     )
+    parser.add_argument("--family", type=Path, help="a folder of depth-family sets to lift with the largest lifter")
     parser.add_argument("--speed", action="store_true")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
@@ -246,10 +270,12 @@ def main() -> None:
     print("\n".join(rows))
     if largest is not None:
         calibration(largest, args.eval_set, args.eval_frames)
+    if args.family is not None and largest is not None:
+        family(Path(str(largest).replace("lifted_", "lifter_")) / "lifter.safetensors", args.family, args)
     if args.speed and largest is not None:
         print()
         weights = Path(str(largest).replace("lifted_", "lifter_")) / "lifter.safetensors"
-        speed(weights, args.eval_set, args.eval_frames, args.out, 3)
+        speed(weights, args.eval_set, args.eval_frames, args.out, 6)
 
 
 if __name__ == "__main__":
