@@ -184,8 +184,9 @@ def speed(weights: Path, eval_set: Path, frames: int, out: Path, fit_frames: int
         peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
         summary = json.loads((target / "summary.json").read_text())
         print(
-            f"{command:12s} {count:4d} frames: {rates[command]:7.2f} frames/s after {summary['start_up_seconds']:.1f} s "
-            f"start-up, {wall:.1f} s wall in all; peak memory of a process so far {peak:.0f} MiB"
+            f"{command:12s} {count:4d} frames: {rates[command]:7.2f} frames/s after "
+            f"{summary['start_up_seconds']:.1f} s start-up, {wall:.1f} s wall in all; "
+            f"peak memory of a process so far {peak:.0f} MiB"
         )
     print(f"lift-kitti gives {rates['lift-kitti'] / rates['fit-kitti']:.0f}x fit-kitti's frames a second")
 
