@@ -654,13 +654,18 @@ def train(
             _log_held_out(run_log, metrics, model, held_views, config, device, step)
         if step % config.checkpoint_every == 0 or step == end:
             save(step)
+    end_run(bar, run_log, distributed)
+    return {"step": step, **metrics}
+
+
+def end_run(bar, run_log: RunLog, distributed: bool) -> None:
+    """Close a training run's bar and log; under torchrun wait until every rank is done."""
     bar.close()
     run_log.close()
     if distributed:
         import torch.distributed as dist
 
         dist.barrier()
-    return {"step": step, **metrics}
 
 
 def _training_step(

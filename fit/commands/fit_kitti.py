@@ -460,6 +460,20 @@ def run_workers(
     return sum(child.returncode == 1 for child in children)
 
 
+def summarises(args, shard_index: int, shard_count: int) -> bool:
+    """Whether this process writes the run's summary and report once its frames are done: under
+    torchrun only rank 0, after every rank is done; never a child of --workers (its parent does)."""
+    if shard_count > 1 and "WORLD_SIZE" in os.environ and args.shard is None:
+        import torch.distributed as dist
+
+        if not dist.is_initialized():
+            dist.init_process_group(backend="gloo")
+        dist.barrier()
+        if shard_index != 0:
+            return False
+    return not args.worker
+
+
 def finish(
     args, out: Path, frame_ids: list[str], failed: int, start_up: float, mask_reach: int = 0, prog: str = "fit-kitti"
 ) -> int:
@@ -565,15 +579,7 @@ def main(argv: list[str] | None = None) -> int:
             raise
         bar.set_postfix(frames_per_min=f"{60 * count / max(time.perf_counter() - started, 1e-9):.1f}", failed=failed)
     bar.close()
-    if shard_count > 1 and "WORLD_SIZE" in os.environ and args.shard is None:
-        import torch.distributed as dist
-
-        if not dist.is_initialized():
-            dist.init_process_group(backend="gloo")
-        dist.barrier()
-        if shard_index != 0:
-            return 1 if failed else 0
-    if args.worker:  # the parent of --workers writes the summary and report over all of them
+    if not summarises(args, shard_index, shard_count):
         return 1 if failed else 0
     return finish(args, out, frame_ids, failed, start_up, config.mask_snap_px)
 

@@ -26,7 +26,6 @@ summary.json's seconds_per_frame counts the frames alone, start-up apart (start_
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -34,7 +33,8 @@ from pathlib import Path
 from data_tools.command_line import CommandError, CommandParser, command
 
 from fit.commands.fit_kitti import _stamps, add_input_options, add_process_options, check_inputs
-from fit.commands.fit_kitti import check_process_options, finish, open_sources, recorded, run_workers, worker_count
+from fit.commands.fit_kitti import check_process_options, finish, open_sources, recorded, run_workers, summarises
+from fit.commands.fit_kitti import worker_count
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -104,15 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     failed = 0
     for frame_id in tqdm(todo, desc="lift-kitti", unit="frame", disable=args.no_progress):
         failed += recorded(out, frame_id, lambda: _lift_one(args, out, frame_id, config, net, detections, depth))
-    if shard_count > 1 and "WORLD_SIZE" in os.environ and args.shard is None:
-        import torch.distributed as dist
-
-        if not dist.is_initialized():
-            dist.init_process_group(backend="gloo")
-        dist.barrier()
-        if shard_index != 0:
-            return 1 if failed else 0
-    if args.worker:  # the parent of --workers writes the summary and report over all of them
+    if not summarises(args, shard_index, shard_count):
         return 1 if failed else 0
     return finish(args, out, frame_ids, failed, start_up, prog="lift-kitti")
 

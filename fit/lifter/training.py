@@ -41,7 +41,7 @@ from fit.lifter.examples import WEIGHTINGS, Examples, run_examples, weigh
 from fit.lifter.net import REGRESSED, LifterConfig, LifterNet, alpha_bins, mirror_inputs, mirror_targets, save_lifter
 from fit.parameters import wrap_angle
 from prior.schedule import cosine_decay
-from prior.train import RunLog, TrainingError, average_over_ranks, distributed_setup, load_checkpoint
+from prior.train import RunLog, TrainingError, average_over_ranks, distributed_setup, end_run, load_checkpoint
 
 CHECKPOINT = "checkpoint.pt"
 RELEASED = "lifter.safetensors"
@@ -359,12 +359,7 @@ def train(
             run_log.say(f"step {step}: held out " + ", ".join(f"{k} {v:.3f}" for k, v in metrics.items()))
         if step % config.checkpoint_every == 0 or step == end:
             save(step)
-    bar.close()
-    run_log.close()
-    if distributed:
-        import torch.distributed as dist
-
-        dist.barrier()
+    end_run(bar, run_log, distributed)
     return {"step": step, **metrics}
 
 
