@@ -54,6 +54,11 @@ demo: setup
 	PYOPENGL_PLATFORM=osmesa $(DEMO_FIT)
 	$(VENV)/bin/eval-kitti --gt $(OUT)/demo/synth/training/label_2 --pred $(OUT)/demo/fit/data --split $(OUT)/demo/synth/ImageSets/val.txt \
 	  --iou 0.7 0.5 --json $(OUT)/demo/eval.json --plot $(OUT)/demo/eval_plots --detections $(OUT)/demo/synth/training/detections.json
+	rm -rf $(OUT)/demo/lifted
+	$(VENV)/bin/lift-kitti --kitti-root $(OUT)/demo/synth/training --split $(OUT)/demo/synth/ImageSets/val.txt \
+	  --detections $(OUT)/demo/synth/training/detections.json --depth $(OUT)/demo/synth/training/depth --out $(OUT)/demo/lifted --no-progress
+	$(VENV)/bin/eval-kitti --gt $(OUT)/demo/synth/training/label_2 --pred $(OUT)/demo/lifted/data --split $(OUT)/demo/synth/ImageSets/val.txt \
+	  --iou 0.7 0.5 --json $(OUT)/demo/eval_lifted.json
 	$(BROWSER) --no-sandbox --disable-gpu --hide-scrollbars --virtual-time-budget=5000 --window-size=1400,1500 \
 	  --screenshot=$(abspath $(OUT))/demo/report.png file://$(abspath $(OUT))/demo/fit/report.html 2> /dev/null
 	MONODR_WEIGHTS=bundled MONODR_OUTPUTS=$(OUT)/demo/notebook PYOPENGL_PLATFORM=osmesa $(PY) -c "import nbclient, nbformat; \
@@ -64,6 +69,7 @@ demo: setup
 	  echo "  $(OUT)/demo/fit/data/*.txt          fitted KITTI labels (eval table above; $(OUT)/demo/eval.json)"; \
 	  echo "  $(OUT)/demo/fit/viz/*.png           renders and 3D boxes over each frame, bird's-eye views (green truth, red fits)"; \
 	  echo "  $(OUT)/demo/fit/viz/*.glb           each frame's fitted cars, posed in metres, as one glTF scene"; \
+	  echo "  $(OUT)/demo/lifted/data/*.txt       the same frames lifted at once by the bundled lifter (lift-kitti; $(OUT)/demo/eval_lifted.json)"; \
 	  echo "  $(OUT)/demo/notebook/*.png          latent interpolation grids from the bundled prior"; \
 	  echo "  $(OUT)/demo/latent_interpolation.ipynb  the executed notebook"; \
 	  echo "  $(OUT)/demo/cars/contact_sheet.png  the procedural cars the frames were made of"

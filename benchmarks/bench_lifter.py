@@ -95,7 +95,9 @@ def lift(weights: Path, eval_set: Path, frames: int, out: Path) -> Path:
     from fit.commands.lift_kitti import main as lift_kitti
 
     split = out.parent / f"eval_split_{frames}.txt"
-    split.write_text("".join(f"{i:06d}\n" for i in range(frames)))
+    text = "".join(f"{i:06d}\n" for i in range(frames))
+    if not split.is_file() or split.read_text() != text:  # rewritten, it would not match the runs made from it
+        split.write_text(text)
     training = eval_set / "training"
     argv = ["--kitti-root", str(training), "--split", str(split), "--detections", str(training / "detections.json")]
     argv += ["--depth", str(training / "depth"), "--out", str(out), "--weights", str(weights), "--no-progress"]

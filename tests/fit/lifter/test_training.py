@@ -144,3 +144,25 @@ def test_a_second_run_into_a_trained_folder_needs_resume(fitted, tmp_path, capsy
     assert train_lifter(["--fits", str(run), "--out", str(out), "--set", *TINY, "max_steps=2", "width=4",
                          "--resume", "--no-progress"]) == 2  # fmt: skip
     assert "width differ" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_two_processes_under_torchrun_train_one_lifter(fitted, tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    _, run, _ = fitted
+    out = tmp_path / "ddp"
+    root = Path(__file__).resolve().parents[3]
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29531",
+               "-m", "fit.commands.train_lifter", "--fits", str(run), "--out", str(out), "--set", *TINY,
+               "max_steps=3", "--no-progress"]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(root)}
+    done = subprocess.run(command, cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    state = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert state["step"] == 3 and (out / "lifter.safetensors").is_file()
+    assert "12 training examples" in (out / "train.log").read_text()  # written once, by rank 0
+    assert (out / "train.log").read_text().count("training examples") == 1
