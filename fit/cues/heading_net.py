@@ -245,13 +245,16 @@ class HeadingNet(nn.Module):
         return self.head(self.features(crops.permute(0, 3, 1, 2)))
 
     @torch.no_grad()
-    def turn_probability(self, crops: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
+    def turn_probability(self, crops: torch.Tensor, alpha: torch.Tensor, mirrored: bool = True) -> torch.Tensor:
         """(N,) chance that each car faces more than 90 degrees from ``alpha`` (N,), the mean of
-        the crop's and its mirror's answers (the mirror is a second look at no training cost)."""
+        the crop's and its mirror's answers (the mirror is a second look at no training cost);
+        ``mirrored=False``: the crop's answer alone, at half the cost."""
         self.eval()
         if not len(crops):
             return torch.zeros(0, device=crops.device)
         straight = turn_probability(torch.softmax(self(crops), dim=1), alpha)
+        if not mirrored:
+            return straight
         mirrored = turn_probability(torch.softmax(self(crops.flip(2)), dim=1), mirror_alpha(alpha))
         return 0.5 * (straight + mirrored)
 

@@ -182,7 +182,8 @@ def heading_checked(fit: FrameFit, inputs: FrameInputs, cue, threshold: float) -
     device = next(cue.parameters()).device
     crops = cue_crops(inputs, [c.detection for c in fit.cars], cue.config.crop_size, window=True).to(device)
     alpha = torch.tensor([c.alpha if math.isfinite(c.alpha) else 0.0 for c in fit.cars], device=device)
-    p_cue = np.clip(cue.turn_probability(crops, alpha).cpu().double().numpy(), 1e-6, 1 - 1e-6)
+    # one look of the cue (no mirror): the lifter's own flip is the second read
+    p_cue = np.clip(cue.turn_probability(crops, alpha, mirrored=False).cpu().double().numpy(), 1e-6, 1 - 1e-6)
     p_flip = np.clip([c.lifter["flip"] for c in fit.cars], 1e-6, 1 - 1e-6)
     odds = np.log(p_cue / (1 - p_cue)) + np.log(p_flip / (1 - p_flip))
     turn = (odds > threshold) & np.array([c.finite for c in fit.cars])
