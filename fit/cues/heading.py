@@ -94,7 +94,16 @@ def apply_heading_cue(
     p_turn = net.turn_probability(crops, alpha).cpu().double().numpy()
     margin = np.array([np.nan if c.heading_margin is None else c.heading_margin for c in fit.cars])
     finite = np.array([c.finite for c in fit.cars])
-    turn = should_turn(p_turn, margin, threshold, margin_weight) & finite
+    fit = turned_round(fit, p_turn, should_turn(p_turn, margin, threshold, margin_weight) & finite)
+    seconds = time.perf_counter() - started
+    timings = {**fit.timings, "heading_cue": seconds, "total": fit.timings.get("total", 0.0) + seconds}
+    return replace(fit, timings=timings)
+
+
+def turned_round(fit: FrameFit, p_turn: np.ndarray, turn: np.ndarray) -> FrameFit:
+    """``fit`` with the cars ``turn`` (N,) bool names (finite ones only) turned round by pi, and
+    every ``CarFit`` holding ``heading_cue`` (``p_turn``, (N,)) and ``turned_by_cue``; the labels
+    hold the finite cars in the order of ``fit.cars``."""
     cars = []
     for car, p, flag in zip(fit.cars, p_turn, turn):
         car = replace(car, heading_cue=float(p), turned_by_cue=bool(flag))
@@ -103,7 +112,7 @@ def apply_heading_cue(
                 car, rotation_y=float(_wrap(car.rotation_y + math.pi)), alpha=float(_wrap(car.alpha + math.pi))
             )
         cars.append(car)
-    rows = turn[finite]
+    rows = np.asarray(turn, bool)[[c.finite for c in fit.cars]]
     labels = fit.labels
     if rows.any():
         labels = replace(
@@ -111,9 +120,7 @@ def apply_heading_cue(
             rotation_y=np.where(rows, _wrap(labels.rotation_y + math.pi), labels.rotation_y),
             alpha=np.where(rows, _wrap(labels.alpha + math.pi), labels.alpha),
         )
-    seconds = time.perf_counter() - started
-    timings = {**fit.timings, "heading_cue": seconds, "total": fit.timings.get("total", 0.0) + seconds}
-    return replace(fit, labels=labels, cars=cars, timings=timings)
+    return replace(fit, labels=labels, cars=cars)
 
 
 def _wrap(angle) -> np.ndarray:

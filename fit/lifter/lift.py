@@ -20,10 +20,18 @@ import torch
 from data_tools.kitti import Labels, projected_boxes
 from fit.config import FitConfig
 from fit.evidence.inputs import EDGES, FrameInputs, cut_edges, usable_detections
-from fit.cues.heading import cue_crops, cue_net, setting_weights
+from fit.cues.heading import cue_crops, cue_net, setting_weights, turned_round
 from fit.evidence.road import road_ratios
-from fit.lifter.net import BUNDLED_LIFTER, SCALARS, Lifted, LifterInputs, LifterNet, crop_and_scalars, load_lifter
-from fit.parameters import wrap_angle
+from fit.lifter.net import (
+    BUNDLED_LIFTER,
+    CHANNELS,
+    SCALARS,
+    Lifted,
+    LifterInputs,
+    LifterNet,
+    crop_and_scalars,
+    load_lifter,
+)
 from fit.records import CarFit, FrameFit
 
 # The written score: the detector's, times exp(-sigma / SCORE_SIGMA) of the net's log-depth
@@ -65,7 +73,9 @@ def frame_inputs(
         z_ref.append(z)
     count = len(detections)
     return LifterInputs(
-        crops=torch.from_numpy(np.stack(crops) if count else np.zeros((0, size, size, 6), np.float32)).to(device),
+        crops=torch.from_numpy(np.stack(crops) if count else np.zeros((0, size, size, CHANNELS), np.float32)).to(
+            device
+        ),
         scalars=torch.from_numpy(np.stack(scalars) if count else np.zeros((0, SCALARS), np.float32)).to(device),
         z_ref=torch.tensor(z_ref, dtype=torch.float32, device=device),
         boxes=torch.as_tensor(boxes, dtype=torch.float32, device=device).reshape(-1, 4),
@@ -187,21 +197,4 @@ def heading_checked(fit: FrameFit, inputs: FrameInputs, cue, threshold: float) -
     p_flip = np.clip([c.lifter["flip"] for c in fit.cars], 1e-6, 1 - 1e-6)
     odds = np.log(p_cue / (1 - p_cue)) + np.log(p_flip / (1 - p_flip))
     turn = (odds > threshold) & np.array([c.finite for c in fit.cars])
-    cars = []
-    for car, p, flag in zip(fit.cars, p_cue, turn):
-        car = replace(car, heading_cue=float(p), turned_by_cue=bool(flag))
-        if flag:
-            car = replace(car, rotation_y=_turned(car.rotation_y), alpha=_turned(car.alpha))
-        cars.append(car)
-    rows = turn[[c.finite for c in fit.cars]]
-    labels = replace(
-        fit.labels,
-        rotation_y=np.where(rows, [_turned(v) for v in fit.labels.rotation_y], fit.labels.rotation_y),
-        alpha=np.where(rows, [_turned(v) for v in fit.labels.alpha], fit.labels.alpha),
-    )
-    return replace(fit, labels=labels, cars=cars)
-
-
-def _turned(angle: float) -> float:
-    """``angle`` + pi, wrapped to (-pi, pi]."""
-    return float(wrap_angle(torch.tensor(angle + math.pi, dtype=torch.float64)))
+    return turned_round(fit, p_cue, turn)
