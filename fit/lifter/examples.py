@@ -25,6 +25,7 @@ import numpy as np
 
 from data_tools.kitti import read_frame_ids
 from fit.evidence.inputs import DepthSource, FrameError, FrameInputs, cut_edges, load_frame, open_detections
+from fit.lifter.lift import car_road_ratios
 from fit.lifter.net import CHANNELS, MEAN_SIZE, SCALARS, crop_and_scalars
 
 WEIGHTINGS = ("confidence", "none", "filter")
@@ -181,8 +182,6 @@ def frame_examples(
 ) -> Examples:
     """The examples of one frame's ``targets`` (frame index 0), ``jitters`` crops a car; the
     road ratios are read under each detection's own box (as ``lift-kitti`` reads them)."""
-    from fit.lifter.lift import car_road_ratios
-
     crops, scalars, regressed, alpha, weight, truncated = [], [], [], [], [], []
     height, width = inputs.image.shape[:2]
     ratios = car_road_ratios(inputs, inputs.detections.boxes[[t.detection for t in targets]], camera_height)
