@@ -50,7 +50,7 @@ from prior.weights import load_decoder  # noqa: E402
 class OneHypothesisPerCall(FrameFitter):
     """The paper's way: each hypothesis rendered (and scored) in its own call."""
 
-    def _choose_hypotheses(self, unit, textures, boxes):
+    def _choose_hypotheses(self, unit, textures, boxes, cars, index=0):
         from fit.objective.hypotheses import hypothesis_angles
         from fit.parameters import Boxes3D, alpha_to_ry
 
@@ -65,6 +65,7 @@ class OneHypothesisPerCall(FrameFitter):
                     Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles[:, column]),
                     ry,
                     1,
+                    cars,
                 )
                 scores.append(losses.total)
             best = torch.stack(scores, 1).argmin(1)
@@ -84,18 +85,18 @@ class MeshAgreement(FrameFitter):
 
     agree = total = 0
 
-    def _choose_hypotheses(self, unit, textures, boxes):
+    def _choose_hypotheses(self, unit, textures, boxes, cars, index=0):
         states = [g.get_state() for g in self.generators]
         yaw = self.variables.yaw.detach().clone()
         scoring, self.scoring_mesh = self.scoring_mesh, self.mesh
-        super()._choose_hypotheses(unit, textures, boxes)
-        full = self.chosen
+        super()._choose_hypotheses(unit, textures, boxes, cars, index)
+        full = self.chosen.clone()
         for g, state in zip(self.generators, states):
             g.set_state(state)
         with torch.no_grad():
             self.variables.yaw.copy_(yaw)
         self.scoring_mesh = scoring
-        super()._choose_hypotheses(unit, textures, boxes)
+        super()._choose_hypotheses(unit, textures, boxes, cars, index)
         self.agree += int((full == self.chosen).sum())
         self.total += int(full.numel())
 

@@ -73,6 +73,19 @@ hypothesis_scale: 0.5         # hypotheses are scored on the crops at this fract
 hypothesis_warmup: 0          # every step below this one tries the hypotheses ...
 hypothesis_every: 1           # ... and after it every this-many-th step (0: none after the warm-up)
 hypothesis_mesh_step: 2       # hypotheses are rendered with every this-many-th grid line of the decoder's mesh
+hypothesis_settle: 0          # > 0: a car whose last this-many scorings in a row kept its heading (the winner within
+                              # 20 deg of its angle, front / back margin >= hypothesis_settle_margin) is settled: its
+                              # hypotheses are scored only every hypothesis_settled_every-th step, as a check that opens
+                              # it again when it fails (0: every car on every scoring step)
+hypothesis_settle_margin: 0.01
+hypothesis_settled_every: 5
+# --- per-car stop (not in the paper): a car whose box and loss have stopped moving takes no more
+#     steps (the batch shrinks to the cars still moving; steps stays the upper bound)
+stop_window: 0                # > 0: stop a car once its box stayed this many steps within stop_move metres (centre and
+                              # each dimension) and stop_turn degrees, and its loss within stop_loss (relative), of now
+stop_move: 0.02
+stop_turn: 0.5
+stop_loss: 0.002
                               # (1, or a step that does not divide the decoder's grid_size - 1: the full mesh)
 
 # --- road and depth map

@@ -124,6 +124,14 @@ class FitConfig:
     hypothesis_warmup: int = 0
     hypothesis_every: int = 1
     hypothesis_mesh_step: int = 2
+    hypothesis_settle: int = 0
+    hypothesis_settle_margin: float = 0.01
+    hypothesis_settled_every: int = 5
+    # per-car stop: a car whose box and loss have stopped moving takes no more steps
+    stop_window: int = 0
+    stop_move: float = 0.02
+    stop_turn: float = 0.5
+    stop_loss: float = 0.002
     # road and depth map
     depth_calibration: str = "road+contact"
     contact_map_sigma: float = 0.01
@@ -160,7 +168,7 @@ class FitConfig:
                 raise ValueError(f"{name} must be a list, got {value!r}")
             object.__setattr__(self, name, tuple(value))
         require_number(self.steps, "steps", 1, integer=True)  # 0 steps would write the starting boxes
-        for name in ("seed", "hypothesis_warmup", "hypothesis_every", "mask_snap_px"):
+        for name in ("seed", "hypothesis_warmup", "hypothesis_every", "mask_snap_px", "hypothesis_settle", "stop_window"):
             require_number(getattr(self, name), name, 0, integer=True)
         for name in NON_NEGATIVE:
             require_number(getattr(self, name), name, 0)
@@ -183,6 +191,9 @@ class FitConfig:
         require_number(self.ranging_min_tilt, "ranging_min_tilt", 0, 90)
         require_number(self.hypothesis_scale, "hypothesis_scale", 0.125, 1)
         require_number(self.hypothesis_mesh_step, "hypothesis_mesh_step", 1, integer=True)
+        require_number(self.hypothesis_settled_every, "hypothesis_settled_every", 1, integer=True)
+        for name in ("hypothesis_settle_margin", "stop_move", "stop_turn", "stop_loss"):
+            require_number(getattr(self, name), name, 0)
         require_number(self.decay_fraction, "decay_fraction", 0, 1)
         if not (
             len(self.crop_size) == 2

@@ -56,6 +56,7 @@ from fit.config import FitConfig
 from fit.evidence.crops import Crops
 from fit.cues.heading import apply_heading_cue, cue_net
 from fit.observe import Observation, observe
+from fit.objective.hull import HullPoints
 from fit.objective.hypotheses import choose_turned, heading_margin, hypothesis_angles, ssim_scores
 from fit.evidence.inputs import EDGES, FrameInputs
 from fit.cues.size import start_dims
@@ -70,11 +71,15 @@ from fit.parameters import (
     normalise_extent,
     place_mesh,
     turned,
+    wrap_angle,
 )
 from fit.objective.scoring_kernels import image_terms
 
 TIMED = ("decoder", "render", "losses", "scoring", "optimiser")
 SCORED_BY_IMAGE = ("pixel", "mask", "box")  # scorer: image, the terms that compare the render with the image
+# A scoring step whose winner turns a car by no more than this kept its heading (``_settle``):
+# the small hypotheses (h+-15) are the fit's own fine steps, a larger turn is the heading moving.
+SETTLED_TURN = math.radians(20.0)
 
 
 @dataclass(frozen=True)
@@ -99,6 +104,41 @@ class RenderMesh:
     face_uvs: torch.Tensor
     face_tiles: torch.Tensor
     neighbours: torch.Tensor
+
+
+@dataclass(frozen=True)
+class CarRows:
+    """The per-car pieces of the observation that a step reads, for R of the frame's N cars
+    (all of them, or the cars still stepping, or those whose hypotheses a step scores).
+
+    index: (R,) int64 the cars' positions among the N, ascending.
+    crops, hypothesis_crops: their crops at full and at hypothesis scale (``Observation``).
+    hull: their L_hull points; None without L_hull.
+    open_edges: (R, 4) bool their open box edges (``Observation.open_edges``); None: none open.
+    tilt_share: (R,) float32 their unpaid depth tilt; None: every tilt paid.
+    """
+
+    index: torch.Tensor
+    crops: Crops
+    hypothesis_crops: Crops
+    hull: HullPoints | None
+    open_edges: torch.Tensor | None
+    tilt_share: torch.Tensor | None
+
+    @property
+    def count(self) -> int:
+        return int(self.index.numel())
+
+    def select(self, rows: torch.Tensor) -> "CarRows":
+        """The rows ``rows`` ((R',) int64 positions among these R, ascending) of these cars."""
+        return CarRows(
+            self.index.index_select(0, rows),
+            self.crops.select(rows),
+            self.hypothesis_crops.select(rows),
+            None if self.hull is None else self.hull.select(rows),
+            None if self.open_edges is None else self.open_edges.index_select(0, rows),
+            None if self.tilt_share is None else self.tilt_share.index_select(0, rows),
+        )
 
 
 def subgrid_mesh(decoder: Decoder, step: int) -> RenderMesh:
@@ -269,6 +309,11 @@ class FrameFitter:
         self.settings = RasterSettings(sigma=config.sigma)
         self.chosen = None  # (N,) index into config.hypotheses of each car's last winner
         self.margin = None  # (N,) its heading_margin on that step
+        count = self.observation.num_cars
+        self.steps_taken = np.zeros(count, dtype=np.int64)  # (N,) the steps each car took
+        self.calm = torch.zeros(count, dtype=torch.int64)  # (N,) scoring steps in a row that kept the heading
+        self.scored = np.zeros(count, dtype=np.int64)  # (N,) the steps that scored each car's hypotheses
+        self.trail = []  # the last stop_window + 1 steps' (N, 7) boxes and (N,) losses (stop_window > 0)
         self.mean_dims = torch.tensor(config.mean_dims, dtype=torch.float32, device=self.device)
         self.std_dims = None
         self.dimension_dof = STUDENT_DOF if config.dimension_prior == "student" else None
@@ -295,6 +340,17 @@ class FrameFitter:
         # (N, 4) bool on the device, once (L_b reads it every step); None where no edge is open
         edges = self.observation.open_edges
         self.open_edges = torch.as_tensor(edges, device=self.device) if edges.any() else None
+        self.every_car = None  # CarRows of all N cars; self.stepping: those still stepping
+        if count:
+            self.every_car = CarRows(
+                torch.arange(count, device=self.device),
+                self.crops,
+                self.hypothesis_crops,
+                self.observation.hull,
+                self.open_edges,
+                self.tilt_share,
+            )
+        self.stepping = self.every_car
         self.mesh = subgrid_mesh(decoder, 1)
         self.scoring_mesh = subgrid_mesh(decoder, config.hypothesis_mesh_step)
 
@@ -324,17 +380,30 @@ class FrameFitter:
             self.settings.selection != "torch" and self.device.type == "cpu" and self.config.scorer in ("loss", "image")
         )
 
-    def boxes(self) -> Boxes3D:
-        v = self.variables
-        boxes = self.observation.crops.boxes if self.num_cars else torch.zeros(0, 4, device=self.device)
-        return boxes_from_variables(v.offset, v.depth, v.dims, v.yaw, boxes, self.P, self.config.priors)
+    def _take(self, t: torch.Tensor, rows: CarRows | None) -> torch.Tensor:
+        """The rows of the (N, ...) tensor ``t`` that ``rows`` names (all: ``t`` itself)."""
+        return t if rows is None or rows.count == self.num_cars else t.index_select(0, rows.index)
 
-    def _decode(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(N, V, 3) unit-extent canonical verts and (N, 6, T, T, 3) textures of every car."""
+    def boxes(self, rows: CarRows | None = None) -> Boxes3D:
+        """The current boxes of the cars ``rows`` (default: all N)."""
+        v = self.variables
+        if not self.num_cars:
+            boxes = torch.zeros(0, 4, device=self.device)
+        else:
+            boxes = (self.every_car if rows is None else rows).crops.boxes
+        take = lambda t: self._take(t, rows)  # noqa: E731
+        return boxes_from_variables(
+            take(v.offset), take(v.depth), take(v.dims), take(v.yaw), boxes, self.P, self.config.priors
+        )
+
+    def _decode(self, rows: CarRows | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(R, V, 3) unit-extent canonical verts and (R, 6, T, T, 3) textures of the cars ``rows``
+        (default: all N)."""
         with self.timings("decoder"):
+            texture = self._take(self.variables.texture, rows)
             if self.config.shapes == "cuboid":
-                return self.cuboid, self.decoder.decode_texture(self.variables.texture)
-            decoded = self.decoder(self.variables.shape, self.variables.texture)
+                return self.cuboid[: texture.shape[0]], self.decoder.decode_texture(texture)
+            decoded = self.decoder(self._take(self.variables.shape, rows), texture)
             return normalise_extent(decoded.verts), decoded.textures
 
     def _image_boxes(self, verts: torch.Tensor) -> torch.Tensor:
@@ -347,14 +416,15 @@ class FrameFitter:
         high = torch.minimum(projected.amax(dim=1), projected.new_tensor([width - 1.0, height - 1.0]))
         return torch.cat([low, high], dim=1)
 
-    def _charged_boxes(self, rendered: torch.Tensor, detected: torch.Tensor, rows: int) -> torch.Tensor:
-        """The (N * rows, 4) projected boxes L_b compares with the detections: on each car's open
-        edges (``Observation.open_edges``: cut by the image, or ended by something in front) a
-        render reaching beyond the detection's edge is cut back to it, so that only falling
-        short of it costs."""
-        if self.open_edges is None:
+    @staticmethod
+    def _charged_boxes(rendered: torch.Tensor, detected: torch.Tensor, cars: CarRows, rows: int) -> torch.Tensor:
+        """The (R * rows, 4) projected boxes L_b compares with the detections of ``cars``: on each
+        car's open edges (``Observation.open_edges``: cut by the image, or ended by something in
+        front) a render reaching beyond the detection's edge is cut back to it, so that only
+        falling short of it costs."""
+        if cars.open_edges is None:
             return rendered
-        open_ = self.open_edges.repeat_interleave(rows, dim=0) if rows > 1 else self.open_edges
+        open_ = cars.open_edges.repeat_interleave(rows, dim=0) if rows > 1 else cars.open_edges
         low = torch.where(open_[:, :2], torch.maximum(rendered[:, :2], detected[:, :2]), rendered[:, :2])
         high = torch.where(open_[:, 2:], torch.minimum(rendered[:, 2:], detected[:, 2:]), rendered[:, 2:])
         return torch.cat([low, high], dim=1)
@@ -366,21 +436,22 @@ class FrameFitter:
         boxes: Boxes3D,
         ry: torch.Tensor,
         per_car: int,
-        crops: Crops | None = None,
+        cars: CarRows,
+        hypothesis_scale: bool = False,
         mesh: RenderMesh | None = None,
         depth_loss: str | None = None,
     ) -> tuple[CarLosses, object]:
-        """Render ``per_car`` poses of each car (rows car-major) into ``crops`` (default: the
-        full-resolution ones) with ``mesh`` (default: the decoder's own) and compute every loss
-        term."""
-        crops = self.crops if crops is None else crops
+        """Render ``per_car`` poses of each of the cars ``cars`` (rows car-major) into their crops
+        (``hypothesis_scale``: the hypothesis crops) with ``mesh`` (default: the decoder's own)
+        and compute every loss term."""
+        crops = cars.hypothesis_crops if hypothesis_scale else cars.crops
         mesh = self.mesh if mesh is None else mesh
         if mesh.vertex_index is not None:
             unit = unit.index_select(1, mesh.vertex_index)
         expand = (lambda t: t.repeat_interleave(per_car, dim=0)) if per_car > 1 else (lambda t: t)
         with self.timings("render"):
             verts = place_mesh(expand(unit), expand(boxes.location), expand(boxes.dims), ry)
-            texture_index = torch.arange(self.num_cars, device=self.device).repeat_interleave(per_car)
+            texture_index = torch.arange(cars.count, device=self.device).repeat_interleave(per_car)
             rendered = render_mesh(
                 verts + self.observation.shift,
                 mesh.faces,
@@ -398,7 +469,7 @@ class FrameFitter:
                 rgb=rendered.rgb,
                 alpha=rendered.alpha,
                 depth=rendered.depth,
-                rendered_boxes=self._charged_boxes(rendered_boxes, expand(crops.boxes), per_car),
+                rendered_boxes=self._charged_boxes(rendered_boxes, expand(crops.boxes), cars, per_car),
                 observed_rgb=expand(crops.rgb),
                 foreground=expand(crops.foreground),
                 observed_depth=expand(crops.depth),
@@ -414,48 +485,85 @@ class FrameFitter:
                 dimension_dof=self.dimension_dof,
                 # The fit's own L_d only: the hypotheses' scores (fit.objective.scoring_kernels and this
                 # path's reference of it) count every tilt.
-                tilt_share=expand(self.tilt_share) if depth_loss is None and self.tilt_share is not None else None,
+                tilt_share=expand(cars.tilt_share) if depth_loss is None and cars.tilt_share is not None else None,
                 ry=ry,
-                hull=None if self.observation.hull is None else self.observation.hull.expand(per_car),
+                hull=None if cars.hull is None else cars.hull.expand(per_car),
                 hull_cap=self.config.hull_cap,
             )
             terms = {name: term(comparison) for name, term in TERMS.items()}
             total = weighted_total(terms, self.config)
         return CarLosses(terms, total, rendered_boxes), rendered
 
+    def _to_score(self, cars: CarRows, index: int) -> torch.Tensor:
+        """(R',) int64 positions among ``cars`` whose hypotheses step ``index`` scores: every car,
+        but with ``hypothesis_settle`` > 0 a settled car (its last ``hypothesis_settle`` scoring
+        steps in a row kept its heading, ``_settle``) only every ``hypothesis_settled_every``-th
+        step, as a check."""
+        rows = torch.arange(cars.count, device=self.device)
+        settle = self.config.hypothesis_settle
+        if settle == 0 or index % self.config.hypothesis_settled_every == 0:
+            return rows
+        return rows[(self.calm.index_select(0, cars.index.cpu()) < settle).to(self.device)]
+
     @torch.no_grad()
-    def _choose_hypotheses(self, unit: torch.Tensor, textures: torch.Tensor, boxes: Boxes3D) -> None:
+    def _choose_hypotheses(
+        self, unit: torch.Tensor, textures: torch.Tensor, boxes: Boxes3D, cars: CarRows, index: int = 0
+    ) -> None:
+        """Score the rotation hypotheses of the cars ``cars`` (whose ``unit`` verts, ``textures`` and
+        ``boxes`` these are, row for row) that ``_to_score`` names, and turn each to its best."""
         names = self.config.hypotheses
         if len(names) == 1:
             return
-        count = len(names)
-        angles = hypothesis_angles(boxes.alpha.detach(), names, self.random_draws())  # (N, count)
+        if self.chosen is None:
+            self.chosen = torch.zeros(self.num_cars, dtype=torch.int64, device=self.device)
+            self.margin = torch.full((self.num_cars,), math.inf, device=self.device)
+        rows = self._to_score(cars, index)
+        if not rows.numel():
+            return
+        if rows.numel() < cars.count:
+            cars = cars.select(rows)
+            unit, textures = unit.index_select(0, rows), textures.index_select(0, rows)
+            boxes = Boxes3D(*(t.index_select(0, rows) for t in (boxes.location, boxes.dims, boxes.ry, boxes.alpha)))
+        count, alpha = len(names), boxes.alpha.detach()
+        angles = hypothesis_angles(alpha, names, self.random_draws(cars.index))  # (R', count)
         location = boxes.location.detach().repeat_interleave(count, dim=0)
         ry = alpha_to_ry(angles.reshape(-1), location)
         posed = Boxes3D(boxes.location.detach(), boxes.dims.detach(), ry, angles.reshape(-1))
         score = self._compiled_scores if self.compiled_scoring else self._reference_scores
-        scores, turn_scores = score(unit.detach(), textures.detach(), posed, count)
-        scores = scores.reshape(self.num_cars, count)
+        scores, turn_scores = score(unit.detach(), textures.detach(), posed, count, cars)
+        scores = scores.reshape(cars.count, count)
         if turn_scores is None:
             best = scores.argmin(dim=1)
-            self.margin = heading_margin(scores, angles, best)
+            margin = heading_margin(scores, angles, best)
         else:
-            best, self.margin = choose_turned(scores, turn_scores.reshape(scores.shape), angles, boxes.alpha.detach())
-        self.chosen = best
-        self.set_alpha(angles[torch.arange(self.num_cars, device=self.device), best])
+            best, margin = choose_turned(scores, turn_scores.reshape(scores.shape), angles, alpha)
+        self.chosen[cars.index], self.margin[cars.index] = best, margin
+        chosen = angles[torch.arange(cars.count, device=self.device), best]
+        self._settle(cars.index, wrap_angle(chosen - alpha).abs(), margin)
+        self.set_alpha(chosen, cars.index)
+
+    def _settle(self, index: torch.Tensor, turn: torch.Tensor, margin: torch.Tensor) -> None:
+        """Count, for the cars ``index`` just scored, the scoring steps in a row that kept the
+        heading: the winner within ``SETTLED_TURN`` of the angle before (``turn``, radians) with a
+        front / back ``margin`` of at least ``hypothesis_settle_margin``; any other outcome
+        starts the count again (the car is open)."""
+        cpu = index.cpu()
+        self.scored[cpu.numpy()] += 1
+        kept = ((turn <= SETTLED_TURN) & (margin >= self.config.hypothesis_settle_margin)).cpu()
+        self.calm[cpu] = torch.where(kept, self.calm[cpu] + 1, torch.zeros_like(self.calm[cpu]))
 
     def _turn_scores(self, terms: dict[str, torch.Tensor]) -> torch.Tensor | None:
         """The scores that choose a car's side (``turn_scorer``): None where the scores do."""
         return weighted_total(terms, self.config, SCORED_BY_IMAGE) if self.config.turn_scorer == "image" else None
 
     def _reference_scores(
-        self, unit: torch.Tensor, textures: torch.Tensor, posed: Boxes3D, count: int
+        self, unit: torch.Tensor, textures: torch.Tensor, posed: Boxes3D, count: int, cars: CarRows
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """(N * count,) scores of the posed hypotheses (rows car-major), through ``render_mesh``,
-        and the scores that choose their side (``_turn_scores``)."""
-        crops = self.hypothesis_crops
+        """(R * count,) scores of the posed hypotheses of ``cars`` (rows car-major), through
+        ``render_mesh``, and the scores that choose their side (``_turn_scores``)."""
+        crops = cars.hypothesis_crops
         losses, rendered = self._render_and_losses(
-            unit, textures, posed, posed.ry, count, crops, self.scoring_mesh, self.config.hypothesis_depth_loss
+            unit, textures, posed, posed.ry, count, cars, True, self.scoring_mesh, self.config.hypothesis_depth_loss
         )
         with self.timings("scoring"):
             config = self.config
@@ -470,11 +578,11 @@ class FrameFitter:
             return losses.total, self._turn_scores(losses.terms)
 
     def _compiled_scores(
-        self, unit: torch.Tensor, textures: torch.Tensor, posed: Boxes3D, count: int
+        self, unit: torch.Tensor, textures: torch.Tensor, posed: Boxes3D, count: int, cars: CarRows
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The same scores as ``_reference_scores`` (scorer loss or image), the image terms from
         ``fit.objective.scoring_kernels`` in one compiled call instead of a differentiable render."""
-        crops, mesh, config = self.hypothesis_crops, self.scoring_mesh, self.config
+        crops, mesh, config = cars.hypothesis_crops, self.scoring_mesh, self.config
         if mesh.vertex_index is not None:
             unit = unit.index_select(1, mesh.vertex_index)
         expand = lambda t: t.repeat_interleave(count, dim=0)  # noqa: E731
@@ -488,7 +596,7 @@ class FrameFitter:
                 mesh.face_uvs,
                 mesh.face_tiles,
                 textures,
-                torch.arange(self.num_cars).repeat_interleave(count),
+                torch.arange(cars.count).repeat_interleave(count),
                 crops.rgb,
                 crops.foreground,
                 crops.depth,
@@ -498,12 +606,12 @@ class FrameFitter:
                 config.hypothesis_depth_loss,
             )
         with self.timings("losses"):
-            hull = self.observation.hull
+            hull = cars.hull
             comparison = Comparison(
                 rgb=None,
                 alpha=None,
                 depth=None,
-                rendered_boxes=self._charged_boxes(self._image_boxes(verts), expand(crops.boxes), count),
+                rendered_boxes=self._charged_boxes(self._image_boxes(verts), expand(crops.boxes), cars, count),
                 observed_rgb=None,
                 foreground=None,
                 observed_depth=None,
@@ -528,17 +636,25 @@ class FrameFitter:
                 return weighted_total(terms, config, SCORED_BY_IMAGE), None
             return weighted_total(terms, config), self._turn_scores(terms)
 
-    def random_draws(self) -> torch.Tensor:
-        """(N,) float32 uniform [0, 1) draws, one from each car's generator."""
-        return torch.stack([torch.rand((), generator=g) for g in self.generators]).to(self.device)
+    def random_draws(self, index: torch.Tensor | None = None) -> torch.Tensor:
+        """(R,) float32 uniform [0, 1) draws, one from the generator of each car ``index``
+        ((R,) int64; default: all N)."""
+        generators = self.generators if index is None else [self.generators[int(k)] for k in index]
+        return torch.stack([torch.rand((), generator=g) for g in generators]).to(self.device)
 
     @torch.no_grad()
-    def set_alpha(self, alpha: torch.Tensor) -> None:
-        """Turn every car to the allocentric angle ``alpha (N,)``, keeping the norm of its
-        (h_sin, h_cos) pair (so Adam's step size in the angle is unchanged)."""
+    def set_alpha(self, alpha: torch.Tensor, index: torch.Tensor | None = None) -> None:
+        """Turn the cars ``index`` ((R,) int64; default: all N) to the allocentric angles
+        ``alpha (R,)``, keeping the norm of each (h_sin, h_cos) pair (so Adam's step size in the
+        angle is unchanged)."""
         yaw = self.variables.yaw
-        radius = yaw.norm(dim=1).clamp(min=1e-6)
-        yaw.copy_(torch.stack([torch.sin(alpha), torch.cos(alpha)], dim=1) * radius[:, None])
+        rows = yaw if index is None else yaw.index_select(0, index)
+        radius = rows.norm(dim=1).clamp(min=1e-6)
+        new = torch.stack([torch.sin(alpha), torch.cos(alpha)], dim=1) * radius[:, None]
+        if index is None:
+            yaw.copy_(new)
+        else:
+            yaw.index_copy_(0, index, new)
 
     def scores_hypotheses(self, step: int) -> bool:
         """Whether step ``step`` (0-based) tries the rotation hypotheses: every step of the first
@@ -547,24 +663,60 @@ class FrameFitter:
         return step < self.config.hypothesis_warmup or (every > 0 and step % every == 0)
 
     def step(self, index: int = 0) -> CarLosses:
-        """One step of the fit (the loop body of ``run``); returns the winners' losses."""
-        if not self.num_cars:
+        """One step of the fit (the loop body of ``run``) for the cars still stepping
+        (``stepping``); returns their winners' losses, a row each."""
+        cars = self.stepping
+        if cars is None or not cars.count:
             empty = torch.zeros(0, device=self.device)
             return CarLosses({name: empty for name in TERMS}, empty, torch.zeros(0, 4, device=self.device))
-        unit, textures = self._decode()
-        boxes = self.boxes()
+        unit, textures = self._decode(cars)
+        boxes = self.boxes(cars)
         if self.scores_hypotheses(index):
-            self._choose_hypotheses(unit, textures, boxes)
-            boxes = turned(boxes, self.variables.yaw)  # location and dims do not depend on the angle
-        losses, _ = self._render_and_losses(unit, textures, boxes, boxes.ry, 1)
+            self._choose_hypotheses(unit, textures, boxes, cars, index)
+            boxes = turned(boxes, self._take(self.variables.yaw, cars))  # location and dims do not depend on the angle
+        losses, _ = self._render_and_losses(unit, textures, boxes, boxes.ry, 1, cars)
         with self.timings("optimiser"):
             optimizer = self.variables.optimizer
             optimizer.zero_grad()
             losses.total.sum().backward()
             config = self.config
             decay = round(config.decay_fraction * config.steps)
-            optimizer.step(cosine_decay(index, config.steps, decay, config.learning_rate, config.final_learning_rate))
+            rate = cosine_decay(index, config.steps, decay, config.learning_rate, config.final_learning_rate)
+            if cars.count == self.num_cars:
+                optimizer.step(rate)
+            else:  # a stopped car's rows have no gradient, but Adam's momentum would still move them
+                stopped = torch.from_numpy(np.setdiff1d(np.arange(self.num_cars), cars.index.cpu().numpy()))
+                stopped = stopped.to(self.device)
+                kept = [p.detach().index_select(0, stopped) for p in optimizer.params]
+                optimizer.step(rate)
+                with torch.no_grad():
+                    for p, values in zip(optimizer.params, kept):
+                        p.index_copy_(0, stopped, values)
+        self.steps_taken[cars.index.cpu().numpy()] += 1
+        if config.stop_window > 0:
+            self._stop_settled(boxes, losses.total.detach(), cars)
         return losses
+
+    def _stop_settled(self, boxes: Boxes3D, total: torch.Tensor, cars: CarRows) -> None:
+        """Drop from ``stepping`` the cars whose box (the one this step's loss saw) and loss have
+        stayed, over the last ``stop_window`` steps, within ``stop_move`` metres (centre and
+        each dimension), ``stop_turn`` degrees and ``stop_loss`` of the loss (relative) of where
+        they are now; their variables then stay as they are."""
+        config = self.config
+        state = torch.full((self.num_cars, 8), math.nan, device=self.device)
+        values = torch.cat([boxes.location, boxes.dims, boxes.ry[:, None], total[:, None]], dim=1).detach()
+        state.index_copy_(0, cars.index, values)
+        self.trail = (self.trail + [state])[-(config.stop_window + 1) :]
+        if len(self.trail) <= config.stop_window:
+            return
+        past, now = torch.stack(self.trail[:-1]), self.trail[-1]  # (W, N, 8), (N, 8)
+        moved = (past[..., :6] - now[:, :6]).abs().amax(dim=2).amax(dim=0)  # nan where a step missed the car
+        turned_by = wrap_angle(past[..., 6] - now[:, 6]).abs().amax(dim=0)
+        change = ((past[..., 7] - now[:, 7]).abs() / now[:, 7].abs().clamp(min=1e-6)).amax(dim=0)
+        still = (moved <= config.stop_move) & (turned_by <= math.radians(config.stop_turn)) & (change <= config.stop_loss)
+        still = still.index_select(0, cars.index)
+        if still.any():
+            self.stepping = cars.select(torch.nonzero(~still).flatten())
 
     def run(self) -> FrameFit:
         started = time.perf_counter()
@@ -572,11 +724,13 @@ class FrameFitter:
             timings = {"total": time.perf_counter() - started}
             return FrameFit(self.inputs.frame_id, Labels(), [], timings, self.road_choice)
         for index in range(self.config.steps):
+            if not self.stepping.count:
+                break
             self.step(index)
         with torch.no_grad():
             unit, textures = self._decode()
             boxes = self.boxes()
-            final, _ = self._render_and_losses(unit, textures, boxes, boxes.ry, 1)
+            final, _ = self._render_and_losses(unit, textures, boxes, boxes.ry, 1, self.every_car)
         return self._result(boxes, final, time.perf_counter() - started)
 
     def _result(self, boxes: Boxes3D, final: CarLosses, seconds: float) -> FrameFit:
@@ -648,6 +802,8 @@ class FrameFitter:
                     truncated=bool(observation.cut[car].any()),
                     cut_edges=tuple(edge for edge, cut in zip(EDGES, observation.cut[car]) if cut),
                     lifter=None if self.lifted is None else lifter_record(self.lifted, car),
+                    steps=int(self.steps_taken[car]),
+                    hypotheses_scored=int(self.scored[car]),
                 )
             )
         timings = {**self.timings.seconds, "total": seconds}

@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 from data_tools.kitti import Labels
 
-OPTIONAL = ("heading_cue", "turned_by_cue", "lifter")  # keys a car record holds only once set
+OPTIONAL = ("heading_cue", "turned_by_cue", "lifter", "steps", "hypotheses_scored")  # keys a car record holds only once set
 VARIABLES = ("offset", "depth", "dims", "yaw", "shape", "texture")
 
 # One car as ``frames/<id>.json`` holds it (a car at 20 m, without the heading cue), for examples.
@@ -77,6 +77,11 @@ class CarFit:
         cut_edges: which edges, of "left", "top", "right", "bottom" (``fit.evidence.inputs.EDGES``).
     heading_cue: the heading cue's probability that the car faces the other way;
         turned_by_cue: whether the cue turned it (both None without the cue).
+    lifter: the lifter's sigmas and flip probability (``fit.lifter.lift.lifter_record``; None
+        without the lifter).
+    steps: the Adam steps the car took (under ``steps`` where ``stop_window`` stopped it);
+        hypotheses_scored: the steps that scored its rotation hypotheses (both None in records
+        that predate them, and for ``lift-kitti``'s cars).
     """
 
     detection: int
@@ -106,6 +111,8 @@ class CarFit:
     heading_cue: float | None = None
     turned_by_cue: bool | None = None
     lifter: dict | None = None
+    steps: int | None = None
+    hypotheses_scored: int | None = None
 
     def to_json(self) -> dict:
         """The car as ``frames/<id>.json`` holds it: every field, the cue's two and the lifter's only once set.

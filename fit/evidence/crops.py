@@ -42,6 +42,10 @@ class Crops:
     def size(self) -> tuple[int, int]:
         return int(self.rgb.shape[1]), int(self.rgb.shape[2])
 
+    def select(self, index: torch.Tensor) -> "Crops":
+        """The crops of the cars ``index`` ((R,) int64 positions among the B) in that order."""
+        return Crops(*(t.index_select(0, index) for t in (self.boxes, self.K, self.rgb, self.foreground, self.depth)))
+
 
 def crop_boxes(boxes: torch.Tensor, margin: float) -> torch.Tensor:
     """Detection boxes (B, 4) grown by ``margin`` times their size on every side."""

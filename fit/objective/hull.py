@@ -51,6 +51,11 @@ class HullPoints:
     trust: torch.Tensor
     slack: torch.Tensor | None = None
 
+    def select(self, index: torch.Tensor) -> "HullPoints":
+        """The points of the cars ``index`` ((R,) int64 positions among the N) in that order."""
+        fields = (self.points, self.valid, self.trust, self.slack)
+        return HullPoints(*(None if t is None else t.index_select(0, index) for t in fields))
+
     def expand(self, count: int) -> "HullPoints":
         """The same points repeated ``count`` times a car, rows car-major (hypothesis scoring)."""
         if count == 1:

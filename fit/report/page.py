@@ -313,6 +313,7 @@ def _car_row(frame_id: str, k: int, car: CarFit, matched: tuple | None) -> tuple
         _cue(car),
         _size_cue(car),
         _e(" ".join(car.cut_edges)) if car.truncated else "-",
+        "-" if car.steps is None else f"{car.steps} / {car.hypotheses_scored}",
         *(_number(car.losses.get(name), 3) for name in LOSSES),
     ]
     if matched is None:
@@ -421,6 +422,7 @@ def build_report(out: Path, truth_dir: Path | None = None) -> Path:
         "heading cue",
         "size cue l",
         "cut at",
+        "steps / scored",
         *LOSSES,
     ]
     if truth:

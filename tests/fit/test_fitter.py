@@ -333,3 +333,52 @@ def test_cars_cut_by_the_image_edge_are_fitted(bundled):
     assert all(car.truncated for car in fit.cars)
     errors = np.linalg.norm(fit.labels.location - truth.location, axis=1)
     assert (errors < 0.5).all(), errors
+
+
+def test_a_stopped_car_takes_no_more_steps(decoder, frame):
+    inputs, _ = frame
+    # Tolerances nothing misses: every car stops as soon as the window is full.
+    loose = FrameFitter(inputs, decoder, paper(steps=10, stop_window=2, stop_move=1e3, stop_turn=180.0, stop_loss=1e3))
+    fit = loose.run()
+    assert [car.steps for car in fit.cars] == [3, 3] and [car.hypotheses_scored for car in fit.cars] == [3, 3]
+    assert loose.stepping.count == 0
+    tight = FrameFitter(inputs, decoder, paper(steps=6, stop_window=2, stop_move=0.0, stop_turn=0.0, stop_loss=0.0))
+    assert [car.steps for car in tight.run().cars] == [6, 6]
+    assert [car.steps for car in FrameFitter(inputs, decoder, paper(steps=4)).run().cars] == [4, 4]
+    # With car 0 stopped, a step moves car 1 alone, as a fit of car 1 by itself moves it.
+    both = FrameFitter(inputs, decoder, paper(steps=3))
+    alone = FrameFitter(inputs, decoder, paper(steps=3), only=[1])
+    both.stepping = both.every_car.select(torch.tensor([1]))
+    start = [getattr(both.variables, name).detach().clone() for name in ("offset", "depth", "dims", "yaw", "texture")]
+    for index in range(3):
+        losses, reference = both.step(index), alone.step(index)
+        assert torch.allclose(losses.total, reference.total, rtol=1e-4, atol=1e-6)
+    for name, before in zip(("offset", "depth", "dims", "yaw", "texture"), start):
+        now = getattr(both.variables, name).detach()
+        assert torch.equal(now[0], before[0]) and not torch.equal(now[1], before[1])
+        assert torch.allclose(now[1], getattr(alone.variables, name).detach()[0], rtol=1e-4, atol=1e-5)
+    assert both.steps_taken.tolist() == [0, 3]
+    with pytest.raises(ValueError, match="stop_window must be >= 0"):
+        paper(stop_window=-1)
+    with pytest.raises(ValueError, match="stop_move must be >= 0"):
+        paper(stop_move=-0.1)
+
+
+def test_a_settled_heading_is_scored_only_as_a_check(decoder, frame):
+    inputs, _ = frame
+    fitter = FrameFitter(inputs, decoder, paper(steps=1, hypothesis_settle=3, hypothesis_settled_every=4))
+    fitter.calm[:] = torch.tensor([0, 3])  # car 1 kept its heading three scorings in a row
+    assert fitter._to_score(fitter.every_car, 1).tolist() == [0]
+    assert fitter._to_score(fitter.every_car, 4).tolist() == [0, 1]  # the check
+    # A scoring that keeps the heading with a clear margin counts on; a turn or a small margin opens it.
+    fitter._settle(torch.tensor([0, 1]), torch.tensor([0.1, math.pi]), torch.tensor([0.5, 0.5]))
+    assert fitter.calm.tolist() == [1, 0]
+    fitter._settle(torch.tensor([0]), torch.tensor([0.0]), torch.tensor([0.001]))
+    assert fitter.calm.tolist() == [0, 0]
+    # With no margin asked, both cars settle after 3 scorings and are scored on every 4th step only.
+    settled = FrameFitter(inputs, decoder, paper(steps=12, hypothesis_settle=3, hypothesis_settle_margin=0.0))
+    scored = [car.hypotheses_scored for car in settled.run().cars]
+    every = [car.hypotheses_scored for car in FrameFitter(inputs, decoder, paper(steps=12)).run().cars]
+    assert every == [12, 12] and all(3 <= n < 12 for n in scored)
+    with pytest.raises(ValueError, match="hypothesis_settled_every must be >= 1"):
+        paper(hypothesis_settled_every=0)

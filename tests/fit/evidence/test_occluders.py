@@ -70,5 +70,5 @@ def test_a_box_edge_ended_by_a_car_in_front_is_not_charged_beyond_it():
     assert not FrameFitter(inputs, decoder, FitConfig(steps=1)).observation.open_edges.any()
     detected = fitter.crops.boxes
     beyond = detected + torch.tensor([-5.0, -5.0, 5.0, 5.0])  # a render 5 px past every edge
-    charged = fitter._charged_boxes(beyond, detected, 1)
+    charged = fitter._charged_boxes(beyond, detected, fitter.every_car, 1)
     assert torch.equal(charged[far], torch.cat([beyond[far, :2], torch.stack([detected[far, 2], beyond[far, 3]])]))
