@@ -4,7 +4,7 @@
 # on (benchmarks/RESULTS.md). docs/method.md says what each choice beyond the paper does.
 
 # --- optimiser: Adam over every car's variables, all cars of a frame together
-steps: 150                    # Adam iterations per frame
+steps: 100                    # Adam iterations per frame at most (a car stops sooner once it stands still: stop_window)
 learning_rate: 0.03
 decay_fraction: 0.5           # the last this fraction of the steps lowers the rate in a half cosine to final_learning_rate
 final_learning_rate: 0.0      # (Adam's steps never shrink on their own: a constant rate ends the fit jittering)
@@ -73,7 +73,10 @@ hypothesis_scale: 0.5         # hypotheses are scored on the crops at this fract
 hypothesis_warmup: 0          # every step below this one tries the hypotheses ...
 hypothesis_every: 1           # ... and after it every this-many-th step (0: none after the warm-up)
 hypothesis_mesh_step: 2       # hypotheses are rendered with every this-many-th grid line of the decoder's mesh
-hypothesis_settle: 0          # > 0: a car whose last this-many scorings in a row kept its heading (the winner within
+coarse_steps: 50              # the first this-many steps render each car at hypothesis_scale with the hypotheses' mesh
+                              # (a quarter of the pixels and faces): the early steps move cars by metres, the fine
+                              # crops matter only once they are near
+hypothesis_settle: 5          # > 0: a car whose last this-many scorings in a row kept its heading (the winner within
                               # 20 deg of its angle, front / back margin >= hypothesis_settle_margin) is settled: its
                               # hypotheses are scored only every hypothesis_settled_every-th step, as a check that opens
                               # it again when it fails (0: every car on every scoring step)
@@ -81,7 +84,7 @@ hypothesis_settle_margin: 0.01
 hypothesis_settled_every: 5
 # --- per-car stop (not in the paper): a car whose box and loss have stopped moving takes no more
 #     steps (the batch shrinks to the cars still moving; steps stays the upper bound)
-stop_window: 0                # > 0: stop a car once its box stayed this many steps within stop_move metres (centre and
+stop_window: 10               # > 0: stop a car once its box stayed this many steps within stop_move metres (centre and
                               # each dimension) and stop_turn degrees, and its loss within stop_loss (relative), of now
 stop_move: 0.02
 stop_turn: 0.5
@@ -130,7 +133,7 @@ heading_cue_margin_weight: 0.0  # > 0: a car the fit's own hypotheses told apart
 # --- lifter (fit/lifter/; not in the paper): each car starts at the box a small net, trained on
 #     fit-kitti's own boxes (train-lifter), gives at once: offset, depth, size and heading; the fit
 #     (its hypotheses included) goes on from there
-lifter: none                  # none: the depth-map start; bundled: fit/lifter/weights/lifter.safetensors; or a train-lifter .safetensors
+lifter: bundled               # none: the depth-map start; bundled: fit/lifter/weights/lifter.safetensors; or a train-lifter .safetensors
 
 # --- shapes, confidence, renderer, randomness
 shapes: optimise              # optimise; random: frozen random latents; cuboid: the undeformed box

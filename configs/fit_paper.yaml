@@ -14,3 +14,8 @@ heading_cue: none              # no heading cue
 size_cue: none                 # every car starts at the mean size
 mask_snap_px: 0                # the detector's masks as they are
 hull_weight: 0.0               # the box need not hold the depth map's points of the car
+steps: 150                     # 150 Adam iterations, every car all of them ...
+stop_window: 0                 # ... (no per-car stop)
+coarse_steps: 0                # every step at full resolution
+hypothesis_settle: 0           # every car's hypotheses on every step
+lifter: none                   # every car starts from the depth map

@@ -77,7 +77,7 @@ class FitConfig:
     """
 
     # optimiser
-    steps: int = 150
+    steps: int = 100
     learning_rate: float = 0.03
     decay_fraction: float = 0.5
     final_learning_rate: float = 0.0
@@ -124,11 +124,12 @@ class FitConfig:
     hypothesis_warmup: int = 0
     hypothesis_every: int = 1
     hypothesis_mesh_step: int = 2
-    hypothesis_settle: int = 0
+    coarse_steps: int = 50
+    hypothesis_settle: int = 5
     hypothesis_settle_margin: float = 0.01
     hypothesis_settled_every: int = 5
     # per-car stop: a car whose box and loss have stopped moving takes no more steps
-    stop_window: int = 0
+    stop_window: int = 10
     stop_move: float = 0.02
     stop_turn: float = 0.5
     stop_loss: float = 0.002
@@ -152,7 +153,7 @@ class FitConfig:
     heading_cue_threshold: float = 0.0
     heading_cue_margin_weight: float = 0.0
     # lifter (fit/lifter/): each car starts at the lifter's box
-    lifter: str = "none"
+    lifter: str = "bundled"
     # shapes, confidence, renderer, randomness
     shapes: str = "optimise"
     confidence: str = "full"
@@ -168,7 +169,7 @@ class FitConfig:
                 raise ValueError(f"{name} must be a list, got {value!r}")
             object.__setattr__(self, name, tuple(value))
         require_number(self.steps, "steps", 1, integer=True)  # 0 steps would write the starting boxes
-        for name in ("seed", "hypothesis_warmup", "hypothesis_every", "mask_snap_px", "hypothesis_settle", "stop_window"):
+        for name in ("seed", "hypothesis_warmup", "hypothesis_every", "mask_snap_px", "hypothesis_settle", "stop_window", "coarse_steps"):
             require_number(getattr(self, name), name, 0, integer=True)
         for name in NON_NEGATIVE:
             require_number(getattr(self, name), name, 0)

@@ -260,7 +260,11 @@ def init_variables(
         texture = texture * (config.texture_init_norm / texture.norm(dim=1, keepdim=True).clamp(min=1e-12))
     texture.requires_grad_(True)
     if start is not None:
-        offset, depth, dims, yaw = lifted_variables(start, config, device)
+        offset, depth, lifted, yaw = lifted_variables(start, config, device)
+        # The size cue's reading, where it has one (``sizes`` finite), outranks the lifter's:
+        # the cue is trained on true sizes across the range, the lifter on the fits' sizes.
+        cue = torch.as_tensor(np.isfinite(sizes), device=device) if sizes is not None else None
+        dims = lifted if cue is None else torch.where(cue, dims.detach(), lifted.detach()).requires_grad_(True)
     optimised = [offset, depth, dims, yaw, texture]
     if config.shapes == "optimise":
         optimised.append(shape)
@@ -674,7 +678,9 @@ class FrameFitter:
         if self.scores_hypotheses(index):
             self._choose_hypotheses(unit, textures, boxes, cars, index)
             boxes = turned(boxes, self._take(self.variables.yaw, cars))  # location and dims do not depend on the angle
-        losses, _ = self._render_and_losses(unit, textures, boxes, boxes.ry, 1, cars)
+        coarse = index < self.config.coarse_steps
+        mesh = self.scoring_mesh if coarse else None
+        losses, _ = self._render_and_losses(unit, textures, boxes, boxes.ry, 1, cars, coarse, mesh)
         with self.timings("optimiser"):
             optimizer = self.variables.optimizer
             optimizer.zero_grad()

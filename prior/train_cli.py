@@ -54,6 +54,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--max-steps", type=int, help="stop after this many steps in all (default: the config's max_steps)"
     )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        help="torch CPU threads (default: every core; cores / LOCAL_WORLD_SIZE under torchrun)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (the log file is still written)")
     return parser
 
@@ -72,6 +77,10 @@ def main(argv: list[str] | None = None) -> int:
         args.config = config_file(args.config, "prior")
     if args.max_steps is not None and args.max_steps < 1:
         raise CommandError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if args.threads is not None and args.threads < 1:
+        raise CommandError(f"--threads must be >= 1, got {args.threads}")
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     if args.device not in ("cpu", "cuda") and not args.device.startswith("cuda:"):
         raise CommandError(f"--device must be cpu or cuda, got {args.device!r}")
     if args.device.startswith("cuda") and not torch.cuda.is_available():

@@ -167,7 +167,7 @@ def test_fit_config_strict(tmp_path):
 
     documented = yaml.safe_load((ROOT / "configs" / "fit.yaml").read_text())
     assert set(documented) == {f.name for f in fields(FitConfig)}  # ... every key of them
-    assert PAPER.ground_weight == 0 and PAPER.depth_init == "mean" and PAPER.steps == FitConfig().steps
+    assert PAPER.ground_weight == 0 and PAPER.depth_init == "mean" and PAPER.steps == 150 and PAPER.lifter == "none"
     real = load_fit_config(config_path("fit_kitti.yaml"))
     assert real.road_plane == "fitted" and real.depth_calibration == "road"  # real roads are not one plane
     assert FitConfig().depth_calibration == "road+contact"
@@ -271,7 +271,7 @@ def test_a_long_car_comes_out_long(bundled):
     inputs, truth = make_frame(bundled, [car])
     fitted = fit_frame(inputs, bundled, FitConfig(**EXACT)).labels.dimensions[0]
     assert fitted[2] > 4.35 and abs(fitted[1] - 1.75) < 0.08
-    pinned = fit_frame(inputs, bundled, FitConfig(**EXACT, dimension_prior="l1", dimension_weight=0.1, size_cue="none"))
+    pinned = fit_frame(inputs, bundled, FitConfig(**EXACT, dimension_prior="l1", dimension_weight=0.1, size_cue="none", lifter="none"))
     assert abs(pinned.labels.dimensions[0, 2] - 3.88) < 0.05
 
 
@@ -382,3 +382,25 @@ def test_a_settled_heading_is_scored_only_as_a_check(decoder, frame):
     assert every == [12, 12] and all(3 <= n < 12 for n in scored)
     with pytest.raises(ValueError, match="hypothesis_settled_every must be >= 1"):
         paper(hypothesis_settled_every=0)
+
+
+def test_coarse_steps_render_at_the_hypothesis_scale(decoder, frame):
+    inputs, _ = frame
+    config = paper(steps=3, coarse_steps=1, hypotheses=["h"], hypothesis_scale=0.5, hypothesis_mesh_step=2)
+    fitter = FrameFitter(inputs, decoder, config)
+    cars = fitter.every_car
+
+    def losses(coarse: bool):
+        with torch.no_grad():
+            unit, textures = fitter._decode()
+            boxes = fitter.boxes()
+            mesh = fitter.scoring_mesh if coarse else None
+            return fitter._render_and_losses(unit, textures, boxes, boxes.ry, 1, cars, coarse, mesh)[0].total
+
+    coarse, fine = losses(True), losses(False)
+    assert not torch.allclose(coarse, fine)
+    assert torch.allclose(fitter.step(0).total.detach(), coarse)
+    fine = losses(False)
+    assert torch.allclose(fitter.step(1).total.detach(), fine)
+    with pytest.raises(ValueError, match="coarse_steps must be >= 0"):
+        paper(coarse_steps=-2)

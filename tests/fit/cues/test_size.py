@@ -76,14 +76,14 @@ def test_the_fitter_starts_each_length_at_the_cues_and_records_it():
 
     decoder = Decoder(DecoderConfig(texture_size=8, texture_widths=(4, 4), shape_widths=(16,), grid_size=5))
     inputs = _inputs()
-    fitter = FrameFitter(inputs, decoder, FitConfig(steps=1, depth_calibration="none"))
+    fitter = FrameFitter(inputs, decoder, FitConfig(steps=1, depth_calibration="none", lifter="none"))
     length = fitter.boxes().dims[:, 2].detach()
     assert torch.allclose(length, fitter.sizes.dims[:, 2], atol=1e-5)
     assert torch.allclose(fitter.boxes().dims[:, :2].detach(), torch.tensor([[1.53, 1.63]] * 2), atol=1e-6)
     cars = fitter.run().cars
     assert cars[0].size_cue == pytest.approx(fitter.sizes.dims[0].tolist())
     assert len(cars[1].size_cue_sigma) == 3
-    off = FrameFitter(inputs, decoder, FitConfig(steps=1, depth_calibration="none", size_cue="none"))
+    off = FrameFitter(inputs, decoder, FitConfig(steps=1, depth_calibration="none", size_cue="none", lifter="none"))
     assert off.sizes is None and torch.allclose(off.boxes().dims[:, 2].detach(), torch.full((2,), 3.88))
     assert off.run().cars[0].size_cue is None
 

@@ -124,6 +124,7 @@ def test_report_holds_the_kitti_table_flips_and_per_car_rows(run):
         'id="cars"',
         "heading margin",  # the car table's column
         "cut at",  # the edges that cut a car, a column too
+        "steps / scored",  # each car's steps and hypothesis scorings
         "map: estimate (valid on",  # each frame's road choice
         "By the fit's heading margin",  # flips by margin, with ground truth
     ):
