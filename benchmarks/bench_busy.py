@@ -104,13 +104,18 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     cores = str(os.cpu_count() or 1)
-    processes = {"--workers auto (default)": [], f"--workers 1 --threads {cores}": ["--workers", "1", "--threads", cores]}
+    processes = {
+        "--workers auto (default)": [],
+        f"--workers 1 --threads {cores}": ["--workers", "1", "--threads", cores],
+    }
     try:
         for command in args.command:
             if command == "train-prior":
                 settings = {"default": [], f"--threads {cores}": ["--threads", cores]}
                 what = f"{args.steps} steps on {args.views}"
-                rows = loaded_rows(lambda out, *extra: train_prior_command(args.views, args.steps, out, *extra), settings, work)
+                rows = loaded_rows(
+                    lambda out, *extra: train_prior_command(args.views, args.steps, out, *extra), settings, work
+                )
             else:
                 count = args.frames * (10 if command == "lift-kitti" else 1)
                 frames = (args.set / "ImageSets" / "val.txt").read_text().split()[:count]

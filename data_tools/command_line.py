@@ -149,9 +149,7 @@ def config_file(value: str | Path, family: str, flag: str = "--config") -> Path:
         return shipped
     if path.exists():
         raise CommandError(f"{flag} {value}: not a file")
-    raise CommandError(
-        f"{flag} {value}: no such file, nor a shipped config (names: {', '.join(short_names(family))})"
-    )
+    raise CommandError(f"{flag} {value}: no such file, nor a shipped config (names: {', '.join(short_names(family))})")
 
 
 def existing_folder(path: Path, flag: str) -> Path:

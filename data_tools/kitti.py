@@ -309,9 +309,7 @@ def read_frame_ids(path: str | Path) -> list[str]:
         if not frame_id:
             continue
         if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", frame_id):
-            raise KittiFormatError(
-                f"{path}:{number}: a frame id is letters, digits, '_', '-' or '.', got {frame_id!r}"
-            )
+            raise KittiFormatError(f"{path}:{number}: a frame id is letters, digits, '_', '-' or '.', got {frame_id!r}")
         key = frame_key(frame_id)
         if key in first:
             line_number, spelt = first[key]

@@ -169,7 +169,15 @@ class FitConfig:
                 raise ValueError(f"{name} must be a list, got {value!r}")
             object.__setattr__(self, name, tuple(value))
         require_number(self.steps, "steps", 1, integer=True)  # 0 steps would write the starting boxes
-        for name in ("seed", "hypothesis_warmup", "hypothesis_every", "mask_snap_px", "hypothesis_settle", "stop_window", "coarse_steps"):
+        for name in (
+            "seed",
+            "hypothesis_warmup",
+            "hypothesis_every",
+            "mask_snap_px",
+            "hypothesis_settle",
+            "stop_window",
+            "coarse_steps",
+        ):
             require_number(getattr(self, name), name, 0, integer=True)
         for name in NON_NEGATIVE:
             require_number(getattr(self, name), name, 0)

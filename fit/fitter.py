@@ -719,7 +719,9 @@ class FrameFitter:
         moved = (past[..., :6] - now[:, :6]).abs().amax(dim=2).amax(dim=0)  # nan where a step missed the car
         turned_by = wrap_angle(past[..., 6] - now[:, 6]).abs().amax(dim=0)
         change = ((past[..., 7] - now[:, 7]).abs() / now[:, 7].abs().clamp(min=1e-6)).amax(dim=0)
-        still = (moved <= config.stop_move) & (turned_by <= math.radians(config.stop_turn)) & (change <= config.stop_loss)
+        still = (
+            (moved <= config.stop_move) & (turned_by <= math.radians(config.stop_turn)) & (change <= config.stop_loss)
+        )
         still = still.index_select(0, cars.index)
         if still.any():
             self.stepping = cars.select(torch.nonzero(~still).flatten())

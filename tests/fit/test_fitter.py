@@ -271,7 +271,9 @@ def test_a_long_car_comes_out_long(bundled):
     inputs, truth = make_frame(bundled, [car])
     fitted = fit_frame(inputs, bundled, FitConfig(**EXACT)).labels.dimensions[0]
     assert fitted[2] > 4.35 and abs(fitted[1] - 1.75) < 0.08
-    pinned = fit_frame(inputs, bundled, FitConfig(**EXACT, dimension_prior="l1", dimension_weight=0.1, size_cue="none", lifter="none"))
+    pinned = fit_frame(
+        inputs, bundled, FitConfig(**EXACT, dimension_prior="l1", dimension_weight=0.1, size_cue="none", lifter="none")
+    )
     assert abs(pinned.labels.dimensions[0, 2] - 3.88) < 0.05
 
 

@@ -218,7 +218,7 @@ def test_kill_9_and_resume_equals_an_uninterrupted_run(views_dir, tmp_path):
         assert torch.allclose(a[key].float(), b[key].float(), atol=1e-6), key
 
 
-def test_command_line_errors_are_one_line(views_dir, tmp_path):
+def test_command_line_errors_are_one_line(views_dir, tmp_path, capsys):
     from prior.train_cli import main
 
     config = write_config(tmp_path / "c.yaml")
@@ -238,9 +238,14 @@ def test_command_line_errors_are_one_line(views_dir, tmp_path):
             ["--config", str(config), "--data", str(views_dir), "--out", str(tmp_path / "o3"), "--max-steps", "0"],
             "--max-steps must be >= 1",
         ),
+        (
+            ["--config", str(config), "--data", str(views_dir), "--out", str(tmp_path / "o4"), "--threads", "0"],
+            "--threads must be >= 1, got 0",
+        ),
     ]
     for argv, message in cases:
         assert main(argv) == 2
+        assert message in capsys.readouterr().err
 
 
 def test_two_process_ddp_ends_with_identical_weights(views_dir, tmp_path):

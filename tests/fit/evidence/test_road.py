@@ -138,9 +138,15 @@ def test_fitter_switch_divides_each_cars_depth_by_its_ratio():
     biased = FrameInputs(
         inputs.frame_id, inputs.image, inputs.calib, inputs.detections, (1.25 * true_depth).astype(np.float32)
     )
-    plain = FrameFitter(exact, decoder, FitConfig(steps=1, depth_init="median", depth_calibration="none", lifter="none"))
-    calibrated = FrameFitter(biased, decoder, FitConfig(steps=1, depth_init="median", depth_calibration="road", lifter="none"))
-    uncalibrated = FrameFitter(biased, decoder, FitConfig(steps=1, depth_init="median", depth_calibration="none", lifter="none"))
+    plain = FrameFitter(
+        exact, decoder, FitConfig(steps=1, depth_init="median", depth_calibration="none", lifter="none")
+    )
+    calibrated = FrameFitter(
+        biased, decoder, FitConfig(steps=1, depth_init="median", depth_calibration="road", lifter="none")
+    )
+    uncalibrated = FrameFitter(
+        biased, decoder, FitConfig(steps=1, depth_init="median", depth_calibration="none", lifter="none")
+    )
     assert np.allclose(calibrated.depth_ratio, 1.25, atol=1e-3)
     assert torch.allclose(calibrated.crops.depth, plain.crops.depth, rtol=1e-3)
     assert torch.allclose(calibrated.hypothesis_crops.depth, plain.hypothesis_crops.depth, rtol=1e-3)
