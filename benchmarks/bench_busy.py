@@ -1,4 +1,4 @@
-"""Commands on a machine that is not idle: each default against one multi-thread process.
+"""Commands on a machine that is not idle: each default against another thread policy.
 
     PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/bench_busy.py --set SET [--frames 6] [--out DIR] \\
         [--command fit-kitti lift-kitti train-prior] [--views VIEWS --steps 40]
@@ -6,9 +6,10 @@
 SET is a synth-kitti folder (e.g. ``make demo``'s outputs/demo/synth); its first ``--frames``
 frames are fitted (``fit-kitti``) or lifted (``lift-kitti``, on 10x as many frames: a frame
 takes it some 50 ms) by whole commands. ``train-prior`` trains ``--steps`` steps on the
-render-views folder VIEWS (the CPU config, no evaluation pass). Each command runs three ways for
-each of two settings, the default and one process of every core's threads (``--workers 1
---threads CORES``; ``train-prior --threads CORES``):
+render-views folder VIEWS (the CPU config). Each command runs three ways for each of two
+settings: fit-kitti's and lift-kitti's default (one single-thread process a core) against one
+process of every core's threads (``--workers 1 --threads CORES``); train-prior's default (one
+process of every core's threads) against ``--threads 1``:
 
 - quiet: alone;
 - busy: beside a plain Python loop that keeps one core busy;
@@ -54,7 +55,7 @@ def lift_kitti_command(training: Path, split: Path, out: Path, *extra: str) -> l
 
 
 def train_prior_command(views: Path, steps: int, out: Path, *extra: str) -> list[str]:
-    """``train-prior`` for ``steps`` steps on ``views`` (no held-out evaluation), no progress bar."""
+    """``train-prior`` for ``steps`` steps on ``views`` (one held-out evaluation, at the end), no progress bar."""
     sets = [f"max_steps={steps}", "decay_steps=0", "free_latent_steps=0", f"eval_every={steps + 1}", "log_every=10"]
     return [sys.executable, "-m", "prior.train_cli", "--data", str(views), "--out", str(out), "--no-progress"] + [
         "--set",
@@ -111,7 +112,7 @@ def main() -> None:
     try:
         for command in args.command:
             if command == "train-prior":
-                settings = {"default": [], f"--threads {cores}": ["--threads", cores]}
+                settings = {f"default ({cores} threads)": [], "--threads 1": ["--threads", "1"]}
                 what = f"{args.steps} steps on {args.views}"
                 rows = loaded_rows(
                     lambda out, *extra: train_prior_command(args.views, args.steps, out, *extra), settings, work
