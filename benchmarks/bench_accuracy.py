@@ -76,8 +76,10 @@ ABLATIONS = {
 }
 
 
-def make_set(out: Path, noise: str, frames: int, cars: Path | None = None, scene: str | None = None) -> Path:
-    """OUT/synth_<noise>, made once: ``frames`` synth-kitti frames (seed 11) of ``cars`` (a folder
+def make_set(
+    out: Path, noise: str, frames: int, cars: Path | None = None, scene: str | None = None, seed: int = 11
+) -> Path:
+    """OUT/synth_<noise>, made once: ``frames`` synth-kitti frames (``seed``) of ``cars`` (a folder
     of ShapeNet-layout or Gazebo models; default: 60 ``make-cars --seed 424242`` cars made in OUT/cars),
     in synth-kitti's scenes or those of the shipped synth config ``scene`` (e.g. ``near``)."""
     synth = out / f"synth_{noise}"
@@ -115,7 +117,7 @@ def make_set(out: Path, noise: str, frames: int, cars: Path | None = None, scene
             "--frames",
             str(frames),
             "--seed",
-            "11",
+            str(seed),
             "--cars",
             str(cars),
             "--noise",
@@ -340,6 +342,13 @@ def main() -> None:
         help="a shipped synth-kitti config by name for the scenes (e.g. near: configs/synth_near.yaml, a street "
         "of near parked cars, many cut by the image edge); give it its own --out",
     )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=11,
+        help="synth-kitti's seed for the frames (11: the held-out rows of benchmarks/RESULTS.md; another seed "
+        "makes a tuning set apart from them; give it its own --out)",
+    )
     parser.add_argument("--shard", default="0/1")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
@@ -379,16 +388,16 @@ def main() -> None:
         ]
     if args.make_sets_only:
         for noise in sorted({r[1] for r in runs}):
-            make_set(args.out, noise, args.frames, args.cars, args.scene)
+            make_set(args.out, noise, args.frames, args.cars, args.scene, args.seed)
         if "inverse-relative" in args.depth_kinds:
             inverse_depth_set(
-                make_set(args.out, "default", args.frames, args.cars, args.scene),
+                make_set(args.out, "default", args.frames, args.cars, args.scene, args.seed),
                 [f"{i:06d}" for i in range(args.frames)],
             )
         return
     results = {}
     for name, noise, config, frames, depth_kind in runs:
-        synth = make_set(args.out, noise, args.frames, args.cars, args.scene)
+        synth = make_set(args.out, noise, args.frames, args.cars, args.scene, args.seed)
         frame_ids = [f"{i:06d}" for i in range(frames)]
         folder = args.out / name.replace(":", "").replace(" ", "_").replace("+", "plus")
         if (
