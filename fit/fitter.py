@@ -167,6 +167,15 @@ def subgrid_mesh(decoder: Decoder, step: int) -> RenderMesh:
     )
 
 
+def on_mesh(unit: torch.Tensor, mesh: RenderMesh) -> torch.Tensor:
+    """(R, V', 3) the verts of ``mesh``'s vertices: the decoder's (R, V, 3) verts picked by its
+    ``vertex_index``, or verts already decoded on those vertices alone (V' of them) as they are."""
+    index = mesh.vertex_index
+    if index is None or unit.shape[1] == index.numel():
+        return unit
+    return unit.index_select(1, index)
+
+
 class Timings:
     """Seconds spent in each part of the fit, added up by ``with timings("render"): ...``
     (``TIMED`` always, other parts such as "size_cue" once timed)."""
@@ -400,15 +409,19 @@ class FrameFitter:
             take(v.offset), take(v.depth), take(v.dims), take(v.yaw), boxes, self.P, self.config.priors
         )
 
-    def _decode(self, rows: CarRows | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _decode(self, rows: CarRows | None = None, mesh: RenderMesh | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(R, V, 3) unit-extent canonical verts and (R, 6, T, T, 3) textures of the cars ``rows``
-        (default: all N)."""
+        (default: all N). With ``mesh`` (a subgrid, ``subgrid_mesh``) the verts are only its V'
+        vertices, decoded on their own (``Decoder.decode_shape``'s ``vertex_index``) and scaled to
+        unit extent by their own box, which the subgrid's outer grid lines span."""
         with self.timings("decoder"):
             texture = self._take(self.variables.texture, rows)
             if self.config.shapes == "cuboid":
                 return self.cuboid[: texture.shape[0]], self.decoder.decode_texture(texture)
-            decoded = self.decoder(self._take(self.variables.shape, rows), texture)
-            return normalise_extent(decoded.verts), decoded.textures
+            shape = self._take(self.variables.shape, rows)
+            index = None if mesh is None else mesh.vertex_index
+            verts = self.decoder.decode_shape(shape, index)
+            return normalise_extent(verts), self.decoder.decode_texture(texture)
 
     def _image_boxes(self, verts: torch.Tensor) -> torch.Tensor:
         """(B, 4) x1 y1 x2 y2 image pixels of the projected meshes ``verts (B, V, 3)`` (camera
@@ -450,8 +463,7 @@ class FrameFitter:
         and compute every loss term."""
         crops = cars.hypothesis_crops if hypothesis_scale else cars.crops
         mesh = self.mesh if mesh is None else mesh
-        if mesh.vertex_index is not None:
-            unit = unit.index_select(1, mesh.vertex_index)
+        unit = on_mesh(unit, mesh)
         expand = (lambda t: t.repeat_interleave(per_car, dim=0)) if per_car > 1 else (lambda t: t)
         with self.timings("render"):
             verts = place_mesh(expand(unit), expand(boxes.location), expand(boxes.dims), ry)
@@ -587,8 +599,7 @@ class FrameFitter:
         """The same scores as ``_reference_scores`` (scorer loss or image), the image terms from
         ``fit.objective.scoring_kernels`` in one compiled call instead of a differentiable render."""
         crops, mesh, config = cars.hypothesis_crops, self.scoring_mesh, self.config
-        if mesh.vertex_index is not None:
-            unit = unit.index_select(1, mesh.vertex_index)
+        unit = on_mesh(unit, mesh)
         expand = lambda t: t.repeat_interleave(count, dim=0)  # noqa: E731
         with self.timings("render"):
             verts = place_mesh(expand(unit), expand(posed.location), expand(posed.dims), posed.ry)
@@ -673,13 +684,13 @@ class FrameFitter:
         if cars is None or not cars.count:
             empty = torch.zeros(0, device=self.device)
             return CarLosses({name: empty for name in TERMS}, empty, torch.zeros(0, 4, device=self.device))
-        unit, textures = self._decode(cars)
+        coarse = index < self.config.coarse_steps
+        mesh = self.scoring_mesh if coarse else None
+        unit, textures = self._decode(cars, mesh)
         boxes = self.boxes(cars)
         if self.scores_hypotheses(index):
             self._choose_hypotheses(unit, textures, boxes, cars, index)
             boxes = turned(boxes, self._take(self.variables.yaw, cars))  # location and dims do not depend on the angle
-        coarse = index < self.config.coarse_steps
-        mesh = self.scoring_mesh if coarse else None
         losses, _ = self._render_and_losses(unit, textures, boxes, boxes.ry, 1, cars, coarse, mesh)
         with self.timings("optimiser"):
             optimizer = self.variables.optimizer

@@ -103,24 +103,23 @@ class Decoded:
     textures: torch.Tensor
 
 
-# Which taps of a 5-tap kernel along one axis land on each input offset -1, 0, +1 for each of
-# the two output phases of a nearest 2x upsampling: _PHASE_TAPS[phase, offset, tap].
-_PHASE_TAPS = torch.tensor(
-    [
-        [[1, 1, 0, 0, 0], [0, 0, 1, 1, 0], [0, 0, 0, 0, 1]],
-        [[1, 0, 0, 0, 0], [0, 1, 1, 0, 0], [0, 0, 0, 1, 1]],
-    ],
+# The 6-tap kernel, along one axis, of the stride-2 transposed convolution equal to a 5-tap
+# convolution (padding 2) of a nearest 2x upsampling: _TRANSPOSED_TAPS[t, k] = 1 where tap k of
+# the 5-tap kernel lands on transposed tap t (each input pixel reaches output 2i + t - 2 through
+# taps k = 4 - t and 5 - t, those of them in 0..4).
+_TRANSPOSED_TAPS = torch.tensor(
+    [[1.0 if k in (4 - t, 5 - t) else 0.0 for k in range(5)] for t in range(6)],
     dtype=torch.float32,
 )
 
 
 def upsampled_conv(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
     """``conv2d(upsample_nearest_2x(x), weight, bias, padding=2)`` for a 5 x 5 ``weight``
-    (C_out, C_in, 5, 5), computed without the upsampled map: each of the four output phases
-    (row and column parity) of a nearest-upsampled input sees a 3 x 3 window of ``x`` with
-    the 5 x 5 taps summed onto it, so one 3 x 3 convolution to 4 C_out channels and a pixel
-    shuffle give the same output (the same sums, in another order) with 36 instead of 100
-    multiply-adds per input pixel and channel pair. x: (B, C_in, H, W) -> (B, C_out, 2H, 2W).
+    (C_out, C_in, 5, 5), computed without the upsampled map: each input pixel reaches a 6 x 6
+    window of the output, through the 5 x 5 taps that share it summed, so one stride-2 transposed
+    convolution with that 6 x 6 kernel gives the same output (the same sums, in another order)
+    with 36 instead of 100 multiply-adds per input pixel and channel pair, and no reshuffle of
+    the output. x: (B, C_in, H, W) -> (B, C_out, 2H, 2W).
 
     Example:
         >>> x, w, b = torch.rand(1, 2, 3, 4), torch.rand(3, 2, 5, 5), torch.rand(3)
@@ -130,11 +129,9 @@ def upsampled_conv(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) ->
     """
     check_tensor(weight, "weight", ("C_out", "C_in", 5, 5), floating=True)
     check_tensor(x, "x", ("B", weight.shape[1], "H", "W"), floating=True)
-    taps = _PHASE_TAPS.to(weight)
-    # (C_out, row phase, column phase, C_in, 3, 3), channels ordered as pixel_shuffle reads them.
-    phases = torch.einsum("apy,bqx,oiyx->oabipq", taps, taps, weight).reshape(-1, weight.shape[1], 3, 3)
-    out = torch.nn.functional.conv2d(x, phases, bias.repeat_interleave(4), padding=1)
-    return torch.nn.functional.pixel_shuffle(out, 2)
+    taps = _TRANSPOSED_TAPS.to(weight)
+    kernel = torch.einsum("ty,sx,oiyx->iots", taps, taps, weight)  # (C_in, C_out, 6, 6)
+    return torch.nn.functional.conv_transpose2d(x, kernel, bias, stride=2, padding=2)
 
 
 def mirror_vertex_index(template: MeshTemplate) -> torch.Tensor:
@@ -188,15 +185,48 @@ class Decoder(nn.Module):
     def num_verts(self) -> int:
         return int(self.base.shape[0])
 
-    def decode_shape(self, shape: torch.Tensor) -> torch.Tensor:
-        """shape: (B, D) float latents (projected onto the sphere here). Returns verts (B, V, 3)."""
+    def decode_shape(self, shape: torch.Tensor, vertex_index: torch.Tensor | None = None) -> torch.Tensor:
+        """shape: (B, D) float latents (projected onto the sphere here). Returns verts (B, V, 3).
+
+        vertex_index: optional (V',) int64 template vertices, a set that holds each one's mirror
+        image (e.g. a subgrid of the cube, ``fit.fitter.subgrid_mesh``): then only those rows of
+        the last layer are computed and verts is (B, V', 3), equal to ``decode_shape(shape)[:,
+        vertex_index]``; the last layer is the shape decoder's cost, so a quarter of the vertices
+        costs about a quarter of it.
+        """
         check_tensor(shape, "shape", ("B", self.config.latent_size), floating=True)
-        offsets = self.shape_net(normalize(shape)).reshape(shape.shape[0], -1, 3)
-        verts = self.config.bound * torch.tanh(self.base + offsets)
+        *hidden, last = self.shape_net
+        features = normalize(shape)
+        for layer in hidden:
+            features = layer(features)
+        base, mirror = self.base, self.mirror
+        if vertex_index is None:
+            offsets = last(features)
+        else:
+            mirror = self._mirror_positions(vertex_index)
+            rows = (vertex_index[:, None] * 3 + torch.arange(3, device=vertex_index.device)).reshape(-1)
+            offsets = nn.functional.linear(features, last.weight.index_select(0, rows), last.bias.index_select(0, rows))
+            base = base.index_select(0, vertex_index)
+        verts = self.config.bound * torch.tanh(base + offsets.reshape(shape.shape[0], -1, 3))
         if self.config.symmetric:
             flip = verts.new_tensor([1.0, 1.0, -1.0])
-            verts = 0.5 * (verts + verts.index_select(1, self.mirror) * flip)
+            verts = 0.5 * (verts + verts.index_select(1, mirror) * flip)
         return verts
+
+    def _mirror_positions(self, vertex_index: torch.Tensor) -> torch.Tensor:
+        """(V',) position in ``vertex_index`` of each of its vertices' mirror image."""
+        check_tensor(vertex_index, "vertex_index", ("V",))
+        if vertex_index.dtype != torch.int64:
+            raise ValueError(f"vertex_index must be int64, got {vertex_index.dtype}")
+        count = self.num_verts
+        if vertex_index.numel() and (int(vertex_index.min()) < 0 or int(vertex_index.max()) >= count):
+            raise ValueError(f"vertex_index must hold template vertices in [0, {count}), got values outside")
+        position = torch.full((count,), -1, dtype=torch.int64, device=vertex_index.device)
+        position[vertex_index] = torch.arange(vertex_index.numel(), device=vertex_index.device)
+        mirrored = position[self.mirror.index_select(0, vertex_index)]
+        if self.config.symmetric and bool((mirrored < 0).any()):
+            raise ValueError("vertex_index must hold the mirror image of each of its vertices, got a set without")
+        return mirrored
 
     def decode_texture(self, texture: torch.Tensor) -> torch.Tensor:
         """texture: (B, D) float latents (projected onto the sphere here). Returns (B, 6, T, T, 3)."""

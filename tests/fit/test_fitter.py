@@ -394,9 +394,9 @@ def test_coarse_steps_render_at_the_hypothesis_scale(decoder, frame):
 
     def losses(coarse: bool):
         with torch.no_grad():
-            unit, textures = fitter._decode()
-            boxes = fitter.boxes()
             mesh = fitter.scoring_mesh if coarse else None
+            unit, textures = fitter._decode(mesh=mesh)  # a coarse step decodes the subgrid's vertices alone
+            boxes = fitter.boxes()
             return fitter._render_and_losses(unit, textures, boxes, boxes.ry, 1, cars, coarse, mesh)[0].total
 
     coarse, fine = losses(True), losses(False)
