@@ -336,9 +336,17 @@ class FrameFitter:
         if config.dimension_prior in ("gaussian", "student"):
             self.std_dims = torch.tensor(config.std_dims, dtype=torch.float32, device=self.device)
         self.lifted = None  # the lifter's boxes of the cars, where they start (config.lifter)
-        net = lifter_net(config.lifter, str(self.device))
+        # A ranging map (a LiDAR scan) is not what a lifter learns from: its crops of a sparse map
+        # are out of its training, and the map itself places each car, so the cars start there.
+        net = None if self.observation.ranging else lifter_net(config.lifter, str(self.device))
         if net is not None:
             self.lifted = lift_detections(inputs, self.keep, net, config.border, config.camera_height)
+        if config.lifter != "none" and count:
+            self.observation.road_choice["start"] = (
+                "the depth map (a ranging map: the lifter learns from dense maps)"
+                if net is None
+                else "the lifter's boxes"
+            )
         self.variables = init_variables(
             self.observation,
             decoder,

@@ -64,6 +64,7 @@ class Observation:
     hull: each car's visible surface points, their trust and slack; None unless ``hull_weight > 0``.
     road_choice: how the frame's road and map calibration were chosen (``choose_road``), as
         ``frames/<id>.json``'s "road" records it.
+    ranging: whether the map is a ranging sensor's (``choose_road``).
     seconds: seconds spent on the timed parts of the preparation ("mask_snap", "size_cue").
     """
 
@@ -85,6 +86,7 @@ class Observation:
     tilt_share: np.ndarray
     hull: HullPoints | None = None
     road_choice: dict = field(default_factory=dict)
+    ranging: bool = False
     seconds: dict = field(default_factory=dict)
 
     @property
@@ -305,5 +307,6 @@ def observe(
         tilt_share=tilt_share,
         hull=hull,
         road_choice=road_choice,
+        ranging=ranging,
         seconds=seconds,
     )

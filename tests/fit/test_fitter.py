@@ -406,3 +406,15 @@ def test_coarse_steps_render_at_the_hypothesis_scale(decoder, frame):
     assert torch.allclose(fitter.step(1).total.detach(), fine)
     with pytest.raises(ValueError, match="coarse_steps must be >= 0"):
         paper(coarse_steps=-2)
+
+
+def test_a_ranging_map_starts_at_the_map_not_the_lifter(decoder, frame):
+    inputs, _ = frame
+    config = paper(steps=1, lifter="bundled")
+    dense = FrameFitter(inputs, decoder, config)
+    assert dense.lifted is not None and dense.road_choice["start"] == "the lifter's boxes"
+    scan = np.zeros_like(inputs.depth)  # a LiDAR-like map: every 20th pixel measured
+    scan.reshape(-1)[::20] = inputs.depth.reshape(-1)[::20]
+    sparse = FrameFitter(replace(inputs, depth=scan), decoder, config)
+    assert sparse.lifted is None and sparse.road_choice["start"].startswith("the depth map (a ranging map")
+    assert "start" not in FrameFitter(inputs, decoder, paper(steps=1)).road_choice  # no lifter asked
