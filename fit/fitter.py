@@ -45,7 +45,7 @@ import torch
 from data_tools.kitti import Labels
 from prior import render_mesh
 from prior.render.camera import perspective
-from prior.decoder import Decoder
+from prior.decoder import Decoder, VertexSubset
 from prior.schedule import cosine_decay
 from prior.render.mesh_template import cube_template, subgrid_index
 from prior.render.rasterize import RasterSettings, face_neighbours
@@ -96,14 +96,18 @@ class CarLosses:
 class RenderMesh:
     """A mesh of the decoder's surface to render with: faces (F, 3) int64, face_uvs (F, 3, 2),
     face_tiles (F,) of a cube template, neighbours (F, 3) int64 its ``face_neighbours``, and
-    vertex_index (V',) int64 picking its vertices from the decoder's (V, 3) verts (None: the
-    decoder's own mesh, all of them)."""
+    vertices, the ``VertexSubset`` of the decoder's vertices it is drawn with (None: the
+    decoder's own mesh, all of them); ``vertex_index`` (V',) int64 is that subset's index."""
 
-    vertex_index: torch.Tensor | None
+    vertices: VertexSubset | None
     faces: torch.Tensor
     face_uvs: torch.Tensor
     face_tiles: torch.Tensor
     neighbours: torch.Tensor
+
+    @property
+    def vertex_index(self) -> torch.Tensor | None:
+        return None if self.vertices is None else self.vertices.index
 
 
 @dataclass(frozen=True)
@@ -159,7 +163,7 @@ def subgrid_mesh(decoder: Decoder, step: int) -> RenderMesh:
     device = decoder.faces.device
     faces = coarse.faces.to(device)
     return RenderMesh(
-        subgrid_index(fine, coarse).to(device),
+        decoder.vertex_subset(subgrid_index(fine, coarse).to(device)),
         faces,
         coarse.face_uvs.to(device),
         coarse.face_tiles.to(device),
@@ -420,15 +424,14 @@ class FrameFitter:
     def _decode(self, rows: CarRows | None = None, mesh: RenderMesh | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(R, V, 3) unit-extent canonical verts and (R, 6, T, T, 3) textures of the cars ``rows``
         (default: all N). With ``mesh`` (a subgrid, ``subgrid_mesh``) the verts are only its V'
-        vertices, decoded on their own (``Decoder.decode_shape``'s ``vertex_index``) and scaled to
+        vertices, decoded on their own (``Decoder.decode_shape``'s ``vertices``) and scaled to
         unit extent by their own box, which the subgrid's outer grid lines span."""
         with self.timings("decoder"):
             texture = self._take(self.variables.texture, rows)
             if self.config.shapes == "cuboid":
                 return self.cuboid[: texture.shape[0]], self.decoder.decode_texture(texture)
             shape = self._take(self.variables.shape, rows)
-            index = None if mesh is None else mesh.vertex_index
-            verts = self.decoder.decode_shape(shape, index)
+            verts = self.decoder.decode_shape(shape, None if mesh is None else mesh.vertices)
             return normalise_extent(verts), self.decoder.decode_texture(texture)
 
     def _image_boxes(self, verts: torch.Tensor) -> torch.Tensor:

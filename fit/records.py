@@ -15,13 +15,8 @@ from dataclasses import asdict, dataclass, field, fields
 
 from data_tools.kitti import Labels
 
-OPTIONAL = (
-    "heading_cue",
-    "turned_by_cue",
-    "lifter",
-    "steps",
-    "hypotheses_scored",
-)  # keys a car record holds only once set
+# keys a car record holds only once set
+OPTIONAL = ("heading_cue", "turned_by_cue", "lifter", "steps", "hypotheses_scored")
 VARIABLES = ("offset", "depth", "dims", "yaw", "shape", "texture")
 
 # One car as ``frames/<id>.json`` holds it (a car at 20 m, without the heading cue), for examples.

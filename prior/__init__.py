@@ -28,6 +28,7 @@ _HOMES = {
     "Decoded": "prior.decoder",
     "Decoder": "prior.decoder",
     "DecoderConfig": "prior.decoder",
+    "VertexSubset": "prior.decoder",
     "Codes": "prior.encoder",
     "Encoder": "prior.encoder",
     "ResNet18": "prior.encoder",

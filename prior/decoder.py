@@ -134,6 +134,21 @@ def upsampled_conv(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) ->
     return torch.nn.functional.conv_transpose2d(x, kernel, bias, stride=2, padding=2)
 
 
+@dataclass(frozen=True)
+class VertexSubset:
+    """Some of the template's vertices, as ``Decoder.decode_shape`` decodes them on their own
+    (made by ``Decoder.vertex_subset``).
+
+    index: (V',) int64 the template vertices. rows: (3 V',) int64 their rows of the shape
+    decoder's last layer (x, y, z of each). mirror: (V',) int64 the position in ``index`` of
+    each vertex's mirror image.
+    """
+
+    index: torch.Tensor
+    rows: torch.Tensor
+    mirror: torch.Tensor
+
+
 def mirror_vertex_index(template: MeshTemplate) -> torch.Tensor:
     """(V,) int64: the template vertex at each vertex's mirror position (z negated)."""
     mirrored = grid_coordinates(template)
@@ -185,12 +200,11 @@ class Decoder(nn.Module):
     def num_verts(self) -> int:
         return int(self.base.shape[0])
 
-    def decode_shape(self, shape: torch.Tensor, vertex_index: torch.Tensor | None = None) -> torch.Tensor:
+    def decode_shape(self, shape: torch.Tensor, vertices: VertexSubset | None = None) -> torch.Tensor:
         """shape: (B, D) float latents (projected onto the sphere here). Returns verts (B, V, 3).
 
-        vertex_index: optional (V',) int64 template vertices, a set that holds each one's mirror
-        image (e.g. a subgrid of the cube, ``fit.fitter.subgrid_mesh``): then only those rows of
-        the last layer are computed and verts is (B, V', 3), equal to ``decode_shape(shape)[:,
+        vertices: optional ``vertex_subset(vertex_index)``: then only those vertices' rows of the
+        last layer are computed and verts is (B, V', 3), equal to ``decode_shape(shape)[:,
         vertex_index]``; the last layer is the shape decoder's cost, so a quarter of the vertices
         costs about a quarter of it.
         """
@@ -199,34 +213,35 @@ class Decoder(nn.Module):
         features = normalize(shape)
         for layer in hidden:
             features = layer(features)
-        base, mirror = self.base, self.mirror
-        if vertex_index is None:
-            offsets = last(features)
+        if vertices is None:
+            base, mirror, offsets = self.base, self.mirror, last(features)
         else:
-            mirror = self._mirror_positions(vertex_index)
-            rows = (vertex_index[:, None] * 3 + torch.arange(3, device=vertex_index.device)).reshape(-1)
+            rows = vertices.rows
+            base, mirror = self.base.index_select(0, vertices.index), vertices.mirror
             offsets = nn.functional.linear(features, last.weight.index_select(0, rows), last.bias.index_select(0, rows))
-            base = base.index_select(0, vertex_index)
         verts = self.config.bound * torch.tanh(base + offsets.reshape(shape.shape[0], -1, 3))
         if self.config.symmetric:
             flip = verts.new_tensor([1.0, 1.0, -1.0])
             verts = 0.5 * (verts + verts.index_select(1, mirror) * flip)
         return verts
 
-    def _mirror_positions(self, vertex_index: torch.Tensor) -> torch.Tensor:
-        """(V',) position in ``vertex_index`` of each of its vertices' mirror image."""
+    def vertex_subset(self, vertex_index: torch.Tensor) -> VertexSubset:
+        """The ``VertexSubset`` of ``vertex_index`` (V',) int64 template vertices, a set that holds
+        each one's mirror image (e.g. a subgrid of the cube, ``fit.fitter.subgrid_mesh``), checked
+        and indexed once for every ``decode_shape`` that uses it."""
         check_tensor(vertex_index, "vertex_index", ("V",))
         if vertex_index.dtype != torch.int64:
             raise ValueError(f"vertex_index must be int64, got {vertex_index.dtype}")
-        count = self.num_verts
+        count, device = self.num_verts, vertex_index.device
         if vertex_index.numel() and (int(vertex_index.min()) < 0 or int(vertex_index.max()) >= count):
             raise ValueError(f"vertex_index must hold template vertices in [0, {count}), got values outside")
-        position = torch.full((count,), -1, dtype=torch.int64, device=vertex_index.device)
-        position[vertex_index] = torch.arange(vertex_index.numel(), device=vertex_index.device)
-        mirrored = position[self.mirror.index_select(0, vertex_index)]
+        position = torch.full((count,), -1, dtype=torch.int64, device=device)
+        position[vertex_index] = torch.arange(vertex_index.numel(), device=device)
+        mirrored = position[self.mirror.to(device).index_select(0, vertex_index)]
         if self.config.symmetric and bool((mirrored < 0).any()):
             raise ValueError("vertex_index must hold the mirror image of each of its vertices, got a set without")
-        return mirrored
+        rows = (vertex_index[:, None] * 3 + torch.arange(3, device=device)).reshape(-1)
+        return VertexSubset(vertex_index, rows, mirrored)
 
     def decode_texture(self, texture: torch.Tensor) -> torch.Tensor:
         """texture: (B, D) float latents (projected onto the sphere here). Returns (B, 6, T, T, 3)."""

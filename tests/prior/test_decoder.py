@@ -60,23 +60,24 @@ def test_shape_on_a_vertex_subset_is_the_full_decode_picked(generator):
         decoder.shape_net[-1].weight.normal_(0.0, 0.05, generator=generator)
     index = subgrid_index(cube_template(17, 16), cube_template(9, 16))  # every second grid line
     shape = torch.randn(3, 8, generator=generator)
-    full, picked = decoder.decode_shape(shape), decoder.decode_shape(shape, index)
+    full, picked = decoder.decode_shape(shape), decoder.decode_shape(shape, decoder.vertex_subset(index))
     assert picked.shape == (3, index.numel(), 3)
     assert torch.allclose(picked, full[:, index], atol=1e-6)
     assert not torch.allclose(full[:, index], full[:, index.flip(0)])
     with pytest.raises(ValueError, match="must hold the mirror image of each"):
-        decoder.decode_shape(shape, index[:5])
+        decoder.vertex_subset(index[:5])
     with pytest.raises(ValueError, match="vertex_index must be int64, got torch.int32"):
-        decoder.decode_shape(shape, index.int())
+        decoder.vertex_subset(index.int())
     with pytest.raises(ValueError, match=r"vertex_index must hold template vertices in \[0, 1538\)"):
-        decoder.decode_shape(shape, torch.tensor([0, 5000]))
+        decoder.vertex_subset(torch.tensor([0, 5000]))
 
 
 def test_gradcheck_on_a_vertex_subset_float64(generator):
     decoder = Decoder(TINY).double()
     index = torch.arange(decoder.num_verts)[decoder.mirror != torch.arange(decoder.num_verts)]
     z = torch.randn(2, 8, dtype=torch.float64, generator=generator, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda a: decoder.decode_shape(a, index), (z,))
+    subset = decoder.vertex_subset(index)
+    assert torch.autograd.gradcheck(lambda a: decoder.decode_shape(a, subset), (z,))
 
 
 def test_bad_inputs_and_configs():
